@@ -1,0 +1,73 @@
+"""The one contract between layers: a forward model maps (x, u) to a `Prediction`.
+
+A physics world, a Gaussian process, an E-MDN ensemble and a trained IGMM are all just
+`ForwardModel`s to a planner (see ../shared/DESIGN.md).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+
+class Prediction(NamedTuple):
+    """A predictive distribution over the next state, diagonal per dimension.
+
+    mean:      (..., dx) next-state mean
+    var:       (..., dx) total predictive variance (aleatoric + epistemic)
+    epistemic: (..., dx) variance of the members' means; zeros where a model has none
+    """
+
+    mean: Array
+    var: Array
+    epistemic: Array
+
+
+ForwardModel = Callable[[Array, Array], Prediction]
+"""(x: (..., dx), u: (..., du)) -> Prediction; pure and jittable."""
+
+
+def as_prediction(out: Prediction | Array) -> Prediction:
+    """Wrap a plain next state (a deterministic model) as a zero-variance `Prediction`."""
+    if isinstance(out, Prediction):
+        return out
+    out = jnp.asarray(out)
+    zeros = jnp.zeros_like(out)
+    return Prediction(out, zeros, zeros)
+
+
+def is_concrete(x) -> bool:
+    """True for an array whose values can be inspected now (not a tracer inside jit/vmap/grad)."""
+    import jax
+
+    return not isinstance(x, jax.core.Tracer)
+
+
+def check_finite(name: str, x) -> None:
+    """Raise `ValueError` naming `name` if a concrete array holds NaN or inf (tracers pass through)."""
+    import numpy as np
+
+    if is_concrete(x):
+        arr = np.asarray(x)
+        if arr.dtype.kind in "fc" and not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} must be finite, got NaN or inf")
+
+
+def check_last_dim(name: str, x, size: int) -> None:
+    """Raise `ValueError` unless `x` has at least one axis and its last axis has `size` entries."""
+    shape = getattr(x, "shape", None)
+    if shape is None or len(shape) == 0 or shape[-1] != size:
+        raise ValueError(f"{name} must have shape (..., {size}), got {tuple(shape) if shape is not None else type(x).__name__}")
+
+
+def broadcast_single(fn: Callable, x: Array, u: Array, x_dim: int, u_dim: int):
+    """Apply `fn(x: (x_dim,), u: (u_dim,))` over broadcast leading axes of `x` and `u` with one vmap."""
+    import jax
+
+    lead = jnp.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+    xf = jnp.broadcast_to(x, lead + (x_dim,)).reshape(-1, x_dim)
+    uf = jnp.broadcast_to(u, lead + (u_dim,)).reshape(-1, u_dim)
+    out = jax.vmap(fn)(xf, uf)
+    return jax.tree_util.tree_map(lambda a: a.reshape(lead + a.shape[1:]), out)

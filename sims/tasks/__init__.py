@@ -1,0 +1,1 @@
+"""Impedance tasks (springs, board polishing, porridge stirring) as batched MJX scenes."""

@@ -1,0 +1,1 @@
+"""Training, experiments, datasets, checkpoints, reports, plots and the `fmplan` command line."""

@@ -1,0 +1,43 @@
+"""The `fmplan` command line: one subcommand per module in `train/commands/`."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> module under train.commands. Each module defines HELP, add_arguments(parser), run(args) -> int.
+COMMANDS: dict[str, str] = {
+    "collect": "train.commands.collect",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fmplan",
+        description="Learn forward models of robot manipulation with their uncertainty; plan and control with them.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module_name in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except (ValueError, FileNotFoundError, FileExistsError) as err:
+        print(f"fmplan {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
