@@ -1,0 +1,462 @@
+"""MPPI with uncertainty penalty and adaptive temperature: the thesis's Algorithm 1 (after Williams et al.).
+
+For K sampled control sequences of T steps from the current state x₀, each is rolled out through the
+forward model (`lax.scan` over T of one vmapped model call over the K samples) and costed,
+S_k = φ(x_T) + Σ_j r(x_{j+1}, u_j, σ_j) (eq. 3.6); the weights w = softmax(−S/λ) (eq. 3.7, log-sum-exp
+stable) average the noise into the update Δu = Σ_k w_k δu_k (eq. 3.8), δu = ε·std with std = 1/√(ρΔt)
+(eq. 3.9) or a given one. λ adapts by eq. 3.13: (1 − δ)λ when the iteration's best sampled cost fell
+below the previous iteration's, (1 + δ)λ otherwise. Up to P iterations per decision: a `lax.while_loop`
+stopping when the best cost has not changed (relative `tol`) for `patience` iterations, or — with
+`patience = 0` — a fixed `lax.scan` of P iterations, through which `jax.grad` works. After a decision the
+first action is returned, the sequence is shifted and its last element set to `u_init` (warm start).
+
+What pytorch_mppi users expect is here too: control bounds (clipping; the update is a convex
+combination of clipped samples), a terminal cost, a nominal (noise-free) sample, and trajectory sampling
+(R rollouts per control sequence of a stochastic model, costed by mean + β·std over the R).
+
+Numeric knobs that users sweep or differentiate (λ₀, δ, noise std, γ, Q/R scales) are the traced
+`MPPIParams`; shapes (K, T, P, R) are static in `MPPIConfig`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array, lax
+
+from dynamics.protocol import Prediction, as_prediction, check_finite, check_last_dim
+from mppi.costs import UNCERTAINTY_KINDS, CostContext, cost_arity, uncertainty
+
+_BIG = 1e30  # cost given to a rollout whose cost is NaN/inf, so it gets zero weight
+
+
+def _tuple(name: str, value, size: int | None = None) -> tuple[float, ...]:
+    if value is None:
+        raise ValueError(f"{name} must be given")
+    if isinstance(value, (int, float)):
+        value = (float(value),) * (size or 1)
+    try:
+        out = tuple(float(v) for v in value)
+    except TypeError as err:
+        raise ValueError(f"{name} must be a number or a sequence of numbers, got {value!r}") from err
+    if size is not None and len(out) != size:
+        raise ValueError(f"{name} must have {size} entries, got {len(out)}")
+    if not all(math.isfinite(v) for v in out):
+        raise ValueError(f"{name} must be finite, got {out}")
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class MPPIConfig:
+    """Static MPPI settings (shapes and switches) and the defaults of the traced `MPPIParams`.
+
+    samples K, horizon T, iterations P (cap per decision), rollouts R per control sequence (R > 1 or a
+    `sample_fn`: trajectory sampling). temperature λ₀ > 0 (cost units) and adapt δ ∈ [0, 1] (eq. 3.13).
+    Noise: `noise_std` (scalar or (du,), in action units) or, when it is None, 1/√(noise_rho·noise_dt)
+    (eq. 3.9). Cost weights for the thesis cost (`mppi.costs.push_cost()`): diagonal `q` (dx,), `r` (du,),
+    uncertainty weight `gamma` ≥ 0. Bounds u_min/u_max (du,) or None; `u_init` (du,) fills the shifted
+    sequence. `patience` > 0: stop a decision early after that many iterations without a relative change
+    of the best cost above `tol` (`lax.while_loop`); 0: always P iterations (`lax.scan`, differentiable).
+    `include_nominal`: sample 0 is the current sequence itself. `risk` β: cost = mean + β·std over the R
+    rollouts. `uncertainty`, `uncertainty_dims`: how σ is reduced from a `Prediction` (`mppi.costs.uncertainty`).
+    `carry_temperature`: start each decision from the previous decision's final λ (the thesis's loop) instead
+    of λ₀ (default: decisions do not depend on how long the episode has run). `unroll`: scan unroll of the
+    horizon loop (speed only).
+
+    The defaults are for the push task (pose (x, y, θ), action in [0, 1]); see
+    `train/experiments/push.py` for the tuned push defaults and the thesis preset.
+    """
+
+    samples: int = 256
+    horizon: int = 10
+    iterations: int = 8
+    temperature: float = 1.0
+    adapt: float = 0.1
+    noise_std: float | tuple[float, ...] | None = 0.2
+    noise_rho: float = 1.0
+    noise_dt: float = 0.05
+    q: tuple[float, ...] = (1.0, 1.0, 0.0)
+    r: tuple[float, ...] = (0.0,)
+    gamma: float = 0.0
+    u_min: tuple[float, ...] | None = (0.0,)
+    u_max: tuple[float, ...] | None = (1.0,)
+    u_init: tuple[float, ...] = (0.5,)
+    patience: int = 0
+    tol: float = 1e-3
+    include_nominal: bool = True
+    rollouts: int = 1
+    risk: float = 0.0
+    uncertainty: str = "epistemic"
+    uncertainty_dims: tuple[int, ...] | None = None
+    state_dim: int = 3
+    action_dim: int = 1
+    carry_temperature: bool = False
+    unroll: int = 1
+
+    def __post_init__(self):
+        def setf(name, value):
+            object.__setattr__(self, name, value)
+
+        for name in ("samples", "horizon", "iterations", "rollouts", "state_dim", "action_dim", "unroll"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+                raise ValueError(f"{name} must be an int > 0, got {v!r}")
+        if isinstance(self.patience, bool) or not isinstance(self.patience, int) or self.patience < 0:
+            raise ValueError(f"patience must be an int >= 0, got {self.patience!r}")
+        if self.include_nominal and self.samples < 2:
+            raise ValueError(f"samples must be >= 2 with include_nominal, got {self.samples}")
+        for name, lo, hi in (("temperature", 0.0, math.inf), ("noise_rho", 0.0, math.inf), ("noise_dt", 0.0, math.inf)):
+            v = float(getattr(self, name))
+            if not (lo < v < hi):
+                raise ValueError(f"{name} must be > 0 and finite, got {getattr(self, name)}")
+            setf(name, v)
+        if not (0.0 <= float(self.adapt) <= 1.0):
+            raise ValueError(f"adapt (δ) must be in [0, 1], got {self.adapt}")
+        if not (float(self.gamma) >= 0.0 and math.isfinite(float(self.gamma))):
+            raise ValueError(f"gamma must be >= 0 and finite, got {self.gamma}")
+        if not (float(self.tol) >= 0.0):
+            raise ValueError(f"tol must be >= 0, got {self.tol}")
+        if not (float(self.risk) >= 0.0 and math.isfinite(float(self.risk))):
+            raise ValueError(f"risk must be >= 0 and finite, got {self.risk}")
+        du, dx = self.action_dim, self.state_dim
+        if self.noise_std is not None:
+            std = _tuple("noise_std", self.noise_std, du)
+            if not all(s > 0 for s in std):
+                raise ValueError(f"noise_std must be > 0, got {self.noise_std}")
+            setf("noise_std", std)
+        setf("q", _tuple("q", self.q, dx))
+        setf("r", _tuple("r", self.r, du))
+        if any(v < 0 for v in self.q + self.r):
+            raise ValueError(f"q and r must be >= 0, got q={self.q}, r={self.r}")
+        for name in ("u_min", "u_max"):
+            if getattr(self, name) is not None:
+                setf(name, _tuple(name, getattr(self, name), du))
+        setf("u_init", _tuple("u_init", self.u_init, du))
+        lo = self.u_min if self.u_min is not None else (-math.inf,) * du
+        hi = self.u_max if self.u_max is not None else (math.inf,) * du
+        if not all(a < b for a, b in zip(lo, hi)):
+            raise ValueError(f"u_min must be < u_max, got u_min={self.u_min}, u_max={self.u_max}")
+        if not all(a <= v <= b for a, v, b in zip(lo, self.u_init, hi)):
+            raise ValueError(f"u_init must lie within [u_min, u_max], got {self.u_init}")
+        if self.uncertainty not in UNCERTAINTY_KINDS:
+            raise ValueError(f"uncertainty must be one of {UNCERTAINTY_KINDS}, got {self.uncertainty!r}")
+        if self.uncertainty_dims is not None:
+            dims = tuple(int(d) for d in self.uncertainty_dims)
+            if not dims or not all(0 <= d < dx for d in dims):
+                raise ValueError(f"uncertainty_dims must index 0..{dx - 1}, got {self.uncertainty_dims}")
+            setf("uncertainty_dims", dims)
+
+    @property
+    def std(self) -> tuple[float, ...]:
+        """The default noise standard deviation per action dimension."""
+        if self.noise_std is not None:
+            return self.noise_std
+        return (1.0 / math.sqrt(self.noise_rho * self.noise_dt),) * self.action_dim
+
+    def params(self) -> "MPPIParams":
+        """The traced parameters with this config's defaults (float32 arrays)."""
+        f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+        return MPPIParams(
+            temperature=f(self.temperature),
+            adapt=f(self.adapt),
+            noise_std=f(self.std),
+            gamma=f(self.gamma),
+            q_scale=f(1.0),
+            r_scale=f(1.0),
+        )
+
+
+class MPPIParams(NamedTuple):
+    """Numeric planner parameters passed as traced arrays (vmap over them for sweeps; differentiate them).
+
+    temperature: () initial λ of a decision (cost units); adapt: () δ of eq. 3.13; noise_std: (du,) std of
+    δu (action units); gamma: () uncertainty weight; q_scale, r_scale: () multipliers on the Q and R weights.
+    """
+
+    temperature: Array
+    adapt: Array
+    noise_std: Array
+    gamma: Array
+    q_scale: Array
+    r_scale: Array
+
+
+class MPPIState(NamedTuple):
+    """Planner state between decisions. u: (T, du) warm-start sequence; key: PRNG key;
+    temperature: () λ at the end of the last decision; goal: (dx,) target read by context-aware costs."""
+
+    u: Array
+    key: Array
+    temperature: Array
+    goal: Array
+
+
+class MPPIInfo(NamedTuple):
+    """What one decision did. best_cost/mean_cost: () of the last iteration's samples; iterations: () int;
+    temperature: () final λ; best_history/temperature_history: (P,) per iteration (NaN after an early stop);
+    controls: (T, du) the optimised sequence before the shift (its first row is the returned action)."""
+
+    best_cost: Array
+    mean_cost: Array
+    iterations: Array
+    temperature: Array
+    best_history: Array
+    temperature_history: Array
+    controls: Array
+
+
+def adapt_temperature(lam: Array, best: Array, prev_best: Array, delta: Array) -> Array:
+    """Eq. 3.13: (1 − δ)λ if best < prev_best (the cost fell), else (1 + δ)λ. Scalars (or broadcasting)."""
+    return jnp.where(best < prev_best, (1.0 - delta) * lam, (1.0 + delta) * lam)
+
+
+class MPPI:
+    """Algorithm 1 over any forward model.
+
+    model(x (dx,), u (du,)) -> `Prediction` or a plain next state (dx,) (then σ = 0); called vmapped over
+    samples, so a single-item function is enough (a broadcasting `ForwardModel` works as well).
+    running_cost(x (dx,), u (du,), sigma ()) -> () or running_cost(x, u, sigma, ctx: CostContext) -> ();
+    terminal_cost(x) -> () or terminal_cost(x, ctx) -> (), or None for no terminal cost.
+    sample_fn(key, x (dx,), u (du,)) -> next-state sample (dx,) or a `Prediction` whose mean is the sample:
+    trajectory sampling of a stochastic model (e.g. `EMDN.sample` bound to its params). Without it,
+    `config.rollouts > 1` samples x' ~ N(mean, var) from the model's `Prediction`.
+
+    `state = planner.init(key, u_nominal=None, goal=None)`; `u, state, info = planner.step(state, x, params=None)`.
+    `step` takes one state; vmap it (or use `mppi.runner`) for batches. It is jitted and pure: the same
+    state and x give the same action.
+    """
+
+    def __init__(
+        self,
+        model: Callable,
+        running_cost: Callable,
+        terminal_cost: Callable | None = None,
+        config: MPPIConfig = MPPIConfig(),
+        sample_fn: Callable | None = None,
+    ):
+        if not callable(model):
+            raise ValueError(f"model must be callable, got {type(model).__name__}")
+        if not isinstance(config, MPPIConfig):
+            raise ValueError(f"config must be an MPPIConfig, got {type(config).__name__}")
+        if sample_fn is not None and not callable(sample_fn):
+            raise ValueError(f"sample_fn must be callable, got {type(sample_fn).__name__}")
+        self.model = model
+        self.config = config
+        self.sample_fn = sample_fn
+        run_ctx = cost_arity(running_cost, 3, "running_cost")
+        self._running = running_cost if run_ctx else (lambda x, u, s, ctx: running_cost(x, u, s))
+        if terminal_cost is None:
+            self._terminal = lambda x, ctx: jnp.zeros((), x.dtype)
+        else:
+            term_ctx = cost_arity(terminal_cost, 1, "terminal_cost")
+            self._terminal = terminal_cost if term_ctx else (lambda x, ctx: terminal_cost(x))
+        du = config.action_dim
+        self._u_min = jnp.asarray(config.u_min if config.u_min is not None else (-jnp.inf,) * du, jnp.float32)
+        self._u_max = jnp.asarray(config.u_max if config.u_max is not None else (jnp.inf,) * du, jnp.float32)
+        self._u_init = jnp.asarray(config.u_init, jnp.float32)
+        self._step_jit = jax.jit(self.step_pure)
+        self._cost_jit = jax.jit(self.trajectory_cost_pure)
+
+    # ----------------------------------------------------------------------------------------- state
+    def default_params(self) -> MPPIParams:
+        """`MPPIParams` with the config's defaults."""
+        return self.config.params()
+
+    def init(self, key: Array, u_nominal: Array | None = None, goal: Array | None = None,
+             params: MPPIParams | None = None) -> MPPIState:
+        """Initial state. key: PRNG key; u_nominal: (T, du) initial sequence (default: u_init repeated,
+        clipped to the bounds); goal: (dx,) target for context-aware costs (default zeros)."""
+        cfg = self.config
+        if u_nominal is None:
+            u = jnp.broadcast_to(self._u_init, (cfg.horizon, cfg.action_dim))
+        else:
+            u = jnp.asarray(u_nominal, jnp.float32)
+            if u.shape != (cfg.horizon, cfg.action_dim):
+                raise ValueError(f"u_nominal must have shape ({cfg.horizon}, {cfg.action_dim}), got {u.shape}")
+            check_finite("u_nominal", u)
+        u = jnp.clip(u, self._u_min, self._u_max)
+        if goal is None:
+            goal = jnp.zeros((cfg.state_dim,), jnp.float32)
+        else:
+            goal = jnp.asarray(goal, jnp.float32)
+            if goal.shape != (cfg.state_dim,):
+                raise ValueError(f"goal must have shape ({cfg.state_dim},), got {goal.shape}")
+            check_finite("goal", goal)
+        params = self.default_params() if params is None else params
+        return MPPIState(u=u, key=key, temperature=jnp.asarray(params.temperature, jnp.float32), goal=goal)
+
+    def _check_x(self, x):
+        x = jnp.asarray(x, jnp.float32)
+        if x.shape != (self.config.state_dim,):
+            raise ValueError(f"x must have shape ({self.config.state_dim},), got {x.shape}")
+        check_finite("x", x)
+        return x
+
+    def _ctx(self, goal: Array, params: MPPIParams) -> CostContext:
+        cfg = self.config
+        return CostContext(
+            goal=goal,
+            gamma=params.gamma,
+            q=jnp.asarray(cfg.q, jnp.float32),
+            r=jnp.asarray(cfg.r, jnp.float32),
+            q_scale=params.q_scale,
+            r_scale=params.r_scale,
+        )
+
+    # --------------------------------------------------------------------------------------- rollouts
+    def _predict(self, x: Array, u: Array) -> Prediction:
+        return jax.vmap(lambda xi, ui: as_prediction(self.model(xi, ui)))(x, u)
+
+    def _sigma(self, pred: Prediction) -> Array:
+        return uncertainty(pred, self.config.uncertainty, self.config.uncertainty_dims)
+
+    def rollout_costs(self, x0: Array, v: Array, ctx: CostContext, key: Array, risk: float | Array = 0.0) -> Array:
+        """Cost S (eq. 3.6) of each control sequence. x0: (dx,); v: (N, T, du) -> (N,).
+
+        Deterministic (mean propagation) unless `config.rollouts > 1` or a `sample_fn` is set; then R
+        sampled rollouts per sequence, costed by mean + risk·std over them. `key` drives the sampling.
+        """
+        cfg = self.config
+        n, T, du = v.shape
+        R = cfg.rollouts
+        sampling = self.sample_fn is not None or R > 1
+        if not sampling:
+            R = 1
+        x = jnp.broadcast_to(x0, (n * R, cfg.state_dim))
+        vt = jnp.repeat(v, R, axis=0) if R > 1 else v  # (n*R, T, du)
+        vt = jnp.swapaxes(vt, 0, 1)  # (T, n*R, du)
+        keys = jax.random.split(key, T)
+        run = jax.vmap(self._running, in_axes=(0, 0, 0, None))
+
+        def body(carry, inp):
+            x, S = carry
+            u_t, k_t = inp
+            if self.sample_fn is not None:
+                ks = jax.random.split(k_t, n * R)
+                out = jax.vmap(self.sample_fn)(ks, x, u_t)
+                if isinstance(out, Prediction):
+                    x_next, sigma = out.mean, self._sigma(out)
+                else:
+                    x_next, sigma = jnp.asarray(out), self._sigma(self._predict(x, u_t))
+            else:
+                pred = self._predict(x, u_t)
+                sigma = self._sigma(pred)
+                x_next = pred.mean
+                if sampling:
+                    eps = jax.random.normal(k_t, x_next.shape, x_next.dtype)
+                    x_next = x_next + jnp.sqrt(jnp.maximum(pred.var, 0.0)) * eps
+            S = S + run(x_next, u_t, sigma, ctx)
+            return (x_next, S), None
+
+        S0 = jnp.zeros((n * R,), jnp.float32)
+        (xT, S), _ = lax.scan(body, (x, S0), (vt, keys), unroll=min(cfg.unroll, T))
+        S = S + jax.vmap(self._terminal, in_axes=(0, None))(xT, ctx)
+        S = jnp.nan_to_num(S.astype(jnp.float32), nan=_BIG, posinf=_BIG, neginf=-_BIG)
+        if R > 1:
+            S = S.reshape(n, R)
+            S = jnp.mean(S, axis=1) + risk * jnp.std(S, axis=1)
+        return S
+
+    def trajectory_cost_pure(self, x0: Array, controls: Array, goal: Array, params: MPPIParams, key: Array) -> Array:
+        """Cost (eq. 3.6) of one control sequence (T, du) from x0 (dx,): () — pure, differentiable."""
+        S = self.rollout_costs(x0, controls[None], self._ctx(goal, params), key, self.config.risk)
+        return S[0]
+
+    def trajectory_cost(self, x0, controls, goal=None, params=None, key=None) -> Array:
+        """Validated, jitted `trajectory_cost_pure` (goal default zeros, key default key(0))."""
+        x0 = self._check_x(x0)
+        controls = jnp.asarray(controls, jnp.float32)
+        if controls.shape != (self.config.horizon, self.config.action_dim):
+            raise ValueError(f"controls must have shape ({self.config.horizon}, {self.config.action_dim}), got {controls.shape}")
+        goal = jnp.zeros((self.config.state_dim,), jnp.float32) if goal is None else jnp.asarray(goal, jnp.float32)
+        key = jax.random.key(0) if key is None else key
+        return self._cost_jit(x0, controls, goal, self.default_params() if params is None else params, key)
+
+    def predict_trajectory(self, x0: Array, controls: Array) -> tuple[Array, Array]:
+        """Mean-propagated states (T + 1, dx) and σ (T,) of one sequence (T', du) from x0 (dx,)."""
+        def body(x, u):
+            pred = as_prediction(self.model(x, u))
+            return pred.mean, (pred.mean, self._sigma(pred))
+
+        x0 = jnp.asarray(x0, jnp.float32)
+        _, (xs, sig) = lax.scan(body, x0, jnp.asarray(controls, jnp.float32))
+        return jnp.concatenate([x0[None], xs], 0), sig
+
+    # --------------------------------------------------------------------------------------- decision
+    def _iteration(self, x0, u, lam, key, ctx, params):
+        """One MPPI update of u (T, du) at temperature lam: returns (u_new, best, mean)."""
+        cfg = self.config
+        k_noise, k_roll = jax.random.split(key)
+        eps = jax.random.normal(k_noise, (cfg.samples, cfg.horizon, cfg.action_dim), jnp.float32)
+        eps = eps * params.noise_std
+        if cfg.include_nominal:
+            eps = eps.at[0].set(0.0)
+        v = jnp.clip(u[None] + eps, self._u_min, self._u_max)  # (K, T, du), within bounds
+        S = self.rollout_costs(x0, v, ctx, k_roll, cfg.risk)
+        w = jax.nn.softmax(-S / jnp.maximum(lam, 1e-12))  # eq. 3.7, stable (max subtracted inside)
+        u_new = jnp.einsum("k,ktd->td", w, v)  # u + Σ w (v − u), eq. 3.8 with the clipped perturbation
+        u_new = jnp.clip(u_new, self._u_min, self._u_max)
+        return u_new, jnp.min(S), jnp.mean(S)
+
+    def step_pure(self, state: MPPIState, x: Array, params: MPPIParams) -> tuple[Array, MPPIState, MPPIInfo]:
+        """One decision from pose x (dx,): (u (du,), new state, info). Pure; jit/vmap/grad-able (grad only
+        with patience = 0)."""
+        cfg = self.config
+        P = cfg.iterations
+        x = jnp.asarray(x, jnp.float32)
+        ctx = self._ctx(state.goal, params)
+        next_key, key = jax.random.split(state.key)
+        lam0 = state.temperature if cfg.carry_temperature else jnp.asarray(params.temperature, jnp.float32)
+        lam0 = jnp.asarray(lam0, jnp.float32)
+        inf = jnp.asarray(jnp.inf, jnp.float32)
+
+        def body(p, u, lam, prev_best):
+            u_new, best, mean = self._iteration(x, u, lam, jax.random.fold_in(key, p), ctx, params)
+            lam_new = jnp.where(p > 0, adapt_temperature(lam, best, prev_best, params.adapt), lam)
+            return u_new, lam_new, best, mean
+
+        if cfg.patience == 0:
+            def scan_body(carry, p):
+                u, lam, prev = carry
+                u, lam, best, mean = body(p, u, lam, prev)
+                return (u, lam, best), (best, mean, lam)
+
+            (u, lam, best), (bh, mh, lh) = lax.scan(scan_body, (state.u, lam0, inf), jnp.arange(P))
+            mean, iters = mh[-1], jnp.asarray(P, jnp.int32)
+        else:
+            tol = jnp.asarray(cfg.tol, jnp.float32)
+
+            def cond(c):
+                p, stall = c[0], c[5]
+                return (p < P) & (stall < cfg.patience)
+
+            def wl_body(c):
+                p, u, lam, prev, mean, stall, bh, lh = c
+                u, lam, best, mean = body(p, u, lam, prev)
+                same = (p > 0) & (jnp.abs(best - prev) <= tol * jnp.abs(prev))
+                stall = jnp.where(same, stall + 1, 0)
+                return p + 1, u, lam, best, mean, stall, bh.at[p].set(best), lh.at[p].set(lam)
+
+            nan = jnp.full((P,), jnp.nan, jnp.float32)
+            c0 = (jnp.asarray(0, jnp.int32), state.u, lam0, inf, inf, jnp.asarray(0, jnp.int32), nan, nan)
+            iters, u, lam, best, mean, _, bh, lh = lax.while_loop(cond, wl_body, c0)
+
+        action = u[0]
+        shifted = jnp.concatenate([u[1:], self._u_init[None]], axis=0)
+        new_state = MPPIState(u=shifted, key=next_key, temperature=lam, goal=state.goal)
+        info = MPPIInfo(best_cost=best, mean_cost=mean, iterations=iters, temperature=lam,
+                        best_history=bh, temperature_history=lh, controls=u)
+        return action, new_state, info
+
+    def step(self, state: MPPIState, x: Array, params: MPPIParams | None = None) -> tuple[Array, MPPIState, MPPIInfo]:
+        """Validated, jitted `step_pure`: x (dx,) pose (NaN/inf and wrong shapes rejected when concrete)."""
+        if not isinstance(state, MPPIState):
+            raise ValueError(f"state must be an MPPIState (from planner.init), got {type(state).__name__}")
+        check_last_dim("x", jnp.asarray(x), self.config.state_dim)
+        x = self._check_x(x)
+        return self._step_jit(state, x, self.default_params() if params is None else params)
+
