@@ -1,0 +1,83 @@
+"""Dataset files: round trip, atomic writes, refusal of foreign and broken files, and `fmplan collect`."""
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sims.push import Dataset
+from train.cli import main
+from train.data import load_dataset, save_dataset
+
+
+def _dataset(n=7):
+    rng = np.random.default_rng(0)
+    return Dataset(
+        jnp.asarray(rng.uniform(0, 10, (n, 3)), jnp.float32),
+        jnp.asarray(rng.uniform(0, 1, (n, 1)), jnp.float32),
+        jnp.asarray(rng.uniform(0, 10, (n, 3)), jnp.float32),
+    )
+
+
+def test_round_trip_keeps_arrays_and_meta(tmp_path):
+    ds = _dataset()
+    meta = {"seed": 3, "lesions": [{"circle": [5, 5, 1.5]}]}
+    path = save_dataset(tmp_path / "d.npz", ds, meta)
+    back, meta_back = load_dataset(path)
+    for a, b in zip(ds, back):
+        np.testing.assert_array_equal(a, b)
+        assert b.dtype == jnp.float32
+    assert meta_back == meta
+    assert [p.name for p in tmp_path.iterdir()] == ["d.npz"]  # no temp file left behind
+
+
+def test_truncated_file_is_refused(tmp_path):
+    path = save_dataset(tmp_path / "d.npz", _dataset())
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="truncated or not an .npz"):
+        load_dataset(path)
+
+
+def test_foreign_npz_is_refused(tmp_path):
+    np.savez(tmp_path / "other.npz", x=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="no header"):
+        load_dataset(tmp_path / "other.npz")
+    header = np.frombuffer(json.dumps({"format": "someone-else", "version": 1}).encode(), np.uint8)
+    np.savez(tmp_path / "foreign.npz", header=header, x=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="not a fmplan.push-dataset file"):
+        load_dataset(tmp_path / "foreign.npz")
+
+
+def test_pickled_object_array_is_refused(tmp_path):
+    np.save(tmp_path / "obj.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    with pytest.raises(ValueError):
+        load_dataset(tmp_path / "obj.npy")
+
+
+def test_missing_file_and_bad_arrays(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        load_dataset(tmp_path / "nope.npz")
+    bad = _dataset()._replace(x=jnp.full((7, 3), jnp.nan))
+    with pytest.raises(ValueError, match="NaN"):
+        save_dataset(tmp_path / "bad.npz", bad)
+    assert not (tmp_path / "bad.npz").exists()
+
+
+def test_fmplan_collect_writes_dataset_and_plot(tmp_path):
+    out, png = tmp_path / "data.npz", tmp_path / "data.png"
+    rc = main(["collect", "--n", "8", "--lesion", "circle:5,5,1.5", "--seed", "1", "--out", str(out), "--plot", str(png)])
+    assert rc == 0
+    ds, meta = load_dataset(out)
+    assert ds.x.shape == (8, 3)
+    assert meta["seed"] == 1 and meta["lesions"] == [{"circle": [5.0, 5.0, 1.5]}]
+    assert np.all(np.hypot(ds.x[:, 0] - 5, ds.x[:, 1] - 5) > 1.5)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_fmplan_collect_rejects_bad_lesion(tmp_path, capsys):
+    rc = main(["collect", "--n", "8", "--lesion", "circle:5,5", "--out", str(tmp_path / "d.npz")])
+    assert rc == 2
+    assert "expected circle:cx,cy,r" in capsys.readouterr().err
+    assert not (tmp_path / "d.npz").exists()

@@ -1,0 +1,59 @@
+"""Figures shared by the CLI, the experiments and the demo (matplotlib, headless Agg backend)."""
+
+from __future__ import annotations
+
+import os
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from train.data import atomic_save_figure  # noqa: E402
+
+
+def draw_regions(ax, regions: Sequence, color: str, label: str | None = None, alpha: float = 0.25) -> None:
+    """Shade `sims.push.Circle` / `Rect` regions on a table axis."""
+    from matplotlib.patches import Circle as CirclePatch
+    from matplotlib.patches import Rectangle
+
+    from sims.push import Circle
+
+    for i, r in enumerate(regions):
+        kw = dict(color=color, alpha=alpha, label=label if i == 0 else None, lw=0)
+        if isinstance(r, Circle):
+            ax.add_patch(CirclePatch(r.center, r.radius, **kw))
+        else:
+            ax.add_patch(Rectangle(r.lo, r.hi[0] - r.lo[0], r.hi[1] - r.lo[1], **kw))
+
+
+def draw_world(ax, config, lesions: Sequence = ()) -> None:
+    """Table bounds, lesions (grey), slippery patches (blue) and holes (black) of a `PushConfig`."""
+    w, d = config.table_size
+    ax.set_xlim(0, w)
+    ax.set_ylim(0, d)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    draw_regions(ax, lesions, "0.4", "lesion (no data)")
+    draw_regions(ax, [p.region for p in config.regions], "tab:blue", "slippery patch")
+    draw_regions(ax, config.holes, "black", "hole", alpha=0.6)
+
+
+def plot_dataset(ds, config, lesions: Sequence = (), path: str | os.PathLike = "data.png", max_arrows: int = 2500):
+    """Start -> end arrows of random pushes over the table (the thesis's Figure 3.4, left). Returns path."""
+    x, xn = np.asarray(ds.x), np.asarray(ds.x_next)
+    idx = np.arange(len(x))[:max_arrows]
+    fig, ax = plt.subplots(figsize=(6, 6))
+    draw_world(ax, config, lesions)
+    ax.quiver(x[idx, 0], x[idx, 1], xn[idx, 0] - x[idx, 0], xn[idx, 1] - x[idx, 1], angles="xy",
+              scale_units="xy", scale=1, width=0.002, color="tab:red", alpha=0.7)
+    ax.plot(x[idx, 0], x[idx, 1], ".", ms=1.5, color="tab:green", label="start")
+    ax.set_title(f"{len(x)} random pushes")
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    atomic_save_figure(fig, path, dpi=120)
+    plt.close(fig)
+    return path
