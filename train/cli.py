@@ -8,7 +8,9 @@ import sys
 
 # name -> module under train.commands. Each module defines HELP, add_arguments(parser), run(args) -> int.
 COMMANDS: dict[str, str] = {
+    "demo": "train.commands.demo",
     "collect": "train.commands.collect",
+    "bench": "train.commands.bench",
 }
 
 

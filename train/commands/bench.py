@@ -1,0 +1,64 @@
+"""`fmplan bench`: run the benchmark scripts of the repository's `benchmarks/` folder."""
+
+from __future__ import annotations
+
+HELP = "run throughput benchmarks (benchmarks/*.py): print tables, write JSON"
+
+
+def add_arguments(p) -> None:
+    p.add_argument("names", nargs="*", metavar="NAME", help="benchmarks to run (default: all); see --list")
+    p.add_argument("--list", action="store_true", help="list the benchmarks and exit")
+    p.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test, not a measurement")
+    p.add_argument("--out", default="bench-results.json", help="combined JSON of all benchmarks run")
+
+
+def benchmarks_dir():
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parents[2] / "benchmarks"
+    if not here.is_dir():
+        raise FileNotFoundError("fmplan bench runs the scripts in a checkout's benchmarks/ folder, "
+                                f"and there is none at {here}: install fmplan editable from its repository")
+    return here
+
+
+def available() -> dict[str, "Path"]:  # noqa: F821
+    return {p.stem: p for p in sorted(benchmarks_dir().glob("*.py")) if not p.stem.startswith("_")}
+
+
+def run(args) -> int:
+    import importlib.util
+    import json
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from train.data import atomic_write_text
+
+    found = available()
+    if args.list:
+        for name, path in found.items():
+            doc = (path.read_text().split('"""')[1].strip().splitlines() or [""])[0] if '"""' in path.read_text() else ""
+            print(f"{name:20s} {doc}")
+        return 0
+    names = args.names or list(found)
+    unknown = [n for n in names if n not in found]
+    if unknown:
+        raise ValueError(f"unknown benchmark(s) {unknown}; available: {sorted(found)}")
+    sys.path.insert(0, str(benchmarks_dir()))
+    combined = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in names:
+            print(f"== {name}", flush=True)
+            spec = importlib.util.spec_from_file_location(f"fmplan_bench_{name}", found[name])
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+            out = Path(tmp) / f"{name}.json"
+            argv = ["--out", str(out)] + (["--quick"] if args.quick else [])
+            rc = module.main(argv)
+            if rc:
+                raise RuntimeError(f"benchmark {name} exited with {rc}")
+            combined[name] = json.loads(out.read_text())
+    atomic_write_text(args.out, json.dumps(combined, indent=2, sort_keys=True))
+    print(f"results -> {args.out}")
+    return 0
