@@ -214,6 +214,15 @@ def adapt_temperature(lam: Array, best: Array, prev_best: Array, delta: Array) -
     return jnp.where(best < prev_best, (1.0 - delta) * lam, (1.0 + delta) * lam)
 
 
+def sample_weights(costs: Array, temperature: Array) -> Array:
+    """Eq. 3.7: w = softmax(−S/λ) over the last axis, computed stably (log-sum-exp: the best sample gets
+    exp(0)), so costs spread over 1e6 give finite weights summing to 1. The best cost is subtracted before
+    dividing by λ, so that in float32 the weights of the near-best samples keep their precision when the
+    costs themselves are large. costs: (..., K); temperature: ()."""
+    shifted = costs - lax.stop_gradient(jnp.min(costs, axis=-1, keepdims=True))
+    return jax.nn.softmax(-shifted / jnp.maximum(temperature, 1e-12), axis=-1)
+
+
 class MPPI:
     """Algorithm 1 over any forward model.
 
@@ -397,7 +406,7 @@ class MPPI:
             eps = eps.at[0].set(0.0)
         v = jnp.clip(u[None] + eps, self._u_min, self._u_max)  # (K, T, du), within bounds
         S = self.rollout_costs(x0, v, ctx, k_roll, cfg.risk)
-        w = jax.nn.softmax(-S / jnp.maximum(lam, 1e-12))  # eq. 3.7, stable (max subtracted inside)
+        w = sample_weights(S, lam)
         u_new = jnp.einsum("k,ktd->td", w, v)  # u + Σ w (v − u), eq. 3.8 with the clipped perturbation
         u_new = jnp.clip(u_new, self._u_min, self._u_max)
         return u_new, jnp.min(S), jnp.mean(S)
