@@ -15,9 +15,10 @@ import os
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+# Run as a script, this folder would head sys.path and benchmarks/mppi.py would shadow the mppi package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-import _common  # noqa: E402
+from train import benchtools as _common  # noqa: E402
 
 
 def native_rollout(world, n: int, nthread: int, repeats: int) -> dict:

@@ -45,7 +45,6 @@ def run(args) -> int:
     unknown = [n for n in names if n not in found]
     if unknown:
         raise ValueError(f"unknown benchmark(s) {unknown}; available: {sorted(found)}")
-    sys.path.insert(0, str(benchmarks_dir()))
     combined = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:

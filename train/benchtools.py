@@ -1,4 +1,4 @@
-"""Shared pieces of the benchmark scripts: timing with repeats, machine facts, the table and the JSON.
+"""Shared pieces of the benchmark scripts in benchmarks/: timing with repeats, machine facts, the table and the JSON.
 
 Every benchmark reports each figure as the median and spread (min, max) over repeats, with compile
 time measured apart from the steady state, and writes a JSON document with the machine, the versions
@@ -96,7 +96,7 @@ def table(rows: list[dict], columns: list[str]) -> str:
 
 def write(name: str, out: str | None, payload: dict) -> Path:
     """Write the benchmark's JSON (atomically) and return its path."""
-    path = Path(out) if out else Path(__file__).parent / "results" / f"{name}.json"
+    path = Path(out) if out else Path(__file__).resolve().parents[1] / "benchmarks" / "results" / f"{name}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps({"benchmark": name, "machine": machine(), **payload}, indent=2, sort_keys=True))

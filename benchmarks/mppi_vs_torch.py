@@ -1,0 +1,335 @@
+"""fmplan's MPPI against pytorch_mppi on the same problems, same K, T, λ and noise, in one process.
+
+Problems:
+  push      the thesis's push task: a 5-member ensemble of (64, 64) tanh MLPs, fitted here to 2500 pushes
+            of the MJX push world (the same weights in both planners), cost γ·σ + eᵀQe + uᵀRu with σ the
+            members' disagreement; the episode runs in the MJX push world.
+  pendulum  pytorch_mppi's own pendulum swing-up (known dynamics, dt = 0.05, |u| ≤ 2) from hanging down.
+
+Both do one MPPI iteration per command (pytorch_mppi's scheme: fmplan with iterations = 1, δ = 0, no
+nominal sample), so "ms per command" compares like with like. The episode cost is the summed running
+cost of the executed trajectory. Also: the FLOP count of one fmplan iteration (XLA's cost analysis), and
+the fraction of this machine's measured float32 matmul rate that it reaches.
+
+    python benchmarks/mppi_vs_torch.py [--quick] [--samples 256 1024 ...] [--out results.json]
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+# Run as a script, this folder would head sys.path and benchmarks/mppi.py would shadow the mppi package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+from train import benchtools as _common  # noqa: E402
+import numpy as np  # noqa: E402
+
+HIDDEN = 64
+MEMBERS = 5
+PUSH_GOAL = (7.0, 7.0, 0.0)
+PUSH_START = (2.5, 3.0, 0.0)
+Q = (1.0, 1.0, 0.0)
+R = (0.17,)
+GAMMA = 20.0
+
+
+# ------------------------------------------------------------------------------------------- models
+def fit_push_ensemble(n: int, steps: int, seed: int = 0) -> dict:
+    """Fit a 5 x (64, 64) tanh MLP ensemble to pushes of the MJX world; returns numpy weights."""
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    from sims.push import PushConfig, PushWorld, collect
+
+    world = PushWorld(PushConfig())
+    ds = collect(world, jax.random.PRNGKey(seed), n)
+    feats = push_features(jnp, ds.x, ds.u)
+    delta = ds.x_next - ds.x
+    delta = delta.at[:, 2].set(jnp.arctan2(jnp.sin(delta[:, 2]), jnp.cos(delta[:, 2])))
+    scale = jnp.std(delta, axis=0) + 1e-6
+
+    def init(key):
+        k1, k2, k3 = jax.random.split(key, 3)
+        glorot = jax.nn.initializers.glorot_normal()
+        return {"w1": glorot(k1, (5, HIDDEN)), "b1": jnp.zeros(HIDDEN), "w2": glorot(k2, (HIDDEN, HIDDEN)),
+                "b2": jnp.zeros(HIDDEN), "w3": glorot(k3, (HIDDEN, 3)), "b3": jnp.zeros(3)}
+
+    def mlp(p, f):
+        h = jnp.tanh(f @ p["w1"] + p["b1"])
+        h = jnp.tanh(h @ p["w2"] + p["b2"])
+        return h @ p["w3"] + p["b3"]
+
+    keys = jax.random.split(jax.random.PRNGKey(seed + 1), MEMBERS)
+    params = jax.vmap(init)(keys)
+    boot = jax.vmap(lambda k: jax.random.randint(k, (n,), 0, n))(keys)  # a bootstrap per member
+    opt = optax.adam(3e-3)
+    state = jax.vmap(opt.init)(params)
+
+    def loss(p, idx):
+        return jnp.mean((mlp(p, feats[idx]) - delta[idx] / scale) ** 2)
+
+    @jax.jit
+    def train(params, state):
+        def step(carry, _):
+            params, state = carry
+            g = jax.vmap(jax.grad(loss))(params, boot)
+            upd, state = jax.vmap(opt.update)(g, state)
+            return (optax.apply_updates(params, upd), state), None
+
+        return jax.lax.scan(step, (params, state), None, length=steps)[0]
+
+    params, _ = train(params, state)
+    out = {k: np.asarray(v, np.float32) for k, v in params.items()}
+    out["w3"] = out["w3"] * np.asarray(scale, np.float32)  # fold the output scale into the last layer
+    out["b3"] = out["b3"] * np.asarray(scale, np.float32)
+    return out
+
+
+def push_features(xp, x, u):
+    """(x/10, y/10, cos θ, sin θ, u): the MLP's input, for jax.numpy or torch (xp)."""
+    return xp.stack([x[..., 0] / 10.0, x[..., 1] / 10.0, xp.cos(x[..., 2]), xp.sin(x[..., 2]), u[..., 0]], -1)
+
+
+def jax_push_model(weights):
+    import jax.numpy as jnp
+
+    from dynamics.protocol import Prediction
+
+    w = {k: jnp.asarray(v) for k, v in weights.items()}
+
+    def model(x, u):  # one item: x (3,), u (1,) -> Prediction; vmapped by the planner
+        f = push_features(jnp, x, u)
+        h = jnp.tanh(jnp.einsum("i,mij->mj", f, w["w1"]) + w["b1"])
+        h = jnp.tanh(jnp.einsum("mi,mij->mj", h, w["w2"]) + w["b2"])
+        d = jnp.einsum("mi,mij->mj", h, w["w3"]) + w["b3"]  # (M, 3)
+        mean = x + jnp.mean(d, 0)
+        epi = jnp.var(d, 0)
+        return Prediction(mean, epi, epi)
+
+    return model
+
+
+def torch_push_dynamics(weights, torch):
+    """pytorch_mppi dynamics on the augmented state (x, y, θ, σ): σ of the last prediction rides along so
+    that the running cost can read it (pytorch_mppi's cost sees only states and actions)."""
+    w = {k: torch.tensor(v) for k, v in weights.items()}
+
+    def dynamics(state, action):
+        x = state[:, :3]
+        f = push_features(torch, x, action)
+        h = torch.tanh(torch.einsum("ki,mij->mkj", f, w["w1"]) + w["b1"][:, None])
+        h = torch.tanh(torch.einsum("mki,mij->mkj", h, w["w2"]) + w["b2"][:, None])
+        d = torch.einsum("mki,mij->mkj", h, w["w3"]) + w["b3"][:, None]  # (M, K, 3)
+        mean = x + d.mean(0)
+        sigma = torch.sqrt(torch.clamp(d.var(0, unbiased=False).sum(-1), min=1e-12))
+        return torch.cat([mean, sigma[:, None]], -1)
+
+    return dynamics
+
+
+def pendulum_step(xp, state, u):
+    """pytorch_mppi's pendulum example (g = 10, m = l = 1, dt = 0.05); state (..., 2), u (..., 1)."""
+    g, m, l, dt = 10.0, 1.0, 1.0, 0.05
+    u = xp.clip(u[..., 0], -2.0, 2.0)
+    th, thdot = state[..., 0], state[..., 1]
+    newthdot = thdot + (-3 * g / (2 * l) * xp.sin(th + math.pi) + 3.0 / (m * l**2) * u) * dt
+    newthdot = xp.clip(newthdot, -8.0, 8.0)
+    newth = th + newthdot * dt
+    return xp.stack([((newth + math.pi) % (2 * math.pi)) - math.pi, newthdot], -1)
+
+
+def pendulum_cost(xp, state):
+    th = ((state[..., 0] + math.pi) % (2 * math.pi)) - math.pi
+    return th**2 + 0.1 * state[..., 1] ** 2
+
+
+# ------------------------------------------------------------------------------------------- planners
+def fmplan_planner(problem: str, K: int, T: int, weights=None):
+    import jax.numpy as jnp
+
+    from mppi.costs import pose_error, quadratic
+    from mppi.mppi import MPPI, MPPIConfig
+
+    common = dict(samples=K, horizon=T, iterations=1, adapt=0.0, temperature=1.0, patience=0, include_nominal=False)
+    if problem == "push":
+        cfg = MPPIConfig(noise_std=0.3, q=Q, r=R, gamma=GAMMA, u_min=(0.0,), u_max=(1.0,), u_init=(0.5,), **common)
+        goal = jnp.asarray(PUSH_GOAL)
+
+        def running(x, u, sigma):
+            return GAMMA * sigma + quadratic(pose_error(x, goal), jnp.asarray(Q)) + quadratic(u, jnp.asarray(R))
+
+        def terminal(x):
+            return quadratic(pose_error(x, goal), jnp.asarray(Q))
+
+        return MPPI(jax_push_model(weights), running, terminal, cfg)
+    cfg = MPPIConfig(noise_std=1.0, state_dim=2, q=(1.0, 0.1), r=(0.0,), u_min=(-2.0,), u_max=(2.0,), u_init=(0.0,), **common)
+    return MPPI(lambda x, u: pendulum_step(jnp, x, u), lambda x, u, s: pendulum_cost(jnp, x), None, cfg)
+
+
+def torch_planner(problem: str, K: int, T: int, weights=None):
+    import torch
+    from pytorch_mppi import MPPI as TorchMPPI
+
+    common = dict(num_samples=K, horizon=T, lambda_=1.0, device="cpu", sample_null_action=False)
+    if problem == "push":
+        goal = torch.tensor(PUSH_GOAL)
+        q, r = torch.tensor(Q), torch.tensor(R)
+
+        def err(s):
+            e = s[..., :3] - goal
+            return torch.cat([e[..., :2], torch.atan2(torch.sin(e[..., 2:3]), torch.cos(e[..., 2:3]))], -1)
+
+        def running(state, action):
+            e = err(state)
+            return GAMMA * state[:, 3] + (e * e * q).sum(-1) + (action * action * r).sum(-1)
+
+        def terminal(states, actions):
+            e = err(states[..., -1, :])
+            return (e * e * q).sum(-1).reshape(-1)
+
+        return TorchMPPI(torch_push_dynamics(weights, torch), running, 4, torch.tensor([[0.09]]),
+                         terminal_state_cost=terminal, u_min=torch.tensor([0.0]), u_max=torch.tensor([1.0]),
+                         u_init=torch.tensor([0.5]), **common)
+    return TorchMPPI(lambda s, a: pendulum_step(torch, s, a), lambda s, a: pendulum_cost(torch, s), 2,
+                     torch.tensor([[1.0]]), u_min=torch.tensor([-2.0]), u_max=torch.tensor([2.0]),
+                     u_init=torch.tensor([0.0]), **common)
+
+
+# ------------------------------------------------------------------------------------------- episodes
+def run_fmplan(problem, planner, steps, world_step):
+    import jax
+    import jax.numpy as jnp
+
+    if problem == "push":
+        x = jnp.asarray(PUSH_START, jnp.float32)
+        goal = np.asarray(PUSH_GOAL)
+    else:
+        x = jnp.asarray([math.pi, 0.0], jnp.float32)
+    state = planner.init(jax.random.PRNGKey(0))
+    u, state, _ = planner.step(state, x)  # compile
+    jax.block_until_ready(u)
+    times, cost = [], 0.0
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        u, state, _ = planner.step(state, x)
+        u = jax.block_until_ready(u)
+        times.append(time.perf_counter() - t0)
+        x = world_step(x, u)
+        xn = np.asarray(x)
+        cost += float(((xn[:2] - goal[:2]) ** 2).sum() if problem == "push" else pendulum_cost(np, xn))
+    return times, cost
+
+
+def run_torch(problem, planner, steps, world_step):
+    import torch
+
+    if problem == "push":
+        x = np.asarray(PUSH_START, np.float32)
+        goal = np.asarray(PUSH_GOAL)
+        state = lambda x: torch.tensor([*x, 0.0])  # noqa: E731
+    else:
+        x = np.asarray([math.pi, 0.0], np.float32)
+        state = lambda x: torch.tensor(x)  # noqa: E731
+    planner.command(state(x))  # warm up
+    times, cost = [], 0.0
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        u = planner.command(state(x))
+        times.append(time.perf_counter() - t0)
+        x = np.asarray(world_step(x, u.numpy().astype(np.float32)))
+        cost += float(((x[:2] - goal[:2]) ** 2).sum() if problem == "push" else pendulum_cost(np, x))
+    return times, cost
+
+
+def matmul_rate() -> float:
+    """This machine's float32 matmul rate through XLA, FLOP/s (2048^3 product, median of 5)."""
+    import jax
+    import jax.numpy as jnp
+
+    a = jax.random.normal(jax.random.PRNGKey(0), (2048, 2048), jnp.float32)
+    f = jax.jit(lambda a: a @ a)
+    t = _common.timed(lambda: f(a).block_until_ready(), 5)
+    return 2 * 2048**3 / t["median_s"]
+
+
+def iteration_flops(planner, x) -> float | None:
+    import jax
+
+    state = planner.init(jax.random.PRNGKey(0))
+    try:
+        cost = jax.jit(planner.step_pure).lower(state, x, planner.default_params()).compile().cost_analysis()
+        cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+        return float(cost.get("flops", float("nan")))
+    except Exception:  # cost analysis is best effort on some backends
+        return None
+
+
+def main(argv=None) -> int:
+    p = _common.parser(__doc__.splitlines()[0])
+    p.add_argument("--samples", type=int, nargs="*", default=None)
+    p.add_argument("--horizon", type=int, default=20)
+    p.add_argument("--problems", nargs="*", default=["push", "pendulum"])
+    p.add_argument("--no-torch", action="store_true", help="fmplan only (e.g. where torch is absent)")
+    args = p.parse_args(argv)
+
+    import jax
+    import jax.numpy as jnp
+
+    try:
+        import torch
+
+        torch.set_num_threads(os.cpu_count() or 1)
+        have_torch = not args.no_torch
+    except ImportError:
+        have_torch = False
+
+    Ks = args.samples or ([64, 256] if args.quick else [256, 1024, 4096, 16384])
+    T = 5 if args.quick else args.horizon
+    steps = {"push": 3 if args.quick else 12, "pendulum": 5 if args.quick else 60}
+    rate = matmul_rate()
+    weights = fit_push_ensemble(256 if args.quick else 2500, 50 if args.quick else 1500)
+
+    from sims.push import PushConfig, PushWorld
+
+    world = PushWorld(PushConfig())
+    push_step = jax.jit(world.step)
+    pend_step = jax.jit(lambda x, u: pendulum_step(jnp, x, u))
+    world_steps = {"push": push_step, "pendulum": pend_step}
+    rows = []
+    for problem in args.problems:
+        for K in Ks:
+            planner = fmplan_planner(problem, K, T, weights)
+            x0 = jnp.asarray(PUSH_START if problem == "push" else (math.pi, 0.0), jnp.float32)
+            flops = iteration_flops(planner, x0)
+            times, cost = run_fmplan(problem, planner, steps[problem], world_steps[problem])
+            ms = 1e3 * float(np.median(times))
+            row = {"problem": problem, "K": K, "T": T, "fmplan_ms": ms, "fmplan_ms_min": 1e3 * min(times),
+                   "fmplan_ms_max": 1e3 * max(times), "fmplan_episode_cost": cost, "flops_per_iter": flops,
+                   "matmul_fraction": (flops / (ms / 1e3) / rate) if flops else None}
+            if have_torch:
+                tp = torch_planner(problem, K, T, weights)
+                ws = (lambda x, u: np.asarray(push_step(jnp.asarray(x), jnp.asarray(u)))) if problem == "push" else \
+                     (lambda x, u: np.asarray(pend_step(jnp.asarray(x), jnp.asarray(u))))
+                t_times, t_cost = run_torch(problem, tp, steps[problem], ws)
+                tms = 1e3 * float(np.median(t_times))
+                row.update({"torch_ms": tms, "torch_ms_min": 1e3 * min(t_times), "torch_ms_max": 1e3 * max(t_times),
+                            "torch_episode_cost": t_cost, "speedup": tms / ms})
+            rows.append(row)
+            print(f"{problem} K={K}: fmplan {ms:.2f} ms" + (f", torch {row['torch_ms']:.2f} ms" if have_torch else ""), flush=True)
+    cols = ["problem", "K", "T", "fmplan_ms", "torch_ms", "speedup", "fmplan_episode_cost", "torch_episode_cost",
+            "flops_per_iter", "matmul_fraction"]
+    print(_common.table(rows, cols))
+    print(f"measured float32 matmul rate: {rate / 1e9:.1f} GFLOP/s")
+    path = _common.write("mppi_vs_torch", args.out, {"rows": rows, "matmul_flops_per_s": rate, "quick": args.quick,
+                                                     "steps_per_episode": steps, "have_torch": have_torch})
+    print(f"-> {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
