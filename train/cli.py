@@ -10,6 +10,7 @@ import sys
 COMMANDS: dict[str, str] = {
     "demo": "train.commands.demo",
     "collect": "train.commands.collect",
+    "impedance": "train.commands.impedance",
     "bench": "train.commands.bench",
 }
 

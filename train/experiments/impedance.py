@@ -1,0 +1,510 @@
+"""Four-stage variable-impedance experiments (thesis Ch. 5, Tables 5.1–5.4, Figs. 5.2–5.15).
+
+For one task (spring, non-linear spring, board polishing, porridge stirring) the trials of each stage
+run in one batched MJX call (`sims.impedance.batch_trials`):
+
+1. "high":     no model, constant K_max          2. "low":      no model, constant K_free
+3. "model":    model (online IGMM), constant K_free
+4. "adaptive": model, stiffness from the prediction error (eq. 4.2)
+   "efferent": stage 4 with the efferent copy in the model input (H2)
+
+Stages 1/2 share one compiled function (a constant stiffness passed as K_free), and so do 3/4
+(stage 3 is the adaptive law with K_max = K_free, which is exactly constant), so a task costs two
+compilations (three with the efferent variant). Trials differ by their sensor-noise seed and a
+random start offset. Springs and porridge learn from scratch within the trial. Polishing follows the
+thesis: the model is first learned along an epicycle at high stiffness on surface 1 (per trial),
+stages 3/4 start from it on the sine wave; then on surface 2 the surface-1 model (as stage 4 left
+it) is re-used frozen ("s2-reused") or adapted online ("s2-adapted"), next to "s2-high"/"s2-low".
+
+Results: per stage and axis the RMS tracking error (mean ± std over trials), mean stiffness, RMS
+force-prediction error, the same RMS over the first and last third of the trial (adaptation), and
+the thesis's orderings as measured booleans. `save_experiment` writes JSON + PNG plots.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+TASK_NAMES = ("spring", "nonlinear-spring", "polishing", "porridge")
+EE_KINDS = ("cartesian", "arm7")
+RESULT_FORMAT = "fmplan.impedance-experiment"
+RESULT_VERSION = 1
+AXES = ("x", "y", "z")
+
+STAGE_LABELS = {
+    "high": "1: no model, high constant stiffness",
+    "low": "2: no model, low constant stiffness",
+    "model": "3: model, low constant stiffness",
+    "adaptive": "4: model, adaptive stiffness",
+    "efferent": "4 with efferent copy (H2)",
+    "s2-high": "surface 2: high constant stiffness",
+    "s2-low": "surface 2: low constant stiffness, no model",
+    "s2-reused": "surface 2: surface-1 model re-used frozen, adaptive stiffness",
+    "s2-adapted": "surface 2: surface-1 model adapted online, adaptive stiffness",
+}
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """One experiment: a task through the four stages.
+
+    task:           "spring" | "nonlinear-spring" | "polishing" | "porridge".
+    trials:         trials per stage (seeds and start offsets), >= 1.
+    steps:          control steps per trial (2 ms each: 3000 = 6 s, as the thesis's plots).
+    ee:             "cartesian" (point mass, fast) or "arm7" (7-DoF arm, task-space law).
+    seed:           PRNG seed of the trials' noise and start offsets.
+    start_noise:    std of the start offset per perturbed axis, m.
+    record_every:   log every n-th step for the plots (must divide steps).
+    chunk:          trials vmapped together (lax.map over chunks; see `batch_trials`).
+    efferent:       also run the efferent-copy variant (H2).
+    pretrain_steps: polishing: steps of the epicycle run that learns the first model (None: steps).
+    k_free, k_max:  low and high stiffness, N/m. slope, centre: logistic of the stiffness law (1/N, N).
+    sensor_noise:   force-sensor noise std, N. capacity: IGMM component slots.
+    """
+
+    task: str = "spring"
+    trials: int = 16
+    steps: int = 3000
+    ee: str = "cartesian"
+    seed: int = 0
+    start_noise: float = 0.005
+    record_every: int = 5
+    chunk: int = 128
+    efferent: bool = True
+    pretrain_steps: int | None = None
+    k_free: float = 100.0
+    k_max: float = 1000.0
+    slope: float = 1.5
+    centre: float = 2.0
+    sensor_noise: float = 0.5
+    capacity: int = 8
+
+    def __post_init__(self):
+        if self.task not in TASK_NAMES:
+            raise ValueError(f"task must be one of {TASK_NAMES}, got {self.task!r}")
+        if self.ee not in EE_KINDS:
+            raise ValueError(f"ee must be one of {EE_KINDS}, got {self.ee!r}")
+        for name in ("trials", "steps", "record_every", "chunk", "capacity"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if self.steps % self.record_every:
+            raise ValueError(f"record_every ({self.record_every}) must divide steps ({self.steps})")
+        if self.pretrain_steps is not None and self.pretrain_steps < 1:
+            raise ValueError(f"pretrain_steps must be >= 1, got {self.pretrain_steps}")
+        if self.start_noise < 0 or self.sensor_noise < 0:
+            raise ValueError(f"start_noise and sensor_noise must be >= 0, got {self.start_noise}, {self.sensor_noise}")
+        if not 0 < self.k_free <= self.k_max:
+            raise ValueError(f"need 0 < k_free <= k_max (stiffness bounds reversed?), got {self.k_free}, {self.k_max}")
+
+    @classmethod
+    def quick(cls, task: str = "spring", **changes) -> "ExperimentConfig":
+        """Tiny sizes for a smoke run (2 trials × 500 steps, no efferent variant)."""
+        base = dict(task=task, trials=2, steps=500, record_every=2, efferent=False, pretrain_steps=500)
+        base.update(changes)
+        return cls(**base)
+
+
+# ----------------------------------------------------------------------------------------------
+# Tasks and stage configurations
+# ----------------------------------------------------------------------------------------------
+def make_task(name: str, ee: str = "cartesian", surface: int = 1, trajectory: str = "sine"):
+    """Build the MJX scene of task `name` with end-effector `ee` (polishing: surface and trajectory)."""
+    from sims.ee import EEConfig
+
+    eec = EEConfig(kind=ee)
+    if name in ("spring", "nonlinear-spring"):
+        from sims.tasks.springs import SpringConfig, SpringTask
+
+        return SpringTask(SpringConfig(kind="linear" if name == "spring" else "nonlinear", ee=eec))
+    if name == "polishing":
+        from sims.tasks.polishing import PolishingConfig, PolishingTask
+
+        return PolishingTask(PolishingConfig(surface=surface, trajectory=trajectory, ee=eec))
+    if name == "porridge":
+        from sims.tasks.porridge import PorridgeConfig, PorridgeTask
+
+        return PorridgeTask(PorridgeConfig(ee=eec))
+    raise ValueError(f"task must be one of {TASK_NAMES}, got {name!r}")
+
+
+def controller_config(exp: ExperimentConfig, task, kind: str, efferent: bool = False, learn: bool = True):
+    """ImpedanceConfig for `kind` "nomodel" (constant stiffness = params.k_free) or "model" (adaptive)."""
+    from sims import impedance as imp
+
+    common = dict(
+        force_axes=task.force_axes,
+        target_force=task.target_force,
+        k_free=exp.k_free,
+        k_max=exp.k_max,
+        slope=exp.slope,
+        centre=exp.centre,
+        sensor_noise=exp.sensor_noise,
+        efferent=efferent,
+        igmm=imp.default_igmm_config(efferent=efferent, capacity=exp.capacity),
+    )
+    if kind == "nomodel":
+        return imp.ImpedanceConfig(stiffness="free", use_model=False, learn=False, **common)
+    if kind == "model":
+        return imp.ImpedanceConfig(stiffness="adaptive", use_model=True, learn=learn, **common)
+    if kind == "pretrain":
+        # high constant stiffness, model learned but not used (the thesis's demonstration run)
+        return imp.ImpedanceConfig(stiffness="max", use_model=False, learn=True, **common)
+    raise ValueError(f"unknown controller kind {kind!r}")
+
+
+def stage_params(cfg, stage: str):
+    """StiffnessParams of a stage: 'high' = constant K_max, 'model' = law with K_max = K_free."""
+    p = cfg.params()
+    if stage in ("high", "s2-high"):
+        return p._replace(k_free=p.k_max)
+    if stage == "model":
+        return p._replace(k_max=p.k_free)
+    return p
+
+
+# ----------------------------------------------------------------------------------------------
+# Running
+# ----------------------------------------------------------------------------------------------
+class _Runner:
+    """Caches one batched, jitted trial function per (task, controller config, steps)."""
+
+    def __init__(self, exp: ExperimentConfig, progress: Callable[[str], None] | None):
+        import jax
+
+        self.exp = exp
+        self.progress = progress or (lambda msg: None)
+        self.cache: dict = {}
+        key = jax.random.PRNGKey(exp.seed)
+        k_noise, k_off = jax.random.split(key)
+        self.keys = jax.random.split(k_noise, exp.trials)
+        self.offsets_raw = exp.start_noise * jax.random.normal(k_off, (exp.trials, 3))
+        self.timing: dict[str, float] = {}
+
+    def run(self, name: str, task, cfg, params, model_states=None, steps=None, record=True):
+        import jax
+
+        from sims import impedance as imp
+
+        steps = self.exp.steps if steps is None else steps
+        rec = self.exp.record_every if record and steps % self.exp.record_every == 0 else 0
+        key = (id(task), cfg, steps, rec)
+        if key not in self.cache:
+            self.cache[key] = imp.batch_trials(imp.make_trial(task, cfg, steps, record_every=rec), chunk=self.exp.chunk)
+        fn = self.cache[key]
+        t0 = time.perf_counter()
+        metrics, log, cs = fn(params, self.keys, self.offsets_raw, model_states)
+        jax.block_until_ready(metrics)
+        self.timing[name] = time.perf_counter() - t0
+        self.progress(f"  {name:<11} {self.timing[name]:6.1f} s  ({STAGE_LABELS.get(name, name)})")
+        return metrics, log, cs
+
+
+def _to_numpy(tree):
+    import jax
+
+    return jax.tree_util.tree_map(lambda a: np.asarray(a), tree)
+
+
+def run_experiment(exp: ExperimentConfig, progress: Callable[[str], None] | None = print) -> dict[str, Any]:
+    """Run every stage of `exp` and return the results (numpy): {"config", "task", "report_axes",
+    "stages": {name: {"metrics": TrialMetrics (per trial), "log": TrialLog of all trials}}, "timing"}."""
+    runner = _Runner(exp, progress)
+    if progress:
+        progress(f"impedance experiment: task {exp.task}, {exp.trials} trials x {exp.steps} steps, ee {exp.ee}")
+    stages: dict[str, dict] = {}
+
+    def keep(name, out):
+        metrics, log, cs = out
+        stages[name] = {"metrics": _to_numpy(metrics), "log": _to_numpy(log) if log is not None else None}
+        return cs
+
+    if exp.task == "polishing":
+        task = make_task("polishing", exp.ee, surface=1, trajectory="sine")
+        epi = make_task("polishing", exp.ee, surface=1, trajectory="epicycle")
+        pre_steps = exp.pretrain_steps or exp.steps
+        nomodel = controller_config(exp, task, "nomodel")
+        model = controller_config(exp, task, "model")
+        pre = controller_config(exp, task, "pretrain")
+        _, _, pre_cs = runner.run("pretrain", epi, pre, pre.params(), steps=pre_steps, record=False)
+        for st in ("high", "low"):
+            keep(st, runner.run(st, task, nomodel, stage_params(nomodel, st)))
+        keep("model", runner.run("model", task, model, stage_params(model, "model"), pre_cs.model))
+        s1_cs = keep("adaptive", runner.run("adaptive", task, model, stage_params(model, "adaptive"), pre_cs.model))
+        if exp.efferent:
+            pre_e = controller_config(exp, task, "pretrain", efferent=True)
+            model_e = controller_config(exp, task, "model", efferent=True)
+            _, _, pre_e_cs = runner.run("pretrain-e", epi, pre_e, pre_e.params(), steps=pre_steps, record=False)
+            keep("efferent", runner.run("efferent", task, model_e, model_e.params(), pre_e_cs.model))
+        task2 = make_task("polishing", exp.ee, surface=2, trajectory="sine")
+        for st in ("s2-high", "s2-low"):
+            keep(st, runner.run(st, task2, nomodel, stage_params(nomodel, st)))
+        frozen = controller_config(exp, task2, "model", learn=False)
+        keep("s2-reused", runner.run("s2-reused", task2, frozen, frozen.params(), s1_cs.model))
+        keep("s2-adapted", runner.run("s2-adapted", task2, model, model.params(), s1_cs.model))
+    else:
+        task = make_task(exp.task, exp.ee)
+        nomodel = controller_config(exp, task, "nomodel")
+        model = controller_config(exp, task, "model")
+        for st in ("high", "low"):
+            keep(st, runner.run(st, task, nomodel, stage_params(nomodel, st)))
+        for st in ("model", "adaptive"):
+            keep(st, runner.run(st, task, model, stage_params(model, st)))
+        if exp.efferent:
+            model_e = controller_config(exp, task, "model", efferent=True)
+            keep("efferent", runner.run("efferent", task, model_e, model_e.params()))
+    return {
+        "config": exp,
+        "task": task.config,
+        "report_axes": tuple(task.report_axes),
+        "dt": task.plant.dt,
+        "stages": stages,
+        "timing": runner.timing,
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# Summaries
+# ----------------------------------------------------------------------------------------------
+def _segment_rms(log, axes, part: str) -> np.ndarray | None:
+    """RMS tracking error over the first or last third of the logged trials: (trials, len(axes))."""
+    if log is None:
+        return None
+    err = (log.x_ref - log.x)[..., list(axes)]  # (B, T', A)
+    n = err.shape[1]
+    sl = slice(0, max(n // 3, 1)) if part == "first" else slice(n - max(n // 3, 1), n)
+    return np.sqrt(np.mean(err[:, sl] ** 2, axis=1))
+
+
+def summarise(result: dict[str, Any]) -> dict[str, Any]:
+    """Tables of the experiment: per stage and reported axis mean ± std over trials, and orderings."""
+    axes = result["report_axes"]
+    rows = []
+    by_name = {}
+    for name, st in result["stages"].items():
+        m = st["metrics"]
+        has_model = name not in ("high", "low", "s2-high", "s2-low")
+        row = {
+            "stage": name,
+            "label": STAGE_LABELS.get(name, name),
+            "axes": [AXES[a] for a in axes],
+            "rms_error_mean": m.rms_error[:, axes].mean(0).tolist(),
+            "rms_error_std": m.rms_error[:, axes].std(0).tolist(),
+            "mean_stiffness": m.mean_stiffness[:, axes].mean(0).tolist(),
+            "mean_stiffness_std": m.mean_stiffness[:, axes].std(0).tolist(),
+            "rms_force_error": m.rms_force_error[:, axes].mean(0).tolist() if has_model else None,
+            "rms_force_error_std": m.rms_force_error[:, axes].std(0).tolist() if has_model else None,
+            "n_components": float(np.mean(m.n_components)) if has_model else None,
+            "max_force": float(np.max(m.max_force)),
+        }
+        for part in ("first", "last"):
+            seg = _segment_rms(st["log"], axes, part)
+            row[f"rms_error_{part}_third"] = None if seg is None else seg.mean(0).tolist()
+        rows.append(row)
+        by_name[name] = row
+    return {"rows": rows, "orderings": orderings(by_name)}
+
+
+def orderings(rows: dict[str, dict]) -> dict[str, Any]:
+    """The thesis's claims as measured facts (mean over reported axes of the RMS tracking error)."""
+
+    def e(n):
+        return float(np.mean(rows[n]["rms_error_mean"]))
+
+    def k(n):
+        return float(np.mean(rows[n]["mean_stiffness"]))
+
+    out: dict[str, Any] = {}
+    if all(n in rows for n in ("high", "low", "model", "adaptive")):
+        out["stage4_beats_stage2"] = e("adaptive") < e("low")
+        out["stage4_beats_stage3"] = e("adaptive") < e("model")
+        out["stage4_over_stage1_error_ratio"] = e("adaptive") / max(e("high"), 1e-12)
+        out["stage4_within_1.5x_of_stage1"] = e("adaptive") <= 1.5 * e("high")
+        out["stage4_over_stage1_stiffness_ratio"] = k("adaptive") / max(k("high"), 1e-12)
+        out["stage4_lower_stiffness_than_stage1"] = k("adaptive") < k("high")
+    if "efferent" in rows and "adaptive" in rows:
+        out["efferent_beats_stage4"] = e("efferent") < e("adaptive")
+    if "s2-reused" in rows and "s2-adapted" in rows:
+        out["s2_reused_worse_than_adapted"] = e("s2-reused") > e("s2-adapted")
+        first_r, first_a = rows["s2-reused"]["rms_error_first_third"], rows["s2-adapted"]["rms_error_first_third"]
+        last_r, last_a = rows["s2-reused"]["rms_error_last_third"], rows["s2-adapted"]["rms_error_last_third"]
+        if first_a is not None and last_a is not None:
+            out["s2_adapted_last_over_first_third"] = float(np.mean(last_a) / max(np.mean(first_a), 1e-12))
+            out["s2_reused_last_over_first_third"] = float(np.mean(last_r) / max(np.mean(first_r), 1e-12))
+    return out
+
+
+def format_table(summary: dict[str, Any]) -> str:
+    """Plain-text table: stage, RMS error per axis (mm, ± std), mean stiffness, prediction error."""
+    lines = []
+    rows = summary["rows"]
+    if not rows:
+        return ""
+    axes = rows[0]["axes"]
+    head = f"{'stage':<11}" + "".join(f"{'rms ' + a + ' (mm)':>18}" for a in axes)
+    head += f"{'K mean (N/m)':>14}{'f-pred err (N)':>16}{'comps':>7}"
+    lines.append(head)
+    for r in rows:
+        s = f"{r['stage']:<11}"
+        for mu, sd in zip(r["rms_error_mean"], r["rms_error_std"]):
+            s += f"{1000 * mu:>11.2f} ± {1000 * sd:<5.2f}"
+        s += f"{np.mean(r['mean_stiffness']):>14.1f}"
+        s += f"{np.mean(r['rms_force_error']):>16.3f}" if r["rms_force_error"] is not None else f"{'-':>16}"
+        s += f"{r['n_components']:>7.1f}" if r["n_components"] is not None else f"{'-':>7}"
+        lines.append(s)
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------
+# Files
+# ----------------------------------------------------------------------------------------------
+def _jsonable(x):
+    if hasattr(x, "__dataclass_fields__"):
+        return {k: _jsonable(v) for k, v in asdict(x).items()}
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def save_experiment(result: dict[str, Any], out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
+    """Write ``impedance_<task>.json`` (config, table, orderings, timing) and PNG plots into out_dir."""
+    from train.data import atomic_write_text
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    exp: ExperimentConfig = result["config"]
+    summary = summarise(result)
+    doc = {
+        "format": RESULT_FORMAT,
+        "version": RESULT_VERSION,
+        "experiment": _jsonable(exp),
+        "task_config": _jsonable(result["task"]),
+        "dt": result["dt"],
+        "table": _jsonable(summary["rows"]),
+        "orderings": _jsonable(summary["orderings"]),
+        "timing_s": _jsonable(result["timing"]),
+    }
+    paths = {"json": atomic_write_text(out_dir / f"impedance_{exp.task}.json", json.dumps(doc, indent=2))}
+    if plots:
+        paths.update(plot_experiment(result, out_dir))
+    return paths
+
+
+def load_experiment_json(path: str | Path) -> dict[str, Any]:
+    """Read a file written by `save_experiment`; refuses anything else with a clear error."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: not a readable JSON file ({err})") from err
+    if not isinstance(doc, dict) or doc.get("format") != RESULT_FORMAT:
+        raise ValueError(f"{path}: not an fmplan impedance result (format {doc.get('format') if isinstance(doc, dict) else None!r})")
+    if not isinstance(doc.get("version"), int) or doc["version"] > RESULT_VERSION:
+        raise ValueError(f"{path}: unsupported version {doc.get('version')!r} (this fmplan reads <= {RESULT_VERSION})")
+    return doc
+
+
+STAGE_COLOURS = {
+    "high": "black", "low": "tab:pink", "model": "tab:green", "adaptive": "tab:blue", "efferent": "tab:cyan",
+    "s2-high": "black", "s2-low": "tab:pink", "s2-reused": "tab:green", "s2-adapted": "tab:blue",
+}
+
+
+def plot_experiment(result: dict[str, Any], out_dir: str | Path) -> dict[str, Path]:
+    """PNG plots of trial 0: position tracking, predicted vs measured force, stiffness over time.
+
+    Logged forces are shown zero-phase filtered (`sims.filters.filtfilt` of the raw measurement).
+    Polishing gets a second set for surface 2 (``..._surface2_*.png``).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from train.data import atomic_save_figure
+
+    out_dir = Path(out_dir)
+    exp: ExperimentConfig = result["config"]
+    axes = result["report_axes"]
+    stages = result["stages"]
+    groups = {"": [n for n in stages if not n.startswith("s2-")]}
+    if any(n.startswith("s2-") for n in stages):
+        groups["_surface2"] = [n for n in stages if n.startswith("s2-")]
+    paths = {}
+    fs_log = 1.0 / (result["dt"] * exp.record_every)
+    for suffix, names in groups.items():
+        names = [n for n in names if stages[n]["log"] is not None]
+        if not names:
+            continue
+        title = f"{exp.task}{' surface 2' if suffix else ''}"
+        # tracking
+        fig, axs = plt.subplots(len(axes), 1, figsize=(8, 2.4 * len(axes)), sharex=True, squeeze=False)
+        ref = stages[names[0]]["log"]
+        for i, a in enumerate(axes):
+            ax = axs[i, 0]
+            ax.plot(ref.t[0], ref.x_ref[0, :, a], color="red", lw=2, label="target")
+            for n in names:
+                lg = stages[n]["log"]
+                ax.plot(lg.t[0], lg.x[0, :, a], color=STAGE_COLOURS.get(n), lw=1, label=n)
+            ax.set_ylabel(f"{AXES[a]} (m)")
+        axs[0, 0].legend(fontsize=7, ncol=3)
+        axs[-1, 0].set_xlabel("time (s)")
+        fig.suptitle(f"{title}: position tracking (trial 0)")
+        paths[f"tracking{suffix}"] = atomic_save_figure(fig, out_dir / f"impedance_{exp.task}{suffix}_tracking.png", dpi=90)
+        plt.close(fig)
+        # force prediction
+        model_names = [n for n in names if n not in ("high", "low", "s2-high", "s2-low")]
+        if model_names:
+            fig, axs = plt.subplots(len(axes), len(model_names), figsize=(4.5 * len(model_names), 2.4 * len(axes)),
+                                    sharex=True, squeeze=False)
+            for j, n in enumerate(model_names):
+                lg = stages[n]["log"]
+                for i, a in enumerate(axes):
+                    ax = axs[i, j]
+                    ax.plot(lg.t[0], _zero_phase(lg.force_raw[0, :, a], fs_log), color="black", lw=1, label="measured (filtfilt)")
+                    ax.plot(lg.t[0], lg.force_pred[0, :, a], color="tab:orange", lw=1, label="predicted")
+                    if j == 0:
+                        ax.set_ylabel(f"f{AXES[a]} (N)")
+                axs[0, j].set_title(n, fontsize=9)
+            axs[0, 0].legend(fontsize=7)
+            fig.suptitle(f"{title}: predicted vs measured force (trial 0)")
+            paths[f"force{suffix}"] = atomic_save_figure(fig, out_dir / f"impedance_{exp.task}{suffix}_force.png", dpi=90)
+            plt.close(fig)
+        # stiffness
+        fig, axs = plt.subplots(len(axes), 1, figsize=(8, 2.2 * len(axes)), sharex=True, squeeze=False)
+        for i, a in enumerate(axes):
+            ax = axs[i, 0]
+            for n in names:
+                lg = stages[n]["log"]
+                ax.plot(lg.t[0], lg.stiffness[0, :, a], color=STAGE_COLOURS.get(n), lw=1, label=n)
+            ax.set_ylabel(f"K{AXES[a]} (N/m)")
+        axs[0, 0].legend(fontsize=7, ncol=3)
+        axs[-1, 0].set_xlabel("time (s)")
+        fig.suptitle(f"{title}: stiffness (trial 0)")
+        paths[f"stiffness{suffix}"] = atomic_save_figure(fig, out_dir / f"impedance_{exp.task}{suffix}_stiffness.png", dpi=90)
+        plt.close(fig)
+    return paths
+
+
+def _zero_phase(x: np.ndarray, fs: float, cutoff: float = 20.0) -> np.ndarray:
+    """Zero-phase 3rd-order Butterworth of a logged signal (falls back to the raw data if too short)."""
+    from sims.filters import butter_lowpass, filtfilt
+
+    cutoff = min(cutoff, 0.4 * fs)
+    b, a = butter_lowpass(cutoff, fs, order=3)
+    if x.shape[0] <= 3 * max(len(a), len(b)):
+        return x
+    return np.asarray(filtfilt(b, a, x))
