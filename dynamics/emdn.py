@@ -1,0 +1,467 @@
+"""Ensemble of mixture density networks (E-MDN): a forward model p(x_{t+1} | x_t, u_t) with uncertainty.
+
+Thesis Section 3.2.1 (Arruda et al.): each of M members is an MDN (Bishop) whose outputs are the K
+mixture weights (softmax), means and diagonal standard deviations (bounded exp) of eq. 3.2; the
+ensemble is the uniform mixture of eq. 3.3, summarised by μ* (eq. 3.4) and σ*² (eq. 3.5).
+
+Encoding (see `dynamics.encoding`): the input is (x, u) with every angle as (cos, sin), normalised by the
+training data's mean/std; the output is the normalised state *change* Δ, angle changes wrapped.
+
+Where-data-is-missing uncertainty. A plain deep ensemble whose data do not depend on position has
+no reason to disagree more inside a lesion than elsewhere (measured: inside/outside epistemic σ ≈ 1).
+The remedy is a *randomized prior function* (Osband et al. 2018) over the position-like state entries p:
+member m's component means get the extra term β·g_m(p), in units of the data's output std, with
+
+    g_m(p) = b(p)ᵀ (W_m + L_m),   W_m ~ N(0, I) a random prior (J × dx),
+
+b(p) a fixed basis of J functions of p, and L_m the linear head that best cancels the prior on the
+training positions p_i: the ridge solution L_m = −(BᵀB + λI)⁻¹ Bᵀ(B W_m + ε_m), ε_m ~ N(0, λ) (B the
+n × J basis matrix). Then g_m is an exact posterior sample of the Bayesian linear model
+g = bᵀw, w ~ N(0, I), observed to be 0 with noise variance λ at every training position: near data
+g_m ≈ 0 and does not disturb the fit, far from data g_m keeps its prior spread, so the members'
+means disagree by ≈ β output stds inside a lesion (eq. var_g(p) = λ b(p)ᵀ(BᵀB + λI)⁻¹ b(p)). The
+head is solved in closed form by `condition_prior` (once, from the training positions, before the
+networks are trained), not by gradient descent: fitting it jointly with Adam left it far from this
+optimum and cost NLL (see the report in train/emdn.py's history of this module).
+
+Bases (`prior_basis`): "spline" — tensor cubic B-splines on a grid of `prior_nodes` per dimension
+spanning the training positions, each b(p) normalised to unit length so the prior has unit variance
+everywhere; local support makes BᵀB sparse and the lesion's nodes untouched by data. "fourier" —
+`fourier_features` random Fourier features of lengthscale `prior_lengthscale` (an RBF-GP prior).
+"none" — the plain ensemble of the thesis.
+
+flax API: linen. Members are stacked by `jax.vmap` over `init`/`apply` with an explicit params
+pytree, which gives one fused call over the member axis (the first layer becomes one GEMM over all
+members, later layers batched GEMMs), serialises with `flax.serialization`, and keeps `predict`
+a pure function of (params, x, u). nnx would need split/merge around every vmap for the same result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from dynamics.encoding import Normaliser, StateCoding
+from dynamics.protocol import ForwardModel, Prediction, check_finite, check_last_dim
+
+
+class MemberOutput(NamedTuple):
+    """Raw mixture parameters of the members in normalised output units.
+
+    logits: (M, ..., K)   unnormalised log mixture weights
+    mu:     (M, ..., K, dy) component means
+    sigma:  (M, ..., K, dy) component standard deviations (> 0)
+    """
+
+    logits: Array
+    mu: Array
+    sigma: Array
+
+
+class _MLP(nn.Module):
+    """One member's trunk: tanh hidden layers, then a linear layer with K·(1 + 2·dy) outputs."""
+
+    hidden: tuple[int, ...]
+    components: int
+    out_dim: int
+
+    @nn.compact
+    def __call__(self, h):
+        for width in self.hidden:
+            h = jnp.tanh(nn.Dense(width)(h))
+        k, d = self.components, self.out_dim
+        out = nn.Dense(k * (1 + 2 * d))(h)
+        logits = out[..., :k]
+        mu = out[..., k : k + k * d].reshape(out.shape[:-1] + (k, d))
+        raw_sigma = out[..., k + k * d :].reshape(out.shape[:-1] + (k, d))
+        return logits, mu, raw_sigma
+
+
+def mixture_moments(logits: Array, mu: Array, sigma: Array) -> tuple[Array, Array]:
+    """Mean and variance of a diagonal Gaussian mixture.
+
+    logits: (..., K), mu, sigma: (..., K, d) -> mean (..., d), var (..., d):
+    mean = Σ_k π_k μ_k,  var = Σ_k π_k (σ_k² + (μ_k − mean)²).
+    """
+    pi = jax.nn.softmax(logits, axis=-1)[..., None]
+    mean = jnp.sum(pi * mu, axis=-2)
+    var = jnp.sum(pi * (sigma**2 + (mu - mean[..., None, :]) ** 2), axis=-2)
+    return mean, var
+
+
+def ensemble_moments(mean_m: Array, var_m: Array) -> tuple[Array, Array, Array]:
+    """Combine members' moments as eqs. 3.4–3.5, members on axis 0.
+
+    mean_m, var_m: (M, ..., d) -> (μ*, σ*², epistemic), each (..., d), where
+    μ* = mean_m μ_m,  σ*² = mean_m(σ_m² + μ_m²) − μ*²  (computed as mean_m σ_m² + epistemic),
+    epistemic = mean_m (μ_m − μ*)², the (population) variance of the members' means.
+    """
+    mean = jnp.mean(mean_m, axis=0)
+    epistemic = jnp.mean((mean_m - mean) ** 2, axis=0)
+    return mean, jnp.mean(var_m, axis=0) + epistemic, epistemic
+
+
+def mixture_nll(logits: Array, mu: Array, sigma: Array, y: Array) -> Array:
+    """Negative log-likelihood of y: (..., d) under a diagonal mixture (..., K[, d]), via log-sum-exp -> (...)."""
+    z = (y[..., None, :] - mu) / sigma
+    log_n = -0.5 * jnp.sum(z**2 + 2.0 * jnp.log(sigma) + math.log(2.0 * math.pi), axis=-1)
+    return -jax.nn.logsumexp(jax.nn.log_softmax(logits, axis=-1) + log_n, axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class EMDN:
+    """An ensemble of M mixture density networks over (x, u) -> x_next.
+
+    state_dim, action_dim: dx, du.  members: M >= 1.  components: K >= 1 per member.
+    hidden: tanh layer widths.  angle_dims: state entries that are angles (push world: (2,)).
+    prior_basis: basis of the head + randomized prior over the position: "spline" (tensor cubic
+        B-splines on a grid of prior_nodes per dim spanning the training positions), "fourier"
+        (fourier_features random Fourier features of lengthscale prior_lengthscale, state units)
+        or "none" (the plain ensemble).
+    prior_scale: β, scale of the randomized prior function in output-std units (0: no prior).
+    prior_ridge: λ, ridge of the head's least-squares fit to −prior at the training positions, i.e. the
+        noise variance of the zero observations that condition the prior (smaller: cancelled more tightly).
+    prior_perturb: perturb those zero targets by ε ~ N(0, λ), which makes each member's prior term an exact
+        posterior sample (Osband et al.'s noise-perturbed targets); off by default, as it adds spread
+        near the data where the networks' own disagreement already measures data noise.
+    prior_dims: state entries the basis sees (default: all non-angle entries, i.e. the position).
+    min_std, max_std: bounds of a component's σ in normalised output units (log σ is squashed).
+    """
+
+    state_dim: int
+    action_dim: int
+    members: int = 5
+    components: int = 1
+    hidden: tuple[int, ...] = (64, 64)
+    angle_dims: tuple[int, ...] = ()
+    prior_basis: str = "spline"
+    prior_scale: float = 1.5
+    prior_nodes: int = 25
+    fourier_features: int = 256
+    prior_lengthscale: float = 0.5
+    prior_ridge: float = 1e-3
+    prior_perturb: bool = False
+    prior_dims: tuple[int, ...] | None = None
+    min_std: float = 1e-3
+    max_std: float = 10.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        object.__setattr__(self, "angle_dims", tuple(int(a) for a in self.angle_dims))
+        if self.members < 1:
+            raise ValueError(f"members must be >= 1, got {self.members}")
+        if self.components < 1:
+            raise ValueError(f"components must be >= 1, got {self.components}")
+        if any(h < 1 for h in self.hidden):
+            raise ValueError(f"hidden widths must be >= 1, got {self.hidden}")
+        if self.prior_basis not in ("spline", "fourier", "none"):
+            raise ValueError(f"prior_basis must be 'spline', 'fourier' or 'none', got {self.prior_basis!r}")
+        if self.prior_scale < 0:
+            raise ValueError(f"prior_scale must be >= 0, got {self.prior_scale}")
+        if self.prior_nodes < 4:
+            raise ValueError(f"prior_nodes must be >= 4, got {self.prior_nodes}")
+        if self.fourier_features < 1:
+            raise ValueError(f"fourier_features must be >= 1, got {self.fourier_features}")
+        if not self.prior_ridge > 0:
+            raise ValueError(f"prior_ridge must be > 0, got {self.prior_ridge}")
+        if self.prior_lengthscale <= 0:
+            raise ValueError(f"prior_lengthscale must be > 0, got {self.prior_lengthscale}")
+        if not 0 < self.min_std < self.max_std:
+            raise ValueError(f"need 0 < min_std < max_std, got {self.min_std}, {self.max_std}")
+        coding = StateCoding(self.state_dim, self.action_dim, self.angle_dims)  # validates dims
+        dims = coding.plain_dims if self.prior_dims is None else tuple(int(d) for d in self.prior_dims)
+        for d in dims:
+            if d not in coding.plain_dims:
+                raise ValueError(f"prior_dims must be non-angle state entries {coding.plain_dims}, got {d}")
+        if self.prior_basis != "none" and not dims:
+            raise ValueError(f"prior_basis {self.prior_basis!r} needs at least one non-angle state entry")
+        if self.prior_basis == "spline" and self.prior_nodes ** len(dims) > 8192:
+            raise ValueError(f"prior_nodes ** {len(dims)} = {self.prior_nodes ** len(dims)} spline nodes is too many "
+                             "(at most 8192: the prior is conditioned by a J x J solve); lower prior_nodes")
+        object.__setattr__(self, "prior_dims", dims)
+
+    # ----------------------------------------------------------------------------------- structure
+    @property
+    def coding(self) -> StateCoding:
+        return StateCoding(self.state_dim, self.action_dim, self.angle_dims)
+
+    @property
+    def _net(self) -> _MLP:
+        return _MLP(self.hidden, self.components, self.state_dim)
+
+    @property
+    def _prior_idx(self) -> tuple[int, ...]:
+        """Positions of the prior dims inside the feature vector (plain dims come first, in order)."""
+        plain = self.coding.plain_dims
+        return tuple(plain.index(d) for d in self.prior_dims)
+
+    @property
+    def basis_size(self) -> int:
+        """Number of basis functions J of the head/prior (0 for the plain ensemble)."""
+        if self.prior_basis == "spline":
+            return self.prior_nodes ** len(self.prior_dims)
+        if self.prior_basis == "fourier":
+            return self.fourier_features
+        return 0
+
+    def config_dict(self) -> dict:
+        """JSON-able constructor arguments (round-trips through `EMDN(**d)`)."""
+        d = dataclasses.asdict(self)
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+
+    # ---------------------------------------------------------------------------------- parameters
+    def init(self, key: Array) -> dict:
+        """Stacked parameters of all members (identity normalisation, unconditioned prior; `fit` sets
+        both from the training data).
+
+        Returns {"net": the trainable MLPs, leading axis M on every leaf; "fixed": unless prior_basis is
+        "none", {"prior": W (M, J, dx) ~ N(0, 1), "table": W + L (M, J, dx)} and for "fourier" also
+        "omega": (M, P, J), "phase": (M, J); "norm": {"in_mean", "in_std": (F,), "out_mean",
+        "out_std": (dx,), "grid_lo", "grid_step": (P,)}}.
+        """
+        M, J, P, dy = self.members, self.basis_size, len(self.prior_dims), self.state_dim
+        k_net, k_om, k_ph, k_pr = jax.random.split(key, 4)
+        dummy = jnp.zeros((self.coding.feature_dim,), jnp.float32)
+        net = {"mlp": jax.vmap(lambda k: self._net.init(k, dummy))(jax.random.split(k_net, M))}
+        fixed = {}
+        if J > 0:
+            fixed["prior"] = jax.random.normal(k_pr, (M, J, dy), jnp.float32)
+            fixed["table"] = fixed["prior"]
+        if self.prior_basis == "fourier":
+            fixed["omega"] = jax.random.normal(k_om, (M, P, J), jnp.float32) / self.prior_lengthscale
+            fixed["phase"] = jax.random.uniform(k_ph, (M, J), jnp.float32, 0.0, 2.0 * math.pi)
+        F = self.coding.feature_dim
+        norm = {
+            "in_mean": jnp.zeros((F,), jnp.float32),
+            "in_std": jnp.ones((F,), jnp.float32),
+            "out_mean": jnp.zeros((dy,), jnp.float32),
+            "out_std": jnp.ones((dy,), jnp.float32),
+            "grid_lo": jnp.zeros((P,), jnp.float32),
+            "grid_step": jnp.ones((P,), jnp.float32),
+        }
+        return {"net": net, "fixed": fixed, "norm": norm}
+
+    def with_normalisation(self, params: dict, x: Array, u: Array, x_next: Array) -> dict:
+        """Params with "norm" set from data x: (n, dx), u: (n, du), x_next: (n, dx).
+
+        The spline grid spans the data's position range, with one node spacing to spare each side.
+        """
+        fin = Normaliser.fit(self.coding.features(x, u))
+        fout = Normaliser.fit(self.coding.delta(x, x_next))
+        pos = jnp.asarray(x, jnp.float32)[:, list(self.prior_dims)]
+        lo, hi = jnp.min(pos, axis=0), jnp.max(pos, axis=0)
+        step = jnp.maximum((hi - lo) / (self.prior_nodes - 3), 1e-6)
+        norm = {
+            "in_mean": fin.mean,
+            "in_std": fin.std,
+            "out_mean": fout.mean,
+            "out_std": fout.std,
+            "grid_lo": lo - step,
+            "grid_step": step,
+        }
+        return {**params, "norm": norm}
+
+    # ------------------------------------------------------------------------- normalised internals
+    def _spline_basis(self, pos: Array, norm: dict) -> tuple[Array, Array]:
+        """Tensor cubic B-spline weights at raw positions pos: (..., P) -> (w (..., 4^P), node (..., 4^P)).
+
+        Weights are divided by their root sum of squares, so a prior Σ_j w_j W_j with W ~ N(0, 1) has
+        unit variance everywhere on the grid; outside the grid the weights fall to zero.
+        """
+        n = self.prior_nodes
+        t = (pos - norm["grid_lo"]) / norm["grid_step"]
+        i = jnp.floor(t)
+        f = t - i
+        w1 = jnp.stack([(1 - f) ** 3, 3 * f**3 - 6 * f**2 + 4, -3 * f**3 + 3 * f**2 + 3 * f + 1, f**3], -1) / 6.0
+        nodes = i[..., None].astype(jnp.int32) + jnp.arange(-1, 3)  # (..., P, 4)
+        w1 = jnp.where((nodes >= 0) & (nodes < n), w1, 0.0)
+        nodes = jnp.clip(nodes, 0, n - 1)
+        w, flat = w1[..., 0, :], nodes[..., 0, :]
+        for d in range(1, pos.shape[-1]):  # tensor product over the P dims (static, small)
+            w = (w[..., :, None] * w1[..., d, None, :]).reshape(w.shape[:-1] + (-1,))
+            flat = (flat[..., :, None] * n + nodes[..., d, None, :]).reshape(flat.shape[:-1] + (-1,))
+        w = w * jax.lax.rsqrt(jnp.sum(w**2, axis=-1, keepdims=True) + 1e-12)
+        return w, flat
+
+    def _basis(self, fixed: dict, norm: dict, pos: Array) -> tuple[Array, Array | None]:
+        """ONE member's basis at raw positions pos: (..., P) -> (w (..., S), node (..., S) or None).
+
+        Spline: the S = 4^P non-zero weights and their node indices; Fourier: all S = J features, node None.
+        """
+        if self.prior_basis == "fourier":
+            phi = jnp.cos(pos @ fixed["omega"] + fixed["phase"]) * math.sqrt(2.0 / self.fourier_features)
+            return phi, None
+        return self._spline_basis(pos, norm)
+
+    def _position(self, norm: dict, h: Array) -> Array:
+        """Raw prior-dim positions (..., P) from normalised features h: (..., F)."""
+        idx = jnp.asarray(self._prior_idx)
+        return h[..., idx] * norm["in_std"][idx] + norm["in_mean"][idx]
+
+    def prior_term(self, fixed: dict, norm: dict, pos: Array) -> Array:
+        """ONE member's conditioned prior g_m(p) = b(p)ᵀ(W_m + L_m) at raw positions pos: (..., P) -> (..., dx),
+        in normalised output units (before the factor β)."""
+        w, node = self._basis(fixed, norm, pos)
+        if node is None:
+            return w @ fixed["table"]
+        return jnp.sum(w[..., None] * fixed["table"][node], axis=-2)
+
+    def condition_prior(self, params: dict, x: Array, key: Array) -> dict:
+        """Params whose prior tables are conditioned on the training states x: (n, dx).
+
+        For each member: L = −(BᵀB + λI)⁻¹ Bᵀ(B W + ε), ε ~ N(0, λ) of shape (n, dx), table = W + L, so that
+        b(p)ᵀ table is a posterior sample of the prior given zero observations (noise λ) at the training
+        positions. Cost O(n·S² + J³) per member. Needs the normalisation set first (spline grid).
+        """
+        if self.prior_basis == "none":
+            return params
+        x = jnp.asarray(x, jnp.float32)
+        check_last_dim("x", x, self.state_dim)
+        pos = x[:, list(self.prior_dims)]
+        norm, J, lam = params["norm"], self.basis_size, self.prior_ridge
+        eps = math.sqrt(lam) * jax.random.normal(key, (self.members, x.shape[0], self.state_dim), jnp.float32)
+        eps = eps if self.prior_perturb else jnp.zeros_like(eps)
+
+        def one(fixed, eps_m):
+            w, node = self._basis(fixed, norm, pos)
+            W = fixed["prior"]
+            if node is None:
+                gram = w.T @ w
+                rhs = w.T @ (w @ W + eps_m)
+            else:
+                gram = jnp.zeros((J, J), jnp.float32).at[node[:, :, None], node[:, None, :]].add(
+                    w[:, :, None] * w[:, None, :]
+                )
+                target = jnp.sum(w[..., None] * W[node], axis=-2) + eps_m  # (n, dx)
+                rhs = jnp.zeros((J, self.state_dim), jnp.float32).at[node].add(w[..., None] * target[:, None, :])
+            chol = jnp.linalg.cholesky(gram + lam * jnp.eye(J, dtype=jnp.float32))
+            L = -jax.scipy.linalg.cho_solve((chol, True), rhs)
+            return {**fixed, "table": W + L}
+
+        fixed = jax.jit(jax.vmap(one))(params["fixed"], eps)
+        return {**params, "fixed": fixed}
+
+    def encode(self, params: dict, x: Array, u: Array) -> Array:
+        """Normalised input features (..., F) of x: (..., dx), u: (..., du)."""
+        n = params["norm"]
+        return (self.coding.features(x, u) - n["in_mean"]) / n["in_std"]
+
+    def encode_target(self, params: dict, x: Array, x_next: Array) -> Array:
+        """Normalised target (..., dx): the wrapped change x_next − x, standardised."""
+        n = params["norm"]
+        return (self.coding.delta(x, x_next) - n["out_mean"]) / n["out_std"]
+
+    def member_apply(self, net: dict, fixed: dict, norm: dict, h: Array) -> tuple[Array, Array, Array]:
+        """ONE member's mixture (normalised units) at normalised features h: (..., F).
+
+        net/fixed: that member's slices (no member axis). Returns logits (..., K), mu (..., K, dx),
+        sigma (..., K, dx). Meant to be vmapped over the member axis (see `outputs`).
+        """
+        logits, mu, raw = self._net.apply(net["mlp"], h)
+        if self.prior_basis != "none" and self.prior_scale > 0:
+            mu = mu + self.prior_scale * self.prior_term(fixed, norm, self._position(norm, h))[..., None, :]
+        lo, hi = math.log(self.min_std), math.log(self.max_std)
+        sigma = jnp.exp(lo + (hi - lo) * jax.nn.sigmoid(raw))
+        return logits, mu, sigma
+
+    def outputs(self, params: dict, h: Array) -> MemberOutput:
+        """All members at shared normalised features h: (..., F) -> MemberOutput with leading M."""
+        fixed = jax.lax.stop_gradient(params["fixed"])
+        fn = jax.vmap(self.member_apply, in_axes=(0, 0, None, None))
+        return MemberOutput(*fn(params["net"], fixed, params["norm"], h))
+
+    # ------------------------------------------------------------------------------------- public
+    def _check(self, x, u):
+        check_last_dim("x", x, self.state_dim)
+        check_last_dim("u", u, self.action_dim)
+        check_finite("x", x)
+        check_finite("u", u)
+        try:
+            jnp.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        except ValueError:
+            raise ValueError(f"x and u leading axes must broadcast, got {x.shape} and {u.shape}") from None
+
+    def member_moments(self, params: dict, x: Array, u: Array) -> tuple[Array, Array]:
+        """Each member's mixture mean and variance of the state change, in state units.
+
+        x: (..., dx), u: (..., du) -> (mean_m, var_m), each (M, ..., dx) (Δ, not the next state).
+        """
+        x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
+        self._check(x, u)
+        out = self.outputs(params, self.encode(params, x, u))
+        mean, var = mixture_moments(*out)
+        n = params["norm"]
+        return mean * n["out_std"] + n["out_mean"], var * n["out_std"] ** 2
+
+    def predict(self, params: dict, x: Array, u: Array) -> Prediction:
+        """Ensemble prediction of the next state (eqs. 3.4–3.5); leading axes of x and u broadcast.
+
+        x: (..., dx) state, u: (..., du) action -> Prediction(mean, var, epistemic), each (..., dx):
+        mean = x + μ* (angles wrapped), var = σ*² (aleatoric + epistemic), epistemic = variance of the
+        members' means.
+        """
+        x = jnp.asarray(x, jnp.float32)
+        mean_m, var_m = self.member_moments(params, x, u)
+        mean, var, epi = ensemble_moments(mean_m, var_m)
+        x = jnp.broadcast_to(x, mean.shape)
+        return Prediction(self.coding.compose(x, mean), var, epi)
+
+    def bind(self, params: dict) -> ForwardModel:
+        """The ForwardModel (x, u) -> Prediction of these parameters (a closure; jit it at the call site)."""
+
+        def forward(x, u):
+            return self.predict(params, x, u)
+
+        return forward
+
+    def sample(self, params: dict, key: Array, x: Array, u: Array, member: Array | None = None) -> Array:
+        """Draw next states: a member (uniform, or the given `member` index, broadcasting over the
+        leading axes), a component k ~ π, then x + Δ with Δ ~ N(μ_k, σ_k²). -> (..., dx).
+
+        A fixed `member` per rollout gives trajectory sampling with one model per trajectory.
+        """
+        x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
+        self._check(x, u)
+        out = self.outputs(params, self.encode(params, x, u))
+        lead = out.logits.shape[1:-1]
+        k_m, k_c, k_e = jax.random.split(key, 3)
+        if member is None:
+            member = jax.random.randint(k_m, lead, 0, self.members)
+        member = jnp.broadcast_to(jnp.asarray(member, jnp.int32), lead)
+
+        def take(a):  # a: (M, *lead, ...) -> (*lead, ...), the chosen member's entry
+            idx = member.reshape((1,) + lead + (1,) * (a.ndim - 1 - len(lead)))
+            return jnp.take_along_axis(a, idx, 0)[0]
+
+        logits, mu, sigma = take(out.logits), take(out.mu), take(out.sigma)
+        comp = jax.random.categorical(k_c, logits, axis=-1)
+        pick = lambda a: jnp.take_along_axis(a, comp[..., None, None], -2)[..., 0, :]
+        mu, sigma = pick(mu), pick(sigma)
+        z = mu + sigma * jax.random.normal(k_e, mu.shape, mu.dtype)
+        n = params["norm"]
+        delta = z * n["out_std"] + n["out_mean"]
+        return self.coding.compose(jnp.broadcast_to(x, delta.shape), delta)
+
+    def log_prob(self, params: dict, x: Array, u: Array, x_next: Array) -> Array:
+        """Log density of x_next under the ensemble mixture (eq. 3.3) -> (...), in the units of the
+        state change (angle changes wrapped); x, x_next: (..., dx), u: (..., du)."""
+        x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
+        x_next = jnp.asarray(x_next, jnp.float32)
+        self._check(x, u)
+        check_last_dim("x_next", x_next, self.state_dim)
+        check_finite("x_next", x_next)
+        out = self.outputs(params, self.encode(params, x, u))
+        y = self.encode_target(params, x, x_next)
+        lp_m = -mixture_nll(out.logits, out.mu, out.sigma, y)  # (M, ...)
+        lp = jax.nn.logsumexp(lp_m, axis=0) - math.log(self.members)
+        return lp - jnp.sum(jnp.log(params["norm"]["out_std"]))
+
+    def member_nll(self, net: dict, fixed: dict, norm: dict, h: Array, y: Array) -> Array:
+        """ONE member's NLL (normalised units) of targets y: (B, dx) at features h: (B, F) -> (B,)."""
+        return mixture_nll(*self.member_apply(net, fixed, norm, h), y)

@@ -1,0 +1,296 @@
+"""E-MDN ensemble: eqs. 3.2–3.5 against numpy, the randomized prior, training, and the thesis setting."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+from dynamics.emdn import EMDN, ensemble_moments, mixture_moments, mixture_nll
+from dynamics.encoding import StateCoding, wrap_angle
+from train.emdn import FitConfig, adversarial_inputs, fit
+
+
+class Data:
+    """A Dataset-like triple (x, u, x_next)."""
+
+    def __init__(self, x, u, x_next):
+        self.x, self.u, self.x_next = x, u, x_next
+
+
+def toy_push(n, seed=0):
+    """Position-independent pushes: the box moves 0.3 m in direction θ + 2πu and turns 0.2 sin(4πu)."""
+    rng = np.random.default_rng(seed)
+    x = np.concatenate([rng.uniform(0, 10, (n, 2)), rng.uniform(-np.pi, np.pi, (n, 1))], 1).astype(np.float32)
+    u = rng.uniform(0, 1, (n, 1)).astype(np.float32)
+    a = x[:, 2] + 2 * np.pi * u[:, 0]
+    xn = x.copy()
+    xn[:, 0] += 0.3 * np.cos(a) + 0.01 * rng.normal(size=n)
+    xn[:, 1] += 0.3 * np.sin(a) + 0.01 * rng.normal(size=n)
+    xn[:, 2] = np.angle(np.exp(1j * (x[:, 2] + 0.2 * np.sin(4 * np.pi * u[:, 0]))))
+    return Data(x, u, xn.astype(np.float32))
+
+
+@pytest.fixture(scope="module")
+def small():
+    """A 3-member, 2-component model with data normalisation and a conditioned prior (untrained nets)."""
+    model = EMDN(3, 1, members=3, components=2, hidden=(16,), angle_dims=(2,), prior_nodes=8)
+    ds = toy_push(200)
+    p = model.init(jax.random.PRNGKey(0))
+    p = model.with_normalisation(p, ds.x, ds.u, ds.x_next)
+    p = model.condition_prior(p, ds.x, jax.random.PRNGKey(1))
+    return model, p, ds
+
+
+# ------------------------------------------------------------------------------------ equations
+def test_mixture_and_ensemble_moments_match_numpy_eqs_3_4_3_5():
+    rng = np.random.default_rng(0)
+    M, B, K, d = 4, 6, 3, 2
+    logits, mu = rng.normal(size=(M, B, K)), rng.normal(size=(M, B, K, d))
+    sigma = rng.uniform(0.1, 2.0, (M, B, K, d))
+    pi = np.exp(logits) / np.exp(logits).sum(-1, keepdims=True)
+    mean_m = np.einsum("mbk,mbkd->mbd", pi, mu)
+    var_m = np.einsum("mbk,mbkd->mbd", pi, sigma**2 + mu**2) - mean_m**2
+    got_mean_m, got_var_m = mixture_moments(jnp.asarray(logits), jnp.asarray(mu), jnp.asarray(sigma))
+    np.testing.assert_allclose(got_mean_m, mean_m, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got_var_m, var_m, rtol=1e-5, atol=1e-6)
+
+    mu_star = mean_m.mean(0)  # eq. 3.4
+    var_star = (var_m + mean_m**2).mean(0) - mu_star**2  # eq. 3.5
+    mean, var, epi = ensemble_moments(jnp.asarray(mean_m), jnp.asarray(var_m))
+    np.testing.assert_allclose(mean, mu_star, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(var, var_star, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(epi, mean_m.var(0), rtol=1e-5, atol=1e-6)
+
+
+def test_predict_is_eq_3_5_of_the_members_raw_outputs(small):
+    model, p, ds = small
+    x, u = ds.x[:7], ds.u[:7]
+    out = model.outputs(p, model.encode(p, x, u))
+    logits, mu, sigma = (np.asarray(a, np.float64) for a in out)
+    s, c = np.asarray(p["norm"]["out_std"]), np.asarray(p["norm"]["out_mean"])
+    pi = np.exp(logits) / np.exp(logits).sum(-1, keepdims=True)
+    mean_m = np.einsum("mbk,mbkd->mbd", pi, mu * s + c)
+    second = np.einsum("mbk,mbkd->mbd", pi, (sigma * s) ** 2 + (mu * s + c) ** 2)
+    mu_star = mean_m.mean(0)
+    var_star = second.mean(0) - mu_star**2
+    pred = model.predict(p, x, u)
+    expect = x + mu_star
+    expect[:, 2] = np.angle(np.exp(1j * expect[:, 2]))
+    np.testing.assert_allclose(pred.mean, expect, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(pred.var, var_star, rtol=1e-3, atol=1e-6)
+    np.testing.assert_allclose(pred.epistemic, mean_m.var(0), rtol=1e-3, atol=1e-7)
+
+
+def test_one_component_member_is_a_gaussian():
+    model = EMDN(3, 1, members=1, components=1, hidden=(8,), angle_dims=(2,), prior_basis="none")
+    p = model.init(jax.random.PRNGKey(3))
+    ds = toy_push(5, seed=1)
+    pred = model.predict(p, ds.x, ds.u)
+    assert np.allclose(pred.epistemic, 0.0)
+    delta = np.asarray(StateCoding(3, 1, (2,)).delta(ds.x, ds.x_next))
+    mean_delta = np.asarray(StateCoding(3, 1, (2,)).delta(ds.x, pred.mean))
+    expect = stats.norm.logpdf(delta, mean_delta, np.sqrt(np.asarray(pred.var))).sum(-1)
+    np.testing.assert_allclose(model.log_prob(p, ds.x, ds.u, ds.x_next), expect, rtol=1e-4, atol=1e-4)
+
+
+def test_mixture_nll_is_log_sum_exp_of_weighted_gaussians():
+    rng = np.random.default_rng(1)
+    logits, mu, sigma = rng.normal(size=3), rng.normal(size=(3, 2)), rng.uniform(0.5, 2, (3, 2))
+    y = rng.normal(size=2)
+    pi = np.exp(logits) / np.exp(logits).sum()
+    dens = sum(pi[k] * np.prod(stats.norm.pdf(y, mu[k], sigma[k])) for k in range(3))
+    assert float(mixture_nll(logits, mu, sigma, y)) == pytest.approx(-np.log(dens), rel=1e-5)
+    far = float(mixture_nll(logits, mu, sigma * 1e-3, y + 50.0))  # log-sum-exp: no underflow to inf
+    assert np.isfinite(far) and far > 1e6
+
+
+def test_nll_gradient_is_finite_also_far_from_the_data(small):
+    model, p, ds = small
+    h = model.encode(p, ds.x[:16], ds.u[:16])
+    y = model.encode_target(p, ds.x[:16], ds.x_next[:16]) * 100.0  # targets far outside the mixture
+    net0 = jax.tree_util.tree_map(lambda a: a[0], p["net"])
+    fixed0 = jax.tree_util.tree_map(lambda a: a[0], p["fixed"])
+    g = jax.grad(lambda n: jnp.mean(model.member_nll(n, fixed0, p["norm"], h, y)))(net0)
+    leaves = jax.tree_util.tree_leaves(g)
+    assert all(bool(jnp.all(jnp.isfinite(a))) for a in leaves)
+    assert sum(float(jnp.sum(jnp.abs(a))) for a in leaves) > 0
+
+
+# ---------------------------------------------------------------------------- shapes and sampling
+def test_predict_broadcasts_leading_axes_and_matches_items(small):
+    model, p, ds = small
+    x = jnp.asarray(ds.x[:4])[:, None, :]  # (4, 1, 3)
+    u = jnp.asarray(ds.u[:5])[None, :, :]  # (1, 5, 1)
+    pred = model.predict(p, x, u)
+    assert pred.mean.shape == pred.var.shape == pred.epistemic.shape == (4, 5, 3)
+    one = model.predict(p, x[2, 0], u[0, 3])
+    np.testing.assert_allclose(pred.mean[2, 3], one.mean, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(pred.var[2, 3], one.var, rtol=1e-5, atol=1e-7)
+    assert bool(jnp.all((pred.mean[..., 2] > -math.pi) & (pred.mean[..., 2] <= math.pi)))
+    fm = jax.jit(model.bind(p))
+    np.testing.assert_allclose(fm(x, u).mean, pred.mean, rtol=1e-5, atol=1e-5)
+
+
+def test_sample_moments_match_prediction(small):
+    model, p, ds = small
+    x, u = jnp.asarray([4.0, 6.0, 0.3]), jnp.asarray([0.3])
+    n = 40000
+    xs = model.sample(p, jax.random.PRNGKey(5), jnp.broadcast_to(x, (n, 3)), jnp.broadcast_to(u, (n, 1)))
+    pred = model.predict(p, x, u)
+    d = np.asarray(StateCoding(3, 1, (2,)).delta(x, xs))
+    dm = np.asarray(StateCoding(3, 1, (2,)).delta(x, pred.mean))
+    sd = np.sqrt(np.asarray(pred.var))
+    np.testing.assert_allclose(d.mean(0), dm, atol=4 * sd.max() / np.sqrt(n) + 1e-3)
+    np.testing.assert_allclose(d.std(0), sd, rtol=0.03)
+    # a fixed member draws from that member only
+    mean_m, _ = model.member_moments(p, x, u)
+    x1 = model.sample(p, jax.random.PRNGKey(6), jnp.broadcast_to(x, (n, 3)), jnp.broadcast_to(u, (n, 1)), member=1)
+    d1 = np.asarray(StateCoding(3, 1, (2,)).delta(x, x1))
+    np.testing.assert_allclose(d1.mean(0), mean_m[1], atol=0.02 * sd.max() + 1e-3)
+    again = model.sample(p, jax.random.PRNGKey(5), jnp.broadcast_to(x, (n, 3)), jnp.broadcast_to(u, (n, 1)))
+    np.testing.assert_array_equal(again, xs)
+
+
+def test_angle_change_is_wrapped_in_encoding():
+    c = StateCoding(3, 1, (2,))
+    d = c.delta(jnp.array([0.0, 0.0, 3.1]), jnp.array([0.0, 0.0, -3.1]))
+    assert float(d[2]) == pytest.approx(2 * math.pi - 6.2, abs=1e-5)
+    assert float(c.compose(jnp.array([0.0, 0.0, 3.1]), d)[2]) == pytest.approx(-3.1, abs=1e-5)
+    f = c.features(jnp.array([1.0, 2.0, math.pi / 2]), jnp.array([0.5]))
+    np.testing.assert_allclose(f, [1.0, 2.0, 0.0, 1.0, 0.5], atol=1e-6)
+    assert float(wrap_angle(jnp.array(-math.pi))) == pytest.approx(math.pi)
+
+
+# ------------------------------------------------------------------------------ randomized prior
+def test_prior_conditioning_is_the_ridge_solution(small):
+    model, p, ds = small
+    pos = jnp.asarray(ds.x[:, :2])
+    w, node = model._spline_basis(pos, p["norm"])
+    B = np.zeros((len(pos), model.basis_size))
+    np.add.at(B, (np.arange(len(pos))[:, None], np.asarray(node)), np.asarray(w))
+    W = np.asarray(p["fixed"]["prior"][0], np.float64)
+    lam = model.prior_ridge
+    L = -np.linalg.solve(B.T @ B + lam * np.eye(B.shape[1]), B.T @ B @ W)
+    np.testing.assert_allclose(p["fixed"]["table"][0], W + L, rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(np.sum(np.asarray(w) ** 2, -1), 1.0, rtol=1e-5)  # unit prior variance
+
+
+def test_conditioned_prior_vanishes_at_data_and_keeps_its_spread_in_a_gap():
+    model = EMDN(3, 1, members=64, hidden=(4,), angle_dims=(2,), prior_nodes=25, prior_ridge=1e-3)
+    ds = toy_push(2500, seed=2)
+    keep = np.linalg.norm(ds.x[:, :2] - 5.0, axis=1) > 1.5
+    ds = Data(ds.x[keep], ds.u[keep], ds.x_next[keep])
+    p = model.init(jax.random.PRNGKey(0))
+    p = model.with_normalisation(p, ds.x, ds.u, ds.x_next)
+    p = model.condition_prior(p, ds.x, jax.random.PRNGKey(1))
+    g = jax.vmap(model.prior_term, in_axes=(0, None, None))
+    at_data = np.asarray(g(p["fixed"], p["norm"], jnp.asarray(ds.x[:200, :2])))
+    centre = np.asarray(g(p["fixed"], p["norm"], jnp.asarray([[5.0, 5.0], [5.3, 4.8]])))
+    assert np.sqrt(np.mean(at_data**2)) < 0.1  # cancelled where there are data
+    assert 0.7 < np.std(centre) < 1.3  # ~ N(0, 1) across members in the gap
+
+
+# ------------------------------------------------------------------------------------- training
+def test_adversarial_inputs_step_along_the_gradient_sign():
+    h = jnp.array([[0.5, -1.0], [2.0, 0.0]])
+    step = jnp.array([0.1, 0.2])
+    adv = adversarial_inputs(lambda hh: jnp.sum(hh**2 * jnp.array([1.0, -1.0])), h, step)
+    # ∂/∂h = (2h₀, −2h₁): signs (+, +) and (+, 0) -> sign(0) = 0 leaves an input where it is
+    np.testing.assert_allclose(adv, [[0.6, -0.8], [2.1, 0.0]], rtol=1e-6)
+
+
+def test_fit_history_and_determinism_on_tiny_data():
+    model = EMDN(3, 1, members=2, hidden=(8,), angle_dims=(2,), prior_nodes=6)
+    ds = toy_push(120, seed=3)
+    cfg = FitConfig(max_epochs=6, batch_size=32, patience=50, progress=False, bootstrap=True)
+    p1, h1 = fit(model, ds, jax.random.PRNGKey(0), cfg)
+    p2, h2 = fit(model, ds, jax.random.PRNGKey(0), cfg)
+    assert h1["epochs"] == 6 and len(h1["train_nll"]) == len(h1["val_nll"]) == 6
+    assert h1["n_train"] + h1["n_val"] == 120 and h1["n_val"] == 12
+    assert np.all(np.isfinite(h1["train_nll"])) and h1["train_nll"][-1] < h1["train_nll"][0]
+    for a, b in zip(jax.tree_util.tree_leaves(p1), jax.tree_util.tree_leaves(p2)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_ensemble_grows_uncertain_outside_the_cubic_toy_data():
+    """Lakshminarayanan et al. 2017, Fig. 1: y = x³ + ε, ε ~ N(0, 3²), 20 points on [−4, 4]."""
+    rng = np.random.default_rng(0)
+    xs = rng.uniform(-4, 4, (20, 1)).astype(np.float32)
+    ys = xs**3 + 3.0 * rng.normal(size=(20, 1)).astype(np.float32)
+    model = EMDN(1, 0, members=5, hidden=(50,), prior_basis="none")
+    ds = Data(xs, np.zeros((20, 0), np.float32), xs + ys)  # the state change is y
+    cfg = FitConfig(max_epochs=2000, batch_size=20, val_fraction=0.0, learning_rate=1e-2, progress=False,
+                    adversarial=True)
+    p, _ = fit(model, ds, jax.random.PRNGKey(0), cfg)
+    grid = jnp.linspace(-7, 7, 141)[:, None]
+    sd = np.sqrt(np.asarray(model.predict(p, grid, jnp.zeros((141, 0))).var[:, 0]))
+    g = np.asarray(grid[:, 0])
+    inside, outside = sd[np.abs(g) <= 4].mean(), sd[np.abs(g) >= 6].mean()
+    assert outside > 2.0 * inside
+    assert sd[g >= 6].mean() > sd[(g >= 4) & (g < 5)].mean()  # and keeps growing on the right
+
+
+# -------------------------------------------------------------------------------------- bad input
+def test_bad_input_is_refused_with_clear_errors(small):
+    model, p, ds = small
+    with pytest.raises(ValueError, match="members must be >= 1"):
+        EMDN(3, 1, members=0)
+    with pytest.raises(ValueError, match="prior_basis"):
+        EMDN(3, 1, prior_basis="rbf")
+    with pytest.raises(ValueError, match="x must have shape"):
+        model.predict(p, jnp.zeros((4, 2)), jnp.zeros((4, 1)))
+    with pytest.raises(ValueError, match="u must be finite"):
+        model.predict(p, jnp.zeros((4, 3)), jnp.full((4, 1), jnp.nan))
+    with pytest.raises(ValueError, match="broadcast"):
+        model.predict(p, jnp.zeros((4, 3)), jnp.zeros((3, 1)))
+    bad = Data(ds.x.copy(), ds.u, ds.x_next)
+    bad.x[3, 1] = np.nan
+    with pytest.raises(ValueError, match="dataset.x must be finite"):
+        fit(model, bad, jax.random.PRNGKey(0), FitConfig(progress=False))
+    with pytest.raises(ValueError, match="empty"):
+        fit(model, Data(ds.x[:0], ds.u[:0], ds.x_next[:0]), jax.random.PRNGKey(0), FitConfig(progress=False))
+    with pytest.raises(ValueError, match=r"dataset.u must have shape \(n, 1\)"):
+        fit(model, Data(ds.x, np.zeros((200, 2), np.float32), ds.x_next), jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="batch_size must be >= 1"):
+        FitConfig(batch_size=0)
+
+
+# ------------------------------------------------------------------------------ thesis setting
+@pytest.fixture(scope="module")
+def thesis():
+    """2500 random pushes of the MJX push world around one lesion (radius 1.5 m at (5, 5)), plus 500
+    held-out pushes of the same distribution; the E-MDN trained once for the tests below."""
+    from sims.push import Circle, PushConfig, PushWorld, collect
+
+    lesion = Circle((5.0, 5.0), 1.5)
+    ds = collect(PushWorld(PushConfig()), jax.random.PRNGKey(0), 3000, lesions=(lesion,))
+    train = Data(*(np.asarray(a)[:2500] for a in ds))
+    test = Data(*(np.asarray(a)[2500:] for a in ds))
+    model = EMDN(3, 1, members=5, components=3, angle_dims=(2,))
+    cfg = FitConfig(learning_rate=1e-2, batch_size=250, progress=False)
+    params, history = fit(model, train, jax.random.PRNGKey(1), cfg)
+    return model, params, history, train, test, lesion
+
+
+def test_thesis_setting_beats_a_constant_gaussian_on_held_out_pushes(thesis):
+    model, params, history, train, test, _ = thesis
+    c = StateCoding(3, 1, (2,))
+    d_tr, d_te = np.asarray(c.delta(train.x, train.x_next)), np.asarray(c.delta(test.x, test.x_next))
+    baseline = -stats.norm.logpdf(d_te, d_tr.mean(0), d_tr.std(0)).sum(-1).mean()
+    nll = -float(jnp.mean(model.log_prob(params, test.x, test.u, test.x_next)))
+    assert nll < baseline - 1.0
+    assert min(history["val_nll"]) < history["val_nll"][0]
+
+
+def test_thesis_setting_is_twice_as_uncertain_inside_the_lesion(thesis):
+    from train.report import lesion_contrast, uncertainty_map
+
+    model, params, _, _, _, lesion = thesis
+    umap = uncertainty_map(model.bind(params), grid=(40, 40))
+    c = lesion_contrast(umap, [lesion], "epistemic")
+    assert c["ratio"] >= 2.0, c

@@ -1,0 +1,229 @@
+"""Fitting an E-MDN ensemble (`dynamics.emdn.EMDN`) to a push data set by maximum likelihood.
+
+All M members train in one compiled step: their parameters are stacked, each member draws its own
+shuffle of the training split (and its own bootstrap resample if configured), and Adam (optax)
+updates all of them at once — Adam is elementwise, so the summed loss gives every member exactly its
+own update. One compiled call runs a whole epoch (`lax.scan` over mini-batches) plus the validation
+pass and the per-member early-stopping bookkeeping, so Python runs once per epoch.
+
+Loss: the Gaussian-mixture negative log-likelihood (log-sum-exp) of the normalised state change;
+optionally adversarial training (Lakshminarayanan et al. 2017): x' = x + ε·sign(∇ₓ loss), with
+ε = `adversarial_eps` × each input feature's range over the training data, and the loss on both.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax import Array
+
+from dynamics.emdn import EMDN
+from dynamics.protocol import check_finite
+
+
+@dataclasses.dataclass(frozen=True)
+class FitConfig:
+    """Training settings. Defaults train the thesis setting (2500 pushes) in well under a minute.
+
+    learning_rate: Adam step size.  batch_size: samples per member per step.
+    max_epochs: cap on passes over the training split.  patience: epochs without a validation
+    improvement (by more than min_delta nats) after which a member stops improving; training ends
+    when every member has stalled.  val_fraction: share of the data held out for validation
+    (0: no early stopping, run max_epochs).  bootstrap: each member trains on its own resample with
+    replacement.  adversarial: add the adversarial-example loss, step adversarial_eps × feature range.
+    progress: show a tqdm bar.
+    """
+
+    learning_rate: float = 3e-3
+    batch_size: int = 100
+    max_epochs: int = 400
+    patience: int = 25
+    min_delta: float = 1e-3
+    val_fraction: float = 0.1
+    bootstrap: bool = False
+    adversarial: bool = False
+    adversarial_eps: float = 0.01
+    progress: bool = True
+
+    def __post_init__(self):
+        if not self.learning_rate > 0:
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+        if self.max_epochs < 1:
+            raise ValueError(f"max_epochs must be >= 1, got {self.max_epochs}")
+        if self.patience < 1:
+            raise ValueError(f"patience must be >= 1, got {self.patience}")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        if self.adversarial_eps < 0:
+            raise ValueError(f"adversarial_eps must be >= 0, got {self.adversarial_eps}")
+
+
+class _Carry(NamedTuple):
+    net: dict
+    opt_state: optax.OptState
+    best_net: dict
+    best_val: Array  # (M,)
+    stall: Array  # (M,) epochs since the member last improved
+
+
+def adversarial_inputs(loss_fn, h: Array, step: Array) -> Array:
+    """Fast-gradient-sign adversarial inputs h + step · sign(∇_h loss_fn(h)) (no gradient flows through).
+
+    h: (..., F) normalised inputs; step: (F,) per-feature step (ε × the feature's range).
+    """
+    g = jax.lax.stop_gradient(jax.grad(loss_fn)(h))
+    return jax.lax.stop_gradient(h + step * jnp.sign(g))
+
+
+def check_dataset(dataset, state_dim: int | None = None, action_dim: int | None = None):
+    """Validate a Dataset-like (x: (n, dx), u: (n, du), x_next: (n, dx)); return float32 numpy arrays."""
+    try:
+        x, u, x_next = (np.asarray(a, np.float32) for a in (dataset.x, dataset.u, dataset.x_next))
+    except AttributeError:
+        raise ValueError("dataset must have fields x, u, x_next") from None
+    for name, a in (("x", x), ("u", u), ("x_next", x_next)):
+        if a.ndim != 2:
+            raise ValueError(f"dataset.{name} must have shape (n, d), got {a.shape}")
+        check_finite(f"dataset.{name}", a)
+    n = x.shape[0]
+    if n == 0:
+        raise ValueError("dataset is empty (n = 0)")
+    if u.shape[0] != n or x_next.shape != x.shape:
+        raise ValueError(f"dataset shapes disagree: x {x.shape}, u {u.shape}, x_next {x_next.shape}")
+    if state_dim is not None and x.shape[1] != state_dim:
+        raise ValueError(f"dataset.x must have shape (n, {state_dim}), got {x.shape}")
+    if action_dim is not None and u.shape[1] != action_dim:
+        raise ValueError(f"dataset.u must have shape (n, {action_dim}), got {u.shape}")
+    return x, u, x_next
+
+
+def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tuple[dict, dict]:
+    """Train all members of `model` on `dataset` (x (n, dx), u (n, du), x_next (n, dx)).
+
+    Returns (params, history): params are each member's best-validation parameters (with the data's
+    normalisation); history has per-epoch lists "train_nll" and "val_nll" (mean over members, nats per
+    sample in the units of the state change), "val_nll_members" (epochs × M), "best_epoch" (M,),
+    "epochs", "seconds" and "n_train"/"n_val". Same key, same data → same result.
+    """
+    x, u, x_next = check_dataset(dataset, model.state_dim, model.action_dim)
+    n = x.shape[0]
+    n_val = int(round(config.val_fraction * n)) if config.val_fraction > 0 else 0
+    n_val = min(max(n_val, 1), n - 1) if config.val_fraction > 0 else 0
+    n_tr = n - n_val
+    if n_tr < 1:
+        raise ValueError(f"dataset too small to split off validation: n = {n}")
+    k_split, k_init, k_boot, k_train, k_prior = jax.random.split(key, 5)
+    order = np.asarray(jax.random.permutation(k_split, n))
+    tr, va = order[:n_tr], order[n_tr:]
+
+    params = model.init(k_init)
+    params = model.with_normalisation(params, x[tr], u[tr], x_next[tr])
+    params = model.condition_prior(params, x[tr], k_prior)
+    fixed, norm = params["fixed"], params["norm"]
+    h_tr = model.encode(params, x[tr], u[tr])
+    y_tr = model.encode_target(params, x[tr], x_next[tr])
+    h_va = model.encode(params, x[va], u[va]) if n_val else h_tr[:1]
+    y_va = model.encode_target(params, x[va], x_next[va]) if n_val else y_tr[:1]
+    nll_offset = float(jnp.sum(jnp.log(norm["out_std"])))  # normalised -> state-change units
+
+    M = model.members
+    batch = min(config.batch_size, n_tr)
+    steps = n_tr // batch
+    if config.bootstrap:
+        pools = jax.random.randint(k_boot, (M, n_tr), 0, n_tr)
+    else:
+        pools = jnp.broadcast_to(jnp.arange(n_tr), (M, n_tr))
+    feat_range = jnp.max(h_tr, axis=0) - jnp.min(h_tr, axis=0)
+    adv_step = config.adversarial_eps * feat_range
+
+    member_nll = jax.vmap(lambda net, fx, h, y: jnp.mean(model.member_nll(net, fx, norm, h, y)))
+
+    def loss_fn(net, h, y):  # h: (M, B, F), y: (M, B, dx) -> scalar (sum over members)
+        per_member = member_nll(net, fixed, h, y)
+        if config.adversarial:
+            h_adv = adversarial_inputs(lambda hh: jnp.sum(member_nll(net, fixed, hh, y)), h, adv_step)
+            per_member = per_member + member_nll(net, fixed, h_adv, y)
+        return jnp.sum(per_member), per_member
+
+    opt = optax.adam(config.learning_rate)
+
+    def train_step(carry, idx):  # idx: (M, B) rows of the training split
+        net, opt_state = carry
+        (_, per_member), grads = jax.value_and_grad(loss_fn, has_aux=True)(net, h_tr[idx], y_tr[idx])
+        updates, opt_state = opt.update(grads, opt_state, net)
+        return (optax.apply_updates(net, updates), opt_state), per_member
+
+    def val_nll(net):
+        hv = jnp.broadcast_to(h_va, (M,) + h_va.shape)
+        yv = jnp.broadcast_to(y_va, (M,) + y_va.shape)
+        return member_nll(net, fixed, hv, yv)  # (M,)
+
+    def epoch(carry: _Carry, key):
+        keys = jax.random.split(key, M)
+        perm = jax.vmap(lambda k, pool: jax.random.permutation(k, pool))(keys, pools)
+        idx = perm[:, : steps * batch].reshape(M, steps, batch).transpose(1, 0, 2)
+        (net, opt_state), losses = jax.lax.scan(train_step, (carry.net, carry.opt_state), idx)
+        val = val_nll(net)
+        better = val < carry.best_val - config.min_delta
+        pick = lambda new, old: jnp.where(better.reshape((M,) + (1,) * (new.ndim - 1)), new, old)
+        best_net = jax.tree_util.tree_map(pick, net, carry.best_net)
+        best_val = jnp.where(better, val, carry.best_val)
+        stall = jnp.where(better, 0, carry.stall + 1)
+        return _Carry(net, opt_state, best_net, best_val, stall), (jnp.mean(losses, axis=0), val, better)
+
+    # several epochs per compiled call when an epoch is short, so Python runs rarely
+    per_call = int(min(50, max(1, math.ceil(5000 / (steps * batch)))))
+
+    def maybe_epoch(carry: _Carry, xs):  # skipped past max_epochs and once every member has stalled
+        key, index = xs
+        active = index < config.max_epochs
+        if n_val:
+            active = active & ~jnp.all(carry.stall >= config.patience)
+        skip = lambda c, k: (c, (jnp.zeros((M,)), c.best_val, jnp.zeros((M,), bool)))
+        carry, out = jax.lax.cond(active, epoch, skip, carry, key)
+        return carry, (*out, active)
+
+    @jax.jit
+    def epochs(carry: _Carry, keys, indices):
+        return jax.lax.scan(maybe_epoch, carry, (keys, indices))
+
+    net = params["net"]
+    carry = _Carry(net, opt.init(net), net, jnp.full((M,), jnp.inf), jnp.zeros((M,), jnp.int32))
+    history = {"train_nll": [], "val_nll": [], "val_nll_members": [], "n_train": n_tr, "n_val": n_val}
+    best_epoch = np.zeros(M, int)
+    from tqdm.auto import tqdm
+
+    t0 = time.perf_counter()
+    bar = tqdm(total=config.max_epochs, desc="fit E-MDN", disable=not config.progress, leave=False)
+    n_calls = math.ceil(config.max_epochs / per_call)
+    epoch_keys = jax.random.split(k_train, n_calls * per_call).reshape(n_calls, per_call, -1)
+    for c in range(n_calls):
+        carry, (tr_loss, val, better, active) = epochs(carry, epoch_keys[c], c * per_call + jnp.arange(per_call))
+        todo = int(np.sum(np.asarray(active)))
+        tr_loss, val, better = np.asarray(tr_loss)[:todo], np.asarray(val)[:todo], np.asarray(better)[:todo]
+        if config.adversarial:
+            tr_loss = tr_loss / 2.0  # report the clean-plus-adversarial mean per example
+        for e in range(todo):
+            history["train_nll"].append(float(tr_loss[e].mean()) + nll_offset)
+            history["val_nll"].append(float(val[e].mean()) + nll_offset if n_val else math.nan)
+            history["val_nll_members"].append((val[e] + nll_offset).tolist() if n_val else [])
+            best_epoch[better[e]] = c * per_call + e
+        bar.update(todo)
+        bar.set_postfix(train=f"{history['train_nll'][-1]:.3f}", val=f"{history['val_nll'][-1]:.3f}")
+        if n_val and bool(np.all(np.asarray(carry.stall) >= config.patience)):
+            break
+    bar.close()
+    history["seconds"] = time.perf_counter() - t0
+    history["epochs"] = len(history["train_nll"])
+    history["best_epoch"] = best_epoch.tolist()
+    final = carry.best_net if n_val else carry.net
+    return {**params, "net": final}, history
