@@ -65,7 +65,12 @@ class MPPIConfig:
     rollouts. `uncertainty`, `uncertainty_dims`: how σ is reduced from a `Prediction` (`mppi.costs.uncertainty`).
     `carry_temperature`: start each decision from the previous decision's final λ (the thesis's loop) instead
     of λ₀ (default: decisions do not depend on how long the episode has run). `unroll`: scan unroll of the
-    horizon loop (speed only).
+    horizon loop (speed only). `sigma_at`: which σ the running cost of step j sees — "predicted" (default):
+    the model's uncertainty *at* the predicted state x_{j+1} (from one more model call at x_T), so that
+    a sequence is charged for the uncertain place it leads to in the same step; "input": σ of the
+    prediction that produced x_{j+1}, which is the uncertainty at its input x_j — a step into an uncertain
+    region then goes uncharged until the next step (the planner sees a region one push late), and the
+    current state's σ, equal for all samples, is charged instead.
 
     The defaults are for the push task (pose (x, y, θ), action in [0, 1]); see
     `train/experiments/push.py` for the tuned push defaults and the thesis preset.
@@ -96,6 +101,7 @@ class MPPIConfig:
     action_dim: int = 1
     carry_temperature: bool = False
     unroll: int = 1
+    sigma_at: str = "predicted"
 
     def __post_init__(self):
         def setf(name, value):
@@ -142,6 +148,8 @@ class MPPIConfig:
             raise ValueError(f"u_min must be < u_max, got u_min={self.u_min}, u_max={self.u_max}")
         if not all(a <= v <= b for a, v, b in zip(lo, self.u_init, hi)):
             raise ValueError(f"u_init must lie within [u_min, u_max], got {self.u_init}")
+        if self.sigma_at not in ("predicted", "input"):
+            raise ValueError(f"sigma_at must be 'predicted' or 'input', got {self.sigma_at!r}")
         if self.uncertainty not in UNCERTAINTY_KINDS:
             raise ValueError(f"uncertainty must be one of {UNCERTAINTY_KINDS}, got {self.uncertainty!r}")
         if self.uncertainty_dims is not None:
@@ -338,11 +346,13 @@ class MPPI:
         x = jnp.broadcast_to(x0, (n * R, cfg.state_dim))
         vt = jnp.repeat(v, R, axis=0) if R > 1 else v  # (n*R, T, du)
         vt = jnp.swapaxes(vt, 0, 1)  # (T, n*R, du)
-        keys = jax.random.split(key, T)
-        run = jax.vmap(self._running, in_axes=(0, 0, 0, None))
+        lookahead = cfg.sigma_at == "predicted"
+        if lookahead:  # one more model call, at x_T, for the uncertainty there (its action: the last one)
+            vt = jnp.concatenate([vt, vt[-1:]], axis=0)
+        steps = vt.shape[0]
+        keys = jax.random.split(key, steps)
 
-        def body(carry, inp):
-            x, S = carry
+        def body(x, inp):
             u_t, k_t = inp
             if self.sample_fn is not None:
                 ks = jax.random.split(k_t, n * R)
@@ -358,11 +368,15 @@ class MPPI:
                 if sampling:
                     eps = jax.random.normal(k_t, x_next.shape, x_next.dtype)
                     x_next = x_next + jnp.sqrt(jnp.maximum(pred.var, 0.0)) * eps
-            S = S + run(x_next, u_t, sigma, ctx)
-            return (x_next, S), None
+            return x_next, (x_next, sigma)
 
-        S0 = jnp.zeros((n * R,), jnp.float32)
-        (xT, S), _ = lax.scan(body, (x, S0), (vt, keys), unroll=min(cfg.unroll, T))
+        _, (xs, sig) = lax.scan(body, x, (vt, keys), unroll=min(cfg.unroll, steps))
+        # xs[j] = x_{j+1}; sig[j] = σ of the model at x_j
+        sig = sig[1:] if lookahead else sig  # σ at x_{j+1} (the predicted state) or at x_j (the input)
+        xs, vt = xs[:T], vt[:T]
+        run = jax.vmap(jax.vmap(self._running, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, None))
+        S = jnp.sum(run(xs, vt, sig, ctx), axis=0)
+        xT = xs[-1]
         S = S + jax.vmap(self._terminal, in_axes=(0, None))(xT, ctx)
         S = jnp.nan_to_num(S.astype(jnp.float32), nan=_BIG, posinf=_BIG, neginf=-_BIG)
         if R > 1:

@@ -253,21 +253,37 @@ def test_uncertainty_reductions():
         uncertainty(pred, "aleatoric")
 
 
-def test_gamma_steers_plans_away_from_uncertainty():
-    # a point that moves by u; σ is high for x > 0: with γ = 0 the plan goes straight to the goal at +1,
-    # with γ > 0 it stays short of the uncertain side
+def _half_line_planner(sigma_at: str, horizon: int) -> MPPI:
+    """A point that moves by u; the model is uncertain (σ = 1) at x > 0, certain at x <= 0."""
+
     def model(x, u):
-        sig2 = jnp.where(x + u > 0.0, 1.0, 0.0)
+        sig2 = jnp.where(x > 0.0, 1.0, 0.0)
         return Prediction(x + u, sig2, sig2)
 
-    cfg = MPPIConfig(samples=256, horizon=3, iterations=10, noise_std=0.5, q=(1.0,), r=(0.0,), gamma=0.0,
-                     u_min=(-1.0,), u_max=(1.0,), u_init=(0.0,), state_dim=1, action_dim=1, temperature=0.1)
-    planner = MPPI(model, *push_cost(angle_dims=()), config=cfg)
+    cfg = MPPIConfig(samples=256, horizon=horizon, iterations=10, noise_std=0.5, q=(1.0,), r=(0.0,), gamma=0.0,
+                     u_min=(-1.0,), u_max=(1.0,), u_init=(0.0,), state_dim=1, action_dim=1, temperature=0.1,
+                     sigma_at=sigma_at)
+    return MPPI(model, *push_cost(angle_dims=()), config=cfg)
+
+
+def test_gamma_steers_plans_away_from_uncertainty():
+    # with γ = 0 the plan goes straight to the goal at +1; with γ > 0 it stays on the known side
+    planner = _half_line_planner("predicted", 3)
     state = planner.init(jax.random.key(0), goal=jnp.array([1.0]))
     u0, _, _ = planner.step(state, jnp.array([-0.5]))
     u1, _, _ = planner.step(state, jnp.array([-0.5]), planner.default_params()._replace(gamma=jnp.float32(10.0)))
-    assert float(u0[0]) > 0.5 + 0.3  # crosses into x > 0
+    assert float(-0.5 + u0[0]) > 0.3  # crosses into x > 0
     assert float(-0.5 + u1[0]) <= 0.0  # stays on the known side
+
+
+def test_sigma_at_predicted_state_sees_the_region_one_step_earlier():
+    # one-step horizon from x = -0.5: "predicted" charges σ at x_1 and stops short of x > 0; "input"
+    # charges σ at x_0 (the same for every sample) and walks in
+    for sigma_at, crosses in (("predicted", False), ("input", True)):
+        planner = _half_line_planner(sigma_at, 1)
+        params = planner.default_params()._replace(gamma=jnp.float32(10.0))
+        u, _, _ = planner.step(planner.init(jax.random.key(0), goal=jnp.array([1.0])), jnp.array([-0.5]), params)
+        assert (float(-0.5 + u[0]) > 0.3) == crosses, sigma_at
 
 
 # ---------------------------------------------------------------------------------------------- bad input
