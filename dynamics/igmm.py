@@ -19,22 +19,25 @@ Update of one datum ``x`` (D,), exactly as Engel & Heinen (2010):
 * priors are ``p(j) = sp_j / sum sp``; components with ``v_j > v_min`` and ``sp_j < sp_min`` are
   removed (their slot is freed).
 
-Keeping covariances positive definite, without any eigendecomposition. With ``e = x - mu_j(old)``
-the update above is ``C' = a C + c e e^T`` with ``a = 1 - w`` and ``c = w((1-w)^2 - w)``. Let ``F =
-diag(cov_floor)``. Every stored covariance satisfies ``C >= F`` (Loewner order) and each update keeps it:
+Representation and positive definiteness, with no factorisation or eigendecomposition per step:
+each component stores the *inverse Cholesky factor* ``U_j`` (lower triangular, positive diagonal,
+``C_j^{-1} = U_j^T U_j``), so ``C_j`` is symmetric positive definite by construction. With
+``e = x - mu_j(old)`` and ``p = U_j e`` (``d_j^2 = |p|^2``) the update above is exactly
+``C' = a C + c e e^T`` with ``a = 1 - w``, ``c = w((1-w)^2 - w)``, i.e.
+``C' = a L (I + (c/a) p p^T) L^T``; the Cholesky factor of ``I + alpha p p^T`` and its inverse have a
+closed form (Gill, Golub, Murray & Saunders 1974), so ``U' = (I + alpha p p^T)^{-1/2}_chol U / sqrt(a)``
+costs O(D^2) per component. Two safeguards, both documented in the state:
 
-1. ``c >= 0`` (always once ``sp >= 1.62``, i.e. after a component's first update or two): the stored
-   matrix is ``C' = a C + c e e^T + w F``: the E&H recursion acting on ``C - F`` (the floor is a
-   constant ``F`` added to an exact E&H covariance, like scikit-learn's ``reg_covar``).
-2. ``c < 0`` (the E&H downdate ``-dmu dmu^T`` outweighs ``w e* e*^T``; happens only while ``w > 0.38``):
-   ``a C + c e e^T`` scales the variance along the whitened direction of ``e`` by
-   ``m = 1 + (c/a) d^2``, which E&H's formula lets go negative (an indefinite matrix) for
-   ``d^2 > a/|c|``. ``c`` is clamped so that ``m >= DOWNDATE_KEEP`` (0.1), and ``a (1 - m) F`` is added
-   back, which restores ``C' >= F`` exactly.
+1. ``c < 0`` happens while ``w > 0.38`` (a component's first update or two): E&H's ``-dmu dmu^T``
+   then outweighs ``w e* e*^T`` and scales the variance along ``e`` by ``m = 1 + (c/a) d^2``, which
+   E&H's formula lets go negative (an indefinite "covariance") for ``d^2 > a/|c|``. ``c`` is clamped
+   so that ``m >= DOWNDATE_KEEP`` (0.1). Otherwise the recursion is exactly E&H's.
+2. floor: every conditional variance ``Var(x_k | x_0..x_{k-1}) = 1/U_kk^2`` is kept >= ``cov_floor_k``
+   by scaling row k of ``U`` (which keeps the regression of ``x_k`` on ``x_<k`` and only *inflates*
+   the covariance, ``C' >= C``). This stops variances collapsing on degenerate data (e.g.
+   ``f_t ~ f_{t-1}`` at a high control rate) and bounds the predicted force variance below.
 
-The result is symmetrised and factorised (a Cholesky factor is cached in the state, so ``predict``
-on the leading input dimensions needs no factorisation at all). Should float32 round-off still
-break a factorisation, that component's covariance falls back to its (floored) diagonal.
+``covs``, ``chol`` and ``precisions`` are computed from ``U`` on access (state properties).
 """
 
 from __future__ import annotations
@@ -153,8 +156,9 @@ class IGMMConfig:
     v_min, sp_min: a component older than ``v_min`` data that has gathered less than ``sp_min``
                 posterior mass is removed. Defaults 20 and 2: after 20 data it must have explained
                 at least one more datum than the one that created it.
-    cov_floor:  floor F on every covariance, ``C >= diag(cov_floor)`` (float or D floats, squared data
-                units); None: ``(0.01 * sigma_init)**2`` per dimension. Must be < sigma_init**2.
+    cov_floor:  floor on every conditional variance ``Var(x_k | x_<k)`` of every component (float or D
+                floats, squared data units); None: ``(0.01 * sigma_init)**2`` per dimension. Must be
+                < sigma_init**2. Stored as a tuple.
     """
 
     dim: int
@@ -218,20 +222,42 @@ def default_params(config: IGMMConfig) -> IGMMParams:
 
 
 class IGMMState(NamedTuple):
-    """A mixture with C fixed slots over D dims; inactive slots hold mu = 0, C = diag(sigma_init^2).
+    """A mixture with C fixed slots over D dims. Inactive slots hold mu = 0, U = diag(1/sigma_init).
 
-    means: (C, D); covs: (C, D, D) positive definite, >= diag(cov_floor); chol: (C, D, D) lower
-    Cholesky factor of covs (cached); sp: (C,) accumulated posterior mass (0 when inactive);
-    v: (C,) age in data (0 when inactive); active: (C,) bool; count: () int32 data seen.
+    means:    (C, D) component means.
+    inv_chol: (C, D, D) lower-triangular ``U_j`` with positive diagonal, ``C_j^{-1} = U_j^T U_j``.
+    sp:       (C,) accumulated posterior mass (0 when inactive); priors are ``sp / sum sp``.
+    v:        (C,) age in data seen since creation (0 when inactive).
+    active:   (C,) bool.
+    count:    () int32, data seen.
+    Derived on access (not stored): ``covs`` (C, D, D), ``chol`` (C, D, D) lower Cholesky factors of
+    covs, ``precisions`` (C, D, D). Batched states (vmapped trials) work the same.
     """
 
     means: Array
-    covs: Array
-    chol: Array
+    inv_chol: Array
     sp: Array
     v: Array
     active: Array
     count: Array
+
+    @property
+    def chol(self) -> Array:
+        """(..., C, D, D) lower Cholesky factors ``L_j = U_j^{-1}`` of the covariances."""
+        eye = jnp.broadcast_to(jnp.eye(self.inv_chol.shape[-1], dtype=self.inv_chol.dtype), self.inv_chol.shape)
+        return jax.scipy.linalg.solve_triangular(self.inv_chol, eye, lower=True)
+
+    @property
+    def covs(self) -> Array:
+        """(..., C, D, D) component covariances ``L L^T`` (symmetric positive definite)."""
+        l = self.chol
+        return l @ jnp.swapaxes(l, -1, -2)
+
+    @property
+    def precisions(self) -> Array:
+        """(..., C, D, D) inverse covariances ``U^T U``."""
+        u = self.inv_chol
+        return jnp.swapaxes(u, -1, -2) @ u
 
 
 def _check_params(params: IGMMParams, config: IGMMConfig) -> None:
@@ -250,17 +276,19 @@ def _check_params(params: IGMMParams, config: IGMMConfig) -> None:
 
 
 def init(config: IGMMConfig, params: IGMMParams | None = None) -> IGMMState:
-    """An empty mixture: no active component. ``params`` (default from config) gives sigma_init."""
+    """An empty mixture (no active component) with ``config.capacity`` slots of ``config.dim`` dims.
+
+    params: optional (traced) numeric settings; only ``sigma_init`` is used here.
+    """
     if not isinstance(config, IGMMConfig):
         raise ValueError(f"config must be an IGMMConfig, got {type(config).__name__}")
-    params = default_params(config) if params is None else params
-    _check_params(params, config)
+    if params is not None:
+        _check_params(params, config)
+    sig = jnp.asarray(config.sigma_init if params is None else params.sigma_init, jnp.float32)
     c, d = config.capacity, config.dim
-    sig = jnp.asarray(params.sigma_init, jnp.float32)
     return IGMMState(
         means=jnp.zeros((c, d), jnp.float32),
-        covs=jnp.broadcast_to(jnp.diag(sig**2), (c, d, d)),
-        chol=jnp.broadcast_to(jnp.diag(sig), (c, d, d)),
+        inv_chol=jnp.broadcast_to(jnp.diag(1.0 / sig), (c, d, d)),
         sp=jnp.zeros((c,), jnp.float32),
         v=jnp.zeros((c,), jnp.float32),
         active=jnp.zeros((c,), bool),
@@ -268,41 +296,11 @@ def init(config: IGMMConfig, params: IGMMParams | None = None) -> IGMMState:
     )
 
 
-# ----------------------------------------------------------------------------------------------
-# Small dense linear algebra, unrolled over D (vectorised over components and trials)
-# ----------------------------------------------------------------------------------------------
-def _cholesky(a: Array) -> Array:
-    """Lower Cholesky factor of (..., n, n) SPD matrices; NaN where not positive definite."""
-    n = a.shape[-1]
-    rows = jnp.arange(n)
-    cols = []
-    for j in range(n):
-        s = a[..., :, j]
-        if j > 0:
-            prev = jnp.stack(cols, axis=-1)  # (..., n, j)
-            s = s - jnp.einsum("...ik,...k->...i", prev, prev[..., j, :])
-        d = jnp.sqrt(s[..., j])
-        cols.append(jnp.where(rows >= j, s / d[..., None], 0.0))
-    return jnp.stack(cols, axis=-1)
-
-
-def _solve_lower(l: Array, b: Array) -> Array:
-    """z with ``l z = b`` for lower-triangular l (..., n, n) and b (..., n)."""
-    n = l.shape[-1]
-    z = []
-    for i in range(n):
-        r = b[..., i]
-        if i > 0:
-            r = r - jnp.sum(l[..., i, :i] * jnp.stack(z, axis=-1), axis=-1)
-        z.append(r / l[..., i, i])
-    return jnp.stack(z, axis=-1)
-
-
 def _masked_softmax(logits: Array, mask: Array) -> Array:
     """softmax over the last axis restricted to ``mask`` (log-sum-exp); all zeros where none is masked in."""
-    neg = jnp.where(mask, logits, -jnp.inf)
-    top = jnp.max(jnp.where(mask, logits, jnp.finfo(logits.dtype).min), axis=-1, keepdims=True)
-    e = jnp.where(mask, jnp.exp(neg - top), 0.0)
+    safe = jnp.where(mask, logits, jnp.finfo(logits.dtype).min)
+    top = jnp.max(safe, axis=-1, keepdims=True)
+    e = jnp.where(mask, jnp.exp(safe - top), 0.0)
     tot = jnp.sum(e, axis=-1, keepdims=True)
     return e / jnp.where(tot > 0, tot, 1.0)
 
@@ -328,20 +326,28 @@ def chi2_quantile(p: Array, dof: int, iters: int = 6) -> Array:
 # ----------------------------------------------------------------------------------------------
 # Update
 # ----------------------------------------------------------------------------------------------
-def _log_gauss(chol: Array, means: Array, x: Array) -> tuple[Array, Array]:
-    """(log N(x | mu_j, C_j), d_j^2) for every slot; chol (C, D, D), means (C, D), x (D,)."""
-    z = _solve_lower(chol, x - means)
-    d2 = jnp.sum(z * z, axis=-1)
-    half_logdet = jnp.sum(jnp.log(jnp.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)
-    return -0.5 * d2 - half_logdet - 0.5 * means.shape[-1] * _LOG_2PI, d2
+def _log_gauss(inv_chol: Array, means: Array, x: Array) -> tuple[Array, Array, Array]:
+    """(log N(x | mu_j, C_j), d_j^2, p_j = U_j (x - mu_j)) for every slot."""
+    p = jnp.sum(inv_chol * (x - means)[:, None, :], axis=-1)
+    d2 = jnp.sum(p * p, axis=-1)
+    log_det_u = jnp.sum(jnp.log(jnp.diagonal(inv_chol, axis1=-2, axis2=-1)), axis=-1)
+    return -0.5 * d2 + log_det_u - 0.5 * means.shape[-1] * _LOG_2PI, d2, p
+
+
+def _exclusive_row_cumsum(q: Array) -> Array:
+    """Row i of the result is ``sum_{j<i} q[..., j, :]``; q (..., n, m). Unrolled (n is small)."""
+    acc = jnp.zeros_like(q[..., 0, :])
+    rows = []
+    for i in range(q.shape[-2]):
+        rows.append(acc)
+        acc = acc + q[..., i, :]
+    return jnp.stack(rows, axis=-2)
 
 
 def _update(state: IGMMState, x: Array, params: IGMMParams | None, config: IGMMConfig) -> IGMMState:
     dtype = jnp.float32
     x = jnp.asarray(x, dtype)
-    d = config.dim
-    floor = jnp.asarray(config.cov_floor, dtype)
-    floor_m = jnp.diag(floor)
+    cap, d = config.capacity, config.dim
     if params is None:
         thr = jnp.asarray(config.novelty_threshold, dtype)
         sig = jnp.asarray(config.sigma_init, dtype)
@@ -350,69 +356,61 @@ def _update(state: IGMMState, x: Array, params: IGMMParams | None, config: IGMMC
         thr = chi2_quantile(params.novelty_p, d)
         sig = jnp.asarray(params.sigma_init, dtype)
         v_min, sp_min = jnp.asarray(params.v_min, dtype), jnp.asarray(params.sp_min, dtype)
-    init_cov, init_chol = jnp.diag(sig**2), jnp.diag(sig)
+    u_init = jnp.diag(1.0 / sig)
+    u_max = 1.0 / jnp.sqrt(jnp.asarray(config.cov_floor, dtype))  # (D,) largest allowed U_kk
 
     active = state.active
-    log_n, d2 = _log_gauss(state.chol, state.means, x)
+    u = state.inv_chol
+    log_n, d2, p = _log_gauss(u, state.means, x)
     novel = jnp.all(jnp.logical_or(~active, d2 > thr))
 
-    # --- update branch (E&H) ---------------------------------------------------------------
+    # --- update branch (E&H): posteriors in log space ---------------------------------------
     tot_sp = jnp.sum(jnp.where(active, state.sp, 0.0))
     log_prior = jnp.log(jnp.where(active, state.sp, 1.0)) - jnp.log(jnp.where(tot_sp > 0, tot_sp, 1.0))
     post = _masked_softmax(log_prior + log_n, active)  # p(j|x), zeros on inactive slots
     v_u = state.v + active.astype(dtype)
     sp_u = state.sp + post
-    w = jnp.where(active, post / jnp.where(active, sp_u, 1.0), 0.0)  # (C,)
-    e = x - state.means  # (C, D)
-    dmu = w[:, None] * e
-    means_u = state.means + dmu
-    e_star = x - means_u
-    a = 1.0 - w
-    # E&H literally: (1-w) C + w e* e*^T - dmu dmu^T  ==  a C + c e e^T
+    w = jnp.where(active, post / jnp.where(active, sp_u, 1.0), 0.0)  # (C,) in [0, 1/2]
+    means_u = state.means + w[:, None] * (x - state.means)
+    # (1-w) C + w e* e*^T - dmu dmu^T == a C + c e e^T  (e = x - mu_old, e* = (1-w) e, dmu = w e)
+    a = jnp.maximum(1.0 - w, 1e-6)
     c = w * ((1.0 - w) ** 2 - w)
-    c_min = -a * (1.0 - DOWNDATE_KEEP) / jnp.maximum(d2, 1e-30)
-    c_cl = jnp.maximum(c, c_min)
-    m = jnp.minimum(1.0, 1.0 + c_cl / a * d2)
-    outer = e[:, :, None] * e[:, None, :]
-    covs_u = (
-        a[:, None, None] * state.covs
-        + w[:, None, None] * e_star[:, :, None] * e_star[:, None, :]
-        - dmu[:, :, None] * dmu[:, None, :]
-        + (c_cl - c)[:, None, None] * outer
-        + (w + a * (1.0 - m))[:, None, None] * floor_m
-    )
-    covs_u = 0.5 * (covs_u + jnp.swapaxes(covs_u, -1, -2))
+    c = jnp.maximum(c, -a * (1.0 - DOWNDATE_KEEP) / jnp.maximum(d2, 1e-30))  # keep m >= DOWNDATE_KEEP
+    alpha = c / a
+    # C' = a L (I + alpha p p^T) L^T;  U' = N U / sqrt(a) with N = chol(I + alpha p p^T)^{-1}:
+    # N_kk = sqrt(t_{k-1}/t_k), N_ik = -alpha p_i p_k / sqrt(t_{i-1} t_i) (i > k), t_k = 1 + alpha sum_{j<=k} p_j^2
+    t = 1.0 + alpha[:, None] * jnp.cumsum(p * p, axis=-1)
+    t_prev = jnp.concatenate([jnp.ones((cap, 1), dtype), t[:, :-1]], axis=-1)
+    n_diag = jnp.sqrt(t_prev / t)
+    g = -alpha[:, None] * p / jnp.sqrt(t_prev * t)
+    below = _exclusive_row_cumsum(p[:, :, None] * u)  # row i: sum_{j<i} p_j U_j,:
+    u_u = (n_diag[:, :, None] * u + g[:, :, None] * below) / jnp.sqrt(a)[:, None, None]
 
-    # --- creation branch ---------------------------------------------------------------------
-    slot = jnp.argmin(jnp.where(active, state.sp, -jnp.inf))  # first free slot, else the weakest
-    is_new = jnp.arange(config.capacity) == slot
+    # --- creation branch: first free slot, else the weakest (lowest sp) ----------------------
+    slot = jnp.argmin(jnp.where(active, state.sp, -jnp.inf))
+    is_new = jnp.arange(cap) == slot
 
     def pick(new_val, upd_val, old_val):
         created = jnp.where(is_new.reshape((-1,) + (1,) * (old_val.ndim - 1)), new_val, old_val)
         return jnp.where(novel, created, upd_val)
 
     means = pick(x, means_u, state.means)
-    covs = pick(init_cov, covs_u, state.covs)
+    u = pick(u_init, u_u, u)
     sp = pick(1.0, sp_u, state.sp)
     v = pick(1.0, v_u, state.v)
     act = jnp.where(novel, active | is_new, active)
 
-    # --- pruning -----------------------------------------------------------------------------
+    # --- floor every conditional variance: 1/U_kk^2 >= cov_floor_k (row scaling) ------------
+    u_diag = jnp.diagonal(u, axis1=-2, axis2=-1)
+    u = u * jnp.minimum(1.0, u_max / u_diag)[:, :, None]
+
+    # --- pruning: v > v_min and sp < sp_min -----------------------------------------------------
     keep = act & ~((v > v_min) & (sp < sp_min))
-    kb = keep[:, None, None]
     means = jnp.where(keep[:, None], means, 0.0)
-    covs = jnp.where(kb, covs, init_cov)
+    u = jnp.where(keep[:, None, None], u, u_init)
     sp = jnp.where(keep, sp, 0.0)
     v = jnp.where(keep, v, 0.0)
-
-    # --- factorise (fallback to the floored diagonal should round-off break one) ---------------
-    chol = _cholesky(covs)
-    ok = jnp.all(jnp.isfinite(chol), axis=(-1, -2), keepdims=True)
-    diag = jnp.maximum(jnp.diagonal(covs, axis1=-2, axis2=-1), floor)
-    covs = jnp.where(ok, covs, jax.vmap(jnp.diag)(diag))
-    chol = jnp.where(ok, chol, jax.vmap(jnp.diag)(jnp.sqrt(diag)))
-    chol = jnp.where(kb, chol, init_chol)
-    return IGMMState(means, covs, chol, sp, v, keep, state.count + 1)
+    return IGMMState(means, u, sp, v, keep, state.count + 1)
 
 
 _update_jit = jax.jit(_update, static_argnames=("config",))
@@ -422,9 +420,10 @@ def _check_state(state: IGMMState, config: IGMMConfig) -> None:
     if not isinstance(state, IGMMState):
         raise ValueError(f"state must be an IGMMState (from init), got {type(state).__name__}")
     c, d = config.capacity, config.dim
-    if jnp.shape(state.means) != (c, d) or jnp.shape(state.covs) != (c, d, d):
+    if jnp.shape(state.means) != (c, d) or jnp.shape(state.inv_chol) != (c, d, d):
         raise ValueError(
-            f"state does not match config (capacity={c}, dim={d}): means {jnp.shape(state.means)}, covs {jnp.shape(state.covs)}"
+            f"state does not match config (capacity={c}, dim={d}): means {jnp.shape(state.means)}, "
+            f"inv_chol {jnp.shape(state.inv_chol)} (one trial's state; vmap for a batch)"
         )
 
 
@@ -432,10 +431,10 @@ def update(state: IGMMState, x: Array, config: IGMMConfig, params: IGMMParams | 
     """Learn one datum ``x`` (D,) (Engel & Heinen 2010; see the module docstring). Pure.
 
     state: from ``init``/``update``; config: static (hashable); params: optional traced numeric
-    settings (``default_params(config)``), e.g. vmapped novelty_p in a sweep; None uses the config's
-    values as compile-time constants (the chi-square quantile then costs nothing per step).
+    settings (``default_params(config)``), e.g. a vmapped ``novelty_p`` in a sweep; None uses the
+    config's values as compile-time constants (the chi-square quantile then costs nothing per step).
     One datum per call: ``vmap`` over trials, ``lax.scan`` over time. Raises ValueError for a
-    concrete ``x`` of the wrong shape or with NaN/inf (tracers are not inspected).
+    concrete ``x`` of the wrong shape or with NaN/inf (traced values are not inspected).
     """
     if not isinstance(config, IGMMConfig):
         raise ValueError(f"config must be an IGMMConfig, got {type(config).__name__}")
@@ -448,8 +447,15 @@ def update(state: IGMMState, x: Array, config: IGMMConfig, params: IGMMParams | 
     return _update_jit(state, x, params, config)
 
 
+def _fit(state, xs, params, config):
+    return jax.lax.scan(lambda s, x: (_update(s, x, params, config), None), state, xs)[0]
+
+
+_fit_jit = jax.jit(_fit, static_argnames=("config",))
+
+
 def fit(state: IGMMState, xs: Array, config: IGMMConfig, params: IGMMParams | None = None) -> IGMMState:
-    """Learn the data ``xs`` (T, D) in order, one ``update`` per row, in a ``lax.scan``."""
+    """Learn the data ``xs`` (T, D) in order, one ``update`` per row, in one ``lax.scan``."""
     if not isinstance(config, IGMMConfig):
         raise ValueError(f"config must be an IGMMConfig, got {type(config).__name__}")
     _check_state(state, config)
@@ -461,28 +467,26 @@ def fit(state: IGMMState, xs: Array, config: IGMMConfig, params: IGMMParams | No
     return _fit_jit(state, jnp.asarray(xs, jnp.float32), params, config)
 
 
-def _fit(state, xs, params, config):
-    return jax.lax.scan(lambda s, x: (_update(s, x, params, config), None), state, xs)[0]
-
-
-_fit_jit = jax.jit(_fit, static_argnames=("config",))
-
-
 def priors(state: IGMMState) -> Array:
-    """Mixture weights ``sp_j / sum sp`` (C,); zero on inactive slots, all zero when none is active."""
+    """Mixture weights ``sp_j / sum sp`` (..., C); zero on inactive slots, all zero when none is active."""
     sp = jnp.where(state.active, state.sp, 0.0)
-    tot = jnp.sum(sp)
+    tot = jnp.sum(sp, axis=-1, keepdims=True)
     return sp / jnp.where(tot > 0, tot, 1.0)
 
 
 def num_components(state: IGMMState) -> Array:
-    """Number of active components, () int32."""
-    return jnp.sum(state.active.astype(jnp.int32))
+    """Number of active components, (...) int32."""
+    return jnp.sum(state.active.astype(jnp.int32), axis=-1)
+
+
+def mixture(state: IGMMState) -> tuple[Array, Array, Array]:
+    """``(weights (C,), means (C, D), covs (C, D, D))`` of the state, as ``gmr`` takes them."""
+    return priors(state), state.means, state.covs
 
 
 def log_density(state: IGMMState, x: Array) -> Array:
-    """log p(x) of the mixture at x (D,) (log-sum-exp); -inf when no component is active."""
-    log_n, _ = _log_gauss(state.chol, state.means, jnp.asarray(x, jnp.float32))
+    """log p(x) of the mixture at one point x (D,) (log-sum-exp); -inf when no component is active."""
+    log_n, _, _ = _log_gauss(state.inv_chol, state.means, jnp.asarray(x, jnp.float32))
     w = priors(state)
     return jax.nn.logsumexp(jnp.where(state.active, log_n, -jnp.inf), b=jnp.where(state.active, w, 0.0))
 
@@ -491,7 +495,10 @@ def log_density(state: IGMMState, x: Array) -> Array:
 # Gaussian mixture regression
 # ----------------------------------------------------------------------------------------------
 def _split(in_idx: Sequence[int], dim: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
-    in_idx = tuple(int(i) for i in in_idx)
+    try:
+        in_idx = tuple(int(i) for i in in_idx)
+    except TypeError as err:
+        raise ValueError(f"in_idx must be a static tuple of ints, got {in_idx!r}") from err
     if len(in_idx) == 0 or len(set(in_idx)) != len(in_idx) or any(i < 0 or i >= dim for i in in_idx):
         raise ValueError(f"in_idx must be distinct dimensions in [0, {dim}), at least one, got {in_idx}")
     out_idx = tuple(i for i in range(dim) if i not in in_idx)
@@ -501,7 +508,7 @@ def _split(in_idx: Sequence[int], dim: int) -> tuple[tuple[int, ...], tuple[int,
 
 
 def _combine(h: Array, cm: Array, ccov: Array, empty_cov: Array) -> tuple[Array, Array]:
-    """Moment-match the conditional mixture: h (C,), cm (C, Do), ccov (C, Do, Do)."""
+    """Moment-match the conditional mixture: gates h (C,), means cm (C, Do), covs ccov (C, Do, Do)."""
     mean = jnp.sum(h[:, None] * cm, axis=0)
     dev = cm - mean
     cov = jnp.sum(h[:, None, None] * (ccov + dev[:, :, None] * dev[:, None, :]), axis=0)
@@ -510,34 +517,27 @@ def _combine(h: Array, cm: Array, ccov: Array, empty_cov: Array) -> tuple[Array,
     return jnp.where(any_, mean, 0.0), jnp.where(any_, cov, empty_cov)
 
 
-def _gmr_from_chol(log_w, mask, mu_i, mu_o, l_ii, sig_oi, sig_oo, x_in, empty_cov):
-    z = _solve_lower(l_ii, x_in - mu_i)  # (C, Di)
-    d_in = mu_i.shape[-1]
-    log_marg = (
-        -0.5 * jnp.sum(z * z, axis=-1)
-        - jnp.sum(jnp.log(jnp.diagonal(l_ii, axis1=-2, axis2=-1)), axis=-1)
-        - 0.5 * d_in * _LOG_2PI
-    )
-    h = _masked_softmax(log_w + log_marg, mask)
-    # W = L_ii^{-1} Sigma_io  (C, Di, Do), one forward substitution per output column
-    wmat = jax.vmap(_solve_lower, in_axes=(None, -1), out_axes=-1)(l_ii, jnp.swapaxes(sig_oi, -1, -2))
-    cm = mu_o + jnp.einsum("cio,ci->co", wmat, z)
-    ccov = sig_oo - jnp.einsum("cio,cip->cop", wmat, wmat)
-    return _combine(h, cm, ccov, empty_cov)
-
-
 def _gmr(weights, means, covs, x_in, in_idx, out_idx, empty_cov):
     ii, oo = jnp.asarray(in_idx), jnp.asarray(out_idx)
     mask = weights > 0
-    log_w = jnp.log(jnp.where(mask, weights, 1.0))
     sig_ii = covs[:, ii][:, :, ii]
     sig_oi = covs[:, oo][:, :, ii]
     sig_oo = covs[:, oo][:, :, oo]
-    # inactive (weight 0) slots may hold anything: give them an identity block so nothing NaNs
-    eye = jnp.eye(len(in_idx), dtype=covs.dtype)
-    sig_ii = jnp.where(mask[:, None, None], sig_ii, eye)
-    l_ii = _cholesky(sig_ii)
-    return _gmr_from_chol(log_w, mask, means[:, ii], means[:, oo], l_ii, sig_oi, sig_oo, x_in, empty_cov)
+    # weight-0 slots may hold anything: give them an identity block so that nothing NaNs
+    sig_ii = jnp.where(mask[:, None, None], sig_ii, jnp.eye(len(in_idx), dtype=covs.dtype))
+    l_ii = jnp.linalg.cholesky(sig_ii)
+    solve = lambda b: jax.scipy.linalg.solve_triangular(l_ii, b, lower=True)  # noqa: E731
+    z = solve((x_in - means[:, ii])[:, :, None])[:, :, 0]  # (C, Di)
+    log_marg = (
+        -0.5 * jnp.sum(z * z, axis=-1)
+        - jnp.sum(jnp.log(jnp.diagonal(l_ii, axis1=-2, axis2=-1)), axis=-1)
+        - 0.5 * len(in_idx) * _LOG_2PI
+    )
+    h = _masked_softmax(jnp.log(jnp.where(mask, weights, 1.0)) + log_marg, mask)
+    wmat = solve(jnp.swapaxes(sig_oi, -1, -2))  # L_ii^{-1} Sigma_io (C, Di, Do)
+    cm = means[:, oo] + jnp.einsum("cio,ci->co", wmat, z)
+    ccov = sig_oo - jnp.einsum("cio,cip->cop", wmat, wmat)
+    return _combine(h, cm, ccov, empty_cov)
 
 
 _gmr_jit = jax.jit(_gmr, static_argnames=("in_idx", "out_idx"))
@@ -546,16 +546,16 @@ _gmr_jit = jax.jit(_gmr, static_argnames=("in_idx", "out_idx"))
 def gmr(
     weights: Array, means: Array, covs: Array, x_in: Array, in_idx: Sequence[int], empty_cov: Array | None = None
 ) -> tuple[Array, Array]:
-    """Gaussian mixture regression: the moment-matched p(x_out | x_in) of a mixture over D dims.
+    """Gaussian mixture regression: the moment-matched ``p(x_out | x_in)`` of a mixture over D dims.
 
-    weights: (C,) mixture weights >= 0 (need not sum to 1; weight 0 = component ignored, so pass
-    weights already masked); means: (C, D); covs: (C, D, D) SPD where weight > 0; x_in: (Din,)
-    values of the dimensions ``in_idx`` (static tuple of Din distinct ints). The outputs are the
-    remaining dims in increasing order. Gating is by each component's *marginal* density of the
-    input dims (log space). Returns (mean (Dout,), cov (Dout, Dout)): the mixture's conditional
-    mean and total covariance (within-component conditional covariances + spread of the means).
-    When every weight is 0: mean zeros and ``empty_cov`` (default identity). One query per call;
-    vmap for more. Concrete inputs are validated (shapes, NaN, negative weights).
+    weights: (C,) >= 0 (need not sum to 1; a weight of 0 ignores that component, so pass weights
+    already masked); means: (C, D); covs: (C, D, D) symmetric positive definite where weight > 0;
+    x_in: (Din,) values of the dimensions ``in_idx`` (a static tuple of Din distinct ints). The
+    outputs are the remaining dims in increasing order. Gating is by each component's *marginal*
+    density of the input dims, in log space. Returns ``(mean (Dout,), cov (Dout, Dout))``: the
+    conditional mixture's mean and total covariance (within-component conditional covariances plus
+    the spread of the conditional means). When every weight is 0: mean zeros and ``empty_cov``
+    (default identity). One query per call; vmap for more. Concrete inputs are validated.
     """
     means = jnp.asarray(means, jnp.float32)
     if means.ndim != 2:
@@ -575,56 +575,74 @@ def gmr(
         check_finite(name, arr)
     if is_concrete(weights) and bool(np.any(np.asarray(weights) < 0)):
         raise ValueError("weights must be >= 0")
-    if empty_cov is None:
-        empty_cov = jnp.eye(len(out_idx), dtype=jnp.float32)
-    empty_cov = jnp.asarray(empty_cov, jnp.float32)
+    empty_cov = jnp.eye(len(out_idx), dtype=jnp.float32) if empty_cov is None else jnp.asarray(empty_cov, jnp.float32)
     if empty_cov.shape != (len(out_idx),) * 2:
         raise ValueError(f"empty_cov must have shape ({len(out_idx)}, {len(out_idx)}), got {empty_cov.shape}")
-    return _gmr_jit(weights, means, covs, x_in, in_idx, out_idx, empty_cov)
+    mean, cov = _gmr_jit(weights, means, covs, x_in, in_idx, out_idx, empty_cov)
+    if is_concrete(mean) and not (np.all(np.isfinite(np.asarray(mean))) and np.all(np.isfinite(np.asarray(cov)))):
+        raise ValueError("covs must be symmetric positive definite wherever weights > 0")
+    return mean, cov
+
+
+def _tri_inv(u: Array) -> Array:
+    """Inverse of small lower-triangular (..., n, n) matrices by forward substitution, unrolled over n."""
+    n = u.shape[-1]
+    rows = []
+    for i in range(n):
+        e_i = jnp.zeros((n,), u.dtype).at[i].set(1.0)
+        r = e_i - (jnp.sum(u[..., i, :i, None] * jnp.stack(rows, axis=-2), axis=-2) if i else 0.0)
+        rows.append(r / u[..., i, i][..., None])
+    return jnp.stack(rows, axis=-2)
+
+
+def _initial_out_cov(state: IGMMState, out_idx) -> Array:
+    # inactive slots hold U = diag(1/sigma_init); when none is active, slot 0 is one of them
+    s = 1.0 / jnp.diagonal(state.inv_chol[0])[jnp.asarray(out_idx)]
+    return jnp.diag(s * s)
 
 
 def _predict(state: IGMMState, x_in: Array, in_idx, out_idx):
     w = priors(state)
     empty = _initial_out_cov(state, out_idx)
-    if in_idx == tuple(range(len(in_idx))):
-        # leading inputs: the cached Cholesky factor of C_j already holds everything
-        di = len(in_idx)
-        l = state.chol
-        l_ii, l_oi, l_oo = l[:, :di, :di], l[:, di:, :di], l[:, di:, di:]
-        z = _solve_lower(l_ii, x_in - state.means[:, :di])
-        log_marg = (
-            -0.5 * jnp.sum(z * z, axis=-1)
-            - jnp.sum(jnp.log(jnp.diagonal(l_ii, axis1=-2, axis2=-1)), axis=-1)
-            - 0.5 * di * _LOG_2PI
-        )
-        mask = state.active
-        h = _masked_softmax(jnp.log(jnp.where(mask, w, 1.0)) + log_marg, mask)
-        cm = state.means[:, di:] + jnp.einsum("coi,ci->co", l_oi, z)
-        ccov = jnp.einsum("cop,cqp->coq", l_oo, l_oo)
-        return _combine(h, cm, ccov, empty)
-    return _gmr(w, state.means, state.covs, x_in, in_idx, out_idx, empty)
-
-
-def _initial_out_cov(state: IGMMState, out_idx) -> Array:
-    # slots that are inactive hold diag(sigma_init^2); when none is active, slot 0 is one of them
-    oo = jnp.asarray(out_idx)
-    return state.covs[0][oo][:, oo]
+    di = len(in_idx)
+    if in_idx != tuple(range(di)):
+        return _gmr(w, state.means, state.covs, x_in, in_idx, out_idx, empty)
+    # leading inputs: with U = L^{-1} (lower), U_ii = L_ii^{-1}; the conditional of the outputs has
+    # precision U_oo^T U_oo and mean mu_o - U_oo^{-1} U_oi (x_in - mu_i). No factorisation needed.
+    u = state.inv_chol
+    u_ii, u_oi, u_oo = u[:, :di, :di], u[:, di:, :di], u[:, di:, di:]
+    delta = x_in - state.means[:, :di]
+    z = jnp.sum(u_ii * delta[:, None, :], axis=-1)
+    log_marg = (
+        -0.5 * jnp.sum(z * z, axis=-1)
+        + jnp.sum(jnp.log(jnp.diagonal(u_ii, axis1=-2, axis2=-1)), axis=-1)
+        - 0.5 * di * _LOG_2PI
+    )
+    h = _masked_softmax(jnp.log(jnp.where(state.active, w, 1.0)) + log_marg, state.active)
+    v_oo = _tri_inv(u_oo)  # (C, Do, Do) lower: the conditional's Cholesky factor
+    r = jnp.sum(u_oi * delta[:, None, :], axis=-1)
+    cm = state.means[:, di:] - jnp.sum(v_oo * r[:, None, :], axis=-1)
+    ccov = jnp.sum(v_oo[:, :, None, :] * v_oo[:, None, :, :], axis=-1)
+    return _combine(h, cm, ccov, empty)
 
 
 _predict_jit = jax.jit(_predict, static_argnames=("in_idx", "out_idx"))
 
 
 def predict(state: IGMMState, x_in: Array, in_idx: Sequence[int] = IN_IDX) -> tuple[Array, Array]:
-    """GMR prediction of the remaining dims given ``x_in`` (Din,) at dims ``in_idx`` (static).
+    """GMR prediction of the dims not in ``in_idx`` given ``x_in`` (Din,) at dims ``in_idx`` (static).
 
-    For the thesis's model: ``predict(state, state_vector(xdot_t, f_t), IN_IDX)`` gives the mean
+    For the thesis's model, ``predict(state, state_vector(xdot_t, f_t), IN_IDX)`` gives the mean
     (3,) N and covariance (3, 3) N^2 of ``f_{t+1}``. Weights are the priors ``sp_j / sum sp`` of
-    active components. With no active component: mean zeros and the initial covariance
-    ``diag(sigma_init[out]^2)``. With ``in_idx`` the leading dims (0..Din-1) no factorisation is
-    needed (cached Cholesky). One query per call; vmap over trials.
+    the active components. With no active component: mean zeros and the initial covariance
+    ``diag(sigma_init[out]^2)``. For leading ``in_idx`` (0..Din-1, as IN_IDX) it needs no
+    factorisation (O(C D^2)); other ``in_idx`` go through ``gmr``. One trial's state, one query per
+    call; vmap over trials. Concrete ``x_in`` is validated (shape, NaN/inf).
     """
     if not isinstance(state, IGMMState):
         raise ValueError(f"state must be an IGMMState (from init), got {type(state).__name__}")
+    if jnp.ndim(state.means) != 2:
+        raise ValueError(f"state must be one trial's state with means (C, D) (vmap for a batch), got {jnp.shape(state.means)}")
     in_idx, out_idx = _split(in_idx, state.means.shape[-1])
     if jnp.shape(x_in) != (len(in_idx),):
         raise ValueError(f"x_in must have shape ({len(in_idx)},) to match in_idx, got {jnp.shape(x_in)}")
