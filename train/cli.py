@@ -11,6 +11,8 @@ COMMANDS: dict[str, str] = {
     "demo": "train.commands.demo",
     "collect": "train.commands.collect",
     "impedance": "train.commands.impedance",
+    "train": "train.commands.train_model",
+    "heatmap": "train.commands.heatmap",
     "bench": "train.commands.bench",
 }
 

@@ -125,14 +125,19 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tu
     order = np.asarray(jax.random.permutation(k_split, n))
     tr, va = order[:n_tr], order[n_tr:]
 
-    params = model.init(k_init)
-    params = model.with_normalisation(params, x[tr], u[tr], x_next[tr])
-    params = model.condition_prior(params, x[tr], k_prior)
+    va = va if n_val else tr[:1]  # without validation, a placeholder row that is never used
+
+    @jax.jit
+    def prepare(x_tr, u_tr, xn_tr, x_va, u_va, xn_va):  # one compiled call, not dozens of eager ops
+        params = model.init(k_init)
+        params = model.with_normalisation(params, x_tr, u_tr, xn_tr)
+        params = model.condition_prior(params, x_tr, k_prior)
+        encoded = [model.encode(params, x_tr, u_tr), model.encode_target(params, x_tr, xn_tr),
+                   model.encode(params, x_va, u_va), model.encode_target(params, x_va, xn_va)]
+        return params, encoded
+
+    params, (h_tr, y_tr, h_va, y_va) = prepare(x[tr], u[tr], x_next[tr], x[va], u[va], x_next[va])
     fixed, norm = params["fixed"], params["norm"]
-    h_tr = model.encode(params, x[tr], u[tr])
-    y_tr = model.encode_target(params, x[tr], x_next[tr])
-    h_va = model.encode(params, x[va], u[va]) if n_val else h_tr[:1]
-    y_va = model.encode_target(params, x[va], x_next[va]) if n_val else y_tr[:1]
     nll_offset = float(jnp.sum(jnp.log(norm["out_std"])))  # normalised -> state-change units
 
     M = model.members

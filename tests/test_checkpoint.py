@@ -1,0 +1,108 @@
+"""Model checkpoints: exact round trips for both kinds, and clear refusals of other files."""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dynamics.emdn import EMDN
+from dynamics.gp import GP, Hyper, posterior
+from train.checkpoint import MAGIC, load_model, read_header, save_model
+
+
+@pytest.fixture(scope="module")
+def emdn():
+    model = EMDN(3, 1, members=2, components=2, hidden=(8,), angle_dims=(2,), prior_nodes=6)
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(0, 10, (50, 2)), rng.uniform(-3, 3, (50, 1))], 1).astype(np.float32)
+    u = rng.uniform(0, 1, (50, 1)).astype(np.float32)
+    xn = x + rng.normal(0, 0.3, x.shape).astype(np.float32)
+    p = model.init(jax.random.PRNGKey(0))
+    p = model.with_normalisation(p, x, u, xn)
+    p = model.condition_prior(p, x, jax.random.PRNGKey(1))
+    return model, p, x, u
+
+
+@pytest.fixture(scope="module")
+def gp():
+    rng = np.random.default_rng(1)
+    z = rng.normal(size=(30, 5)).astype(np.float32)
+    y = rng.normal(size=(30, 3)).astype(np.float32)
+    model = GP(3, 1, (2,))
+    state = model.attach(posterior(z, y, Hyper(np.full(5, 1.3), 0.8, 0.05)))
+    return model, state
+
+
+def test_emdn_round_trip_gives_identical_predictions(tmp_path, emdn):
+    model, p, x, u = emdn
+    path = save_model(tmp_path / "m.ckpt", model, p, meta={"note": "test"})
+    model2, p2 = load_model(path, kind="emdn")
+    assert model2 == model
+    a, b = model.predict(p, x, u), model2.predict(p2, x, u)
+    for f in ("mean", "var", "epistemic"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    assert read_header(path)["meta"] == {"note": "test"}
+    assert [f for f in os.listdir(tmp_path) if f != "m.ckpt"] == []  # no temp file left behind
+
+
+def test_gp_round_trip_gives_identical_predictions(tmp_path, gp):
+    model, state = gp
+    path = save_model(tmp_path / "g.ckpt", model, state)
+    model2, state2 = load_model(path)
+    assert model2 == model
+    x = jnp.asarray([[1.0, 2.0, 0.5], [3.0, 4.0, -2.0]])
+    u = jnp.asarray([[0.2], [0.9]])
+    a, b = model.bind(state)(x, u), model2.bind(state2)(x, u)
+    for f in ("mean", "var", "epistemic"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+
+
+def test_wrong_kind_and_foreign_or_damaged_files_are_refused(tmp_path, emdn, gp):
+    model, p, _, _ = emdn
+    path = save_model(tmp_path / "m.ckpt", model, p)
+    with pytest.raises(ValueError, match="holds a 'emdn' model, expected 'gp'"):
+        load_model(path, kind="gp")
+    gpath = save_model(tmp_path / "g.ckpt", *gp)
+    with pytest.raises(ValueError, match="holds a 'gp' model, expected 'emdn'"):
+        load_model(gpath, kind="emdn")
+
+    foreign = tmp_path / "data.npz"
+    np.savez(foreign, x=np.zeros(3))
+    with pytest.raises(ValueError, match="not an fmplan model checkpoint"):
+        load_model(foreign)
+
+    data = path.read_bytes()
+    damaged = tmp_path / "damaged.ckpt"
+    damaged.write_bytes(data[:-5] + bytes(5))
+    with pytest.raises(ValueError, match="damaged"):
+        load_model(damaged)
+    truncated = tmp_path / "truncated.ckpt"
+    truncated.write_bytes(data[: len(MAGIC) + 4])
+    with pytest.raises(ValueError, match="truncated"):
+        load_model(truncated)
+    with pytest.raises(FileNotFoundError):
+        load_model(tmp_path / "missing.ckpt")
+    with pytest.raises(ValueError, match="must be a dynamics.emdn.EMDN or dynamics.gp.GP"):
+        save_model(tmp_path / "x.ckpt", object(), p)
+
+
+def test_emdn_checkpoint_of_another_architecture_is_refused(tmp_path, emdn):
+    model, p, _, _ = emdn
+    path = save_model(tmp_path / "m.ckpt", model, p)
+    # rewrite the header to claim wider layers: the stored arrays no longer fit
+    import json
+    import struct
+
+    data = path.read_bytes()
+    off = len(MAGIC)
+    (n,) = struct.unpack("<Q", data[off : off + 8])
+    header = json.loads(data[off + 8 : off + 8 + n])
+    header["config"]["hidden"] = [16]
+    head = json.dumps(header).encode()
+    path.write_bytes(MAGIC + struct.pack("<Q", len(head)) + head + data[off + 8 + n :])
+    with pytest.raises(ValueError, match="has shape"):
+        load_model(path)

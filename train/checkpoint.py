@@ -1,0 +1,192 @@
+"""Model checkpoints: a trained E-MDN or GP with its constructor arguments, in one atomic file.
+
+Layout: the magic line `FMPLAN-MODEL\\n`, an 8-byte little-endian header length, a UTF-8 JSON header
+({"format", "version", "kind", "config", "meta", "payload_sha256", "payload_bytes"}), then the
+parameters as a `flax.serialization` msgpack payload (arrays only: never pickle). `load_model`
+refuses a file without the magic line, of another format, a newer version, a damaged payload (hash)
+or, when `kind` is given, another kind of model, each with a message saying so.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import struct
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+MAGIC = b"FMPLAN-MODEL\n"
+MODEL_FORMAT = "fmplan.model"
+MODEL_VERSION = 1
+KINDS = ("emdn", "gp")
+
+
+def _payload(kind: str, model, params) -> dict:
+    """The arrays to store, as a nested dict of numpy arrays."""
+    from flax import serialization
+
+    if kind == "emdn":
+        return serialization.to_state_dict(params)
+    state = params
+    return {
+        "x_train": state.x_train,
+        "y_train": state.y_train,
+        "hyper": {"lengthscale": state.hyper.lengthscale, "signal_var": state.hyper.signal_var,
+                  "noise_var": state.hyper.noise_var},
+        "in_norm": {"mean": state.in_norm.mean, "std": state.in_norm.std},
+        "out_norm": {"mean": state.out_norm.mean, "std": state.out_norm.std},
+        "jitter": state.jitter,
+    }
+
+
+def _kind_of(model) -> str:
+    from dynamics.emdn import EMDN
+    from dynamics.gp import GP
+
+    if isinstance(model, EMDN):
+        return "emdn"
+    if isinstance(model, GP):
+        return "gp"
+    raise ValueError(f"model must be a dynamics.emdn.EMDN or dynamics.gp.GP, got {type(model).__name__}")
+
+
+def save_model(path: str | os.PathLike, model, params, meta: dict[str, Any] | None = None) -> Path:
+    """Write `model` (EMDN or GP) and its `params` (EMDN params dict or GPState) atomically to `path`.
+
+    meta: extra JSON-able information (data file, seed, training history summary, ...).
+    """
+    from flax import serialization
+
+    from train.data import atomic_write_bytes
+
+    kind = _kind_of(model)
+    arrays = _payload(kind, model, params)
+    arrays = _to_numpy(arrays)
+    payload = serialization.msgpack_serialize(arrays)
+    header = {
+        "format": MODEL_FORMAT,
+        "version": MODEL_VERSION,
+        "kind": kind,
+        "config": model.config_dict(),
+        "meta": meta or {},
+        "payload_bytes": len(payload),
+        "payload_sha256": hashlib.sha256(payload).hexdigest(),
+    }
+    head = json.dumps(header, sort_keys=True).encode("utf-8")
+    return atomic_write_bytes(path, MAGIC + struct.pack("<Q", len(head)) + head + payload)
+
+
+def read_header(path: str | os.PathLike) -> dict:
+    """The JSON header of a model file (validated as in `load_model`, payload not read)."""
+    return _read(path, payload=False)[0]
+
+
+def _read(path, payload: bool = True):
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    data = path.read_bytes()
+    if not data.startswith(MAGIC):
+        raise ValueError(f"{path}: not an fmplan model checkpoint (no {MAGIC[:-1].decode()} signature)")
+    off = len(MAGIC)
+    if len(data) < off + 8:
+        raise ValueError(f"{path}: truncated model checkpoint")
+    (n_head,) = struct.unpack("<Q", data[off : off + 8])
+    off += 8
+    if len(data) < off + n_head:
+        raise ValueError(f"{path}: truncated model checkpoint (header)")
+    try:
+        header = json.loads(data[off : off + n_head].decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: corrupt checkpoint header: {err}") from None
+    if not isinstance(header, dict) or header.get("format") != MODEL_FORMAT:
+        raise ValueError(f"{path}: not an {MODEL_FORMAT} file")
+    version = header.get("version")
+    if not isinstance(version, int) or not 1 <= version <= MODEL_VERSION:
+        raise ValueError(f"{path}: checkpoint version {version!r} is not supported (this fmplan reads <= {MODEL_VERSION})")
+    if header.get("kind") not in KINDS:
+        raise ValueError(f"{path}: unknown model kind {header.get('kind')!r} (known: {', '.join(KINDS)})")
+    body = data[off + n_head :]
+    if payload:
+        if len(body) != header.get("payload_bytes") or hashlib.sha256(body).hexdigest() != header.get("payload_sha256"):
+            raise ValueError(f"{path}: checkpoint payload is damaged (size or checksum mismatch)")
+    return header, body
+
+
+def load_model(path: str | os.PathLike, kind: str | None = None):
+    """Read a checkpoint -> (model, params): (EMDN, params dict) or (GP, GPState bound to the GP).
+
+    kind: "emdn" or "gp" to insist on one kind (a ValueError names the kind found otherwise).
+    """
+    import jax
+    import jax.numpy as jnp
+    from flax import serialization
+
+    if kind is not None and kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    header, body = _read(path)
+    found = header["kind"]
+    if kind is not None and found != kind:
+        raise ValueError(f"{path}: checkpoint holds a {found!r} model, expected {kind!r}")
+    try:
+        arrays = serialization.msgpack_restore(body)
+    except Exception as err:  # msgpack raises several types on bad bytes
+        raise ValueError(f"{path}: checkpoint payload is not readable: {err}") from None
+    config = header.get("config", {})
+    if found == "emdn":
+        from dynamics.emdn import EMDN
+
+        model = EMDN(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in config.items()})
+        template = model.init(jax.random.PRNGKey(0))
+        _check_tree(path, template, arrays)
+        params = serialization.from_state_dict(template, arrays)
+        params = jax.tree_util.tree_map(jnp.asarray, params)
+        return model, params
+
+    from dynamics.encoding import Normaliser
+    from dynamics.gp import GP, Hyper, from_normalised
+
+    model = GP(config["state_dim"], config["action_dim"], tuple(config.get("angle_dims", ())))
+    try:
+        h = arrays["hyper"]
+        state = from_normalised(
+            jnp.asarray(arrays["x_train"]),
+            jnp.asarray(arrays["y_train"]),
+            Hyper(jnp.asarray(h["lengthscale"]), jnp.asarray(h["signal_var"]), jnp.asarray(h["noise_var"])),
+            Normaliser(jnp.asarray(arrays["in_norm"]["mean"]), jnp.asarray(arrays["in_norm"]["std"])),
+            Normaliser(jnp.asarray(arrays["out_norm"]["mean"]), jnp.asarray(arrays["out_norm"]["std"])),
+            float(arrays["jitter"]),
+        )
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"{path}: GP checkpoint lacks {err}") from None
+    return model, model.attach(state)
+
+
+def _to_numpy(tree):
+    if isinstance(tree, dict):
+        return {k: _to_numpy(v) for k, v in tree.items()}
+    return np.asarray(tree)
+
+
+def _check_tree(path, template, arrays) -> None:
+    """Refuse a payload whose structure or array shapes differ from the model's."""
+    from flax import serialization
+
+    import jax
+
+    want = serialization.to_state_dict(template)
+    flat_w = {jax.tree_util.keystr(k): v for k, v in jax.tree_util.tree_leaves_with_path(want)}
+    try:
+        flat_a = {jax.tree_util.keystr(k): v for k, v in jax.tree_util.tree_leaves_with_path(arrays)}
+    except Exception:
+        raise ValueError(f"{path}: checkpoint payload has an unexpected structure") from None
+    if set(flat_w) != set(flat_a):
+        missing = sorted(set(flat_w) - set(flat_a))[:3]
+        extra = sorted(set(flat_a) - set(flat_w))[:3]
+        raise ValueError(f"{path}: checkpoint parameters do not fit the model (missing {missing}, unexpected {extra})")
+    for k, v in flat_w.items():
+        if np.shape(flat_a[k]) != np.shape(v):
+            raise ValueError(f"{path}: parameter {k} has shape {np.shape(flat_a[k])}, model needs {np.shape(v)}")

@@ -1,0 +1,49 @@
+"""`fmplan heatmap`: a trained model's uncertainty over the push table, as a heat map (thesis Fig. 3.4)."""
+
+from __future__ import annotations
+
+HELP = "draw a trained forward model's uncertainty over the table as a heat map (PNG)"
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--model", required=True, help="checkpoint from `fmplan train`")
+    p.add_argument("--out", default="map.png", help="image to write (default map.png)")
+    p.add_argument("--data", default=None, help="dataset (.npz) whose pushes are drawn over the map")
+    p.add_argument("--kind", choices=("total", "epistemic"), default="total",
+                   help="predictive σ* (total, default) or epistemic σ")
+    p.add_argument("--grid", type=int, default=50, help="cells per table side (default 50)")
+    p.add_argument("--lesion", action="append", default=[], metavar="SPEC",
+                   help="lesion to outline: circle:cx,cy,r or rect:x0,y0,x1,y1 (default: those of the data)")
+
+
+def run(args) -> int:
+    from sims.push import PushConfig, parse_region, region_from_json
+    from train.checkpoint import load_model, read_header
+    from train.report import lesion_contrast, plot_uncertainty_map, uncertainty_map
+
+    header = read_header(args.model)
+    model, params = load_model(args.model)
+    data, data_meta = None, header.get("meta", {}).get("data_meta", {})
+    if args.data:
+        from train.data import load_dataset
+
+        data, data_meta = load_dataset(args.data)
+    if args.lesion:
+        lesions = tuple(parse_region(s) for s in args.lesion)
+    else:
+        lesions = tuple(region_from_json(r) for r in data_meta.get("lesions", []))
+    config = PushConfig.from_json(data_meta["config"]) if "config" in data_meta else PushConfig()
+    if args.grid < 1:
+        raise ValueError(f"grid must be >= 1, got {args.grid}")
+    umap = uncertainty_map(model.bind(params), grid=(args.grid, args.grid), table_size=config.table_size)
+    title = f"{header['kind']}: {'predictive σ*' if args.kind == 'total' else 'epistemic σ'}"
+    plot_uncertainty_map(umap, args.out, args.kind, data=data, lesions=lesions, config=config, title=title)
+    line = f"heat map ({args.kind}) -> {args.out}; mean σ* {umap.total.mean():.4g}, epistemic σ {umap.epistemic.mean():.4g}"
+    if lesions:
+        try:
+            c = lesion_contrast(umap, lesions, "epistemic")
+            line += f"; epistemic σ inside/outside lesions {c['inside']:.4g}/{c['outside']:.4g} = {c['ratio']:.2f}"
+        except ValueError:
+            pass
+    print(line)
+    return 0

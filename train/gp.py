@@ -1,0 +1,122 @@
+"""Fitting a GP (`dynamics.gp`) by maximising its log marginal likelihood over log-hyperparameters.
+
+Every optimiser step factorises one N × N kernel matrix per output: O(N³) time and O(N²) memory,
+with N = min(n, max_points). At N = 500 a step takes ~0.1 s on a 2-core CPU, at N = 2500 (the
+thesis's data set) ~100× that; hence the subsample. Inputs and outputs are standardised first, and
+the hyperparameters start at ℓ = 1, s² = 1, σ_n² = 0.1 in those units.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax import Array
+
+from dynamics.encoding import Normaliser
+from dynamics.gp import GP, DEFAULT_JITTER, GPState, Hyper, log_marginal_likelihood, posterior
+from dynamics.protocol import check_finite
+
+
+def fit(
+    x: Array,
+    y: Array,
+    key: Array,
+    steps: int = 200,
+    max_points: int = 500,
+    learning_rate: float = 0.05,
+    min_noise: float = 1e-4,
+    jitter: float = DEFAULT_JITTER,
+    progress: bool = True,
+) -> tuple[GPState, dict]:
+    """Fit GP hyperparameters to x: (n, d), y: (n, dy) and return (posterior, history).
+
+    A random subsample of max_points rows (all if n <= max_points) is used; Adam (optax) with
+    `learning_rate` runs `steps` steps on the negative log marginal likelihood summed over outputs,
+    over log ℓ, log s², log σ_n² (σ_n² floored at `min_noise`, normalised units). The returned state
+    is the posterior on the subsample with the hyperparameters of the best step. history: "nll"
+    (per step, nats per point, summed over outputs), "points", "seconds".
+    """
+    x, y = np.asarray(x, np.float32), np.asarray(y, np.float32)
+    if x.ndim != 2 or y.ndim != 2 or x.shape[0] != y.shape[0]:
+        raise ValueError(f"x must be (n, d) and y (n, dy) with the same n, got {x.shape}, {y.shape}")
+    if x.shape[0] == 0:
+        raise ValueError("dataset is empty (n = 0)")
+    check_finite("x", x)
+    check_finite("y", y)
+    if steps < 0:
+        raise ValueError(f"steps must be >= 0, got {steps}")
+    if max_points < 1:
+        raise ValueError(f"max_points must be >= 1, got {max_points}")
+    n, d = x.shape
+    dy = y.shape[1]
+    if n > max_points:
+        rows = np.sort(np.asarray(jax.random.choice(key, n, (max_points,), replace=False)))
+        x, y = x[rows], y[rows]
+    in_norm, out_norm = Normaliser.fit(x), Normaliser.fit(y)
+    z, t = in_norm.apply(jnp.asarray(x)), out_norm.apply(jnp.asarray(y))
+    log_min_noise = float(np.log(min_noise))
+
+    def unpack(p) -> Hyper:
+        return Hyper(jnp.exp(p["log_ls"]), jnp.exp(p["log_sv"]), jnp.exp(jnp.maximum(p["log_nv"], log_min_noise)))
+
+    def loss(p):
+        return -jnp.sum(log_marginal_likelihood(z, t, unpack(p), jitter)) / z.shape[0]
+
+    opt = optax.adam(learning_rate)
+
+    @jax.jit
+    def chunk(p, state):
+        def step(carry, _):
+            p, state = carry
+            val, g = jax.value_and_grad(loss)(p)
+            upd, state = opt.update(g, state, p)
+            return (optax.apply_updates(p, upd), state), (val, p)
+
+        return jax.lax.scan(step, (p, state), None, length=10)
+
+    p = {
+        "log_ls": jnp.zeros((dy, d), jnp.float32),
+        "log_sv": jnp.zeros((dy,), jnp.float32),
+        "log_nv": jnp.full((dy,), float(np.log(0.1)), jnp.float32),
+    }
+    state = opt.init(p)
+    from tqdm.auto import tqdm
+
+    t0 = time.perf_counter()
+    history = {"nll": [], "points": int(z.shape[0])}
+    best, best_p = float(loss(p)), p
+    bar = tqdm(total=steps, desc="fit GP", disable=not progress, leave=False)
+    done = 0
+    while done < steps:
+        (p, state), (vals, ps) = chunk(p, state)
+        vals = np.asarray(vals)[: steps - done]
+        history["nll"].extend(vals.tolist())
+        finite = np.isfinite(vals)
+        if finite.any():
+            i = int(np.nanargmin(np.where(finite, vals, np.nan)))
+            if vals[i] < best:
+                best, best_p = float(vals[i]), jax.tree_util.tree_map(lambda a: a[i], ps)
+        done += len(vals)
+        bar.update(len(vals))
+        bar.set_postfix(nll=f"{vals[-1]:.3f}")
+        if not finite.all():
+            break  # the factorisation failed (NaN); keep the best finite step
+    bar.close()
+    history["seconds"] = time.perf_counter() - t0
+    gp = posterior(x, y, unpack(best_p), in_norm=in_norm, out_norm=out_norm, jitter=jitter)
+    return gp, history
+
+
+def fit_dynamics(model: GP, dataset, key: Array, steps: int = 200, max_points: int = 500, **kwargs) -> tuple[GPState, dict]:
+    """`fit` on a push data set (x (n, dx), u (n, du), x_next (n, dx)) with the model's encoding:
+    features of (x, u) -> wrapped state change. Returns (state bound to `model`, history)."""
+    from train.emdn import check_dataset
+
+    x, u, x_next = check_dataset(dataset, model.state_dim, model.action_dim)
+    z, delta = model.data(x, u, x_next)
+    state, history = fit(z, delta, key, steps, max_points, **kwargs)
+    return model.attach(state), history
