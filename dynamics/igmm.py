@@ -578,10 +578,15 @@ def gmr(
     empty_cov = jnp.eye(len(out_idx), dtype=jnp.float32) if empty_cov is None else jnp.asarray(empty_cov, jnp.float32)
     if empty_cov.shape != (len(out_idx),) * 2:
         raise ValueError(f"empty_cov must have shape ({len(out_idx)}, {len(out_idx)}), got {empty_cov.shape}")
-    mean, cov = _gmr_jit(weights, means, covs, x_in, in_idx, out_idx, empty_cov)
-    if is_concrete(mean) and not (np.all(np.isfinite(np.asarray(mean))) and np.all(np.isfinite(np.asarray(cov)))):
-        raise ValueError("covs must be symmetric positive definite wherever weights > 0")
-    return mean, cov
+    if is_concrete(covs) and is_concrete(weights):
+        sel = np.asarray(covs, np.float64)[np.asarray(weights) > 0]
+        if not np.allclose(sel, np.swapaxes(sel, -1, -2), rtol=1e-4, atol=1e-6):
+            raise ValueError("covs must be symmetric wherever weights > 0")
+        try:
+            np.linalg.cholesky(sel)
+        except np.linalg.LinAlgError as err:
+            raise ValueError("covs must be positive definite wherever weights > 0") from err
+    return _gmr_jit(weights, means, covs, x_in, in_idx, out_idx, empty_cov)
 
 
 def _tri_inv(u: Array) -> Array:
