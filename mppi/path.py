@@ -29,6 +29,7 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.ndimage  # noqa: F401  (map_coordinates)
 import numpy as np
 from jax import Array, lax
 
@@ -208,6 +209,34 @@ def optimize_path_pure(uncertainty_fn: Callable, start: Array, goal: Array, conf
     info = PathInfo(cost=best, initial_cost=J0, sigma_sum=sigma_sum(bestX), initial_sigma_sum=sigma_sum(line),
                     iterations=iters, cost_history=hist, length=path_length(bestX))
     return bestX, info
+
+
+def gridded(fn: Callable, lo=(0.0, 0.0), hi=(10.0, 10.0), nodes: tuple[int, int] = (101, 101)) -> Callable:
+    """Tabulate a position function once and return its bilinear interpolant (clamped at the edges).
+
+    fn: positions (..., 2) -> (...), evaluated here at a grid of nodes (nx, ny) spanning [lo, hi] (m) in
+    one call; returns positions (..., 2) -> (...), pure and cheap. For Algorithm 2 with an expensive model:
+    the uncertainty of a position does not change while a path is optimised, so one map serves every
+    iteration, sample and episode (with 101 × 101 nodes on the 10 m table: 0.1 m spacing).
+    """
+    nx, ny = (int(n) for n in nodes)
+    if nx < 2 or ny < 2:
+        raise ValueError(f"nodes must be at least (2, 2), got {nodes}")
+    lo = jnp.asarray(lo, jnp.float32)
+    hi = jnp.asarray(hi, jnp.float32)
+    xs = jnp.linspace(lo[0], hi[0], nx)
+    ys = jnp.linspace(lo[1], hi[1], ny)
+    table = jnp.asarray(fn(jnp.stack(jnp.meshgrid(xs, ys), -1)), jnp.float32)  # (ny, nx)
+    check_finite("the tabulated function", table)
+    scale = (jnp.asarray([nx, ny], jnp.float32) - 1) / (hi - lo)
+
+    def interp(p):
+        t = (jnp.asarray(p, jnp.float32) - lo) * scale
+        flat = t.reshape(-1, 2)
+        out = jax.scipy.ndimage.map_coordinates(table, [flat[:, 1], flat[:, 0]], order=1, mode="nearest")
+        return out.reshape(t.shape[:-1])
+
+    return interp
 
 
 def check_in_bounds(name: str, xy, config: PathConfig) -> None:

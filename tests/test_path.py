@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mppi.path import PathConfig, optimize_path, respace, smooth_noise_factor
+from mppi.path import PathConfig, gridded, optimize_path, respace, smooth_noise_factor
 
 CENTER = np.array([5.0, 5.0])
 RADIUS = 1.5
@@ -93,6 +93,16 @@ def test_smooth_noise_is_stomp_covariance():
         A[i, i], A[i + 1, i], A[i + 2, i] = 1.0, -2.0, 1.0
     cov = np.linalg.inv(A.T @ A)
     np.testing.assert_allclose(L @ L.T, cov / cov.diagonal().max(), atol=1e-6)
+
+
+def test_gridded_interpolates_bilinearly():
+    f = lambda p: 2.0 * p[..., 0] - 3.0 * p[..., 1] + 1.0  # noqa: E731  (bilinear: reproduced exactly)
+    g = gridded(f, nodes=(11, 21))
+    pts = jnp.array([[0.0, 0.0], [3.3, 7.7], [9.99, 0.01], [5.0, 5.0]])
+    np.testing.assert_allclose(np.asarray(g(pts)), np.asarray(f(pts)), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(g(jnp.array([[12.0, -1.0]]))), [f(jnp.array([10.0, 0.0]))], atol=1e-4)  # clamped
+    d = gridded(disc_sigma)  # a curved function: within the cell's variation
+    assert np.max(np.abs(np.asarray(d(pts)) - np.asarray(disc_sigma(pts)))) < 0.1
 
 
 def test_bad_input_fails_clearly():
