@@ -1,41 +1,47 @@
-"""Benchmark: ms per MPPI iteration and per push decision at K ∈ {256, 1024, 4096, 16384}, T = 20.
+"""MPPI speed: ms per iteration and per push decision at K ∈ {256, 1024, 4096, 16384}, T = 20, on this machine.
 
-The model is a stand-in for the E-MDN of issue 3 with the same cost per call: an ensemble of 5 tanh MLPs
-(4 → 64 → 64 → 6, weights stacked on a leading member axis, evaluated with einsum), whose outputs are a
-pose change and a log-variance per member; the Prediction is the ensemble mean, the eq. 3.5 variance and
-the variance of the members' means as epistemic part. Cost: the thesis's eq. 3.11/3.12 with γ > 0.
+Models (`--model`):
+  mlp   a 5-member ensemble of (64, 64) tanh MLPs (4 → 64 → 64 → 6; weights stacked on a member axis and
+        evaluated with einsum): pose change and log-variance per member; the Prediction is the ensemble
+        mean, the eq. 3.5 variance and the members' disagreement as epistemic part. This is the model
+        size of the issue's target (one iteration at K = 1024, T = 20 in ≤ 14 ms on 2 cores).
+  emdn  fmplan's E-MDN (`dynamics.emdn.EMDN`, 5 × (64, 64), with its randomized spline prior), untrained
+        (timing does not depend on the weights), normalised on random pushes.
+Cost: the thesis's eq. 3.11/3.12 with γ > 0 (`mppi.costs.push_cost`). A *decision* is `--iterations`
+fixed iterations (the scan path) plus the shift; "ms/iteration" is one decision's time divided by its
+iterations; "1-iteration step" is a decision of one iteration (the fixed cost of a decision included).
+GFLOP/s counts the ensemble's matmuls only (2·MACs·K·(T + 1) per iteration: T steps and the σ lookahead).
 
-`python -m benchmarks.mppi [--quick] [--out PATH] [--repeats N] [--samples 256,1024]` prints a table and
-writes JSON (machine, versions, date; per K: compile time, median and IQR over repeats of one iteration
-and of one decision of `--iterations` iterations, and the FLOP estimate per iteration).
+    python benchmarks/mppi.py [--quick] [--model mlp emdn] [--samples 256 1024 ...] [--out results.json]
 """
 
 from __future__ import annotations
 
-import argparse
-import datetime
-import json
-import os
-import platform
 import sys
 import time
+from pathlib import Path
 
-import numpy as np
+# Run as a script, this folder would head sys.path and this file would shadow the mppi package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+from train import benchtools  # noqa: E402
 
 MEMBERS, HIDDEN, IN_DIM, OUT_DIM = 5, 64, 4, 6
 
 
-def stand_in_ensemble(key, members: int = MEMBERS, hidden: int = HIDDEN):
-    """(model(x (3,), u (1,)) -> Prediction, params) of a random (64, 64) tanh MLP ensemble."""
+def mlp_ensemble(key, members: int = MEMBERS, hidden: int = HIDDEN):
+    """model(x (..., 3), u (..., 1)) -> Prediction of a random (64, 64) tanh MLP ensemble."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
     from dynamics.protocol import Prediction
 
     ks = jax.random.split(key, 3)
 
     def dense(k, n_in, n_out):
-        return jax.random.normal(k, (members, n_in, n_out), jnp.float32) / np.sqrt(n_in), jnp.zeros((members, n_out), jnp.float32)
+        return (jax.random.normal(k, (members, n_in, n_out), jnp.float32) / np.sqrt(n_in),
+                jnp.zeros((members, n_out), jnp.float32))
 
     W1, b1 = dense(ks[0], IN_DIM, hidden)
     W2, b2 = dense(ks[1], hidden, hidden)
@@ -56,111 +62,83 @@ def stand_in_ensemble(key, members: int = MEMBERS, hidden: int = HIDDEN):
     return model
 
 
+def emdn_model(key):
+    """fmplan's E-MDN with fresh weights, normalised and prior-conditioned on 2500 random pushes."""
+    import jax
+    import jax.numpy as jnp
+
+    from dynamics.emdn import EMDN
+
+    model = EMDN(3, 1, angle_dims=(2,))
+    k1, k2, k3 = jax.random.split(key, 3)
+    x = jax.random.uniform(k2, (2500, 3), jnp.float32) * jnp.array([10.0, 10.0, 6.28]) - jnp.array([0, 0, 3.14])
+    u = jax.random.uniform(k3, (2500, 1), jnp.float32)
+    x_next = x + 0.3 * jax.random.normal(k3, x.shape)
+    params = model.init(k1)
+    params = model.with_normalisation(params, x, u, x_next)
+    params = model.condition_prior(params, x, k2)
+    return model.bind(params)
+
+
 def flops_per_iteration(K: int, T: int, members: int = MEMBERS, hidden: int = HIDDEN) -> float:
-    """Multiply-adds ×2 of the ensemble's matmuls over K samples and T steps (the dominant term)."""
     macs = members * (IN_DIM * hidden + hidden * hidden + hidden * OUT_DIM)
-    return 2.0 * macs * K * T
+    return 2.0 * macs * K * (T + 1)
 
 
-def _timeit(fn, repeats: int) -> list[float]:
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return out
-
-
-def bench_one(K: int, T: int, iterations: int, repeats: int, unroll: int = 1) -> dict:
+def bench_one(model_name: str, K: int, T: int, iterations: int, repeats: int) -> dict:
     import jax
     import jax.numpy as jnp
 
     from mppi.costs import push_cost
     from mppi.mppi import MPPI, MPPIConfig
 
-    model = stand_in_ensemble(jax.random.key(0))
+    model = mlp_ensemble(jax.random.key(0)) if model_name == "mlp" else emdn_model(jax.random.key(0))
     goal = jnp.array([6.5, 0.5, 0.0], jnp.float32)
     x0 = jnp.array([2.0, 5.0, 0.3], jnp.float32)
-    res = {"samples": K, "horizon": T, "iterations": iterations, "unroll": unroll,
-           "gflop_per_iteration": flops_per_iteration(K, T) / 1e9}
-    for label, P in (("iteration", 1), ("decision", iterations)):
+    row = {"model": model_name, "K": K, "T": T, "P": iterations}
+    for label, P in (("step1", 1), ("decision", iterations)):
         cfg = MPPIConfig(samples=K, horizon=T, iterations=P, temperature=1.0, adapt=0.1, noise_std=0.2,
-                         q=(1.0, 1.0, 0.1), r=(0.17,), gamma=115.0, unroll=unroll)
+                         q=(1.0, 1.0, 0.1), r=(0.17,), gamma=115.0)
         planner = MPPI(model, *push_cost(), config=cfg)
         state = planner.init(jax.random.key(1), goal=goal)
         params = planner.default_params()
-        step = jax.jit(planner.step_pure)
         t0 = time.perf_counter()
-        exe = step.lower(state, x0, params).compile()
-        res[f"{label}_compile_s"] = time.perf_counter() - t0
-        jax.block_until_ready(exe(state, x0, params))  # warm-up
-        times = _timeit(lambda: jax.block_until_ready(exe(state, x0, params)), repeats)
-        ms = np.asarray(times) * 1e3
-        res[f"{label}_ms_median"] = float(np.median(ms))
-        res[f"{label}_ms_iqr"] = [float(np.percentile(ms, 25)), float(np.percentile(ms, 75))]
-        res[f"{label}_ms_min"] = float(ms.min())
-    res["ms_per_iteration_in_decision"] = res["decision_ms_median"] / iterations
-    res["gflops_achieved"] = res["gflop_per_iteration"] / (res["ms_per_iteration_in_decision"] / 1e3)
-    return res
-
-
-def machine() -> dict:
-    import jax
-
-    info = {"platform": platform.platform(), "processor": platform.processor(), "python": sys.version.split()[0],
-            "cpu_count": os.cpu_count(), "jax": jax.__version__, "devices": [str(d) for d in jax.devices()],
-            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
-    try:
-        info["loadavg_1min"] = os.getloadavg()[0]
-    except OSError:
-        pass
-    try:
-        import jaxlib
-
-        info["jaxlib"] = jaxlib.__version__
-    except Exception:  # pragma: no cover
-        pass
-    return info
+        exe = jax.jit(planner.step_pure).lower(state, x0, params).compile()
+        compile_s = time.perf_counter() - t0
+        t = benchtools.timed(lambda: benchtools.block(exe(state, x0, params)), repeats=repeats)
+        row[f"{label}_ms"] = 1e3 * t["median_s"]
+        row[f"{label}_ms_min"] = 1e3 * t["min_s"]
+        row[f"{label}_ms_max"] = 1e3 * t["max_s"]
+        row[f"{label}_compile_s"] = compile_s
+    row["ms_per_iteration"] = row["decision_ms"] / iterations
+    row["ms_per_iteration_min"] = row["decision_ms_min"] / iterations
+    row["gflops"] = flops_per_iteration(K, T) / 1e9 / (row["ms_per_iteration"] / 1e3) if model_name == "mlp" else float("nan")
+    return row
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="tiny sizes (CI smoke test)")
-    ap.add_argument("--out", default=None, help="JSON output path")
-    ap.add_argument("--repeats", type=int, default=None)
-    ap.add_argument("--samples", default=None, help="comma-separated K values")
-    ap.add_argument("--horizon", type=int, default=20)
-    ap.add_argument("--iterations", type=int, default=8, help="iterations per decision")
-    ap.add_argument("--unroll", type=int, default=1)
-    args = ap.parse_args(argv)
+    p = benchtools.parser(__doc__.splitlines()[0])
+    p.add_argument("--model", nargs="+", default=["mlp", "emdn"], choices=("mlp", "emdn"))
+    p.add_argument("--samples", nargs="+", type=int, default=None, help="K values (default 256 1024 4096 16384)")
+    p.add_argument("--horizon", type=int, default=20)
+    p.add_argument("--iterations", type=int, default=5, help="iterations per decision")
+    p.set_defaults(repeats=10)
+    args = p.parse_args(argv)
     if args.quick:
-        Ks, T, repeats, P = [64], 5, 3, 2
+        Ks, T, P, repeats = [64], 4, 2, 2
     else:
-        Ks = [256, 1024, 4096, 16384]
-        T, repeats, P = args.horizon, 15, args.iterations
-    if args.samples:
-        Ks = [int(k) for k in args.samples.split(",")]
-    if args.repeats:
-        repeats = args.repeats
+        Ks, T, P, repeats = args.samples or [256, 1024, 4096, 16384], args.horizon, args.iterations, args.repeats
     rows = []
-    print(f"{'K':>6} {'T':>3} {'ms/iter (1-it step)':>20} {'ms/iter (in decision)':>22} {'ms/decision':>12} "
-          f"{'P':>3} {'GFLOP/s':>8} {'compile s':>9}")
-    for K in Ks:
-        r = bench_one(K, T, P, repeats if K < 16384 else max(3, repeats // 3), args.unroll)
-        rows.append(r)
-        print(f"{K:>6} {T:>3} {r['iteration_ms_median']:>20.2f} {r['ms_per_iteration_in_decision']:>22.2f} "
-              f"{r['decision_ms_median']:>12.2f} {P:>3} {r['gflops_achieved']:>8.1f} {r['decision_compile_s']:>9.1f}")
-    result = {"benchmark": "mppi", "machine": machine(), "model": f"{MEMBERS} x ({HIDDEN}, {HIDDEN}) tanh MLP ensemble (stand-in E-MDN)",
-              "results": rows}
-    if args.out:
-        from pathlib import Path
-
-        path = Path(args.out)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(json.dumps(result, indent=2))
-        os.replace(tmp, path)
-        print(f"wrote {path}")
+    for name in args.model:
+        for K in Ks:
+            rows.append(bench_one(name, K, T, P, repeats if K < 16384 else max(3, repeats // 3)))
+            r = rows[-1]
+            print(f"{name:5s} K={K:6d}: {r['ms_per_iteration']:8.2f} ms/iteration (min {r['ms_per_iteration_min']:.2f}), "
+                  f"{r['decision_ms']:8.1f} ms/decision of {P}, 1-iteration step {r['step1_ms']:.2f} ms", flush=True)
+    print(benchtools.table(rows, ["model", "K", "T", "P", "ms_per_iteration", "ms_per_iteration_min", "decision_ms",
+                                  "step1_ms", "gflops"]))
+    path = benchtools.write("mppi", args.out, {"rows": rows, "notes": __doc__})
+    print(f"wrote {path}")
     return 0
 
 
