@@ -246,19 +246,20 @@ def inverse_kinematics(
     q = np.array(plant.home_qpos if q_init is None else q_init, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
     jacp = np.zeros((3, m.nv))
-    for _ in range(iters):
+    for i in range(iters):
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         err = target - d.site_xpos[plant.site_id]
-        if np.linalg.norm(err) < 1e-6:
+        if np.linalg.norm(err) < 1e-7:
             break
         mujoco.mj_jacSite(m, d, jacp, None, plant.site_id)
-        # Damped least squares with a pull towards the home posture in the null space.
+        # Damped least squares; for the first half also a pull towards the home posture in the null space.
         jjt = jacp @ jacp.T + damping * np.eye(3)
         dq = jacp.T @ np.linalg.solve(jjt, err)
-        null = np.eye(m.nv) - jacp.T @ np.linalg.solve(jjt, jacp)
-        dq += 0.1 * null @ (plant.home_qpos - q)
+        if i < iters // 2:
+            null = np.eye(m.nv) - jacp.T @ np.linalg.solve(jacp @ jacp.T + 1e-9 * np.eye(3), jacp)
+            dq += 0.1 * null @ (plant.home_qpos - q)
         q = q + dq
     d.qpos[:] = q
     mujoco.mj_kinematics(m, d)

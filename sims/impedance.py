@@ -344,6 +344,10 @@ def controller_step(
     x_ref, xdot_ref: (3,) reference. Returns the task-space force command (3,) N (without gravity
     compensation, which the task-space law adds), the next state and `StepInfo`.
     """
+    for name, v in (("x", x), ("xdot", xdot), ("mass", mass), ("f_raw", f_raw), ("x_ref", x_ref), ("xdot_ref", xdot_ref)):
+        if jnp.shape(v) != (3,):
+            raise ValueError(f"{name} must have shape (3,) (one trial; vmap for more), got {jnp.shape(v)}")
+        check_finite(name, v)
     b, a = _filter_coeffs(config, dt)
     motion = jnp.asarray(config.motion_mask, jnp.float32)
     force_ax = 1.0 - motion

@@ -32,6 +32,11 @@ class PolishingConfig:
     normal_force:     force the board must exert on the sponge (the tool presses with it), N.
     trajectory:       "sine" (x sweeps at ``sweep_speed``, y = amplitude·sin(2πt/period)) or "epicycle".
     sponge_radius:    m. board_height: z of the board's top, m.
+    sponge_impedance: MuJoCo solimp d of the contact (0 < d < 1; lower = softer). A rigid-ish contact
+                      (MuJoCo's default 0.9–0.95, ~0.05 mm compression) makes a sliding sphere bounce off the
+                      board in MuJoCo's elliptic cone: the friction pull inflates the normal force whenever
+                      the slip changes (measured: normal force 0–15 N around 10 N). A sponge is soft:
+                      d = 0.5 gives ~1 mm compression at 10 N and a steady normal force (std 0.13 N).
     amplitude, period, sweep_speed: sine wave (m, s, m/s), starting at x = −sweep_start.
     epi_radii, epi_period, epi_ratio: epicycle radii (m), period of the large circle (s), speed ratio.
     ramp:             smooth-start time constant of the reference, s.
@@ -43,6 +48,7 @@ class PolishingConfig:
     normal_force: float = 10.0
     trajectory: str = "sine"
     sponge_radius: float = 0.03
+    sponge_impedance: float = 0.5
     board_height: float = 0.0
     amplitude: float = 0.05
     period: float = 1.5
@@ -61,6 +67,8 @@ class PolishingConfig:
             raise ValueError(f"frictions must be two coefficients > 0, got {self.frictions}")
         if self.trajectory not in TRAJECTORIES:
             raise ValueError(f"trajectory must be one of {TRAJECTORIES}, got {self.trajectory!r}")
+        if not 0.0 < self.sponge_impedance < 1.0:
+            raise ValueError(f"sponge_impedance must be in (0, 1), got {self.sponge_impedance}")
         for name in ("normal_force", "sponge_radius", "amplitude", "period", "epi_period"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -97,6 +105,8 @@ class PolishingTask:
         pair = spec.add_pair(geomname1="board", geomname2="sponge")
         pair.condim = 3
         pair.friction = [c.friction, c.friction, 0.0, 0.0, 0.0]
+        pair.solref = [0.02, 1.0]
+        pair.solimp = [c.sponge_impedance, c.sponge_impedance, 0.001, 0.5, 2.0]
         self.plant, self.start_qpos, self.offset_map = build_plant(
             spec, c.ee, c.start(), perturb_axes=(True, True, False)
         )

@@ -1,0 +1,205 @@
+"""The variable-impedance controller: stiffness law, damping rules, hybrid force-motion, trials, gradients."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dynamics import igmm
+from sims import ee as ee_mod
+from sims import impedance as imp
+from sims.tasks.common import build_plant
+
+
+# ----------------------------------------------------------------------------------------------
+# Stiffness law (eq. 4.2)
+# ----------------------------------------------------------------------------------------------
+def _params(**kw):
+    return imp.ImpedanceConfig(**kw).params()
+
+
+def test_stiffness_law_is_k_free_at_zero_error_and_k_max_for_large_error():
+    p = _params(k_free=150.0, k_max=900.0)
+    k = imp.stiffness_from_error(jnp.array([0.0, 1e3, 1e6]), p)
+    np.testing.assert_allclose(np.asarray(k), [150.0, 900.0, 900.0], rtol=1e-6)
+
+
+def test_stiffness_law_matches_the_rescaled_logistic():
+    p = _params(k_free=100.0, k_max=1000.0, slope=1.5, centre=2.0)
+    e = np.array([0.5, 2.0, 3.7])
+    sig = lambda z: 1.0 / (1.0 + np.exp(-z))
+    s0 = sig(-1.5 * 2.0)
+    want = 100.0 + (sig(1.5 * (e - 2.0)) - s0) / (1.0 - s0) * 900.0
+    np.testing.assert_allclose(np.asarray(imp.stiffness_from_error(jnp.asarray(e), p)), want, rtol=1e-5)
+
+
+def test_stiffness_law_is_monotone_in_the_error():
+    p = _params()
+    e = jnp.linspace(0.0, 20.0, 401)
+    k = np.asarray(imp.stiffness_from_error(e, p))
+    assert np.all(np.diff(k) >= 0) and k[-1] > k[0]
+
+
+def test_stiffness_is_clipped_to_the_hard_bounds():
+    p = _params()._replace(k_free=jnp.float32(20.0), k_max=jnp.float32(5000.0))
+    k = np.asarray(imp.stiffness_from_error(jnp.array([0.0, 100.0]), p, k_bounds=(100.0, 1000.0)))
+    np.testing.assert_allclose(k, [100.0, 1000.0])
+
+
+def test_reversed_stiffness_bounds_are_rejected():
+    with pytest.raises(ValueError, match="k_free must be <= k_max"):
+        imp.ImpedanceConfig(k_free=800.0, k_max=200.0)
+    with pytest.raises(ValueError, match="k_bounds"):
+        imp.ImpedanceConfig(k_bounds=(1000.0, 100.0))
+    p = _params()._replace(k_free=jnp.float32(900.0), k_max=jnp.float32(300.0))
+    with pytest.raises(ValueError, match="reversed"):
+        imp.stiffness_from_error(jnp.zeros(3), p)
+
+
+def test_nan_error_and_bad_settings_are_rejected():
+    with pytest.raises(ValueError, match="error must be finite"):
+        imp.stiffness_from_error(jnp.array([0.0, jnp.nan, 1.0]), _params())
+    with pytest.raises(ValueError, match="stiffness must be one of"):
+        imp.ImpedanceConfig(stiffness="medium")
+    with pytest.raises(ValueError, match="damping must be one of"):
+        imp.ImpedanceConfig(damping="over")
+
+
+def test_model_of_the_wrong_feature_size_is_rejected():
+    with pytest.raises(ValueError, match="dim 12"):
+        imp.ImpedanceConfig(efferent=True, igmm=imp.default_igmm_config(efferent=False))
+    with pytest.raises(ValueError, match="dim 9"):
+        imp.ImpedanceConfig(efferent=False, igmm=igmm.IGMMConfig(dim=6))
+
+
+def test_damping_rules():
+    k = jnp.array([100.0, 400.0, 1000.0])
+    np.testing.assert_allclose(imp.damping_from_stiffness(k, "critical", 2.0), 2.0 * np.sqrt(np.asarray(k) * 2.0), rtol=1e-6)
+    np.testing.assert_allclose(imp.damping_from_stiffness(k, "thesis"), np.sqrt(np.asarray(k) / 4.0), rtol=1e-6)
+
+
+# ----------------------------------------------------------------------------------------------
+# One controller step: hybrid force-motion selection and the model's feed-forward
+# ----------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def trained_model():
+    """An IGMM that has seen a constant force (3, −2, 7) N at rest: it predicts that force."""
+    cfg = imp.default_igmm_config(capacity=4)
+    state = igmm.init(cfg)
+    rng = np.random.default_rng(0)
+    f = np.array([3.0, -2.0, 7.0])
+    xs = [np.concatenate([0.01 * rng.standard_normal(3), f + 0.1 * rng.standard_normal(3), f + 0.1 * rng.standard_normal(3)]) for _ in range(50)]
+    return cfg, igmm.fit(state, jnp.asarray(np.stack(xs), jnp.float32), cfg)
+
+
+def _step(config, model_state, f_raw):
+    cs = imp.init_controller(config, 0.002, model_state, f0=f_raw)
+    z = jnp.zeros(3)
+    return imp.controller_step(cs, z, z, jnp.ones(3), jnp.asarray(f_raw, jnp.float32), z, z, config.params(), config, 0.002)
+
+
+def test_feed_forward_cancels_the_predicted_force_on_motion_axes_only(trained_model):
+    cfg_m, model = trained_model
+    f = [3.0, -2.0, 7.0]
+    hybrid = imp.ImpedanceConfig(stiffness="free", force_axes=(False, False, True), target_force=(0, 0, 7.0), igmm=cfg_m)
+    u, _, info = _step(hybrid, model, f)
+    # the model predicts f; k = −f̂ on x, y; z is force-controlled at its target: u_z = −f* exactly
+    np.testing.assert_allclose(np.asarray(info.feedforward), [-3.0, 2.0, 0.0], atol=0.3)
+    np.testing.assert_allclose(float(u[2]), -7.0, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(u[:2]), np.asarray(info.feedforward[:2]), atol=1e-5)
+
+
+def test_force_controller_pushes_harder_when_the_contact_force_is_low():
+    cfg = imp.ImpedanceConfig(stiffness="free", use_model=False, learn=False, force_axes=(False, False, True),
+                              target_force=(0, 0, 10.0), force_kp=0.5, force_ki=0.0)
+    u_low, _, _ = _step(cfg, None, [0.0, 0.0, 4.0])
+    u_on, _, _ = _step(cfg, None, [0.0, 0.0, 10.0])
+    # u_z = −f* − kp (f* − f): 6 N short of target -> 3 N more push down
+    np.testing.assert_allclose(float(u_on[2]), -10.0, atol=1e-4)
+    np.testing.assert_allclose(float(u_low[2]), -13.0, atol=1e-3)
+
+
+def test_controller_rejects_nan_force_and_wrong_shapes():
+    cfg = imp.ImpedanceConfig(stiffness="free", use_model=False, learn=False)
+    cs = imp.init_controller(cfg, 0.002)
+    z = jnp.zeros(3)
+    with pytest.raises(ValueError, match="f_raw must be finite"):
+        imp.controller_step(cs, z, z, jnp.ones(3), jnp.array([0.0, jnp.nan, 0.0]), z, z, cfg.params(), cfg, 0.002)
+    with pytest.raises(ValueError, match="x must have shape"):
+        imp.controller_step(cs, jnp.zeros(2), z, jnp.ones(3), z, z, z, cfg.params(), cfg, 0.002)
+
+
+# ----------------------------------------------------------------------------------------------
+# Trials in MJX: step response of the damping rules, gradients
+# ----------------------------------------------------------------------------------------------
+class FreeTarget:
+    """Free space (no environment): the Cartesian end-effector must reach a fixed target."""
+
+    force_axes = (False, False, False)
+    target_force = (0.0, 0.0, 0.0)
+
+    def __init__(self, target=(0.0, 0.0, 0.3)):
+        self.plant, self.start_qpos, self.offset_map = build_plant(
+            ee_mod.ee_spec("cartesian"), ee_mod.EEConfig(), np.asarray(target)
+        )
+        self.target = jnp.asarray(target, jnp.float32)
+
+    def reference(self, t):
+        return self.target, jnp.zeros(3)
+
+    def env_init(self):
+        return ()
+
+    def env_force(self, env, ee_state, t):
+        return jnp.zeros(3), env
+
+
+@pytest.fixture(scope="module")
+def free_task():
+    return FreeTarget()
+
+
+@pytest.mark.parametrize("rule, zeta", [("critical", 1.0), ("thesis", 0.25)])
+def test_damping_rule_gives_the_predicted_overshoot(free_task, rule, zeta):
+    """Step of 2 cm, K = 100 N/m on the 1 kg mass: overshoot exp(−πζ/√(1−ζ²)) (44 % for ζ = 0.25, none at 1)."""
+    cfg = imp.ImpedanceConfig(stiffness="free", use_model=False, learn=False, damping=rule, sensor_noise=0.0)
+    trial = jax.jit(imp.make_trial(free_task, cfg, 400, record_every=1))
+    _, log, _ = trial(cfg.params(), jax.random.PRNGKey(0), jnp.array([0.02, 0.0, 0.0]))
+    x = np.asarray(log.x[:, 0])  # starts at +2 cm, target 0
+    overshoot = max(0.0, -x.min()) / 0.02
+    want = np.exp(-np.pi * zeta / np.sqrt(1 - zeta**2)) if zeta < 1 else 0.0
+    assert abs(overshoot - want) < 0.04, (overshoot, want)
+
+
+@pytest.fixture(scope="module")
+def spring_task():
+    from sims.tasks.springs import SpringConfig, SpringTask
+
+    return SpringTask(SpringConfig(kind="linear"))
+
+
+def test_grad_of_tracking_loss_wrt_stiffness_params_is_finite(spring_task):
+    """Issue 7 differentiates a trial: the adaptive-law parameters get finite, non-zero gradients."""
+    cfg = imp.ImpedanceConfig(igmm=imp.default_igmm_config(capacity=2), sensor_noise=0.5)
+    trial = imp.make_trial(spring_task, cfg, 30)
+
+    def loss(p):
+        m, _, _ = trial(p, jax.random.PRNGKey(1), jnp.array([0.01, -0.01, 0.0]))
+        return imp.tracking_loss(m)
+
+    params = cfg.params()._replace(novelty_p=None)
+    value_and_grad = jax.jit(jax.value_and_grad(loss))  # one compile serves the gradient and the FDs
+    _, g = value_and_grad(params)
+    for name in ("k_free", "k_max", "slope", "centre"):
+        assert np.all(np.isfinite(np.asarray(getattr(g, name)))), name
+    # the gradient matches a central finite difference of the same (float32) trial
+    for name, h in (("k_free", 0.5), ("k_max", 10.0), ("slope", 0.01), ("centre", 0.01)):
+        base = getattr(params, name)
+        up, dn = (value_and_grad(params._replace(**{name: base + s * h}))[0] for s in (1.0, -1.0))
+        fd = float(up - dn) / (2 * h)
+        assert abs(fd) > 0, name
+        np.testing.assert_allclose(float(getattr(g, name)), fd, rtol=0.05, atol=1e-9)
