@@ -8,21 +8,27 @@ Encoding (see `dynamics.encoding`): the input is (x, u) with every angle as (cos
 training data's mean/std; the output is the normalised state *change* Δ, angle changes wrapped.
 
 Where-data-is-missing uncertainty. A plain deep ensemble whose data do not depend on position has
-no reason to disagree more inside a lesion than elsewhere (measured: inside/outside epistemic σ ≈ 1).
-The remedy is a *randomized prior function* (Osband et al. 2018) over the position-like state entries p:
-member m's component means get the extra term β·g_m(p), in units of the data's output std, with
+no reason to disagree more inside a lesion than elsewhere (measured on 2500 MJX pushes around a
+lesion of radius 1.5 m: inside/outside epistemic σ ≈ 1.0). The remedy is a *randomized prior
+function* (Osband et al. 2018) over the position-like state entries p: member m's component means
+get the extra term β·g_m(p), in units of the data's output std, with
 
     g_m(p) = b(p)ᵀ (W_m + L_m),   W_m ~ N(0, I) a random prior (J × dx),
 
 b(p) a fixed basis of J functions of p, and L_m the linear head that best cancels the prior on the
-training positions p_i: the ridge solution L_m = −(BᵀB + λI)⁻¹ Bᵀ(B W_m + ε_m), ε_m ~ N(0, λ) (B the
-n × J basis matrix). Then g_m is an exact posterior sample of the Bayesian linear model
-g = bᵀw, w ~ N(0, I), observed to be 0 with noise variance λ at every training position: near data
-g_m ≈ 0 and does not disturb the fit, far from data g_m keeps its prior spread, so the members'
-means disagree by ≈ β output stds inside a lesion (eq. var_g(p) = λ b(p)ᵀ(BᵀB + λI)⁻¹ b(p)). The
-head is solved in closed form by `condition_prior` (once, from the training positions, before the
-networks are trained), not by gradient descent: fitting it jointly with Adam left it far from this
-optimum and cost NLL (see the report in train/emdn.py's history of this module).
+n training positions: the ridge solution L_m = −(BᵀB + λI)⁻¹ BᵀB W_m (B the n × J basis matrix).
+So g_m is the prior draw minus its ridge regression on zero observations at the data: near the data
+g_m ≈ 0 and does not disturb the fit, far from them g_m keeps its prior spread, and the members'
+means disagree by ≈ β output stds inside a lesion. With `prior_perturb` the zero targets get noise
+ε ~ N(0, λ), which makes g_m an exact posterior sample of the Bayesian linear model g = bᵀw,
+w ~ N(0, I), observed as 0 with noise variance λ (variance λ b(p)ᵀ(BᵀB + λI)⁻¹ b(p)).
+The head is solved in closed form by `condition_prior` (once, from the training positions, before
+the networks are trained). Fitting it by Adam jointly with the networks (Osband's recipe) was
+measured first on the same data (K = 1): the head stayed far from this optimum, the outside σ
+doubled (0.63 vs 0.33) and the validation NLL was 1.8 nats worse than the plain ensemble's. With the
+closed-form head, 256 random Fourier features gave an inside/outside ratio of only 1.2 (a global
+basis lets the data around a lesion predict the prior inside it); the local spline basis gives ≈ 3–4
+(numbers: benchmarks/train_emdn.py).
 
 Bases (`prior_basis`): "spline" — tensor cubic B-splines on a grid of `prior_nodes` per dimension
 spanning the training positions, each b(p) normalised to unit length so the prior has unit variance
@@ -39,6 +45,7 @@ a pure function of (params, x, u). nnx would need split/merge around every vmap 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import NamedTuple
 
@@ -81,6 +88,12 @@ class _MLP(nn.Module):
         mu = out[..., k : k + k * d].reshape(out.shape[:-1] + (k, d))
         raw_sigma = out[..., k + k * d :].reshape(out.shape[:-1] + (k, d))
         return logits, mu, raw_sigma
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _jit_method(model: "EMDN", name: str, *args):
+    """Call model.<name>(*args) compiled, cached per (model, name, argument shapes)."""
+    return getattr(model, name)(*args)
 
 
 def mixture_moments(logits: Array, mu: Array, sigma: Array) -> tuple[Array, Array]:
@@ -357,24 +370,46 @@ class EMDN:
         n = params["norm"]
         return (self.coding.delta(x, x_next) - n["out_mean"]) / n["out_std"]
 
+    def _trunk(self, net: dict, h: Array) -> tuple[Array, Array, Array]:
+        """ONE member's network alone: logits (..., K), mu (..., K, dx), sigma (..., K, dx)."""
+        logits, mu, raw = self._net.apply(net["mlp"], h)
+        lo, hi = math.log(self.min_std), math.log(self.max_std)
+        return logits, mu, jnp.exp(lo + (hi - lo) * jax.nn.sigmoid(raw))
+
+    @property
+    def _has_prior(self) -> bool:
+        return self.prior_basis != "none" and self.prior_scale > 0
+
     def member_apply(self, net: dict, fixed: dict, norm: dict, h: Array) -> tuple[Array, Array, Array]:
         """ONE member's mixture (normalised units) at normalised features h: (..., F).
 
         net/fixed: that member's slices (no member axis). Returns logits (..., K), mu (..., K, dx),
-        sigma (..., K, dx). Meant to be vmapped over the member axis (see `outputs`).
+        sigma (..., K, dx). Meant to be vmapped over the member axis (training does, each member on
+        its own batch); `outputs` evaluates all members on shared inputs.
         """
-        logits, mu, raw = self._net.apply(net["mlp"], h)
-        if self.prior_basis != "none" and self.prior_scale > 0:
+        logits, mu, sigma = self._trunk(net, h)
+        if self._has_prior:
             mu = mu + self.prior_scale * self.prior_term(fixed, norm, self._position(norm, h))[..., None, :]
-        lo, hi = math.log(self.min_std), math.log(self.max_std)
-        sigma = jnp.exp(lo + (hi - lo) * jax.nn.sigmoid(raw))
         return logits, mu, sigma
 
     def outputs(self, params: dict, h: Array) -> MemberOutput:
-        """All members at shared normalised features h: (..., F) -> MemberOutput with leading M."""
-        fixed = jax.lax.stop_gradient(params["fixed"])
-        fn = jax.vmap(self.member_apply, in_axes=(0, 0, None, None))
-        return MemberOutput(*fn(params["net"], fixed, params["norm"], h))
+        """All members at shared normalised features h: (..., F) -> MemberOutput with leading M.
+
+        One vmapped call of the networks (the member axis fuses into the matrix products); the spline
+        prior's basis is evaluated once and all members' tables are gathered together.
+        """
+        fixed, norm = jax.lax.stop_gradient(params["fixed"]), params["norm"]
+        logits, mu, sigma = jax.vmap(self._trunk, in_axes=(0, None))(params["net"], h)
+        if self._has_prior:
+            pos = self._position(norm, h)
+            if self.prior_basis == "spline":
+                w, node = self._spline_basis(pos, norm)  # (..., S), shared by the members
+                table = jnp.moveaxis(fixed["table"], 0, 1)  # (J, M, dx)
+                g = jnp.einsum("...s,...smd->m...d", w, table[node])
+            else:
+                g = jax.vmap(self.prior_term, in_axes=(0, None, None))(fixed, norm, pos)
+            mu = mu + self.prior_scale * g[..., None, :]
+        return MemberOutput(logits, mu, sigma)
 
     # ------------------------------------------------------------------------------------- public
     def _check(self, x, u):
@@ -387,47 +422,18 @@ class EMDN:
         except ValueError:
             raise ValueError(f"x and u leading axes must broadcast, got {x.shape} and {u.shape}") from None
 
-    def member_moments(self, params: dict, x: Array, u: Array) -> tuple[Array, Array]:
-        """Each member's mixture mean and variance of the state change, in state units.
-
-        x: (..., dx), u: (..., du) -> (mean_m, var_m), each (M, ..., dx) (Δ, not the next state).
-        """
-        x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
-        self._check(x, u)
+    def _moments_impl(self, params, x, u):
         out = self.outputs(params, self.encode(params, x, u))
         mean, var = mixture_moments(*out)
         n = params["norm"]
         return mean * n["out_std"] + n["out_mean"], var * n["out_std"] ** 2
 
-    def predict(self, params: dict, x: Array, u: Array) -> Prediction:
-        """Ensemble prediction of the next state (eqs. 3.4–3.5); leading axes of x and u broadcast.
-
-        x: (..., dx) state, u: (..., du) action -> Prediction(mean, var, epistemic), each (..., dx):
-        mean = x + μ* (angles wrapped), var = σ*² (aleatoric + epistemic), epistemic = variance of the
-        members' means.
-        """
-        x = jnp.asarray(x, jnp.float32)
-        mean_m, var_m = self.member_moments(params, x, u)
+    def _predict_impl(self, params, x, u):
+        mean_m, var_m = self._moments_impl(params, x, u)
         mean, var, epi = ensemble_moments(mean_m, var_m)
-        x = jnp.broadcast_to(x, mean.shape)
-        return Prediction(self.coding.compose(x, mean), var, epi)
+        return Prediction(self.coding.compose(jnp.broadcast_to(x, mean.shape), mean), var, epi)
 
-    def bind(self, params: dict) -> ForwardModel:
-        """The ForwardModel (x, u) -> Prediction of these parameters (a closure; jit it at the call site)."""
-
-        def forward(x, u):
-            return self.predict(params, x, u)
-
-        return forward
-
-    def sample(self, params: dict, key: Array, x: Array, u: Array, member: Array | None = None) -> Array:
-        """Draw next states: a member (uniform, or the given `member` index, broadcasting over the
-        leading axes), a component k ~ π, then x + Δ with Δ ~ N(μ_k, σ_k²). -> (..., dx).
-
-        A fixed `member` per rollout gives trajectory sampling with one model per trajectory.
-        """
-        x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
-        self._check(x, u)
+    def _sample_impl(self, params, key, x, u, member):
         out = self.outputs(params, self.encode(params, x, u))
         lead = out.logits.shape[1:-1]
         k_m, k_c, k_e = jax.random.split(key, 3)
@@ -448,6 +454,51 @@ class EMDN:
         delta = z * n["out_std"] + n["out_mean"]
         return self.coding.compose(jnp.broadcast_to(x, delta.shape), delta)
 
+    def _log_prob_impl(self, params, x, u, x_next):
+        out = self.outputs(params, self.encode(params, x, u))
+        y = self.encode_target(params, x, x_next)
+        lp_m = -mixture_nll(out.logits, out.mu, out.sigma, y)  # (M, ...)
+        lp = jax.nn.logsumexp(lp_m, axis=0) - math.log(self.members)
+        return lp - jnp.sum(jnp.log(params["norm"]["out_std"]))
+
+    def member_moments(self, params: dict, x: Array, u: Array) -> tuple[Array, Array]:
+        """Each member's mixture mean and variance of the state change, in state units.
+
+        x: (..., dx), u: (..., du) -> (mean_m, var_m), each (M, ..., dx) (Δ, not the next state).
+        """
+        x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
+        self._check(x, u)
+        return _jit_method(self, "_moments_impl", params, x, u)
+
+    def predict(self, params: dict, x: Array, u: Array) -> Prediction:
+        """Ensemble prediction of the next state (eqs. 3.4–3.5); leading axes of x and u broadcast.
+
+        x: (..., dx) state, u: (..., du) action -> Prediction(mean, var, epistemic), each (..., dx):
+        mean = x + μ* (angles wrapped), var = σ*² (aleatoric + epistemic), epistemic = variance of the
+        members' means. Compiled (once per model and shape); also callable inside jit/vmap/grad.
+        """
+        x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
+        self._check(x, u)
+        return _jit_method(self, "_predict_impl", params, x, u)
+
+    def bind(self, params: dict) -> ForwardModel:
+        """The ForwardModel (x, u) -> Prediction of these parameters (a closure over params)."""
+
+        def forward(x, u):
+            return self.predict(params, x, u)
+
+        return forward
+
+    def sample(self, params: dict, key: Array, x: Array, u: Array, member: Array | None = None) -> Array:
+        """Draw next states: a member (uniform, or the given `member` index, broadcasting over the
+        leading axes), a component k ~ π, then x + Δ with Δ ~ N(μ_k, σ_k²). -> (..., dx).
+
+        A fixed `member` per rollout gives trajectory sampling with one model per trajectory.
+        """
+        x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
+        self._check(x, u)
+        return _jit_method(self, "_sample_impl", params, key, x, u, member)
+
     def log_prob(self, params: dict, x: Array, u: Array, x_next: Array) -> Array:
         """Log density of x_next under the ensemble mixture (eq. 3.3) -> (...), in the units of the
         state change (angle changes wrapped); x, x_next: (..., dx), u: (..., du)."""
@@ -456,11 +507,7 @@ class EMDN:
         self._check(x, u)
         check_last_dim("x_next", x_next, self.state_dim)
         check_finite("x_next", x_next)
-        out = self.outputs(params, self.encode(params, x, u))
-        y = self.encode_target(params, x, x_next)
-        lp_m = -mixture_nll(out.logits, out.mu, out.sigma, y)  # (M, ...)
-        lp = jax.nn.logsumexp(lp_m, axis=0) - math.log(self.members)
-        return lp - jnp.sum(jnp.log(params["norm"]["out_std"]))
+        return _jit_method(self, "_log_prob_impl", params, x, u, x_next)
 
     def member_nll(self, net: dict, fixed: dict, norm: dict, h: Array, y: Array) -> Array:
         """ONE member's NLL (normalised units) of targets y: (B, dx) at features h: (B, F) -> (B,)."""

@@ -27,7 +27,7 @@ from flax import struct
 from jax import Array
 
 from dynamics.encoding import Normaliser, StateCoding
-from dynamics.protocol import ForwardModel, Prediction, check_finite, check_last_dim
+from dynamics.protocol import ForwardModel, Prediction, check_finite, check_last_dim, is_concrete
 
 DEFAULT_JITTER = 1e-6
 """Added to the diagonal before the Cholesky factorisation, relative to the signal variance."""
@@ -80,9 +80,9 @@ def full_hyper(hyper: Hyper, dy: int, d: int) -> Hyper:
     nv = jnp.broadcast_to(jnp.asarray(hyper.noise_var), (dy,))
     for name, v in (("lengthscale", ls), ("signal_var", sv), ("noise_var", nv)):
         check_finite(f"hyper.{name}", v)
-        if name != "noise_var" and not isinstance(v, jax.core.Tracer) and not bool(jnp.all(v > 0)):
+        if name != "noise_var" and is_concrete(v) and not bool(jnp.all(v > 0)):
             raise ValueError(f"hyper.{name} must be > 0")
-    if not isinstance(nv, jax.core.Tracer) and not bool(jnp.all(nv >= 0)):
+    if is_concrete(nv) and not bool(jnp.all(nv >= 0)):
         raise ValueError("hyper.noise_var must be >= 0")
     return Hyper(ls, sv, nv)
 

@@ -35,15 +35,24 @@ def toy_push(n, seed=0):
     return Data(x, u, xn.astype(np.float32))
 
 
+def prepared(model, ds, seed=0):
+    """init + data normalisation + conditioned prior, in one compiled call (untrained networks)."""
+
+    @jax.jit
+    def run(x, u, xn):
+        p = model.init(jax.random.PRNGKey(seed))
+        p = model.with_normalisation(p, x, u, xn)
+        return model.condition_prior(p, x, jax.random.PRNGKey(seed + 1))
+
+    return run(ds.x, ds.u, ds.x_next)
+
+
 @pytest.fixture(scope="module")
 def small():
     """A 3-member, 2-component model with data normalisation and a conditioned prior (untrained nets)."""
     model = EMDN(3, 1, members=3, components=2, hidden=(16,), angle_dims=(2,), prior_nodes=8)
     ds = toy_push(200)
-    p = model.init(jax.random.PRNGKey(0))
-    p = model.with_normalisation(p, ds.x, ds.u, ds.x_next)
-    p = model.condition_prior(p, ds.x, jax.random.PRNGKey(1))
-    return model, p, ds
+    return model, prepared(model, ds), ds
 
 
 # ------------------------------------------------------------------------------------ equations
@@ -86,6 +95,19 @@ def test_predict_is_eq_3_5_of_the_members_raw_outputs(small):
     np.testing.assert_allclose(pred.epistemic, mean_m.var(0), rtol=1e-3, atol=1e-7)
 
 
+@pytest.mark.parametrize("basis", ["spline", "fourier"])
+def test_fused_member_evaluation_equals_the_per_member_training_path(basis):
+    model = EMDN(3, 1, members=3, components=2, hidden=(8,), angle_dims=(2,), prior_basis=basis,
+                 prior_nodes=8, fourier_features=16)
+    ds = toy_push(100, seed=4)
+    p = prepared(model, ds)
+    h = model.encode(p, ds.x[:9], ds.u[:9])
+    fused = model.outputs(p, h)
+    single = jax.vmap(model.member_apply, in_axes=(0, 0, None, None))(p["net"], p["fixed"], p["norm"], h)
+    for a, b in zip(fused, single):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
 def test_one_component_member_is_a_gaussian():
     model = EMDN(3, 1, members=1, components=1, hidden=(8,), angle_dims=(2,), prior_basis="none")
     p = model.init(jax.random.PRNGKey(3))
@@ -115,7 +137,7 @@ def test_nll_gradient_is_finite_also_far_from_the_data(small):
     y = model.encode_target(p, ds.x[:16], ds.x_next[:16]) * 100.0  # targets far outside the mixture
     net0 = jax.tree_util.tree_map(lambda a: a[0], p["net"])
     fixed0 = jax.tree_util.tree_map(lambda a: a[0], p["fixed"])
-    g = jax.grad(lambda n: jnp.mean(model.member_nll(n, fixed0, p["norm"], h, y)))(net0)
+    g = jax.jit(jax.grad(lambda n: jnp.mean(model.member_nll(n, fixed0, p["norm"], h, y))))(net0)
     leaves = jax.tree_util.tree_leaves(g)
     assert all(bool(jnp.all(jnp.isfinite(a))) for a in leaves)
     assert sum(float(jnp.sum(jnp.abs(a))) for a in leaves) > 0
@@ -181,13 +203,11 @@ def test_prior_conditioning_is_the_ridge_solution(small):
 
 
 def test_conditioned_prior_vanishes_at_data_and_keeps_its_spread_in_a_gap():
-    model = EMDN(3, 1, members=64, hidden=(4,), angle_dims=(2,), prior_nodes=25, prior_ridge=1e-3)
+    model = EMDN(3, 1, members=32, hidden=(4,), angle_dims=(2,), prior_nodes=25, prior_ridge=1e-3)
     ds = toy_push(2500, seed=2)
     keep = np.linalg.norm(ds.x[:, :2] - 5.0, axis=1) > 1.5
     ds = Data(ds.x[keep], ds.u[keep], ds.x_next[keep])
-    p = model.init(jax.random.PRNGKey(0))
-    p = model.with_normalisation(p, ds.x, ds.u, ds.x_next)
-    p = model.condition_prior(p, ds.x, jax.random.PRNGKey(1))
+    p = prepared(model, ds)
     g = jax.vmap(model.prior_term, in_axes=(0, None, None))
     at_data = np.asarray(g(p["fixed"], p["norm"], jnp.asarray(ds.x[:200, :2])))
     centre = np.asarray(g(p["fixed"], p["norm"], jnp.asarray([[5.0, 5.0], [5.3, 4.8]])))

@@ -14,6 +14,7 @@ optionally adversarial training (Lakshminarayanan et al. 2017): x' = x + ε·sig
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from typing import NamedTuple
@@ -106,6 +107,73 @@ def check_dataset(dataset, state_dim: int | None = None, action_dim: int | None 
     return x, u, x_next
 
 
+@functools.lru_cache(maxsize=16)
+def _compiled(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: bool):
+    """The compiled pieces of `fit` for one model, config and batch layout (cached, so that a second
+    fit of the same shapes — another seed, a test — does not compile again).
+
+    Returns (prepare, epochs, per_call): prepare(k_init, k_prior, x_tr, u_tr, xn_tr, x_va, u_va, xn_va)
+    -> (params, (h_tr, y_tr, h_va, y_va)); epochs(carry, keys, indices, data) runs per_call epochs.
+    """
+    M = model.members
+    opt = optax.adam(config.learning_rate)
+
+    @jax.jit
+    def prepare(k_init, k_prior, x_tr, u_tr, xn_tr, x_va, u_va, xn_va):  # one call, not dozens of eager ops
+        params = model.init(k_init)
+        params = model.with_normalisation(params, x_tr, u_tr, xn_tr)
+        params = model.condition_prior(params, x_tr, k_prior)
+        encoded = (model.encode(params, x_tr, u_tr), model.encode_target(params, x_tr, xn_tr),
+                   model.encode(params, x_va, u_va), model.encode_target(params, x_va, xn_va))
+        return params, encoded
+
+    def run_epochs(carry: _Carry, keys, indices, data):
+        h_tr, y_tr, h_va, y_va, pools, adv_step, fixed, norm = data
+        member_nll = jax.vmap(lambda net, fx, h, y: jnp.mean(model.member_nll(net, fx, norm, h, y)))
+
+        def loss_fn(net, h, y):  # h: (M, B, F), y: (M, B, dx) -> scalar (sum over members)
+            per_member = member_nll(net, fixed, h, y)
+            if config.adversarial:
+                h_adv = adversarial_inputs(lambda hh: jnp.sum(member_nll(net, fixed, hh, y)), h, adv_step)
+                per_member = per_member + member_nll(net, fixed, h_adv, y)
+            return jnp.sum(per_member), per_member
+
+        def train_step(carry, idx):  # idx: (M, B) rows of the training split
+            net, opt_state = carry
+            (_, per_member), grads = jax.value_and_grad(loss_fn, has_aux=True)(net, h_tr[idx], y_tr[idx])
+            updates, opt_state = opt.update(grads, opt_state, net)
+            return (optax.apply_updates(net, updates), opt_state), per_member
+
+        def epoch(carry: _Carry, key):
+            keys = jax.random.split(key, M)
+            perm = jax.vmap(lambda k, pool: jax.random.permutation(k, pool))(keys, pools)
+            idx = perm[:, : steps * batch].reshape(M, steps, batch).transpose(1, 0, 2)
+            (net, opt_state), losses = jax.lax.scan(train_step, (carry.net, carry.opt_state), idx)
+            val = member_nll(net, fixed, jnp.broadcast_to(h_va, (M,) + h_va.shape),
+                             jnp.broadcast_to(y_va, (M,) + y_va.shape))  # (M,)
+            better = val < carry.best_val - config.min_delta
+            pick = lambda new, old: jnp.where(better.reshape((M,) + (1,) * (new.ndim - 1)), new, old)
+            best_net = jax.tree_util.tree_map(pick, net, carry.best_net)
+            best_val = jnp.where(better, val, carry.best_val)
+            stall = jnp.where(better, 0, carry.stall + 1)
+            return _Carry(net, opt_state, best_net, best_val, stall), (jnp.mean(losses, axis=0), val, better)
+
+        def maybe_epoch(carry: _Carry, xs):  # skipped past max_epochs and once every member has stalled
+            key, index = xs
+            active = index < config.max_epochs
+            if has_val:
+                active = active & ~jnp.all(carry.stall >= config.patience)
+            skip = lambda c, k: (c, (jnp.zeros((M,)), c.best_val, jnp.zeros((M,), bool)))
+            carry, out = jax.lax.cond(active, epoch, skip, carry, key)
+            return carry, (*out, active)
+
+        return jax.lax.scan(maybe_epoch, carry, (keys, indices))
+
+    # several epochs per compiled call when an epoch is short, so Python runs rarely
+    per_call = int(min(50, max(1, math.ceil(5000 / (steps * batch)))))
+    return prepare, jax.jit(run_epochs), per_call
+
+
 def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tuple[dict, dict]:
     """Train all members of `model` on `dataset` (x (n, dx), u (n, du), x_next (n, dx)).
 
@@ -126,93 +194,32 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tu
     tr, va = order[:n_tr], order[n_tr:]
 
     va = va if n_val else tr[:1]  # without validation, a placeholder row that is never used
-
-    @jax.jit
-    def prepare(x_tr, u_tr, xn_tr, x_va, u_va, xn_va):  # one compiled call, not dozens of eager ops
-        params = model.init(k_init)
-        params = model.with_normalisation(params, x_tr, u_tr, xn_tr)
-        params = model.condition_prior(params, x_tr, k_prior)
-        encoded = [model.encode(params, x_tr, u_tr), model.encode_target(params, x_tr, xn_tr),
-                   model.encode(params, x_va, u_va), model.encode_target(params, x_va, xn_va)]
-        return params, encoded
-
-    params, (h_tr, y_tr, h_va, y_va) = prepare(x[tr], u[tr], x_next[tr], x[va], u[va], x_next[va])
-    fixed, norm = params["fixed"], params["norm"]
-    nll_offset = float(jnp.sum(jnp.log(norm["out_std"])))  # normalised -> state-change units
-
+    t0 = time.perf_counter()
     M = model.members
     batch = min(config.batch_size, n_tr)
     steps = n_tr // batch
+    prepare, epochs, per_call = _compiled(model, dataclasses.replace(config, progress=False), steps, batch, n_val > 0)
+    params, (h_tr, y_tr, h_va, y_va) = prepare(k_init, k_prior, x[tr], u[tr], x_next[tr], x[va], u[va], x_next[va])
+    norm = params["norm"]
+    nll_offset = float(jnp.sum(jnp.log(norm["out_std"])))  # normalised -> state-change units
     if config.bootstrap:
         pools = jax.random.randint(k_boot, (M, n_tr), 0, n_tr)
     else:
         pools = jnp.broadcast_to(jnp.arange(n_tr), (M, n_tr))
-    feat_range = jnp.max(h_tr, axis=0) - jnp.min(h_tr, axis=0)
-    adv_step = config.adversarial_eps * feat_range
-
-    member_nll = jax.vmap(lambda net, fx, h, y: jnp.mean(model.member_nll(net, fx, norm, h, y)))
-
-    def loss_fn(net, h, y):  # h: (M, B, F), y: (M, B, dx) -> scalar (sum over members)
-        per_member = member_nll(net, fixed, h, y)
-        if config.adversarial:
-            h_adv = adversarial_inputs(lambda hh: jnp.sum(member_nll(net, fixed, hh, y)), h, adv_step)
-            per_member = per_member + member_nll(net, fixed, h_adv, y)
-        return jnp.sum(per_member), per_member
-
-    opt = optax.adam(config.learning_rate)
-
-    def train_step(carry, idx):  # idx: (M, B) rows of the training split
-        net, opt_state = carry
-        (_, per_member), grads = jax.value_and_grad(loss_fn, has_aux=True)(net, h_tr[idx], y_tr[idx])
-        updates, opt_state = opt.update(grads, opt_state, net)
-        return (optax.apply_updates(net, updates), opt_state), per_member
-
-    def val_nll(net):
-        hv = jnp.broadcast_to(h_va, (M,) + h_va.shape)
-        yv = jnp.broadcast_to(y_va, (M,) + y_va.shape)
-        return member_nll(net, fixed, hv, yv)  # (M,)
-
-    def epoch(carry: _Carry, key):
-        keys = jax.random.split(key, M)
-        perm = jax.vmap(lambda k, pool: jax.random.permutation(k, pool))(keys, pools)
-        idx = perm[:, : steps * batch].reshape(M, steps, batch).transpose(1, 0, 2)
-        (net, opt_state), losses = jax.lax.scan(train_step, (carry.net, carry.opt_state), idx)
-        val = val_nll(net)
-        better = val < carry.best_val - config.min_delta
-        pick = lambda new, old: jnp.where(better.reshape((M,) + (1,) * (new.ndim - 1)), new, old)
-        best_net = jax.tree_util.tree_map(pick, net, carry.best_net)
-        best_val = jnp.where(better, val, carry.best_val)
-        stall = jnp.where(better, 0, carry.stall + 1)
-        return _Carry(net, opt_state, best_net, best_val, stall), (jnp.mean(losses, axis=0), val, better)
-
-    # several epochs per compiled call when an epoch is short, so Python runs rarely
-    per_call = int(min(50, max(1, math.ceil(5000 / (steps * batch)))))
-
-    def maybe_epoch(carry: _Carry, xs):  # skipped past max_epochs and once every member has stalled
-        key, index = xs
-        active = index < config.max_epochs
-        if n_val:
-            active = active & ~jnp.all(carry.stall >= config.patience)
-        skip = lambda c, k: (c, (jnp.zeros((M,)), c.best_val, jnp.zeros((M,), bool)))
-        carry, out = jax.lax.cond(active, epoch, skip, carry, key)
-        return carry, (*out, active)
-
-    @jax.jit
-    def epochs(carry: _Carry, keys, indices):
-        return jax.lax.scan(maybe_epoch, carry, (keys, indices))
+    adv_step = config.adversarial_eps * (jnp.max(h_tr, axis=0) - jnp.min(h_tr, axis=0))
+    data = (h_tr, y_tr, h_va, y_va, pools, adv_step, params["fixed"], norm)
 
     net = params["net"]
-    carry = _Carry(net, opt.init(net), net, jnp.full((M,), jnp.inf), jnp.zeros((M,), jnp.int32))
+    carry = _Carry(net, optax.adam(config.learning_rate).init(net), net, jnp.full((M,), jnp.inf), jnp.zeros((M,), jnp.int32))
     history = {"train_nll": [], "val_nll": [], "val_nll_members": [], "n_train": n_tr, "n_val": n_val}
     best_epoch = np.zeros(M, int)
     from tqdm.auto import tqdm
 
-    t0 = time.perf_counter()
     bar = tqdm(total=config.max_epochs, desc="fit E-MDN", disable=not config.progress, leave=False)
     n_calls = math.ceil(config.max_epochs / per_call)
     epoch_keys = jax.random.split(k_train, n_calls * per_call).reshape(n_calls, per_call, -1)
     for c in range(n_calls):
-        carry, (tr_loss, val, better, active) = epochs(carry, epoch_keys[c], c * per_call + jnp.arange(per_call))
+        carry, (tr_loss, val, better, active) = epochs(carry, epoch_keys[c], c * per_call + jnp.arange(per_call), data)
         todo = int(np.sum(np.asarray(active)))
         tr_loss, val, better = np.asarray(tr_loss)[:todo], np.asarray(val)[:todo], np.asarray(better)[:todo]
         if config.adversarial:
