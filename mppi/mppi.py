@@ -70,7 +70,12 @@ class MPPIConfig:
     a sequence is charged for the uncertain place it leads to in the same step; "input": σ of the
     prediction that produced x_{j+1}, which is the uncertainty at its input x_j — a step into an uncertain
     region then goes uncharged until the next step (the planner sees a region one push late), and the
-    current state's σ, equal for all samples, is charged instead.
+    current state's σ, equal for all samples, is charged instead. `periodic`: the actions are points of a
+    circle [u_min, u_max) — the push world's u walks the box's perimeter, u = 1 is u = 0 — so samples and
+    updates wrap round instead of being clipped. Clipping would pile the samples pushed past a bound onto
+    exactly u_max: for the push world the corner where the perimeter closes, where the push turns
+    discontinuously from one side to the next (and a learned model, fitted to u ∈ [0, 1), predicts it
+    badly: it was the main cause of falls into the hole before this option).
 
     The defaults are for the push task (pose (x, y, θ), action in [0, 1]); see
     `train/experiments/push.py` for the tuned push defaults and the thesis preset.
@@ -102,6 +107,7 @@ class MPPIConfig:
     carry_temperature: bool = False
     unroll: int = 1
     sigma_at: str = "predicted"
+    periodic: bool = False
 
     def __post_init__(self):
         def setf(name, value):
@@ -146,8 +152,11 @@ class MPPIConfig:
         hi = self.u_max if self.u_max is not None else (math.inf,) * du
         if not all(a < b for a, b in zip(lo, hi)):
             raise ValueError(f"u_min must be < u_max, got u_min={self.u_min}, u_max={self.u_max}")
-        if not all(a <= v <= b for a, v, b in zip(lo, self.u_init, hi)):
+        if not all(a <= v <= b for a, v, b in zip(lo, self.u_init, hi)) or (
+                self.periodic and not all(v < b for v, b in zip(self.u_init, hi))):
             raise ValueError(f"u_init must lie within [u_min, u_max], got {self.u_init}")
+        if self.periodic and (self.u_min is None or self.u_max is None):
+            raise ValueError("periodic actions need finite u_min and u_max (one period)")
         if self.sigma_at not in ("predicted", "input"):
             raise ValueError(f"sigma_at must be 'predicted' or 'input', got {self.sigma_at!r}")
         if self.uncertainty not in UNCERTAINTY_KINDS:
@@ -286,7 +295,7 @@ class MPPI:
     def init(self, key: Array, u_nominal: Array | None = None, goal: Array | None = None,
              params: MPPIParams | None = None) -> MPPIState:
         """Initial state. key: PRNG key; u_nominal: (T, du) initial sequence (default: u_init repeated,
-        clipped to the bounds); goal: (dx,) target for context-aware costs (default zeros)."""
+        clipped to the bounds, or wrapped with `periodic`); goal: (dx,) target for context-aware costs (default zeros)."""
         cfg = self.config
         if u_nominal is None:
             u = jnp.broadcast_to(self._u_init, (cfg.horizon, cfg.action_dim))
@@ -295,7 +304,7 @@ class MPPI:
             if u.shape != (cfg.horizon, cfg.action_dim):
                 raise ValueError(f"u_nominal must have shape ({cfg.horizon}, {cfg.action_dim}), got {u.shape}")
             check_finite("u_nominal", u)
-        u = jnp.clip(u, self._u_min, self._u_max)
+        u = self.wrap(u) if cfg.periodic else jnp.clip(u, self._u_min, self._u_max)
         if goal is None:
             goal = jnp.zeros((cfg.state_dim,), jnp.float32)
         else:
@@ -418,12 +427,24 @@ class MPPI:
         eps = eps * params.noise_std
         if cfg.include_nominal:
             eps = eps.at[0].set(0.0)
-        v = jnp.clip(u[None] + eps, self._u_min, self._u_max)  # (K, T, du), within bounds
+        if cfg.periodic:
+            v = self.wrap(u[None] + eps)  # (K, T, du) on the circle [u_min, u_max)
+        else:
+            v = jnp.clip(u[None] + eps, self._u_min, self._u_max)  # (K, T, du), within bounds
         S = self.rollout_costs(x0, v, ctx, k_roll, cfg.risk)
         w = sample_weights(S, lam)
-        u_new = jnp.einsum("k,ktd->td", w, v)  # u + Σ w (v − u), eq. 3.8 with the clipped perturbation
-        u_new = jnp.clip(u_new, self._u_min, self._u_max)
+        if cfg.periodic:
+            u_new = self.wrap(u + jnp.einsum("k,ktd->td", w, eps))  # eq. 3.8 on the unwrapped noise
+        else:
+            u_new = jnp.einsum("k,ktd->td", w, v)  # u + Σ w (v − u), eq. 3.8 with the clipped perturbation
+            u_new = jnp.clip(u_new, self._u_min, self._u_max)
         return u_new, jnp.min(S), jnp.mean(S)
+
+    def wrap(self, u: Array) -> Array:
+        """Map actions onto [u_min, u_max) periodically (for `config.periodic`). (..., du) -> (..., du)."""
+        period = self._u_max - self._u_min
+        w = self._u_min + jnp.mod(u - self._u_min, period)
+        return jnp.where(w >= self._u_max, self._u_min, w)  # float rounding of a tiny negative offset
 
     def step_pure(self, state: MPPIState, x: Array, params: MPPIParams) -> tuple[Array, MPPIState, MPPIInfo]:
         """One decision from pose x (dx,): (u (du,), new state, info). Pure; jit/vmap/grad-able (grad only

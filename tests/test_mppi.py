@@ -145,6 +145,27 @@ def test_bounds_respected(bounded_planner):
     assert float(u[0]) > 0.55  # pressed against the upper bound
 
 
+def test_periodic_actions_wrap_round_instead_of_clipping():
+    # the cost wants u = 0.95; from u = 0.05 the short way is down through 0, which clipping cannot take
+    cfg = MPPIConfig(samples=64, horizon=3, iterations=8, noise_std=0.1, u_min=(0.0,), u_max=(1.0,), temperature=0.01,
+                     u_init=(0.05,), q=(1.0, 1.0), r=(0.0,), state_dim=2, action_dim=1, periodic=True)
+
+    def circular(x, u, s):
+        d = jnp.mod(u - 0.95 + 0.5, 1.0) - 0.5  # distance on the circle of circumference 1
+        return jnp.sum(d * d)
+
+    planner = MPPI(lin_model, circular, None, cfg)
+    clipped = MPPI(lin_model, circular, None, MPPIConfig(**{**cfg.__dict__, "periodic": False}))
+    x = jnp.zeros(2)
+    _, _, info = planner.step(planner.init(jax.random.key(0)), x)
+    _, _, info_c = clipped.step(clipped.init(jax.random.key(0)), x)
+    ctrl = np.asarray(info.controls)
+    assert np.all(ctrl >= 0.0) and np.all(ctrl < 1.0)
+    assert np.all(np.abs(ctrl - 0.95) < 0.03)
+    assert np.all(np.asarray(info_c.controls) < 0.2)  # clipped: stuck near the lower bound
+    np.testing.assert_allclose(np.asarray(planner.wrap(jnp.array([[1.0], [-0.25], [2.5]]))), [[0.0], [0.75], [0.5]])
+
+
 def test_shift_warm_start(bounded_planner):
     state = bounded_planner.init(jax.random.key(0), u_nominal=jnp.linspace(0.2, 0.6, 6)[:, None])
     u, new_state, info = bounded_planner.step(state, jnp.array([0.0, 0.0]))
