@@ -1,16 +1,18 @@
 """E-MDN benchmark: training time to early stop, prediction throughput, and where-data-is-missing quality.
 
 1. Training: M = 5 members (K = 3, (64, 64) tanh, spline prior) on 2500 pushes of the MJX push world
-   with one lesion (circle r = 1.5 m at (5, 5)), `FitConfig` defaults of `fmplan train` — seconds of
+   with one lesion (circle r = 1.5 m at (5, 5)), the settings of `fmplan train` — seconds of
    `fit` (compilation included, it is part of what a user waits for), epochs run, over seeds.
 2. Quality, per seed, for the plain ensemble (prior_basis="none") and the remedy (spline prior): held-out
    NLL (500 pushes of the training distribution) against a constant-Gaussian baseline, and the mean
    epistemic σ inside the lesion over the mean outside it (50 × 50 map, all three state entries, and
    the position entries only).
 3. Prediction: `jit(model.bind(params))` on a batch of K·T = 1024·20 (x, u) pairs (the MPPI use), as
-   predictions per second, compile time apart; also `sample`.
+   predictions per second (median and best over repeats: the best is the uncontended figure on a
+   shared machine), compile time apart; also `sample`. `--predict-only` times only this, for plain and
+   spline-prior models with K = 1 and 3.
 
-    python benchmarks/train_emdn.py [--quick] [--seeds 3] [--batch 20480 ...] [--out results.json]
+    python benchmarks/train_emdn.py [--quick] [--seeds 3] [--batch 20480 ...] [--predict-only] [--out results.json]
 """
 
 from __future__ import annotations
@@ -26,6 +28,47 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 from train import benchtools  # noqa: E402
 
 
+PRED_COLUMNS = ["model", "batch", "predict_ms", "predict_min_ms", "predict_max_ms", "predictions_per_s",
+                "best_predictions_per_s", "compile_s", "sample_ms"]
+
+
+def _time_predict(model, params, b: int, repeats: int) -> dict:
+    """Time jit(model.bind(params)) and jit(model.sample) on b random (x, u) pairs."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    x = jnp.asarray(np.concatenate([rng.uniform(0, 10, (b, 2)), rng.uniform(-3, 3, (b, 1))], 1), jnp.float32)
+    u = jnp.asarray(rng.uniform(0, 1, (b, 1)), jnp.float32)
+    fm = jax.jit(model.bind(params))
+    samp = jax.jit(lambda k, x, u: model.sample(params, k, x, u))
+    t = benchtools.timed(lambda: benchtools.block(fm(x, u)), repeats)
+    ts = benchtools.timed(lambda: benchtools.block(samp(jax.random.PRNGKey(0), x, u)), repeats)
+    name = f"K={model.components} {model.prior_basis}"
+    return {"model": name, "batch": b, "predict_ms": 1e3 * t["median_s"], "predict_min_ms": 1e3 * t["min_s"],
+            "predict_max_ms": 1e3 * t["max_s"], "predictions_per_s": b / t["median_s"],
+            "best_predictions_per_s": b / t["min_s"], "compile_s": t["compile_s"], "sample_ms": 1e3 * ts["median_s"]}
+
+
+def _predict_only(args) -> int:
+    import jax
+
+    from dynamics.emdn import EMDN
+
+    rows = []
+    for k, basis in ((1, "none"), (3, "none"), (1, "spline"), (3, "spline")):
+        model = EMDN(3, 1, members=5, components=k, hidden=(16,) if args.quick else (64, 64), angle_dims=(2,),
+                     prior_basis=basis)
+        params = model.init(jax.random.PRNGKey(0))
+        for b in ([256] if args.quick else args.batch):
+            rows.append(_time_predict(model, params, b, 5 if args.quick else args.predict_repeats))
+    print(benchtools.table(rows, PRED_COLUMNS))
+    path = benchtools.write("train_emdn_predict", args.out, {"quick": args.quick, "members": 5, "prediction": rows})
+    print(f"-> {path}")
+    return 0
+
+
 def _spread(values):
     return {"median": statistics.median(values), "min": min(values), "max": max(values), "n": len(values)}
 
@@ -34,7 +77,12 @@ def main(argv=None) -> int:
     p = benchtools.parser(__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=3, help="training runs (different seeds) per variant")
     p.add_argument("--batch", type=int, nargs="+", default=[1024 * 20], help="prediction batch sizes")
+    p.add_argument("--predict-only", action="store_true",
+                   help="only the prediction timing, on untrained weights (the cost does not depend on them)")
+    p.add_argument("--predict-repeats", type=int, default=30, help="repeats of each prediction timing")
     args = p.parse_args(argv)
+    if args.predict_only:  # needs neither MuJoCo nor data
+        return _predict_only(args)
 
     import jax
     import jax.numpy as jnp
@@ -52,7 +100,7 @@ def main(argv=None) -> int:
     seeds = 1 if quick else args.seeds
     batches = [256] if quick else args.batch
     hidden = (16,) if quick else (64, 64)
-    config = FitConfig(learning_rate=1e-2, batch_size=250, max_epochs=5 if quick else 400, progress=False)
+    config = FitConfig(learning_rate=1e-2, batch_size=250, max_epochs=5 if quick else 1000, progress=False)
     lesion = Circle((5.0, 5.0), 1.5)
 
     t0 = time.perf_counter()
@@ -98,20 +146,10 @@ def main(argv=None) -> int:
                                   "baseline_nll", "lesion_ratio", "ratio_min", "ratio_xy"]))
 
     model, params = models["spline prior"]
-    fm = jax.jit(model.bind(params))
-    samp = jax.jit(lambda k, x, u: model.sample(params, k, x, u))
     pred_rows = []
-    rng = np.random.default_rng(0)
     for b in batches:
-        x = jnp.asarray(np.concatenate([rng.uniform(0, 10, (b, 2)), rng.uniform(-3, 3, (b, 1))], 1), jnp.float32)
-        u = jnp.asarray(rng.uniform(0, 1, (b, 1)), jnp.float32)
-        t = benchtools.timed(lambda: benchtools.block(fm(x, u)), args.repeats)
-        ts = benchtools.timed(lambda: benchtools.block(samp(jax.random.PRNGKey(0), x, u)), args.repeats)
-        pred_rows.append({"batch": b, "predict_ms": 1e3 * t["median_s"], "predict_min_ms": 1e3 * t["min_s"],
-                          "predict_max_ms": 1e3 * t["max_s"], "predictions_per_s": b / t["median_s"],
-                          "compile_s": t["compile_s"], "sample_ms": 1e3 * ts["median_s"]})
-    print(benchtools.table(pred_rows, ["batch", "predict_ms", "predict_min_ms", "predict_max_ms",
-                                       "predictions_per_s", "compile_s", "sample_ms"]))
+        pred_rows.append(_time_predict(model, params, b, 5 if quick else args.predict_repeats))
+    print(benchtools.table(pred_rows, PRED_COLUMNS))
     path = benchtools.write("train_emdn", args.out, {
         "quick": quick, "n_train": n_train, "n_test": n_test, "members": 5, "components": 3, "hidden": list(hidden),
         "collect_s": collect_s, "fit_config": {k: getattr(config, k) for k in config.__dataclass_fields__},

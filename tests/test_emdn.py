@@ -292,7 +292,7 @@ def thesis():
     train = Data(*(np.asarray(a)[:2500] for a in ds))
     test = Data(*(np.asarray(a)[2500:] for a in ds))
     model = EMDN(3, 1, members=5, components=3, angle_dims=(2,))
-    cfg = FitConfig(learning_rate=1e-2, batch_size=250, progress=False)
+    cfg = FitConfig(learning_rate=1e-2, batch_size=250, max_epochs=400, progress=False)  # enough for both claims
     params, history = fit(model, train, jax.random.PRNGKey(1), cfg)
     return model, params, history, train, test, lesion
 

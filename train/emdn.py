@@ -3,8 +3,10 @@
 All M members train in one compiled step: their parameters are stacked, each member draws its own
 shuffle of the training split (and its own bootstrap resample if configured), and Adam (optax)
 updates all of them at once — Adam is elementwise, so the summed loss gives every member exactly its
-own update. One compiled call runs a whole epoch (`lax.scan` over mini-batches) plus the validation
-pass and the per-member early-stopping bookkeeping, so Python runs once per epoch.
+own update. One compiled call runs several epochs (a `lax.scan` over epochs, each a `lax.scan` over
+mini-batches, plus the validation pass and each member's early-stopping bookkeeping: its best
+parameters so far and its epochs without improvement), at least ~5000 samples per member per call, so
+Python runs rarely; the compiled functions are cached per model, config and shapes.
 
 Loss: the Gaussian-mixture negative log-likelihood (log-sum-exp) of the normalised state change;
 optionally adversarial training (Lakshminarayanan et al. 2017): x' = x + ε·sign(∇ₓ loss), with
@@ -31,7 +33,7 @@ from dynamics.protocol import check_finite
 
 @dataclasses.dataclass(frozen=True)
 class FitConfig:
-    """Training settings. Defaults train the thesis setting (2500 pushes) in well under a minute.
+    """Training settings. Defaults early-stop the thesis setting (2500 pushes, M = 5) after ~750 epochs.
 
     learning_rate: Adam step size.  batch_size: samples per member per step.
     max_epochs: cap on passes over the training split.  patience: epochs without a validation
@@ -42,9 +44,9 @@ class FitConfig:
     progress: show a tqdm bar.
     """
 
-    learning_rate: float = 3e-3
-    batch_size: int = 100
-    max_epochs: int = 400
+    learning_rate: float = 1e-2
+    batch_size: int = 250
+    max_epochs: int = 1000
     patience: int = 25
     min_delta: float = 1e-3
     val_fraction: float = 0.1

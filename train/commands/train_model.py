@@ -23,7 +23,7 @@ def add_arguments(p) -> None:
     e.add_argument("--members", type=int, default=5, help="ensemble size M (default 5)")
     e.add_argument("--components", type=int, default=3, help="mixture components K per member (default 3)")
     e.add_argument("--hidden", default="64,64", help="hidden layer widths (default 64,64)")
-    e.add_argument("--epochs", type=int, default=400, help="maximum epochs (default 400; early stopping ends sooner)")
+    e.add_argument("--epochs", type=int, default=1000, help="maximum epochs (default 1000; early stopping ends sooner)")
     e.add_argument("--patience", type=int, default=25, help="early-stopping patience in epochs (default 25)")
     e.add_argument("--batch-size", type=int, default=250)
     e.add_argument("--lr", type=float, default=1e-2, help="Adam learning rate (default 1e-2)")
