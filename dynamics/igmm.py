@@ -176,7 +176,12 @@ class IGMMConfig:
             raise ValueError(f"capacity must be an integer >= 1, got {self.capacity!r}")
         object.__setattr__(self, "dim", int(self.dim))
         object.__setattr__(self, "capacity", int(self.capacity))
-        if not (isinstance(self.novelty_p, (int, float)) and 0.0 < self.novelty_p < 1.0):
+        for name in ("novelty_p", "v_min", "sp_min"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise ValueError(f"{name} must be a number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if not 0.0 < self.novelty_p < 1.0:
             raise ValueError(f"novelty_p must be in (0, 1), got {self.novelty_p!r}")
         object.__setattr__(self, "sigma_init", _per_dim("sigma_init", self.sigma_init, self.dim))
         if not (math.isfinite(self.v_min) and self.v_min >= 1.0):
@@ -328,7 +333,7 @@ def chi2_quantile(p: Array, dof: int, iters: int = 6) -> Array:
 # ----------------------------------------------------------------------------------------------
 def _log_gauss(inv_chol: Array, means: Array, x: Array) -> tuple[Array, Array, Array]:
     """(log N(x | mu_j, C_j), d_j^2, p_j = U_j (x - mu_j)) for every slot."""
-    p = jnp.sum(inv_chol * (x - means)[:, None, :], axis=-1)
+    p = jnp.einsum("cij,cj->ci", inv_chol, x - means)
     d2 = jnp.sum(p * p, axis=-1)
     log_det_u = jnp.sum(jnp.log(jnp.diagonal(inv_chol, axis1=-2, axis2=-1)), axis=-1)
     return -0.5 * d2 + log_det_u - 0.5 * means.shape[-1] * _LOG_2PI, d2, p
@@ -361,7 +366,12 @@ def _update(state: IGMMState, x: Array, params: IGMMParams | None, config: IGMMC
 
     active = state.active
     u = state.inv_chol
-    log_n, d2, p = _log_gauss(u, state.means, x)
+    # (reductions over a last axis of size D vectorise badly under vmap on CPU: einsum/diagonal do not)
+    u_diag = jnp.diagonal(u, axis1=-2, axis2=-1)  # (C, D)
+    e = x - state.means  # (C, D)
+    p = jnp.einsum("cij,cj->ci", u, e)  # U e
+    d2 = jnp.sum(p * p, axis=-1)
+    log_n = -0.5 * d2 + jnp.sum(jnp.log(u_diag), axis=-1) - 0.5 * d * _LOG_2PI
     novel = jnp.all(jnp.logical_or(~active, d2 > thr))
 
     # --- update branch (E&H): posteriors in log space ---------------------------------------
@@ -371,7 +381,7 @@ def _update(state: IGMMState, x: Array, params: IGMMParams | None, config: IGMMC
     v_u = state.v + active.astype(dtype)
     sp_u = state.sp + post
     w = jnp.where(active, post / jnp.where(active, sp_u, 1.0), 0.0)  # (C,) in [0, 1/2]
-    means_u = state.means + w[:, None] * (x - state.means)
+    means_u = state.means + w[:, None] * e
     # (1-w) C + w e* e*^T - dmu dmu^T == a C + c e e^T  (e = x - mu_old, e* = (1-w) e, dmu = w e)
     a = jnp.maximum(1.0 - w, 1e-6)
     c = w * ((1.0 - w) ** 2 - w)
@@ -381,33 +391,35 @@ def _update(state: IGMMState, x: Array, params: IGMMParams | None, config: IGMMC
     # N_kk = sqrt(t_{k-1}/t_k), N_ik = -alpha p_i p_k / sqrt(t_{i-1} t_i) (i > k), t_k = 1 + alpha sum_{j<=k} p_j^2
     t = 1.0 + alpha[:, None] * jnp.cumsum(p * p, axis=-1)
     t_prev = jnp.concatenate([jnp.ones((cap, 1), dtype), t[:, :-1]], axis=-1)
-    n_diag = jnp.sqrt(t_prev / t)
-    g = -alpha[:, None] * p / jnp.sqrt(t_prev * t)
-    below = _exclusive_row_cumsum(p[:, :, None] * u)  # row i: sum_{j<i} p_j U_j,:
-    u_u = (n_diag[:, :, None] * u + g[:, :, None] * below) / jnp.sqrt(a)[:, None, None]
+    inv_sqrt_a = 1.0 / jnp.sqrt(a)[:, None]
+    row_diag = jnp.sqrt(t_prev / t) * inv_sqrt_a  # (C, D) multiplies row i of U
+    row_below = -alpha[:, None] * p / jnp.sqrt(t_prev * t) * inv_sqrt_a  # multiplies sum_{j<i} p_j U_j,:
+    # U lower triangular: sum_{j<i} p_j U_ji = 0, so the new diagonal is row_diag * diag(U)
+    new_diag = row_diag * u_diag
 
     # --- creation branch: first free slot, else the weakest (lowest sp) ----------------------
     slot = jnp.argmin(jnp.where(active, state.sp, -jnp.inf))
     is_new = jnp.arange(cap) == slot
+    created = novel & is_new  # (C,) slot that takes x
+    changed = ~novel  # every slot is updated (inactive ones with w = 0: unchanged)
+    means = jnp.where(created[:, None], x, jnp.where(changed, means_u, state.means))
+    sp = jnp.where(created, 1.0, jnp.where(changed, sp_u, state.sp))
+    v = jnp.where(created, 1.0, jnp.where(changed, v_u, state.v))
+    act = active | created
 
-    def pick(new_val, upd_val, old_val):
-        created = jnp.where(is_new.reshape((-1,) + (1,) * (old_val.ndim - 1)), new_val, old_val)
-        return jnp.where(novel, created, upd_val)
-
-    means = pick(x, means_u, state.means)
-    u = pick(u_init, u_u, u)
-    sp = pick(1.0, sp_u, state.sp)
-    v = pick(1.0, v_u, state.v)
-    act = jnp.where(novel, active | is_new, active)
-
-    # --- floor every conditional variance: 1/U_kk^2 >= cov_floor_k (row scaling) ------------
-    u_diag = jnp.diagonal(u, axis1=-2, axis2=-1)
-    u = u * jnp.minimum(1.0, u_max / u_diag)[:, :, None]
-
+    # --- floor every conditional variance, 1/U_kk^2 >= cov_floor_k, by scaling row k ----------
+    scale_upd = jnp.minimum(1.0, u_max / new_diag)
+    scale_old = jnp.minimum(1.0, u_max / u_diag)
     # --- pruning: v > v_min and sp < sp_min -----------------------------------------------------
     keep = act & ~((v > v_min) & (sp < sp_min))
+    reset = created | ~keep  # slots that hold the initial factor afterwards
+    # one fused pass over U: U' = r_d * U + r_b * sum_{j<i} p_j U_j,:  (or U kept / reset)
+    r_d = jnp.where(changed, row_diag * scale_upd, scale_old)
+    r_b = jnp.where(changed, row_below * scale_upd, 0.0)
+    below = _exclusive_row_cumsum(p[:, :, None] * u)
+    u = jnp.where(reset[:, None, None], u_init, r_d[:, :, None] * u + r_b[:, :, None] * below)
+    u = u * jnp.where(reset[:, None], jnp.minimum(1.0, u_max * sig), 1.0)[:, :, None]
     means = jnp.where(keep[:, None], means, 0.0)
-    u = jnp.where(keep[:, None, None], u, u_init)
     sp = jnp.where(keep, sp, 0.0)
     v = jnp.where(keep, v, 0.0)
     return IGMMState(means, u, sp, v, keep, state.count + 1)
@@ -617,7 +629,7 @@ def _predict(state: IGMMState, x_in: Array, in_idx, out_idx):
     u = state.inv_chol
     u_ii, u_oi, u_oo = u[:, :di, :di], u[:, di:, :di], u[:, di:, di:]
     delta = x_in - state.means[:, :di]
-    z = jnp.sum(u_ii * delta[:, None, :], axis=-1)
+    z = jnp.einsum("cij,cj->ci", u_ii, delta)
     log_marg = (
         -0.5 * jnp.sum(z * z, axis=-1)
         + jnp.sum(jnp.log(jnp.diagonal(u_ii, axis1=-2, axis2=-1)), axis=-1)
@@ -625,9 +637,9 @@ def _predict(state: IGMMState, x_in: Array, in_idx, out_idx):
     )
     h = _masked_softmax(jnp.log(jnp.where(state.active, w, 1.0)) + log_marg, state.active)
     v_oo = _tri_inv(u_oo)  # (C, Do, Do) lower: the conditional's Cholesky factor
-    r = jnp.sum(u_oi * delta[:, None, :], axis=-1)
-    cm = state.means[:, di:] - jnp.sum(v_oo * r[:, None, :], axis=-1)
-    ccov = jnp.sum(v_oo[:, :, None, :] * v_oo[:, None, :, :], axis=-1)
+    r = jnp.einsum("cpi,ci->cp", u_oi, delta)
+    cm = state.means[:, di:] - jnp.einsum("cop,cp->co", v_oo, r)
+    ccov = jnp.einsum("cop,cqp->coq", v_oo, v_oo)
     return _combine(h, cm, ccov, empty)
 
 

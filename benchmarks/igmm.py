@@ -1,0 +1,145 @@
+"""Benchmark: the online force model (dynamics/igmm.py): µs per IGMM update + GMR prediction.
+
+One control step of the thesis's controller does one GMR prediction of f_{t+1} | S_t and one IGMM
+update with X_t = [S_{t-1}, f_t] (D = 9; 12 with the efferent copy). Measured, on a realistic
+state (the mixture first learns 2000 steps of a noisy circle stream with a spring-like force):
+
+* single trial: a jitted ``lax.scan`` over T steps, µs per step (median over repeats); and the same
+  step called once from Python (dispatch included, what a 500 Hz host loop would pay);
+* batched: B trials (1024) vmapped over the same scan, trial-steps/s; also ``lax.map`` over chunks of
+  trials (``batch_size``) around the vmapped scan, which keeps each chunk's mixtures in cache;
+* traced params: the step with ``IGMMParams`` traced (a novelty sweep; the chi-square quantile is
+  then computed in the step).
+
+    python -m benchmarks.igmm [--quick] [--out PATH] [--repeats N] [--capacity 8,16,32] [--trials 1024]
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np  # noqa: E402
+
+from train import benchtools as _common  # noqa: E402
+
+GOAL_US = 50.0
+
+
+def stream(n: int, dim: int, seed: int = 0) -> np.ndarray:
+    """(n, dim) features [xdot_{t-1}, f_{t-1}, (u_{t-1},) f_t] along a noisy circle, 500 Hz."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n + 1) * 0.002 + rng.uniform(0, 6.0)
+    vel = 0.2 * np.stack([np.cos(2 * t), -np.sin(2 * t), 0 * t], -1)
+    force = np.stack([5 * np.sin(2 * t), 5 * np.cos(2 * t), 3.0 + 0 * t], -1) + 0.05 * rng.normal(size=(n + 1, 3))
+    parts = [vel[:-1], force[:-1]] + ([force[:-1] * 1.1] if dim == 12 else []) + [force[1:]]
+    x = np.concatenate(parts, -1)
+    return (x + 1e-3 * rng.normal(size=x.shape)).astype(np.float32)
+
+
+def bench(capacity: int, dim: int, steps: int, trials: int, chunk: int, repeats: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+    from jax import lax
+
+    from dynamics import igmm
+
+    sig = (0.05,) * 3 + (1.0,) * (dim - 3)
+    cfg = igmm.IGMMConfig(dim=dim, capacity=capacity, sigma_init=sig)
+    in_idx = igmm.IN_IDX if dim == igmm.FEATURE_DIM else igmm.IN_IDX_EFFERENT
+    d_in = len(in_idx)
+    warm = igmm.fit(igmm.init(cfg), stream(2000, dim), cfg)
+    xs = jnp.asarray(stream(steps, dim, seed=1))
+
+    def make_step(params):
+        def step(s, x):
+            mean, _ = igmm._predict(s, x[:d_in], in_idx, tuple(range(d_in, dim)))
+            return igmm._update(s, x, params, cfg), mean
+
+        return step
+
+    step = make_step(None)
+    run1 = jax.jit(lambda s, xs: lax.scan(step, s, xs))
+    single = _common.timed(lambda: _common.block(run1(warm, xs)), repeats)
+
+    one = jax.jit(step)
+    n_calls = max(1, steps // 4)
+
+    xs_host = list(np.asarray(xs[:n_calls]))
+
+    def calls():
+        s = warm
+        for x in xs_host:
+            s, m = one(s, x)
+        _common.block(m)
+
+    dispatch = _common.timed(calls, repeats)
+
+    base = igmm.default_params(cfg)
+    step_p = lambda s, x, p: make_step(base._replace(novelty_p=p))(s, x)  # noqa: E731
+    run_p = jax.jit(lambda s, xs, p: lax.scan(lambda c, x: step_p(c, x, p), s, xs))
+    traced = _common.timed(lambda: _common.block(run_p(warm, xs, jnp.float32(0.99))), repeats)
+
+    b_steps = max(2, steps // 10)
+    sb = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (trials,) + a.shape), warm)
+    xb = jnp.asarray(np.stack([stream(b_steps, dim, seed=10 + i) for i in range(trials)]))
+    run_b = jax.jit(jax.vmap(lambda s, x: lax.scan(step, s, x)))
+    batched = _common.timed(lambda: _common.block(run_b(sb, xb)), repeats)
+    run_c = jax.jit(lambda s, x: lax.map(lambda a: lax.scan(step, *a), (s, x), batch_size=chunk))
+    chunked = _common.timed(lambda: _common.block(run_c(sb, xb)), repeats)
+
+    us = lambda r, n: 1e6 * r["median_s"] / n  # noqa: E731
+    return {
+        "capacity": capacity,
+        "dim": dim,
+        "active_components": int(igmm.num_components(warm)),
+        "single_us_per_step": us(single, steps),
+        "single_us_min": 1e6 * single["min_s"] / steps,
+        "single_us_max": 1e6 * single["max_s"] / steps,
+        "single_compile_s": single["compile_s"],
+        "python_call_us": us(dispatch, n_calls),
+        "traced_params_us_per_step": us(traced, steps),
+        "batched_trials": trials,
+        "batched_trial_steps_per_s": trials * b_steps / batched["median_s"],
+        "batched_us_per_trial_step": us(batched, trials * b_steps),
+        "batched_compile_s": batched["compile_s"],
+        f"chunked{chunk}_trial_steps_per_s": trials * b_steps / chunked["median_s"],
+        "raw": {"single": single, "python_calls": dispatch, "traced": traced, "batched": batched, "chunked": chunked},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = _common.parser(__doc__.splitlines()[0])
+    p.add_argument("--capacity", default="8,16,32", help="comma-separated component capacities")
+    p.add_argument("--dims", default="9,12", help="feature dims (9: [xdot, f, f'], 12: with efferent copy)")
+    p.add_argument("--steps", type=int, default=2000, help="scan length of the single-trial runs")
+    p.add_argument("--trials", type=int, default=1024)
+    p.add_argument("--chunk", type=int, default=64, help="trials per lax.map chunk")
+    args = p.parse_args(argv)
+    caps = [int(c) for c in args.capacity.split(",")]
+    dims = [int(d) for d in args.dims.split(",")]
+    steps, trials, repeats = args.steps, args.trials, args.repeats
+    if args.quick:
+        caps, dims, steps, trials, repeats = caps[:1], dims[:1], 40, 8, 1
+    rows = []
+    for d in dims:
+        for c in caps:
+            r = bench(c, d, steps, trials, min(args.chunk, trials), repeats)
+            rows.append(r)
+            print(f"C={c} D={d}: {r['single_us_per_step']:.1f} us/step single, "
+                  f"{r['batched_trial_steps_per_s']:.0f} trial-steps/s batched", flush=True)
+    cols = ["capacity", "dim", "active_components", "single_us_per_step", "single_us_min", "single_us_max",
+            "python_call_us", "traced_params_us_per_step", "batched_trial_steps_per_s",
+            f"chunked{min(args.chunk, trials)}_trial_steps_per_s", "single_compile_s", "batched_compile_s"]
+    print(_common.table([{k: v for k, v in r.items() if k != "raw"} for r in rows], cols))
+    print(f"goal: <= {GOAL_US:.0f} us per update + prediction for one trial")
+    path = _common.write("igmm", args.out, {"rows": rows, "steps": steps, "trials": trials, "quick": args.quick,
+                                            "goal_us_per_step": GOAL_US})
+    print(f"-> {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
