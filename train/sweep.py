@@ -27,6 +27,7 @@ Random search (`--random N`): each `name=lo:hi` (or `lo:hi:n`, n ignored) is dra
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import itertools
 import json
@@ -209,3 +210,122 @@ def _edges(v: Sequence[float]) -> np.ndarray:
         return np.array([v[0] - 0.5, v[0] + 0.5])
     mid = (v[1:] + v[:-1]) / 2
     return np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
+
+
+# ------------------------------------------------------------------------------------------------
+# Targets: what a sweep evaluates
+# ------------------------------------------------------------------------------------------------
+PUSH_PARAMS = {  # sweep name -> MPPIParams field
+    "gamma": "gamma", "temperature": "temperature", "lambda": "temperature", "adapt": "adapt", "delta": "adapt",
+    "noise": "noise_std", "q_scale": "q_scale", "r_scale": "r_scale",
+}
+PUSH_SHAPES = ("samples", "horizon")
+IMPEDANCE_PARAMS = {"k_free": "k_free", "k_max": "k_max", "slope": "slope", "centre": "centre", "novelty": "novelty_p"}
+IMPEDANCE_SHAPES = ("capacity",)
+
+
+@dataclass
+class Target:
+    """A sweepable experiment: `fn(params: {name: ()}, key) -> {metric: ()}` and what it ran on."""
+
+    fn: Callable
+    key: Any
+    meta: dict
+    decisions: int  # planner decisions (push) or control steps (impedance) per configuration
+
+
+def push_target(episodes: int, quick: bool = False, seed: int = 0, samples: int | None = None,
+                horizon: int | None = None, model=None) -> Target:
+    """H1's problem (pairs across the hole inside the lesion, E-MDN planner) for `episodes` episodes.
+
+    Metrics per configuration: success_rate, hole_rate, timeout_rate, mean_pushes (over successes).
+    samples/horizon: MPPI's K and T (shape parameters; one compilation per value). model: a
+    `train.experiments.push.LesionModel` to reuse (default: fitted here, which takes a while).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from train.experiments import push as pe
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    base = pe.PushSetup.quick(seed=seed) if quick else pe.PushSetup(seed=seed, progress=False)
+    setup = base.replace(episodes=episodes)
+    model = pe.lesion_model(setup) if model is None else model
+    world = pe.h1_world(setup)
+    overrides = {k: v for k, v in (("samples", samples), ("horizon", horizon)) if v is not None}
+    cfg = setup.planner(**overrides)
+    planner = pe.make_planner(model.forward(), cfg)
+    batch = pe.episode_batch_fn(world, planner, setup)
+    key = jax.random.key(seed)
+    starts, goals = pe.crossing_pairs(setup, jax.random.fold_in(key, 2))
+    starts, goals = jnp.asarray(starts), jnp.asarray(goals)
+    keys = jax.random.split(jax.random.fold_in(key, 3), episodes)
+    defaults = planner.default_params()
+
+    def fn(values: dict, key_unused) -> dict:
+        p = defaults
+        for name, v in values.items():
+            field = PUSH_PARAMS[name]
+            p = p._replace(**{field: jnp.broadcast_to(v, jnp.shape(getattr(p, field))).astype(jnp.float32)})
+        res = batch(starts, goals, keys, p)
+        succ = res.success.astype(jnp.float32)
+        return {"success_rate": jnp.mean(succ), "hole_rate": jnp.mean(res.failed.astype(jnp.float32)),
+                "timeout_rate": 1.0 - jnp.mean(succ) - jnp.mean(res.failed.astype(jnp.float32)),
+                "mean_pushes": jnp.sum(res.pushes * succ) / jnp.maximum(jnp.sum(succ), 1.0)}
+
+    meta = {"target": "push", "episodes": episodes, "max_pushes": setup.max_pushes, "samples": cfg.samples,
+            "horizon": cfg.horizon, "iterations": cfg.iterations, "preset": setup.preset, "quick": quick}
+    return Target(fn, key, meta, episodes * setup.max_pushes)
+
+
+def impedance_target(trials: int, task: str = "spring", steps: int | None = None, quick: bool = False,
+                     seed: int = 0, capacity: int | None = None) -> Target:
+    """Stage 4 (model + adaptive stiffness) of an impedance task for `trials` trials per configuration.
+
+    Metrics: rms_<axis> (m, mean over trials, per reported axis), rms_mean, mean_stiffness (N/m, mean
+    over reported axes and trials), force_prediction_rms (N).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from sims import impedance as imp
+    from train.experiments import impedance as ie
+
+    if trials < 1:
+        raise ValueError(f"trials must be >= 1, got {trials}")
+    exp = ie.ExperimentConfig.quick(task) if quick else ie.ExperimentConfig(task=task)
+    changes = {"trials": trials, "seed": seed}
+    if steps is not None:
+        changes["steps"] = steps
+    if capacity is not None:
+        changes["capacity"] = capacity
+    exp = dataclasses.replace(exp, **changes, record_every=1)
+    t = ie.make_task(task, exp.ee)
+    cfg = ie.controller_config(exp, t, "model")
+    trial = imp.make_trial(t, cfg, exp.steps)
+    key = jax.random.PRNGKey(seed)
+    k_noise, k_off = jax.random.split(key)
+    keys = jax.random.split(k_noise, trials)
+    offsets = exp.start_noise * jax.random.normal(k_off, (trials, 3))
+    defaults = cfg.params()
+    if defaults.novelty_p is None:
+        defaults = defaults._replace(novelty_p=jnp.float32(cfg.igmm.novelty_p))
+    axes = tuple(t.report_axes)
+
+    def fn(values: dict, key_unused) -> dict:
+        p = defaults
+        for name, v in values.items():
+            field = IMPEDANCE_PARAMS[name]
+            p = p._replace(**{field: jnp.broadcast_to(v, jnp.shape(getattr(p, field))).astype(jnp.float32)})
+        m, _, _ = jax.vmap(lambda k, o: trial(p, k, o))(keys, offsets)
+        rms = jnp.mean(m.rms_error, 0)  # (3,)
+        out = {f"rms_{'xyz'[a]}": rms[a] for a in axes}
+        out["rms_mean"] = jnp.mean(rms[jnp.asarray(axes)])
+        out["mean_stiffness"] = jnp.mean(m.mean_stiffness[:, jnp.asarray(axes)])
+        out["force_prediction_rms"] = jnp.mean(m.rms_force_error[:, jnp.asarray(axes)])
+        return out
+
+    meta = {"target": "impedance", "task": task, "trials": trials, "steps": exp.steps, "capacity": exp.capacity,
+            "stage": "4: model + adaptive stiffness", "quick": quick}
+    return Target(fn, key, meta, trials * exp.steps)

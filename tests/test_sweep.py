@@ -1,0 +1,122 @@
+"""Sweeps: one compiled call equals the configurations run one by one, sharding changes nothing, bad specs fail."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+from train.cli import main
+from train.sweep import grid_table, impedance_target, parse_param, random_table, rows, run_sweep
+
+KNOWN = ["gamma", "temperature"]
+
+
+def test_parse_grid_list_and_single_values():
+    assert parse_param("gamma=0:200:21", KNOWN).values == tuple(np.linspace(0, 200, 21))
+    assert parse_param("gamma=1,5,10", KNOWN).values == (1.0, 5.0, 10.0)
+    assert parse_param("gamma=3", KNOWN).values == (3.0,)
+    assert parse_param("gamma=2:9:1", KNOWN).values == (2.0,)
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("gamma=5:1:3", "need lo < hi"),
+        ("beta=1:2:3", "unknown parameter 'beta'"),
+        ("gamma=1:2:x", "numbers expected"),
+        ("gamma=1:2:0", "n must be >= 1"),
+        ("gamma=1:2:2.5", "numbers expected"),
+        ("gamma", "expected name="),
+        ("gamma=nan:1:3", "finite"),
+    ],
+)
+def test_bad_specs_fail_clearly(spec, message):
+    with pytest.raises(ValueError, match=message):
+        parse_param(spec, KNOWN)
+
+
+def test_grid_is_the_cartesian_product_and_random_stays_in_range():
+    t = grid_table([parse_param("gamma=0:1:3", KNOWN), parse_param("temperature=1,2", KNOWN)])
+    assert len(t["gamma"]) == 6
+    assert {(g, l) for g, l in zip(t["gamma"], t["temperature"])} == {(g, l) for g in (0, 0.5, 1) for l in (1, 2)}
+    r = random_table([parse_param("gamma=10:20:2", KNOWN)], 50, seed=1)
+    assert r["gamma"].shape == (50,) and r["gamma"].min() >= 10 and r["gamma"].max() <= 20
+    with pytest.raises(ValueError, match="given twice"):
+        grid_table([parse_param("gamma=1", KNOWN), parse_param("gamma=2", KNOWN)])
+
+
+@pytest.fixture(scope="module")
+def spring_target():
+    return impedance_target(trials=2, task="spring", steps=60, quick=True)
+
+
+def test_sweep_rows_equal_configurations_run_one_by_one(spring_target):
+    table = grid_table([parse_param("k_free=100,400", ["k_free", "slope"]), parse_param("slope=0.5,3", ["k_free", "slope"])])
+    metrics, timing = run_sweep(spring_target.fn, table, spring_target.key)
+    assert timing["configs"] == 4
+    single = jax.jit(spring_target.fn)
+    for i, row in enumerate(rows(table, metrics)):
+        one = single({k: np.float32(v[i]) for k, v in table.items()}, spring_target.key)
+        for name, value in one.items():
+            assert row[name] == pytest.approx(float(value), rel=1e-5, abs=1e-7)
+    # and the parameters act: a stiffer free-space law tracks better and is stiffer
+    by = {(r["k_free"], r["slope"]): r for r in rows(table, metrics)}
+    assert by[(400.0, 0.5)]["rms_mean"] < by[(100.0, 0.5)]["rms_mean"]
+    assert by[(400.0, 0.5)]["mean_stiffness"] > by[(100.0, 0.5)]["mean_stiffness"]
+
+
+def test_sharded_sweep_equals_unsharded():
+    code = textwrap.dedent(
+        """
+        import json, jax, numpy as np
+        from train.sweep import grid_table, impedance_target, parse_param, run_sweep
+        assert len(jax.devices()) == 4
+        t = impedance_target(trials=2, task="spring", steps=40, quick=True)
+        table = grid_table([parse_param("k_max=300:900:3", ["k_max"])])  # 3 rows over 4 devices: padded
+        sharded, info = run_sweep(t.fn, table, t.key)
+        single, _ = run_sweep(t.fn, table, t.key, devices=jax.devices()[:1])
+        print(json.dumps({"devices": info["devices"],
+                          "diff": max(float(np.max(np.abs(sharded[k] - single[k]))) for k in single),
+                          "scale": max(float(np.max(np.abs(single[k]))) for k in single)}))
+        """
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["devices"] == 4
+    assert res["diff"] <= 1e-5 * max(res["scale"], 1.0)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["push", "--param", "gamma=5:1:3"], "need lo < hi"),
+        (["push", "--param", "zeta=0:1:3"], "unknown parameter"),
+        (["push", "--param", "gamma=0:200:21", "--episodes", "0"], "--episodes must be >= 1"),
+        (["impedance", "--param", "k_free=100:200:2", "--trials", "0"], "--trials must be >= 1"),
+        (["push"], "at least one --param"),
+    ],
+)
+def test_cli_rejects_bad_sweeps_and_writes_nothing(tmp_path, capsys, argv, message):
+    out = tmp_path / "sweep"
+    assert main(["sweep", *argv, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_cli_impedance_sweep_writes_csv_json_and_plot(tmp_path):
+    out = tmp_path / "sw"
+    rc = main(["sweep", "impedance", "--param", "k_free=100,300", "--trials", "2", "--steps", "60", "--quick",
+               "--out", str(out)])
+    assert rc == 0
+    doc = json.loads((out / "sweep.json").read_text())
+    assert [r["k_free"] for r in doc["rows"]] == [100.0, 300.0]
+    csv_lines = (out / "sweep.csv").read_text().strip().splitlines()
+    assert len(csv_lines) == 3 and "rms_mean" in csv_lines[0]
+    assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
