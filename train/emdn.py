@@ -219,7 +219,7 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tu
 
     bar = tqdm(total=config.max_epochs, desc="fit E-MDN", disable=not config.progress, leave=False)
     n_calls = math.ceil(config.max_epochs / per_call)
-    epoch_keys = jax.random.split(k_train, n_calls * per_call).reshape(n_calls, per_call, -1)
+    epoch_keys = jax.random.split(k_train, (n_calls, per_call))  # works for typed and raw uint32 keys
     for c in range(n_calls):
         carry, (tr_loss, val, better, active) = epochs(carry, epoch_keys[c], c * per_call + jnp.arange(per_call), data)
         todo = int(np.sum(np.asarray(active)))
