@@ -14,9 +14,11 @@ filter so that sensor noise does not spawn spurious IGMM components. Here:
 Coefficients ``b``, ``a`` are 1-D arrays (``a[0]`` need not be 1) and must be concrete: they are
 design constants, closed over by the jitted loop, not traced. Internally the transfer function
 is run as a cascade of second-order sections (``scipy.signal.tf2sos``), each a direct-form-II-
-transposed biquad: the same filter as ``(b, a)``, but float32-accurate. A single direct form of
-order 3 in float32 is off by ~1e-4 (relative) at cutoff = 0.02 fs and ~1e-3 at 0.01 fs; the
-cascade stays at ~1e-5 even at 0.002 fs. Computes in float32 (float64 with JAX's x64 mode).
+transposed biquad: the same filter as ``(b, a)``, but float32-accurate. Measured against scipy's
+float64 ``lfilter``/``filtfilt`` (error relative to the output's peak), 3rd order: a single direct
+form in float32 is off by ~1e-4 at cutoff = 0.02 fs and ~1e-3 at 0.01 fs; the cascade by < 1e-5
+for cutoffs >= 0.02 fs (10 Hz at 500 Hz), ~2e-5 at 0.01 fs and ~1e-4 at 0.002 fs.
+Computes in float32 (float64 with JAX's x64 mode).
 """
 
 from __future__ import annotations
@@ -92,13 +94,16 @@ class IIRState(NamedTuple):
     z: Array
 
 
-def _step(sos: np.ndarray, z: Array, x: Array) -> tuple[Array, Array]:
-    """One sample through the cascade; each section is a direct-form-II-transposed biquad."""
-    dtype = z.dtype
+def _step(sos, z: Array, x: Array) -> tuple[Array, Array]:
+    """One sample through the cascade; each section is a direct-form-II-transposed biquad.
+
+    sos: (n_sections, 6) numpy constants or a (traced) array; z (n_sections, 2, *shape); x (*shape).
+    """
+    sos = jnp.asarray(sos, z.dtype)
     y = x
     zs = []
     for s in range(sos.shape[0]):
-        b0, b1, b2, _, a1, a2 = (np.asarray(c, dtype) for c in sos[s])
+        b0, b1, b2, _, a1, a2 = (sos[s, i] for i in range(6))
         u = y
         y = b0 * u + z[s, 0]
         zs.append(jnp.stack([b1 * u - a1 * y + z[s, 1], b2 * u - a2 * y], axis=0))
@@ -163,15 +168,31 @@ def _prep_signal(x, axis: int) -> tuple[Array, int]:
     return x, axis % x.ndim
 
 
+@jax.jit
+def _lfilter_jit(sos: Array, xt: Array) -> Array:
+    return _scan_filter(sos, xt, jnp.zeros((sos.shape[0], 2) + xt.shape[1:], xt.dtype))[0]
+
+
+@functools.partial(jax.jit, static_argnames=("padlen",))
+def _filtfilt_jit(sos: Array, zi: Array, xt: Array, padlen: int) -> Array:
+    first, last = xt[:1], xt[-1:]
+    ext = jnp.concatenate([2 * first - xt[padlen:0:-1], xt, 2 * last - xt[-2 : -padlen - 2 : -1]], axis=0)
+    zi = zi.reshape(zi.shape + (1,) * (xt.ndim - 1))
+    y, _ = _scan_filter(sos, ext, zi * ext[0])
+    y = y[::-1]
+    y, _ = _scan_filter(sos, y, zi * y[0])
+    return y[::-1][padlen:-padlen]
+
+
 def lfilter(b, a, x: Array, axis: int = 0) -> Array:
     """Causal IIR filtering of x along ``axis`` from rest, as ``scipy.signal.lfilter(b, a, x, axis=axis)``.
 
-    x: any shape with time along ``axis``; returns y of the same shape. One ``lax.scan``.
+    x: any shape with time along ``axis``; returns y of the same shape. One jitted ``lax.scan``
+    (the coefficients are an argument: one compile per number of sections and signal shape).
     """
     sos = _sos(b, a)
     x, axis = _prep_signal(x, axis)
-    xt = jnp.moveaxis(x, axis, 0)
-    y, _ = _scan_filter(sos, xt, jnp.zeros((sos.shape[0], 2) + xt.shape[1:], xt.dtype))
+    y = _lfilter_jit(jnp.asarray(sos, x.dtype), jnp.moveaxis(x, axis, 0))
     return jnp.moveaxis(y, 0, axis)
 
 
@@ -189,11 +210,6 @@ def filtfilt(b, a, x: Array, axis: int = 0) -> Array:
     xt = jnp.moveaxis(x, axis, 0)
     if xt.shape[0] <= padlen:
         raise ValueError(f"x must have more than padlen={padlen} samples along axis {axis}, got {xt.shape[0]}")
-    first, last = xt[:1], xt[-1:]
-    ext = jnp.concatenate([2 * first - xt[padlen:0:-1], xt, 2 * last - xt[-2 : -padlen - 2 : -1]], axis=0)
-    zi = jnp.asarray(_sos_zi(sos), xt.dtype).reshape((sos.shape[0], 2) + (1,) * (xt.ndim - 1))
-    y, _ = _scan_filter(sos, ext, zi * ext[0])
-    y = y[::-1]
-    y, _ = _scan_filter(sos, y, zi * y[0])
-    y = y[::-1][padlen:-padlen]
+    zi = jnp.asarray(_sos_zi(sos), x.dtype)
+    y = _filtfilt_jit(jnp.asarray(sos, x.dtype), zi, xt, padlen)
     return jnp.moveaxis(y, 0, axis)

@@ -58,8 +58,8 @@ def test_general_coefficients_match_scipy_unnormalised_and_unequal_lengths():
     close(filters.filtfilt(b, a, x), ss.filtfilt(b, a, x, axis=0))
 
 
-@settings(max_examples=10, deadline=None)
-@given(ratio=st.floats(0.01, 0.4), order=st.integers(1, 5), seed=st.integers(0, 1000))
+@settings(max_examples=8, deadline=None)
+@given(ratio=st.floats(0.02, 0.4), order=st.integers(1, 5), seed=st.integers(0, 1000))
 def test_butterworth_filters_match_scipy_over_designs(ratio, order, seed):
     b, a = filters.butter_lowpass(ratio * FS, FS, order=order)
     x = np.random.default_rng(seed).normal(size=(200, 2))

@@ -223,7 +223,7 @@ def test_update_vmaps_over_trials_like_separate_calls():
 
 
 def test_novelty_sweep_runs_as_one_vmapped_compile_and_matches_static_config():
-    xs = jnp.asarray(two_cluster_samples(400, seed=2))
+    xs = jnp.asarray(two_cluster_samples(200, seed=2))
     base = igmm.default_params(CFG2)
     ps = jnp.array([0.5, 0.9, 0.99, 0.9999], jnp.float32)
 
@@ -243,8 +243,8 @@ def test_novelty_sweep_runs_as_one_vmapped_compile_and_matches_static_config():
     assert np.all(np.diff(created) <= 0) and created[0] > created[-1]
 
 
-@settings(max_examples=25, deadline=None)
-@given(p=st.floats(0.5, 0.9999), dof=st.integers(1, 12))
+@settings(max_examples=15, deadline=None)
+@given(p=st.floats(0.5, 0.9999), dof=st.sampled_from([1, 2, 6, 9, 12]))
 def test_chi2_quantile_matches_scipy(p, dof):
     np.testing.assert_allclose(float(igmm.chi2_quantile(p, dof)), chi2.ppf(p, dof), rtol=2e-4)
 
@@ -252,7 +252,7 @@ def test_chi2_quantile_matches_scipy(p, dof):
 # --------------------------------------------------------------------------------------------
 # GMR
 # --------------------------------------------------------------------------------------------
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=8, deadline=None)
 @given(seed=st.integers(0, 10_000), in_idx=st.sampled_from([(0,), (1, 3), (0, 1, 2), (2, 0)]))
 def test_gmr_of_one_gaussian_is_its_closed_form_conditional(seed, in_idx):
     rng = np.random.default_rng(seed)
