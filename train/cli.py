@@ -13,7 +13,9 @@ COMMANDS: dict[str, str] = {
     "impedance": "train.commands.impedance",
     "train": "train.commands.train_model",
     "heatmap": "train.commands.heatmap",
+    "sweep": "train.commands.sweep",
     "bench": "train.commands.bench",
+    "push": "train.commands.push",
 }
 
 

@@ -1,0 +1,83 @@
+"""Push experiments H1–H3: scenario geometry, presets, statistics, and an end-to-end H1 at tiny sizes."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jax
+import numpy as np
+import pytest
+import scipy.stats
+
+from train.experiments import push as X
+
+
+def test_crossing_pairs_cross_the_hole_centre():
+    setup = X.PushSetup(episodes=32)
+    starts, goals = X.crossing_pairs(setup, jax.random.key(0))
+    assert starts.shape == goals.shape == (32, 3) and starts.dtype == np.float32
+    c = np.array(setup.lesion[:2])
+    for s, g in zip(starts[:, :2], goals[:, :2]):
+        # distance of the centre from the line s -> g
+        d = abs(np.cross(g - s, c - s)) / np.linalg.norm(g - s)
+        assert d < 1e-4
+        assert np.linalg.norm(s - c) == pytest.approx(setup.pair_radius, abs=1e-4)
+        assert np.linalg.norm(g - c) == pytest.approx(setup.pair_radius, abs=1e-4)
+    assert np.all((starts[:, :2] > 0) & (starts[:, :2] < 10) & (goals[:, :2] > 0) & (goals[:, :2] < 10))
+    again, _ = X.crossing_pairs(setup, jax.random.key(0))
+    np.testing.assert_array_equal(starts, again)
+
+
+def test_random_pairs_are_far_enough_apart():
+    setup = X.PushSetup(h2_episodes=40, h2_min_distance=3.0)
+    starts, goals = X.random_pairs(setup, jax.random.key(1))
+    assert starts.shape == (40, 3)
+    assert np.all(np.linalg.norm(starts[:, :2] - goals[:, :2], axis=-1) >= 3.0)
+    assert np.all((starts[:, :2] >= 1.0) & (starts[:, :2] <= 9.0))
+
+
+def test_wilson_interval_matches_scipy():
+    for k, n in ((58, 64), (0, 10), (10, 10), (3, 7)):
+        ci = scipy.stats.binomtest(k, n).proportion_ci(method="wilson")
+        np.testing.assert_allclose(X.wilson_interval(k, n), (ci.low, ci.high), atol=1e-9)
+
+
+def test_presets():
+    thesis = X.planner_config("thesis")
+    assert (thesis.samples, thesis.horizon, thesis.gamma, thesis.r) == (20, 3, 115.0, (0.17,))
+    assert thesis.std[0] == pytest.approx(1 / math.sqrt(1.0 * 0.05))  # eq. 3.9 with ρ = 1, Δt = 0.05
+    tuned = X.planner_config("tuned")
+    assert tuned.periodic and tuned.uncertainty == "epistemic" and tuned.gamma > 0
+    assert X.PushSetup(gamma=7.0).planner().gamma == 7.0
+    with pytest.raises(ValueError, match="preset"):
+        X.planner_config("fast")
+
+
+def test_setup_validation():
+    with pytest.raises(ValueError, match="hole_radius"):
+        X.PushSetup(hole_radius=2.0)
+    with pytest.raises(ValueError, match="episodes must be an int > 0"):
+        X.PushSetup(episodes=0)
+    with pytest.raises(ValueError, match="pair_radius"):
+        X.PushSetup(pair_radius=6.0)
+    with pytest.raises(ValueError, match="experiments must be among"):
+        X.run_experiments(["h4"], X.PushSetup.quick())
+
+
+def test_h1_end_to_end_writes_consistent_json_and_figure(tmp_path):
+    setup = X.PushSetup.quick(episodes=2, max_pushes=3, n_data=300, fit_epochs=3)
+    result = X.h1(setup, tmp_path)
+    saved = json.loads((tmp_path / "h1.json").read_text())
+    assert saved["format"] == X.RESULT_FORMAT and saved["experiment"] == "h1"
+    assert (tmp_path / "h1.png").stat().st_size > 10_000
+    for arm in ("averse", "no_uncertainty_cost"):
+        s, detail = saved[arm], saved[arm]["episodes_detail"]
+        assert s["episodes"] == 2 and len(detail["pushes"]) == 2
+        assert s["success_rate"] == pytest.approx(np.mean(detail["success"]))
+        assert s["hole_rate"] == pytest.approx(np.mean(detail["failed"]))
+        assert s["mean_pushes"] == pytest.approx(np.mean(detail["pushes"]))
+        assert all(0 <= p <= 3 for p in detail["pushes"])
+        assert s["success_rate"] + s["hole_rate"] + s["timeout_rate"] == pytest.approx(1.0)
+    assert saved["gamma"] == X.PushSetup().planner().gamma > 0
+    assert result["success_gain"] == pytest.approx(saved["averse"]["success_rate"] - saved["no_uncertainty_cost"]["success_rate"])
