@@ -1,6 +1,13 @@
 """`fmplan demo`: the main job on embedded defaults, from data to a report folder.
 
-Each stage calls the same library functions a user would, so every number in the report is real.
+Stages (each a call a user would make; every number in the report comes from them):
+1. collect lesioned random pushes in the MJX push world and fit the E-MDN (`train.experiments.push.lesion_model`);
+2. its uncertainty heat map over the table, with the lesion contrast (`train.report`);
+3. H1: Algorithm 1 with and without the uncertainty cost on start/goal pairs across the hole;
+4. H3: Algorithm 1 against Algorithm 2 (path optimiser + waypoint MPPI);
+5. one impedance task (the linear spring) through the four stages (`train.experiments.impedance`).
+The folder gets index.html and index.md (text, tables, figures), results.json (every number shown),
+the dataset, and each experiment's own JSON and PNGs.
 """
 
 from __future__ import annotations
@@ -10,75 +17,200 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from train.report_doc import ReportDoc, Section
 
 
 @dataclass(frozen=True)
 class DemoSizes:
-    pushes: int = 2500
+    """How big the demo's runs are: the push setup and the impedance experiment."""
+
+    quick: bool = False
     seed: int = 0
 
-    @classmethod
-    def quick(cls) -> "DemoSizes":
-        return cls(pushes=500)
+    def push_setup(self):
+        from train.experiments.push import PushSetup
+
+        if self.quick:
+            return PushSetup.quick(seed=self.seed)
+        return PushSetup(episodes=32, max_pushes=40, n_data=2500, fit_epochs=300, seed=self.seed, progress=False)
+
+    def impedance(self):
+        from train.experiments.impedance import ExperimentConfig
+
+        if self.quick:
+            return ExperimentConfig.quick("spring", seed=self.seed)
+        return ExperimentConfig(task="spring", trials=16, steps=3000, efferent=False, seed=self.seed)
 
 
 def prepare_folder(out: str | Path, force: bool) -> Path:
+    """Create the report folder; an existing one is replaced only with `force` and only if it is a report."""
     out = Path(out)
     if out.exists():
         if not force:
             raise FileExistsError(f"{out} exists; pass --force to replace it")
-        if not (out / "results.json").exists() and any(out.iterdir()):
+        if out.is_file() or (any(out.iterdir()) and not (out / "results.json").exists()):
             raise FileExistsError(f"{out} exists and is not an fmplan report folder; refusing to replace it")
         shutil.rmtree(out)
     out.mkdir(parents=True)
     return out
 
 
-def stage_data(doc: ReportDoc, folder: Path, sizes: DemoSizes):
-    import jax
+class Demo:
+    """The demo's stages over one report document and folder (state: the trained model, the setup)."""
 
-    from sims.push import Circle, PushConfig, PushWorld, collect
-    from train.data import save_dataset
-    from train.plots import plot_dataset
+    def __init__(self, folder: Path, sizes: DemoSizes):
+        self.folder, self.sizes = folder, sizes
+        self.doc = ReportDoc("fmplan demo: uncertainty-averse push planning and variable impedance")
+        self.doc.results["quick"] = sizes.quick
+        self.setup = sizes.push_setup()
+        self.model = None
 
-    config = PushConfig(holes=(Circle((5.0, 5.0), 0.6),))
-    lesions = (Circle((5.0, 5.0), 1.5),)
-    world = PushWorld(config)
-    t0 = time.perf_counter()
-    ds = jax.block_until_ready(collect(world, jax.random.PRNGKey(sizes.seed), sizes.pushes, lesions))
-    seconds = time.perf_counter() - t0
-    save_dataset(folder / "data.npz", ds, {"config": config.to_json(), "lesions": [r.to_json() for r in lesions],
-                                           "seed": sizes.seed})
-    plot_dataset(ds, config, lesions, folder / "data.png")
-    import numpy as np
+    # 1 -------------------------------------------------------------------------------------------
+    def data_and_model(self):
+        from train.data import save_dataset
+        from train.experiments.push import h1_world, lesion_model, lesion_region
+        from train.plots import plot_dataset
 
-    travel = np.linalg.norm(np.asarray(ds.x_next[:, :2] - ds.x[:, :2]), axis=-1)
-    doc.results["data"] = {"pushes": sizes.pushes, "collect_s": seconds, "travel_mean_m": float(travel.mean()),
-                           "travel_min_m": float(travel.min()), "travel_max_m": float(travel.max()),
-                           "lesion": lesions[0].to_json(), "hole": config.holes[0].to_json()}
-    sec = doc.add(Section("Lesioned push data",
-                          f"{sizes.pushes} random pushes of a 0.2 kg box (1 N for 1 s) in the MJX push world, none "
-                          "starting inside the lesion; a hole sits inside the lesion."))
-    r = doc.results["data"]
-    sec.tables.append((["pushes", "collect s (incl. compile)", "travel mean m", "min m", "max m"],
-                       [[r["pushes"], r["collect_s"], r["travel_mean_m"], r["travel_min_m"], r["travel_max_m"]]]))
-    sec.figures.append(("data.png", "start -> end of each push; lesion grey, hole black"))
-    return world, ds, lesions
+        t0 = time.perf_counter()
+        self.model = lesion_model(self.setup)
+        seconds = time.perf_counter() - t0
+        ds, lesion, world = self.model.dataset, lesion_region(self.setup), h1_world(self.setup)
+        save_dataset(self.folder / "data.npz", ds, {"config": world.config.to_json(), "lesions": [lesion.to_json()],
+                                                    "seed": self.setup.seed})
+        plot_dataset(ds, world.config, [lesion], self.folder / "data.png")
+        travel = np.linalg.norm(np.asarray(ds.x_next[:, :2] - ds.x[:, :2]), axis=-1)
+        r = self.doc.results["data"] = {
+            "pushes": int(ds.x.shape[0]), "travel_mean_m": float(travel.mean()), "travel_min_m": float(travel.min()),
+            "travel_max_m": float(travel.max()), "lesion": lesion.to_json(), "collect_and_fit_s": seconds,
+            "fit_s": self.model.fit_s, "epochs": self.model.epochs, "members": self.model.model.members}
+        sec = self.doc.add(Section(
+            "1. Lesioned push data and the E-MDN",
+            f"{r['pushes']} random pushes of a 0.2 kg box (1 N for 1 s) in the MJX push world, none starting in "
+            f"the lesion (grey); an ensemble of {r['members']} mixture density networks fitted to them in "
+            f"{r['fit_s']:.1f} s ({r['epochs']} epochs)."))
+        sec.tables.append((["pushes", "travel mean m", "min m", "max m", "fit s", "epochs"],
+                           [[r["pushes"], r["travel_mean_m"], r["travel_min_m"], r["travel_max_m"], r["fit_s"], r["epochs"]]]))
+        sec.figures.append(("data.png", "start -> end of each push; the lesion is grey"))
+
+    # 2 -------------------------------------------------------------------------------------------
+    def heatmap(self):
+        from train.experiments.push import h1_world, lesion_region
+        from train.report import lesion_contrast, plot_uncertainty_map, uncertainty_map
+
+        f = self.model.forward()
+        umap = uncertainty_map(f, grid=(30, 30) if self.sizes.quick else (50, 50))
+        lesion = lesion_region(self.setup)
+        epi = lesion_contrast(umap, [lesion], "epistemic")
+        tot = lesion_contrast(umap, [lesion], "total")
+        plot_uncertainty_map(umap, self.folder / "heatmap.png", kind="epistemic", data=self.model.dataset,
+                             lesions=[lesion], config=h1_world(self.setup).config)
+        self.doc.results["heatmap"] = {"epistemic": epi, "total": tot}
+        sec = self.doc.add(Section(
+            "2. Where the model does not know",
+            "Mean epistemic σ (members' disagreement) and predictive σ* over the table, averaged over a fixed "
+            "set of pushes and headings. The ratio is the mean inside the lesion over the mean outside it."))
+        sec.tables.append((["score", "inside lesion", "outside", "ratio"],
+                           [["epistemic σ", epi["inside"], epi["outside"], epi["ratio"]],
+                            ["predictive σ*", tot["inside"], tot["outside"], tot["ratio"]]]))
+        sec.figures.append(("heatmap.png", "epistemic uncertainty of the E-MDN, data arrows, lesion and hole"))
+
+    # 3 -------------------------------------------------------------------------------------------
+    def h1(self):
+        from train.experiments.push import h1
+
+        res = h1(self.setup, out=self.folder, model=self.model)
+        a, b = res["averse"], res["no_uncertainty_cost"]
+        keep = ("success_rate", "hole_rate", "timeout_rate", "mean_pushes_success", "planning_time_per_push_s")
+        self.doc.results["h1"] = {"gamma": res["gamma"], "averse": {k: a.get(k) for k in keep},
+                                  "no_uncertainty_cost": {k: b.get(k) for k in keep}, "episodes": self.setup.episodes}
+        sec = self.doc.add(Section(
+            "3. H1: does the uncertainty cost keep the box out of the hole?",
+            f"{self.setup.episodes} start/goal pairs on opposite sides of the lesion, whose straight line "
+            f"crosses the hole at its centre; Algorithm 1 with γ = {res['gamma']:g} and with γ = 0."))
+        sec.tables.append((["planner", "success", "hole", "timeout", "pushes (successes)"],
+                           [[f"γ = {res['gamma']:g}", a["success_rate"], a["hole_rate"], a["timeout_rate"], a.get("mean_pushes_success")],
+                            ["γ = 0", b["success_rate"], b["hole_rate"], b["timeout_rate"], b.get("mean_pushes_success")]]))
+        sec.figures += [(name, "H1 trajectories over the uncertainty map") for name in res.get("figures", [])]
+
+    # 4 -------------------------------------------------------------------------------------------
+    def h3(self):
+        from train.experiments.push import h3
+
+        res = h3(self.setup, out=self.folder, model=self.model)
+        rows, keep = [], ("success_rate", "hole_rate", "mean_pushes_success", "planning_time_per_push_s")
+        self.doc.results["h3"] = {}
+        for name in ("algorithm_1", "algorithm_2"):
+            s = res[name]
+            self.doc.results["h3"][name] = {k: s.get(k) for k in keep}
+            rows.append([name, s["success_rate"], s["hole_rate"], s.get("mean_pushes_success"), s["planning_time_per_push_s"]])
+        sec = self.doc.add(Section(
+            "4. H3: Algorithm 1 against Algorithm 2",
+            "Algorithm 2 first optimises a low-uncertainty path (path integral over waypoints), then MPPI with "
+            "γ = 0 follows it. Planning time per push is the compiled batch's planning time per decision."))
+        sec.tables.append((["planner", "success", "hole", "pushes (successes)", "planning s / push"], rows))
+        sec.figures += [(name, "H3 trajectories") for name in res.get("figures", [])]
+
+    # 5 -------------------------------------------------------------------------------------------
+    def impedance(self):
+        from train.experiments.impedance import run_experiment, save_experiment, summarise
+
+        exp = self.sizes.impedance()
+        result = run_experiment(exp, progress=None)
+        paths = save_experiment(result, self.folder)
+        summary = summarise(result)
+        table_rows, res_rows = [], {}
+        for row in summary["rows"]:
+            res_rows[row["stage"]] = {k: row[k] for k in ("label", "axes", "rms_error_mean", "rms_error_std",
+                                                         "mean_stiffness", "rms_force_error")}
+            table_rows.append([row["label"], *(f"{1e3 * v:.2f} ± {1e3 * sd:.2f}" for v, sd in
+                                               zip(row["rms_error_mean"], row["rms_error_std"])),
+                               float(np.mean(row["mean_stiffness"])),
+                               "" if row["rms_force_error"] is None else float(np.mean(row["rms_force_error"]))])
+        axes = summary["rows"][0]["axes"] if summary["rows"] else []
+        self.doc.results["impedance"] = {"task": exp.task, "trials": exp.trials, "steps": exp.steps, "stages": res_rows,
+                                         "orderings": _plain(summary["orderings"]), "axes": axes}
+        sec = self.doc.add(Section(
+            "5. Variable impedance on a spring: the four stages",
+            f"Cartesian end-effector pulling a spring and drawing a circle, {exp.trials} trials x {exp.steps} steps "
+            "of 2 ms per stage, all trials of a stage in one vmapped MJX call. RMS tracking error in mm (mean ± std "
+            "over trials) and mean stiffness in N/m."))
+        header = ["stage", *[f"RMS {a} mm" for a in axes], "mean K N/m", "force prediction RMS N"]
+        sec.tables.append((header, table_rows))
+        sec.figures += [(Path(p).name, f"impedance: {k}") for k, p in paths.items() if str(p).endswith(".png")]
 
 
-def run_demo(out: str | Path = "fmplan-report", quick: bool = False, force: bool = False) -> Path:
+def _plain(v):
+    """numpy scalars/arrays (nested in dicts) to plain floats/lists for results.json."""
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if hasattr(v, "tolist"):
+        return np.asarray(v).tolist()
+    return v
+
+
+def run_demo(out: str | Path = "fmplan-report", quick: bool = False, force: bool = False, seed: int = 0) -> Path:
+    """Run every stage and write the report; returns the path of index.html."""
     from tqdm.auto import tqdm
 
-    sizes = DemoSizes.quick() if quick else DemoSizes()
     folder = prepare_folder(out, force)
-    doc = ReportDoc("fmplan demo")
-    doc.results["quick"] = quick
-    stages = [("collect lesioned push data", lambda: stage_data(doc, folder, sizes))]
+    demo = Demo(folder, DemoSizes(quick=quick, seed=seed))
+    stages = [("data + E-MDN", demo.data_and_model), ("uncertainty map", demo.heatmap), ("H1 episodes", demo.h1),
+              ("H3 episodes", demo.h3), ("impedance, 4 stages", demo.impedance)]
     t0 = time.perf_counter()
+    timings = {}
     with tqdm(stages, desc="fmplan demo", unit="stage") as bar:
         for name, fn in bar:
             bar.set_postfix_str(name)
+            t = time.perf_counter()
             fn()
-    doc.results["wall_s"] = time.perf_counter() - t0
-    return doc.write(folder)
+            timings[name] = time.perf_counter() - t
+    demo.doc.results["stage_s"] = timings
+    demo.doc.results["wall_s"] = time.perf_counter() - t0
+    sec = demo.doc.add(Section("Run", f"Wall time {demo.doc.results['wall_s']:.0f} s"
+                                      f"{' (--quick sizes)' if quick else ''}."))
+    sec.tables.append((["stage", "seconds"], [[k, v] for k, v in timings.items()]))
+    return demo.doc.write(folder)
