@@ -19,8 +19,6 @@ def test_every_benchmark_is_listed():
 
 @pytest.mark.parametrize("name", NAMES)
 def test_benchmark_smoke(name, tmp_path):
-    if name == "mppi_vs_torch":
-        pytest.importorskip("pytorch_mppi", reason="the peer is in the bench extra; fmplan's side runs in test below")
     out = tmp_path / "bench.json"
     assert main(["bench", name, "--quick", "--out", str(out)]) == 0
     doc = json.loads(out.read_text())[name]
