@@ -25,8 +25,9 @@ each component stores the *inverse Cholesky factor* ``U_j`` (lower triangular, p
 ``e = x - mu_j(old)`` and ``p = U_j e`` (``d_j^2 = |p|^2``) the update above is exactly
 ``C' = a C + c e e^T`` with ``a = 1 - w``, ``c = w((1-w)^2 - w)``, i.e.
 ``C' = a L (I + (c/a) p p^T) L^T``; the Cholesky factor of ``I + alpha p p^T`` and its inverse have a
-closed form (Gill, Golub, Murray & Saunders 1974), so ``U' = (I + alpha p p^T)^{-1/2}_chol U / sqrt(a)``
-costs O(D^2) per component. Two safeguards, both documented in the state:
+closed form (Gill, Golub, Murray & Saunders 1974), so ``U' = M^{-1} U / sqrt(a)`` with
+``M = chol(I + alpha p p^T)``, ``alpha = c/a``, costs O(D^2) per component (``w <= 1/2`` always, since
+``sp >= 1``). Two safeguards:
 
 1. ``c < 0`` happens while ``w > 0.38`` (a component's first update or two): E&H's ``-dmu dmu^T``
    then outweighs ``w e* e*^T`` and scales the variance along ``e`` by ``m = 1 + (c/a) d^2``, which
@@ -35,7 +36,8 @@ costs O(D^2) per component. Two safeguards, both documented in the state:
 2. floor: every conditional variance ``Var(x_k | x_0..x_{k-1}) = 1/U_kk^2`` is kept >= ``cov_floor_k``
    by scaling row k of ``U`` (which keeps the regression of ``x_k`` on ``x_<k`` and only *inflates*
    the covariance, ``C' >= C``). This stops variances collapsing on degenerate data (e.g.
-   ``f_t ~ f_{t-1}`` at a high control rate) and bounds the predicted force variance below.
+   ``f_t ~ f_{t-1}`` at a high control rate, or an axis that never moves) and bounds the predicted
+   force variance below. It is not an eigenvalue floor; it needs no eigendecomposition.
 
 ``covs``, ``chol`` and ``precisions`` are computed from ``U`` on access (state properties).
 """
@@ -400,8 +402,9 @@ def _update(state: IGMMState, x: Array, params: IGMMParams | None, config: IGMMC
     # --- creation branch: first free slot, else the weakest (lowest sp) ----------------------
     slot = jnp.argmin(jnp.where(active, state.sp, -jnp.inf))
     is_new = jnp.arange(cap) == slot
-    created = novel & is_new  # (C,) slot that takes x
-    changed = ~novel  # every slot is updated (inactive ones with w = 0: unchanged)
+    ok = jnp.all(jnp.isfinite(x))  # a non-finite datum (only possible when traced) changes nothing
+    created = novel & is_new & ok  # (C,) slot that takes x
+    changed = ~novel & ok  # every slot is updated (inactive ones with w = 0: unchanged)
     means = jnp.where(created[:, None], x, jnp.where(changed, means_u, state.means))
     sp = jnp.where(created, 1.0, jnp.where(changed, sp_u, state.sp))
     v = jnp.where(created, 1.0, jnp.where(changed, v_u, state.v))
@@ -414,10 +417,9 @@ def _update(state: IGMMState, x: Array, params: IGMMParams | None, config: IGMMC
     keep = act & ~((v > v_min) & (sp < sp_min))
     reset = created | ~keep  # slots that hold the initial factor afterwards
     # one fused pass over U: U' = r_d * U + r_b * sum_{j<i} p_j U_j,:  (or U kept / reset)
-    r_d = jnp.where(changed, row_diag * scale_upd, scale_old)
-    r_b = jnp.where(changed, row_below * scale_upd, 0.0)
     below = _exclusive_row_cumsum(p[:, :, None] * u)
-    u = jnp.where(reset[:, None, None], u_init, r_d[:, :, None] * u + r_b[:, :, None] * below)
+    u_upd = (row_diag * scale_upd)[:, :, None] * u + (row_below * scale_upd)[:, :, None] * below
+    u = jnp.where(reset[:, None, None], u_init, jnp.where(changed, u_upd, scale_old[:, :, None] * u))
     u = u * jnp.where(reset[:, None], jnp.minimum(1.0, u_max * sig), 1.0)[:, :, None]
     means = jnp.where(keep[:, None], means, 0.0)
     sp = jnp.where(keep, sp, 0.0)
@@ -446,7 +448,8 @@ def update(state: IGMMState, x: Array, config: IGMMConfig, params: IGMMParams | 
     settings (``default_params(config)``), e.g. a vmapped ``novelty_p`` in a sweep; None uses the
     config's values as compile-time constants (the chi-square quantile then costs nothing per step).
     One datum per call: ``vmap`` over trials, ``lax.scan`` over time. Raises ValueError for a
-    concrete ``x`` of the wrong shape or with NaN/inf (traced values are not inspected).
+    concrete ``x`` of the wrong shape or with NaN/inf; a traced non-finite ``x`` (a diverged trial
+    inside jit) leaves the mixture unchanged (only ``count`` advances) instead of poisoning it.
     """
     if not isinstance(config, IGMMConfig):
         raise ValueError(f"config must be an IGMMConfig, got {type(config).__name__}")

@@ -377,7 +377,10 @@ def test_public_entry_points_reject_bad_input():
         igmm.update(s, np.zeros(2), CFG2, igmm.default_params(CFG2)._replace(novelty_p=jnp.float32(1.5)))
 
 
-def test_traced_values_are_not_inspected_inside_jit():
-    f = jax.jit(lambda s, x: igmm.update(s, x, CFG2))
-    out = f(igmm.init(CFG2), jnp.array([jnp.nan, 0.0]))  # no error while tracing
-    assert out.means.shape == (8, 2)
+def test_a_traced_non_finite_datum_leaves_the_mixture_unchanged(fitted2):
+    f = jax.jit(lambda s, x: igmm.update(s, x, CFG2))  # traced: no ValueError while tracing
+    for bad in ([jnp.nan, 0.0], [jnp.inf, 1.0]):
+        out = f(fitted2, jnp.array(bad))
+        for name in ("means", "inv_chol", "sp", "v", "active"):
+            np.testing.assert_array_equal(np.asarray(getattr(out, name)), np.asarray(getattr(fitted2, name)))
+        assert int(out.count) == int(fitted2.count) + 1
