@@ -16,6 +16,7 @@ state (the mixture first learns 2000 steps of a noisy circle stream with a sprin
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -26,6 +27,22 @@ import numpy as np  # noqa: E402
 from train import benchtools as _common  # noqa: E402
 
 GOAL_US = 50.0
+
+
+def timed(fn, repeats: int) -> dict:
+    """``benchtools.timed`` plus process CPU seconds per run (steadier than wall time on a shared machine)."""
+    import time
+
+    cpu = []
+
+    def wrapped():
+        t0 = time.process_time()
+        fn()
+        cpu.append(time.process_time() - t0)
+
+    out = _common.timed(wrapped, repeats)
+    out["cpu_median_s"] = float(np.median(cpu[1:]))
+    return out
 
 
 def stream(n: int, dim: int, seed: int = 0) -> np.ndarray:
@@ -62,7 +79,7 @@ def bench(capacity: int, dim: int, steps: int, trials: int, chunk: int, repeats:
 
     step = make_step(None)
     run1 = jax.jit(lambda s, xs: lax.scan(step, s, xs))
-    single = _common.timed(lambda: _common.block(run1(warm, xs)), repeats)
+    single = timed(lambda: _common.block(run1(warm, xs)), repeats)
 
     one = jax.jit(step)
     n_calls = max(1, steps // 4)
@@ -75,20 +92,20 @@ def bench(capacity: int, dim: int, steps: int, trials: int, chunk: int, repeats:
             s, m = one(s, x)
         _common.block(m)
 
-    dispatch = _common.timed(calls, repeats)
+    dispatch = timed(calls, repeats)
 
     base = igmm.default_params(cfg)
     step_p = lambda s, x, p: make_step(base._replace(novelty_p=p))(s, x)  # noqa: E731
     run_p = jax.jit(lambda s, xs, p: lax.scan(lambda c, x: step_p(c, x, p), s, xs))
-    traced = _common.timed(lambda: _common.block(run_p(warm, xs, jnp.float32(0.99))), repeats)
+    traced = timed(lambda: _common.block(run_p(warm, xs, jnp.float32(0.99))), repeats)
 
     b_steps = max(2, steps // 10)
     sb = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (trials,) + a.shape), warm)
     xb = jnp.asarray(np.stack([stream(b_steps, dim, seed=10 + i) for i in range(trials)]))
     run_b = jax.jit(jax.vmap(lambda s, x: lax.scan(step, s, x)))
-    batched = _common.timed(lambda: _common.block(run_b(sb, xb)), repeats)
+    batched = timed(lambda: _common.block(run_b(sb, xb)), repeats)
     run_c = jax.jit(lambda s, x: lax.map(lambda a: lax.scan(step, *a), (s, x), batch_size=chunk))
-    chunked = _common.timed(lambda: _common.block(run_c(sb, xb)), repeats)
+    chunked = timed(lambda: _common.block(run_c(sb, xb)), repeats)
 
     us = lambda r, n: 1e6 * r["median_s"] / n  # noqa: E731
     return {
@@ -96,6 +113,7 @@ def bench(capacity: int, dim: int, steps: int, trials: int, chunk: int, repeats:
         "dim": dim,
         "active_components": int(igmm.num_components(warm)),
         "single_us_per_step": us(single, steps),
+        "single_cpu_us_per_step": 1e6 * single["cpu_median_s"] / steps,
         "single_us_min": 1e6 * single["min_s"] / steps,
         "single_us_max": 1e6 * single["max_s"] / steps,
         "single_compile_s": single["compile_s"],
@@ -104,6 +122,7 @@ def bench(capacity: int, dim: int, steps: int, trials: int, chunk: int, repeats:
         "batched_trials": trials,
         "batched_trial_steps_per_s": trials * b_steps / batched["median_s"],
         "batched_us_per_trial_step": us(batched, trials * b_steps),
+        "batched_cpu_us_per_trial_step": 1e6 * batched["cpu_median_s"] / (trials * b_steps),
         "batched_compile_s": batched["compile_s"],
         f"chunked{chunk}_trial_steps_per_s": trials * b_steps / chunked["median_s"],
         "raw": {"single": single, "python_calls": dispatch, "traced": traced, "batched": batched, "chunked": chunked},
@@ -131,12 +150,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"C={c} D={d}: {r['single_us_per_step']:.1f} us/step single, "
                   f"{r['batched_trial_steps_per_s']:.0f} trial-steps/s batched", flush=True)
     cols = ["capacity", "dim", "active_components", "single_us_per_step", "single_us_min", "single_us_max",
-            "python_call_us", "traced_params_us_per_step", "batched_trial_steps_per_s",
+            "single_cpu_us_per_step", "python_call_us", "traced_params_us_per_step", "batched_trial_steps_per_s",
+            "batched_cpu_us_per_trial_step",
             f"chunked{min(args.chunk, trials)}_trial_steps_per_s", "single_compile_s", "batched_compile_s"]
     print(_common.table([{k: v for k, v in r.items() if k != "raw"} for r in rows], cols))
-    print(f"goal: <= {GOAL_US:.0f} us per update + prediction for one trial")
+    print(f"goal: <= {GOAL_US:.0f} us per update + prediction for one trial; "
+          f"load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     path = _common.write("igmm", args.out, {"rows": rows, "steps": steps, "trials": trials, "quick": args.quick,
-                                            "goal_us_per_step": GOAL_US})
+                                            "goal_us_per_step": GOAL_US, "load_average": os.getloadavg()})
     print(f"-> {path}")
     return 0
 
