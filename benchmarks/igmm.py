@@ -70,10 +70,10 @@ def bench(capacity: int, dim: int, steps: int, trials: int, chunk: int, repeats:
     warm = igmm.fit(igmm.init(cfg), stream(2000, dim), cfg)
     xs = jnp.asarray(stream(steps, dim, seed=1))
 
-    def make_step(params):
+    def make_step(params):  # the public functions, as a controller calls them inside its jitted loop
         def step(s, x):
-            mean, _ = igmm._predict(s, x[:d_in], in_idx, tuple(range(d_in, dim)))
-            return igmm._update(s, x, params, cfg), mean
+            mean, _ = igmm.predict(s, x[:d_in], in_idx)
+            return igmm.update(s, x, cfg, params), mean
 
         return step
 
