@@ -114,10 +114,10 @@ def jax_push_model(weights):
     return model
 
 
-def torch_push_dynamics(weights, torch):
+def torch_push_dynamics(weights, torch, device="cpu"):
     """pytorch_mppi dynamics on the augmented state (x, y, θ, σ): σ of the last prediction rides along so
     that the running cost can read it (pytorch_mppi's cost sees only states and actions)."""
-    w = {k: torch.tensor(v) for k, v in weights.items()}
+    w = {k: torch.tensor(v, device=device) for k, v in weights.items()}
 
     def dynamics(state, action):
         x = state[:, :3]
@@ -171,14 +171,15 @@ def fmplan_planner(problem: str, K: int, T: int, weights=None):
     return MPPI(lambda x, u: pendulum_step(jnp, x, u), lambda x, u, s: pendulum_cost(jnp, x), None, cfg)
 
 
-def torch_planner(problem: str, K: int, T: int, weights=None):
+def torch_planner(problem: str, K: int, T: int, weights=None, device: str = "cpu"):
     import torch
     from pytorch_mppi import MPPI as TorchMPPI
 
-    common = dict(num_samples=K, horizon=T, lambda_=1.0, device="cpu", sample_null_action=False)
+    common = dict(num_samples=K, horizon=T, lambda_=1.0, device=device, sample_null_action=False)
+    t = lambda v: torch.tensor(v, device=device)  # noqa: E731
     if problem == "push":
-        goal = torch.tensor(PUSH_GOAL)
-        q, r = torch.tensor(Q), torch.tensor(R)
+        goal = t(PUSH_GOAL)
+        q, r = t(Q), t(R)
 
         def err(s):
             e = s[..., :3] - goal
@@ -192,12 +193,10 @@ def torch_planner(problem: str, K: int, T: int, weights=None):
             e = err(states[..., -1, :])
             return (e * e * q).sum(-1).reshape(-1)
 
-        return TorchMPPI(torch_push_dynamics(weights, torch), running, 4, torch.tensor([[0.09]]),
-                         terminal_state_cost=terminal, u_min=torch.tensor([0.0]), u_max=torch.tensor([1.0]),
-                         u_init=torch.tensor([0.5]), **common)
+        return TorchMPPI(torch_push_dynamics(weights, torch, device), running, 4, t([[0.09]]),
+                         terminal_state_cost=terminal, u_min=t([0.0]), u_max=t([1.0]), u_init=t([0.5]), **common)
     return TorchMPPI(lambda s, a: pendulum_step(torch, s, a), lambda s, a: pendulum_cost(torch, s), 2,
-                     torch.tensor([[1.0]]), u_min=torch.tensor([-2.0]), u_max=torch.tensor([2.0]),
-                     u_init=torch.tensor([0.0]), **common)
+                     t([[1.0]]), u_min=t([-2.0]), u_max=t([2.0]), u_init=t([0.0]), **common)
 
 
 # ------------------------------------------------------------------------------------------- episodes
@@ -225,23 +224,25 @@ def run_fmplan(problem, planner, steps, world_step):
     return times, cost
 
 
-def run_torch(problem, planner, steps, world_step):
+def run_torch(problem, planner, steps, world_step, device: str = "cpu"):
     import torch
 
     if problem == "push":
         x = np.asarray(PUSH_START, np.float32)
         goal = np.asarray(PUSH_GOAL)
-        state = lambda x: torch.tensor([*x, 0.0])  # noqa: E731
+        state = lambda x: torch.tensor([*x, 0.0], device=device)  # noqa: E731
     else:
         x = np.asarray([math.pi, 0.0], np.float32)
-        state = lambda x: torch.tensor(x)  # noqa: E731
+        state = lambda x: torch.tensor(x, device=device)  # noqa: E731
     planner.command(state(x))  # warm up
     times, cost = [], 0.0
     for _ in range(steps):
         t0 = time.perf_counter()
         u = planner.command(state(x))
+        if device != "cpu":
+            torch.cuda.synchronize()
         times.append(time.perf_counter() - t0)
-        x = np.asarray(world_step(x, u.numpy().astype(np.float32)))
+        x = np.asarray(world_step(x, u.cpu().numpy().astype(np.float32)))
         cost += float(((x[:2] - goal[:2]) ** 2).sum() if problem == "push" else pendulum_cost(np, x))
     return times, cost
 
@@ -275,12 +276,14 @@ def main(argv=None) -> int:
     p.add_argument("--horizon", type=int, default=20)
     p.add_argument("--problems", nargs="*", default=["push", "pendulum"])
     p.add_argument("--no-torch", action="store_true", help="fmplan only (e.g. where torch is absent)")
+    p.add_argument("--torch-device", default="cpu", help="torch device for pytorch_mppi (cpu or cuda)")
     args = p.parse_args(argv)
 
     import jax
     import jax.numpy as jnp
 
     try:
+        import pytorch_mppi  # noqa: F401
         import torch
 
         torch.set_num_threads(os.cpu_count() or 1)
@@ -312,10 +315,10 @@ def main(argv=None) -> int:
                    "fmplan_ms_max": 1e3 * max(times), "fmplan_episode_cost": cost, "flops_per_iter": flops,
                    "matmul_fraction": (flops / (ms / 1e3) / rate) if flops else None}
             if have_torch:
-                tp = torch_planner(problem, K, T, weights)
+                tp = torch_planner(problem, K, T, weights, args.torch_device)
                 ws = (lambda x, u: np.asarray(push_step(jnp.asarray(x), jnp.asarray(u)))) if problem == "push" else \
                      (lambda x, u: np.asarray(pend_step(jnp.asarray(x), jnp.asarray(u))))
-                t_times, t_cost = run_torch(problem, tp, steps[problem], ws)
+                t_times, t_cost = run_torch(problem, tp, steps[problem], ws, args.torch_device)
                 tms = 1e3 * float(np.median(t_times))
                 row.update({"torch_ms": tms, "torch_ms_min": 1e3 * min(t_times), "torch_ms_max": 1e3 * max(t_times),
                             "torch_episode_cost": t_cost, "speedup": tms / ms})
