@@ -578,16 +578,21 @@ def batch_trials(trial: Callable, chunk: int = 128) -> Callable:
 
     Trials run as `lax.map` over chunks of ``chunk`` vmapped trials: on CPU a chunk of 64–128 keeps the
     mixtures' working set in cache and is several times faster per trial than one vmap over 1024.
+    ``chunk=1`` runs the trials one after the other without vmap: use it for the 7-DoF arm on CPU, where
+    MJX's kinematics of the 9-body chain under vmap is about 100x slower per trial than unbatched
+    (measured with mujoco-mjx 3.17 / jax 0.10.2 on the 2-core CPU). `default_chunk(plant)` picks.
     Returns f(params, keys, start_offsets, model_states=None) -> (TrialMetrics, TrialLog | None,
     ControllerState), each with leading axis B.
     """
     if chunk < 1:
         raise ValueError(f"chunk must be >= 1, got {chunk}")
 
+    batch = None if chunk == 1 else chunk  # chunk 1: a plain sequential map, no vmap at all
+
     def run(params, keys, offsets, model_states):
         if model_states is None:
-            return jax.lax.map(lambda a: trial(params, a[0], a[1]), (keys, offsets), batch_size=chunk)
-        return jax.lax.map(lambda a: trial(params, a[0], a[1], a[2]), (keys, offsets, model_states), batch_size=chunk)
+            return jax.lax.map(lambda a: trial(params, a[0], a[1]), (keys, offsets), batch_size=batch)
+        return jax.lax.map(lambda a: trial(params, a[0], a[1], a[2]), (keys, offsets, model_states), batch_size=batch)
 
     jitted = jax.jit(run)
 
@@ -602,6 +607,15 @@ def batch_trials(trial: Callable, chunk: int = 128) -> Callable:
         return jitted(params, keys, start_offsets, model_states)
 
     return f
+
+
+def default_chunk(plant: ee_mod.Plant, backend: str | None = None) -> int:
+    """Trials per vmapped chunk for `batch_trials`: 128 for the Cartesian end-effector; for the arm 1 on
+    CPU (vmapped MJX kinematics of a long chain is slow there) and 128 on an accelerator."""
+    backend = jax.default_backend() if backend is None else backend
+    if plant.kind == "arm7" and backend == "cpu":
+        return 1
+    return 128
 
 
 def tracking_loss(metrics: TrialMetrics, stiffness_weight: float = 1e-5) -> Array:

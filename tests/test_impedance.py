@@ -203,3 +203,60 @@ def test_grad_of_tracking_loss_wrt_stiffness_params_is_finite(spring_task):
         fd = float(up - dn) / (2 * h)
         assert abs(fd) > 0, name
         np.testing.assert_allclose(float(getattr(g, name)), fd, rtol=0.05, atol=1e-9)
+
+
+def test_batched_trials_equal_single_trials_in_chunks_or_one_by_one(free_task):
+    cfg = imp.ImpedanceConfig(stiffness="free", use_model=False, learn=False, sensor_noise=0.3)
+    trial = imp.make_trial(free_task, cfg, 50)
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    offs = jnp.array([[0.01, 0.0, 0.0], [0.0, -0.02, 0.0], [0.0, 0.0, 0.005]])
+    seq = imp.batch_trials(trial, chunk=1)(cfg.params(), keys, offs)[0]
+    vec = imp.batch_trials(trial, chunk=2)(cfg.params(), keys, offs)[0]
+    np.testing.assert_allclose(np.asarray(seq.rms_error), np.asarray(vec.rms_error), rtol=1e-5, atol=1e-9)
+    # a larger start offset gives a larger tracking error, axis by axis
+    rms = np.asarray(seq.rms_error)
+    assert rms[0, 0] > rms[1, 0] and rms[1, 1] > rms[0, 1] and rms[2, 2] > rms[0, 2]
+    with pytest.raises(ValueError, match="start_offset"):
+        jax.jit(trial)(cfg.params(), keys[0], jnp.zeros(2))
+    with pytest.raises(ValueError, match="start_offsets must be finite"):
+        imp.batch_trials(trial)(cfg.params(), keys, offs.at[0, 0].set(jnp.nan))
+
+
+def test_experiment_summary_and_files_round_trip(tmp_path):
+    """Tables and orderings from synthetic per-trial metrics; the JSON is refused when foreign."""
+    from train.experiments import impedance as ex
+
+    def metrics(err, k):
+        n = 4
+        return imp.TrialMetrics(
+            rms_error=np.tile(np.asarray(err, np.float32), (n, 1)) * (1 + 0.1 * np.arange(n))[:, None],
+            mean_stiffness=np.full((n, 3), k, np.float32),
+            rms_force_error=np.full((n, 3), 0.2, np.float32),
+            mean_force=np.zeros((n, 3), np.float32),
+            max_force=np.full((n,), 20.0, np.float32),
+            n_components=np.full((n,), 2, np.int32),
+        )
+
+    stages = {
+        "high": metrics([0.01, 0.01, 0.02], 1000.0),
+        "low": metrics([0.03, 0.03, 0.09], 100.0),
+        "model": metrics([0.012, 0.012, 0.01], 100.0),
+        "adaptive": metrics([0.011, 0.011, 0.008], 180.0),
+    }
+    result = {"config": ex.ExperimentConfig(task="spring", trials=4), "task": None, "report_axes": (0, 1, 2),
+              "dt": 0.002, "stages": {k: {"metrics": v, "log": None} for k, v in stages.items()}, "timing": {}}
+    summary = ex.summarise(result)
+    row = {r["stage"]: r for r in summary["rows"]}["adaptive"]
+    np.testing.assert_allclose(row["rms_error_mean"], np.array([0.011, 0.011, 0.008]) * 1.15, rtol=1e-5)
+    o = summary["orderings"]
+    assert o["stage4_beats_stage2"] and o["stage4_beats_stage3"] and o["stage4_lower_stiffness_than_stage1"]
+    assert "adaptive" in ex.format_table(summary)
+    paths = ex.save_experiment(result, tmp_path, plots=False)
+    doc = ex.load_experiment_json(paths["json"])
+    assert doc["orderings"]["stage4_beats_stage2"] is True
+    bad = tmp_path / "other.json"
+    bad.write_text('{"format": "something-else", "version": 1}')
+    with pytest.raises(ValueError, match="not an fmplan impedance result"):
+        ex.load_experiment_json(bad)
+    with pytest.raises(ValueError, match="record_every"):
+        ex.ExperimentConfig(steps=3001, record_every=5)

@@ -62,7 +62,8 @@ class ExperimentConfig:
     seed:           PRNG seed of the trials' noise and start offsets.
     start_noise:    std of the start offset per perturbed axis, m.
     record_every:   log every n-th step for the plots (must divide steps).
-    chunk:          trials vmapped together (lax.map over chunks; see `batch_trials`).
+    chunk:          trials vmapped together (lax.map over chunks; see `batch_trials`); None: the
+                    end-effector's default (`sims.impedance.default_chunk`: 128, or 1 for the arm on CPU).
     efferent:       also run the efferent-copy variant (H2).
     pretrain_steps: polishing: steps of the epicycle run that learns the first model (None: steps).
     k_free, k_max:  low and high stiffness, N/m. slope, centre: logistic of the stiffness law (1/N, N).
@@ -76,7 +77,7 @@ class ExperimentConfig:
     seed: int = 0
     start_noise: float = 0.005
     record_every: int = 5
-    chunk: int = 128
+    chunk: int | None = None
     efferent: bool = True
     pretrain_steps: int | None = None
     k_free: float = 100.0
@@ -91,7 +92,9 @@ class ExperimentConfig:
             raise ValueError(f"task must be one of {TASK_NAMES}, got {self.task!r}")
         if self.ee not in EE_KINDS:
             raise ValueError(f"ee must be one of {EE_KINDS}, got {self.ee!r}")
-        for name in ("trials", "steps", "record_every", "chunk", "capacity"):
+        if self.chunk is not None and (not isinstance(self.chunk, int) or self.chunk < 1):
+            raise ValueError(f"chunk must be None or an integer >= 1, got {self.chunk!r}")
+        for name in ("trials", "steps", "record_every", "capacity"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
@@ -197,7 +200,8 @@ class _Runner:
         rec = self.exp.record_every if record and steps % self.exp.record_every == 0 else 0
         key = (id(task), cfg, steps, rec)
         if key not in self.cache:
-            self.cache[key] = imp.batch_trials(imp.make_trial(task, cfg, steps, record_every=rec), chunk=self.exp.chunk)
+            chunk = self.exp.chunk or imp.default_chunk(task.plant)
+            self.cache[key] = imp.batch_trials(imp.make_trial(task, cfg, steps, record_every=rec), chunk=chunk)
         fn = self.cache[key]
         t0 = time.perf_counter()
         metrics, log, cs = fn(params, self.keys, self.offsets_raw, model_states)
