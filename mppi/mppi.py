@@ -12,7 +12,12 @@ first action is returned, the sequence is shifted and its last element set to `u
 
 What pytorch_mppi users expect is here too: control bounds (clipping; the update is a convex
 combination of clipped samples), a terminal cost, a nominal (noise-free) sample, and trajectory sampling
-(R rollouts per control sequence of a stochastic model, costed by mean + β·std over the R).
+(R rollouts per control sequence of a stochastic model, costed by mean + β·std over the R). The sampled
+outcomes use common random numbers: within a decision, the r-th rollout of *every* control sequence, in
+*every* iteration, draws the same outcome noise (a sample-average approximation over R scenarios), so
+that costs compare control sequences, not luck. With independent draws the best sampled cost jitters by
+~5-10 % from one iteration to the next (measured on the push E-MDN with R = 8), the weights reward lucky
+draws, and neither the temperature rule (3.13) nor the early stop can see whether the cost fell.
 
 Numeric knobs that users sweep or differentiate (λ₀, δ, noise std, γ, Q/R scales) are the traced
 `MPPIParams`; shapes (K, T, P, R) are static in `MPPIConfig`.
@@ -344,7 +349,8 @@ class MPPI:
         """Cost S (eq. 3.6) of each control sequence. x0: (dx,); v: (N, T, du) -> (N,).
 
         Deterministic (mean propagation) unless `config.rollouts > 1` or a `sample_fn` is set; then R
-        sampled rollouts per sequence, costed by mean + risk·std over them. `key` drives the sampling.
+        sampled rollouts per sequence, costed by mean + risk·std over them. `key` drives the sampling; the
+        r-th rollout of every sequence uses the same draws (common random numbers).
         """
         cfg = self.config
         n, T, du = v.shape
@@ -364,7 +370,7 @@ class MPPI:
         def body(x, inp):
             u_t, k_t = inp
             if self.sample_fn is not None:
-                ks = jax.random.split(k_t, n * R)
+                ks = jax.random.split(k_t, R)[jnp.arange(n * R) % R]  # rollout r: the same key for every sequence
                 out = jax.vmap(self.sample_fn)(ks, x, u_t)
                 if isinstance(out, Prediction):
                     x_next, sigma = out.mean, self._sigma(out)
@@ -374,8 +380,8 @@ class MPPI:
                 pred = self._predict(x, u_t)
                 sigma = self._sigma(pred)
                 x_next = pred.mean
-                if sampling:
-                    eps = jax.random.normal(k_t, x_next.shape, x_next.dtype)
+                if sampling:  # rollout r: the same standard-normal draw for every sequence
+                    eps = jnp.tile(jax.random.normal(k_t, (R, cfg.state_dim), x_next.dtype), (n, 1))
                     x_next = x_next + jnp.sqrt(jnp.maximum(pred.var, 0.0)) * eps
             return x_next, (x_next, sigma)
 
@@ -419,10 +425,10 @@ class MPPI:
         return jnp.concatenate([x0[None], xs], 0), sig
 
     # --------------------------------------------------------------------------------------- decision
-    def _iteration(self, x0, u, lam, key, ctx, params):
-        """One MPPI update of u (T, du) at temperature lam: returns (u_new, best, mean)."""
+    def _iteration(self, x0, u, lam, k_noise, k_roll, ctx, params):
+        """One MPPI update of u (T, du) at temperature lam: returns (u_new, best, mean). k_noise draws the
+        control noise; k_roll the sampled outcomes (the same for every iteration of a decision)."""
         cfg = self.config
-        k_noise, k_roll = jax.random.split(key)
         eps = jax.random.normal(k_noise, (cfg.samples, cfg.horizon, cfg.action_dim), jnp.float32)
         eps = eps * params.noise_std
         if cfg.include_nominal:
@@ -453,13 +459,13 @@ class MPPI:
         P = cfg.iterations
         x = jnp.asarray(x, jnp.float32)
         ctx = self._ctx(state.goal, params)
-        next_key, key = jax.random.split(state.key)
+        next_key, key, k_roll = jax.random.split(state.key, 3)
         lam0 = state.temperature if cfg.carry_temperature else jnp.asarray(params.temperature, jnp.float32)
         lam0 = jnp.asarray(lam0, jnp.float32)
         inf = jnp.asarray(jnp.inf, jnp.float32)
 
         def body(p, u, lam, prev_best):
-            u_new, best, mean = self._iteration(x, u, lam, jax.random.fold_in(key, p), ctx, params)
+            u_new, best, mean = self._iteration(x, u, lam, jax.random.fold_in(key, p), k_roll, ctx, params)
             lam_new = jnp.where(p > 0, adapt_temperature(lam, best, prev_best, params.adapt), lam)
             return u_new, lam_new, best, mean
 

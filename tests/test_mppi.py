@@ -220,6 +220,23 @@ def test_trajectory_sampling_costs_match_the_expected_cost():
         assert S_risk > S + 0.5
 
 
+def test_sampled_rollouts_share_their_draws_across_sequences():
+    # common random numbers: equal sequences get equal sampled costs (independent draws would differ)
+    def model(x, u):
+        return Prediction(x + u, jnp.ones_like(x), jnp.zeros_like(x))
+
+    cfg = MPPIConfig(samples=2, horizon=3, rollouts=4, state_dim=1, action_dim=1, q=(1.0,), r=(0.0,),
+                     u_min=None, u_max=None, u_init=(0.0,))
+    planner = MPPI(model, lambda x, u, s: jnp.sum(x * x), None, cfg)
+    ctx = CostContext(jnp.zeros(1), jnp.float32(0), jnp.ones(1), jnp.zeros(1), jnp.float32(1), jnp.float32(1))
+    v = jnp.array([[[0.2], [0.2], [0.2]], [[0.2], [0.2], [0.2]], [[-0.3], [-0.3], [-0.3]]])
+    costs = jax.jit(planner.rollout_costs)
+    S = np.asarray(costs(jnp.array([1.0]), v, ctx, jax.random.key(3), 0.0))
+    other = np.asarray(costs(jnp.array([1.0]), v, ctx, jax.random.key(4), 0.0))
+    assert S[0] == S[1] and S[0] != S[2]
+    assert other[0] != S[0]  # the costs are sampled: another key, other draws
+
+
 # ------------------------------------------------------------------------------------------ differentiable
 def test_gradient_through_fixed_iteration_decision():
     cfg = MPPIConfig(samples=32, horizon=5, iterations=3, temperature=1.0, adapt=0.1, noise_std=0.5,
