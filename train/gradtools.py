@@ -1,0 +1,363 @@
+"""Gradients through fmplan: refine a plan, differentiate a closed loop, tune a stiffness law, check by FD.
+
+fmplan's forward models, planners and simulated trials are pure JAX, so an E-MDN rollout cost, a whole
+closed-loop push episode and a batch of MJX impedance trials are differentiable functions of their inputs
+and parameters. The pieces here are what notebooks/02 and 03 and tests/test_gradients.py use:
+
+- `refine_plan`: projected gradient descent (optax Adam, kept within the action bounds) on one control
+  sequence's rollout cost (`mppi.mppi.MPPI.trajectory_cost_pure`, eq. 3.6) — one `lax.scan`, e.g. to polish
+  the plan MPPI returns.
+- `closed_loop` / `mean_final_distance`: N decisions of an MPPI planner against a pure `step_fn` (the
+  "reality"; `mean_step(model)` plays it with a model's mean), a fixed number of pushes and no early stop
+  (an episode that ends when the goal is reached is a discontinuous function of the parameters).
+  With `patience = 0` (fixed MPPI iterations, `lax.scan`) the outcome is differentiable w.r.t.
+  `MPPIParams` — γ, λ, the noise — through the softmax update (eq. 3.7–3.8), but only piecewise:
+  eq. 3.13's λ switch (δ > 0) and periodic action wrapping are jumps, and at λ far below the spread of
+  the sampled costs the weights are nearly an argmax, so the outcome is rough and its exact pointwise
+  gradient large and erratic (measured in notebooks/02). Use δ = 0, clipped actions and λ of the order
+  of the costs' spread where the gradient is to mean a sensitivity.
+- `stiffness_objective`: `StiffnessParams` -> (mean over batched MJX trials of
+  `sims.impedance.tracking_loss` (RMS tracking error + weight × mean stiffness), metrics and logs);
+  `stiffness_sweep_fn`
+  adapts it to `train.sweep.run_sweep` (a grid of the same parameters in one vmapped call).
+- `descend`: projected Adam with per-parameter step sizes over a NamedTuple of parameters, one call of a
+  given (compiled) value-and-gradient function per step; `project_stiffness` keeps a `StiffnessParams`
+  valid (K_free ≤ K_max inside the bounds, slope > 0, centre ≥ 0). The optimiser loop runs in Python —
+  each step is one compiled batched call — so that the same compiled gradient also serves the
+  finite-difference check (a second compile of an MJX gradient costs ~1 min on 2 cores).
+- `central_difference`, `directional_difference`, `fd_check`, `relative_error`: finite-difference checks.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Mapping, NamedTuple
+
+import numpy as np
+
+
+# ---------------------------------------------------------------------------------------------------
+# Finite differences
+# ---------------------------------------------------------------------------------------------------
+def relative_error(value: float, reference: float, floor: float = 1e-30) -> float:
+    """|value − reference| / |reference| (reference floored at `floor`), as a float."""
+    value, reference = float(value), float(reference)
+    return abs(value - reference) / max(abs(reference), floor)
+
+
+def central_difference(fn: Callable[[Any], Any], params: NamedTuple, name: str, h: float) -> float:
+    """(fn(p + h e) − fn(p − h e)) / 2h for the scalar field `name` of the NamedTuple `params`.
+
+    fn: params -> () (a scalar; of a tuple the first entry is taken, recursively, so a value-and-gradient
+    function works too, with or without `has_aux`).
+    """
+    if not h > 0:
+        raise ValueError(f"h must be > 0, got {h}")
+    if not hasattr(params, "_replace") or name not in params._fields:
+        raise ValueError(f"params must be a NamedTuple with field {name!r}, got {type(params).__name__}")
+    base = getattr(params, name)
+    if base is None:
+        raise ValueError(f"params.{name} is None")
+    up = _scalar(fn(params._replace(**{name: base + h})))
+    down = _scalar(fn(params._replace(**{name: base - h})))
+    return (up - down) / (2.0 * h)
+
+
+def directional_difference(fn: Callable[[Any], Any], x, direction, h: float) -> float:
+    """(fn(x + h v) − fn(x − h v)) / 2h: the central-difference derivative of fn along v (arrays)."""
+    import jax.numpy as jnp
+
+    if not h > 0:
+        raise ValueError(f"h must be > 0, got {h}")
+    x, v = jnp.asarray(x), jnp.asarray(direction, jnp.asarray(x).dtype)
+    if x.shape != v.shape:
+        raise ValueError(f"direction must have the shape of x {x.shape}, got {v.shape}")
+    return (_scalar(fn(x + h * v)) - _scalar(fn(x - h * v))) / (2.0 * h)
+
+
+def fd_check(fn: Callable[[Any], Any], grads: NamedTuple, params: NamedTuple, steps: Mapping[str, float]) -> dict:
+    """Compare the gradient fields `grads.<name>` with central differences of fn at `params`.
+
+    steps: {field name: h}. Returns {name: {"grad", "fd", "h", "rel_error"}} (floats), rel_error =
+    |grad − fd| / |fd|.
+    """
+    out = {}
+    for name, h in steps.items():
+        g = float(np.asarray(getattr(grads, name)))
+        fd = central_difference(fn, params, name, h)
+        out[name] = {"grad": g, "fd": fd, "h": float(h), "rel_error": relative_error(g, fd)}
+    return out
+
+
+def _scalar(v) -> float:
+    while isinstance(v, tuple):  # (value, grads) or ((value, aux), grads): the value
+        v = v[0]
+    a = np.asarray(v)
+    if a.shape != ():
+        raise ValueError(f"fn must return a scalar, got shape {a.shape}")
+    return float(a)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Plans: gradient refinement of a control sequence
+# ---------------------------------------------------------------------------------------------------
+class Refined(NamedTuple):
+    """controls: (T, du) the lowest-cost iterate; cost: () its cost; history: (steps + 1,) the cost of every
+    iterate (index 0: the start, so history[0] is the cost of the sequence that was refined)."""
+
+    controls: Any
+    cost: Any
+    history: Any
+
+
+def projected_descent(cost_fn: Callable, x0, steps: int, learning_rate: float,
+                      project: Callable | None = None) -> Refined:
+    """Adam (optax) on cost_fn(x) -> (), each iterate mapped back by `project` (e.g. a clip to bounds).
+    Pure; one lax.scan. x0: array of any shape. Returns the best iterate seen (`Refined`)."""
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    _check_steps(steps, learning_rate)
+    project = (lambda x: x) if project is None else project
+    opt = optax.adam(learning_rate)
+    value_and_grad = jax.value_and_grad(cost_fn)
+    x0 = project(jnp.asarray(x0, jnp.float32))
+
+    def body(carry, _):
+        x, state, best_x, best_c = carry
+        c, g = value_and_grad(x)
+        better = c < best_c
+        best_x = jnp.where(better, x, best_x)
+        best_c = jnp.where(better, c, best_c)
+        updates, state = opt.update(g, state, x)
+        x = project(optax.apply_updates(x, updates))
+        return (x, state, best_x, best_c), c
+
+    carry0 = (x0, opt.init(x0), x0, jnp.asarray(jnp.inf, jnp.float32))
+    (x, _, best_x, best_c), costs = jax.lax.scan(body, carry0, None, length=steps)
+    c_last = cost_fn(x)
+    best_x = jnp.where(c_last < best_c, x, best_x)
+    best_c = jnp.minimum(c_last, best_c)
+    return Refined(best_x, best_c, jnp.concatenate([costs, c_last[None]]))
+
+
+def refine_plan(planner, x0, controls, goal, params, key, steps: int = 50, learning_rate: float = 0.02) -> Refined:
+    """Refine a control sequence by projected Adam on its rollout cost under `planner`'s model and cost.
+
+    planner: `mppi.mppi.MPPI`; x0: (dx,) start; controls: (T, du) e.g. `MPPIInfo.controls`; goal: (dx,);
+    params: `MPPIParams`; key: the rollout key (fixed, so a sampled cost is a deterministic function of the
+    controls). The iterates stay within the planner's action bounds: clipped, or wrapped round for
+    periodic actions (`MPPIConfig.periodic`, as MPPI itself does). Pure and jittable (steps and
+    learning_rate are Python numbers). Returns `Refined` (history[0] = the cost of `controls`).
+    """
+    import jax.numpy as jnp
+
+    cfg = planner.config
+    if cfg.periodic:
+        project = planner.wrap
+    else:
+        lo = -jnp.inf if cfg.u_min is None else jnp.asarray(cfg.u_min, jnp.float32)
+        hi = jnp.inf if cfg.u_max is None else jnp.asarray(cfg.u_max, jnp.float32)
+        project = lambda u: jnp.clip(u, lo, hi)  # noqa: E731
+
+    def cost(u):
+        return planner.trajectory_cost_pure(x0, u, goal, params, key)
+
+    return projected_descent(cost, controls, steps, learning_rate, project)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Closed loop: differentiable w.r.t. the planner's parameters
+# ---------------------------------------------------------------------------------------------------
+class ClosedLoop(NamedTuple):
+    """states: (N + 1, dx) poses (states[0] = start); actions: (N, du); best_cost: (N,) per decision."""
+
+    states: Any
+    actions: Any
+    best_cost: Any
+
+
+def mean_step(model_fn: Callable) -> Callable:
+    """A deterministic `step_fn(x (dx,), u (du,)) -> (dx,)` from a forward model: its predicted mean."""
+    from dynamics.protocol import as_prediction
+
+    return lambda x, u: as_prediction(model_fn(x, u)).mean
+
+
+def closed_loop(planner, step_fn: Callable, start, goal, key, params, pushes: int) -> ClosedLoop:
+    """`pushes` decisions of `planner` (an `MPPI`) from `start` (dx,) towards `goal` (dx,), each applied to
+    `step_fn(x, u) -> x'` (pure). No early stop. Pure; vmap it over episodes, grad it w.r.t. `params`
+    (`MPPIParams`) when `planner.config.patience == 0` (a `lax.while_loop` has no reverse-mode gradient;
+    see the module doc for where the gradient is meaningful)."""
+    import jax
+    import jax.numpy as jnp
+
+    if isinstance(pushes, bool) or not isinstance(pushes, int) or pushes < 1:
+        raise ValueError(f"pushes must be an int >= 1, got {pushes!r}")
+    start = jnp.asarray(start, jnp.float32)
+    state0 = planner.init(key, goal=goal, params=params)
+
+    def body(carry, _):
+        x, state = carry
+        u, state, info = planner.step_pure(state, x, params)
+        x_next = jnp.asarray(step_fn(x, u), jnp.float32)
+        return (x_next, state), (x_next, u, info.best_cost)
+
+    _, (xs, us, best) = jax.lax.scan(body, (start, state0), None, length=pushes)
+    return ClosedLoop(jnp.concatenate([start[None], xs]), us, best)
+
+
+def final_distance(states, goal):
+    """Distance (m) of the last pose's position from the goal's: states (..., N + 1, dx), goal (..., dx) ->
+    (...). Smooth at zero (a 1e-12 m² floor), so its gradient is finite everywhere."""
+    import jax.numpy as jnp
+
+    d = states[..., -1, :2] - goal[..., :2]
+    return jnp.sqrt(jnp.sum(d * d, axis=-1) + 1e-12)
+
+
+def mean_final_distance(planner, step_fn: Callable, starts, goals, keys, params, pushes: int):
+    """Mean over E episodes of `final_distance` after `pushes` closed-loop decisions: starts, goals (E, dx),
+    keys (E,) PRNG keys -> (). Pure; the function of `params` to differentiate for a sensitivity."""
+    import jax
+    import jax.numpy as jnp
+
+    loops = jax.vmap(lambda s, g, k: closed_loop(planner, step_fn, s, g, k, params, pushes))(starts, goals, keys)
+    return jnp.mean(final_distance(loops.states, jnp.asarray(goals, jnp.float32)))
+
+
+# ---------------------------------------------------------------------------------------------------
+# Stiffness law: objective over batched MJX trials, projected Adam, sweep adapter
+# ---------------------------------------------------------------------------------------------------
+STIFFNESS_FIELDS = ("k_free", "k_max", "slope", "centre")
+
+
+class StiffnessAux(NamedTuple):
+    """What `stiffness_objective` returns beside the loss: metrics (`TrialMetrics`, leading axis B) and log
+    (`TrialLog` of every trial, leading axis B, or None without `record_every`)."""
+
+    metrics: Any
+    log: Any
+
+
+def stiffness_objective(task, config, steps: int, keys, offsets, stiffness_weight: float = 1e-5,
+                        record_every: int = 0, chunk: int = 128, remat: bool = False) -> Callable:
+    """The objective of the stiffness law: `objective(params) -> (loss (), StiffnessAux)`.
+
+    loss = mean over the B trials of `sims.impedance.tracking_loss` (RMS tracking error summed over the axes,
+    m, + stiffness_weight × mean stiffness summed over the axes, N/m). task: an `ImpedanceTask`; config:
+    `ImpedanceConfig`; steps: control steps per trial; keys (B, 2) and offsets (B, 3) m: the trials'
+    sensor-noise keys and start offsets, fixed, so the loss is a deterministic function of params
+    (`StiffnessParams`). record_every: also log every n-th step (`TrialLog`; 0: no log). Pure:
+    `jax.value_and_grad(..., has_aux=True)` it, or vmap it over a params axis. remat: checkpoint each
+    control step (less memory for the gradient of long trials).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from sims import impedance as imp
+
+    if not stiffness_weight >= 0:
+        raise ValueError(f"stiffness_weight must be >= 0, got {stiffness_weight}")
+    trial = imp.make_trial(task, config, steps, record_every=record_every, remat=remat)
+    batched = imp.batch_trials(trial, chunk=chunk)
+    keys, offsets = jnp.asarray(keys), jnp.asarray(offsets, jnp.float32)
+
+    def objective(params):
+        metrics, log, _ = batched(params, keys, offsets)
+        loss = jax.vmap(lambda m: imp.tracking_loss(m, stiffness_weight))(metrics)
+        return jnp.mean(loss), StiffnessAux(metrics, log)
+
+    return objective
+
+
+def stiffness_sweep_fn(objective: Callable, base) -> Callable:
+    """Adapt `stiffness_objective` to `train.sweep.run_sweep`: fn({name: ()}, key) -> {"loss",
+    "rms_error_mm", "mean_stiffness"}, each () — mean over trials and axes of the RMS tracking error (mm)
+    and of the mean stiffness (N/m). Fields not swept come from `base` (`StiffnessParams`)."""
+    import jax.numpy as jnp
+
+    def fn(values: Mapping[str, Any], key=None):
+        bad = set(values) - set(STIFFNESS_FIELDS)
+        if bad:
+            raise ValueError(f"unknown stiffness parameters {sorted(bad)}; sweepable: {STIFFNESS_FIELDS}")
+        params = base._replace(**dict(values))
+        loss, aux = objective(params)
+        m = aux.metrics
+        return {"loss": loss, "rms_error_mm": 1000.0 * jnp.mean(m.rms_error),
+                "mean_stiffness": jnp.mean(m.mean_stiffness)}
+
+    return fn
+
+
+def project_stiffness(params, k_bounds: tuple[float, float] = (100.0, 1000.0), min_slope: float = 1e-3):
+    """The nearest valid `StiffnessParams`: K_free in k_bounds, K_max in [K_free, hi], slope ≥ min_slope (1/N),
+    centre ≥ 0 (N)."""
+    import jax.numpy as jnp
+
+    lo, hi = (float(v) for v in k_bounds)
+    k_free = jnp.clip(params.k_free, lo, hi)
+    return params._replace(
+        k_free=k_free,
+        k_max=jnp.clip(params.k_max, k_free, hi),
+        slope=jnp.maximum(params.slope, min_slope),
+        centre=jnp.maximum(params.centre, 0.0),
+    )
+
+
+class Descent(NamedTuple):
+    """params: the lowest-loss iterate; loss: its loss (float); losses: (steps + 1,) loss of every iterate
+    (index 0: the start); trajectory: list of the iterates (steps + 1 NamedTuples of numpy values)."""
+
+    params: Any
+    loss: float
+    losses: np.ndarray
+    trajectory: list
+
+
+def descend(value_and_grad: Callable, params0, steps: int, step_sizes, project: Callable | None = None,
+            b1: float = 0.9, b2: float = 0.999) -> Descent:
+    """Projected Adam: p ← project(p − step_sizes ⊙ adam_direction(∇loss)), `steps` times.
+
+    value_and_grad: params -> (loss (), grads like params) — typically `jax.jit(jax.value_and_grad(...))`,
+    compiled once and shared with finite-difference checks; with `has_aux` ((loss, aux), grads) works too. step_sizes: a pytree like params (per-parameter
+    step, in the parameter's units: Adam's direction is ~±1 per coordinate, so a step size is roughly how
+    far that parameter moves per iteration). project: params -> params (e.g. `project_stiffness`).
+    Each step is one call of value_and_grad; the step itself is a jitted optax update.
+    """
+    import jax
+    import optax
+
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+        raise ValueError(f"steps must be an int >= 0, got {steps!r}")
+    project = (lambda p: p) if project is None else project
+    opt = optax.scale_by_adam(b1=b1, b2=b2)
+
+    @jax.jit
+    def update(params, grads, state):
+        direction, state = opt.update(grads, state, params)
+        new = jax.tree_util.tree_map(lambda p, d, s: p - s * d, params, direction, step_sizes)
+        return project(new), state
+
+    params = project(params0)
+    state = opt.init(params)
+    losses, trajectory = [], []
+    for _ in range(steps + 1):
+        value, grads = value_and_grad(params)
+        loss = _scalar(value)
+        if not math.isfinite(loss):
+            raise FloatingPointError(f"loss became {loss} at iterate {len(losses)}")
+        losses.append(loss)
+        trajectory.append(jax.tree_util.tree_map(np.asarray, params))
+        if len(losses) <= steps:
+            params, state = update(params, grads, state)
+    best = int(np.argmin(losses))
+    return Descent(trajectory[best], losses[best], np.asarray(losses), trajectory)
+
+
+def _check_steps(steps, learning_rate) -> None:
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"steps must be an int >= 1, got {steps!r}")
+    if not (isinstance(learning_rate, (int, float)) and learning_rate > 0 and math.isfinite(learning_rate)):
+        raise ValueError(f"learning_rate must be a finite number > 0, got {learning_rate!r}")
