@@ -77,7 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     p = _common.parser("variable-impedance trials in MJX: controller µs/step, 1024x3000 spring trials, contact cost, arm")
     p.add_argument("--trials", type=int, default=1024)
     p.add_argument("--steps", type=int, default=3000)
-    p.add_argument("--chunk", type=int, default=128, help="trials vmapped together inside lax.map")
+    p.add_argument("--chunk", type=int, default=None,
+                   help="trials vmapped together inside lax.map (default: sims.impedance.default_chunk: 128 on CPU, all on GPU)")
     p.add_argument("--capacity", type=int, default=8, help="IGMM component slots")
     p.add_argument("--arm-trials", type=int, default=16)
     args = p.parse_args(argv)
@@ -100,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
                  "compile_s": ctrl["compile_s"], "goal": f"<= {GOAL_US:g} us"})
 
     spring = SpringTask(SpringConfig(kind="linear"))
+    chunk = args.chunk if args.chunk is not None else imp.default_chunk(spring.plant)
     stage4 = imp.ImpedanceConfig(igmm=imp.default_igmm_config(capacity=args.capacity))
     nomodel = imp.ImpedanceConfig(stiffness="free", use_model=False, learn=False)
 
@@ -110,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
                  "compile_s": one["compile_s"], "goal": ""})
 
     for name, cfg in (("spring, online IGMM + adaptive stiffness (stage 4)", stage4), ("spring, no model (stage 2)", nomodel)):
-        r = _common.timed(_batch(spring, cfg, args.trials, args.steps, args.chunk), reps_long)
+        r = _common.timed(_batch(spring, cfg, args.trials, args.steps, chunk), reps_long)
         raw[name] = r
         rows.append({"what": f"{args.trials} trials x {args.steps} steps, {name}", "value": r["median_s"], "unit": "s",
                      "spread": f"{r['min_s']:.3g}-{r['max_s']:.3g}", "compile_s": r["compile_s"],
@@ -122,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     board_cfg = imp.ImpedanceConfig(stiffness="free", use_model=False, learn=False, force_axes=board.force_axes,
                                     target_force=board.target_force)
     for name, task, cfg in (("board (1 contact pair)", board, board_cfg), ("spring (no contact)", spring, nomodel)):
-        r = _common.timed(_batch(task, cfg, args.trials, contact_steps, args.chunk), reps_long)
+        r = _common.timed(_batch(task, cfg, args.trials, contact_steps, chunk), reps_long)
         raw[f"contact cost: {name}"] = r
         rows.append({"what": f"{args.trials} x {contact_steps} steps, {name}, no model", "value": args.trials * contact_steps / r["median_s"],
                      "unit": "trial-steps/s", "spread": f"{args.trials * contact_steps / r['max_s']:.3g}-{args.trials * contact_steps / r['min_s']:.3g}",
@@ -143,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     except OSError:
         load = None
     path = _common.write("impedance", args.out, {
-        "quick": args.quick, "trials": args.trials, "steps": args.steps, "chunk": args.chunk,
+        "quick": args.quick, "trials": args.trials, "steps": args.steps, "chunk": chunk, "arm_chunk": arm_chunk,
         "capacity": args.capacity, "loadavg_at_end": load, "rows": rows, "raw": raw,
         "note": "the machine may be shared: compare only numbers from one run",
     })

@@ -572,27 +572,29 @@ def _last(out):
     return carry, jax.tree_util.tree_map(lambda r: r[-1], recs)
 
 
-def batch_trials(trial: Callable, chunk: int = 128) -> Callable:
+def batch_trials(trial: Callable, chunk: int | None = 128) -> Callable:
     """Jit a batched version of `make_trial`'s function over trials: keys (B, 2), start_offsets (B, 3),
     model_states (leading axis B, or None); params shared (a `StiffnessParams` pytree, traced).
 
-    Trials run as `lax.map` over chunks of ``chunk`` vmapped trials: on CPU a chunk of 64–128 keeps the
-    mixtures' working set in cache and is several times faster per trial than one vmap over 1024.
-    ``chunk=1`` runs the trials one after the other without vmap: use it for the 7-DoF arm on CPU, where
-    MJX's kinematics of the 9-body chain under vmap is about 100x slower per trial than unbatched
-    (measured with mujoco-mjx 3.17 / jax 0.10.2 on the 2-core CPU). `default_chunk(plant)` picks.
-    Returns f(params, keys, start_offsets, model_states=None) -> (TrialMetrics, TrialLog | None,
-    ControllerState), each with leading axis B.
+    chunk None: one `vmap` over all B trials (best on a GPU). chunk n > 1: `lax.map` over chunks of n
+    vmapped trials: on CPU a chunk of 64–128 keeps the mixtures' working set in cache and is several
+    times faster per trial than one vmap over 1024. chunk 1: the trials one after the other without
+    vmap: use it for the 7-DoF arm on CPU, where MJX's kinematics of the 9-body chain under vmap is
+    about 100x slower per trial than unbatched (measured with mujoco-mjx 3.17 / jax 0.10.2 on the 2-core
+    CPU). `default_chunk(plant)` picks. Returns f(params, keys, start_offsets, model_states=None) ->
+    (TrialMetrics, TrialLog | None, ControllerState), each with leading axis B.
     """
-    if chunk < 1:
-        raise ValueError(f"chunk must be >= 1, got {chunk}")
+    if chunk is not None and chunk < 1:
+        raise ValueError(f"chunk must be None or >= 1, got {chunk}")
 
-    batch = None if chunk == 1 else chunk  # chunk 1: a plain sequential map, no vmap at all
+    def one(params, a):
+        return trial(params, *a)
 
     def run(params, keys, offsets, model_states):
-        if model_states is None:
-            return jax.lax.map(lambda a: trial(params, a[0], a[1]), (keys, offsets), batch_size=batch)
-        return jax.lax.map(lambda a: trial(params, a[0], a[1], a[2]), (keys, offsets, model_states), batch_size=batch)
+        args = (keys, offsets) if model_states is None else (keys, offsets, model_states)
+        if chunk is None:
+            return jax.vmap(lambda a: one(params, a))(args)
+        return jax.lax.map(lambda a: one(params, a), args, batch_size=None if chunk == 1 else chunk)
 
     jitted = jax.jit(run)
 
@@ -609,13 +611,13 @@ def batch_trials(trial: Callable, chunk: int = 128) -> Callable:
     return f
 
 
-def default_chunk(plant: ee_mod.Plant, backend: str | None = None) -> int:
-    """Trials per vmapped chunk for `batch_trials`: 128 for the Cartesian end-effector; for the arm 1 on
-    CPU (vmapped MJX kinematics of a long chain is slow there) and 128 on an accelerator."""
+def default_chunk(plant: ee_mod.Plant, backend: str | None = None) -> int | None:
+    """`batch_trials` chunk for this end-effector and backend: on CPU 128 (Cartesian) or 1 (arm: vmapped
+    MJX kinematics of a long chain is slow there); on an accelerator None (one vmap over all trials)."""
     backend = jax.default_backend() if backend is None else backend
-    if plant.kind == "arm7" and backend == "cpu":
-        return 1
-    return 128
+    if backend != "cpu":
+        return None
+    return 1 if plant.kind == "arm7" else 128
 
 
 def tracking_loss(metrics: TrialMetrics, stiffness_weight: float = 1e-5) -> Array:

@@ -211,8 +211,9 @@ def test_batched_trials_equal_single_trials_in_chunks_or_one_by_one(free_task):
     keys = jax.random.split(jax.random.PRNGKey(3), 3)
     offs = jnp.array([[0.01, 0.0, 0.0], [0.0, -0.02, 0.0], [0.0, 0.0, 0.005]])
     seq = imp.batch_trials(trial, chunk=1)(cfg.params(), keys, offs)[0]
-    vec = imp.batch_trials(trial, chunk=2)(cfg.params(), keys, offs)[0]
-    np.testing.assert_allclose(np.asarray(seq.rms_error), np.asarray(vec.rms_error), rtol=1e-5, atol=1e-9)
+    for chunk in (2, None):  # chunks of vmapped trials, or one vmap over all
+        vec = imp.batch_trials(trial, chunk=chunk)(cfg.params(), keys, offs)[0]
+        np.testing.assert_allclose(np.asarray(seq.rms_error), np.asarray(vec.rms_error), rtol=1e-5, atol=1e-9)
     # a larger start offset gives a larger tracking error, axis by axis
     rms = np.asarray(seq.rms_error)
     assert rms[0, 0] > rms[1, 0] and rms[1, 1] > rms[0, 1] and rms[2, 2] > rms[0, 2]
