@@ -11,7 +11,7 @@ from dynamics.protocol import Prediction
 from mppi.costs import push_cost
 from mppi.mppi import MPPI, MPPIConfig
 from mppi.path import PathConfig
-from mppi.runner import advance_waypoint, make_episode, reached, run_episodes, summarize
+from mppi.runner import advance_waypoint, make_episode, make_episode_batch, reached, run_episodes, summarize
 
 CENTER = jnp.array([5.0, 5.0])
 STEP = 0.3  # m per push
@@ -100,6 +100,22 @@ def test_without_uncertainty_cost_episodes_fall_in_the_hole(planner, episodes):
         assert bool(hole(res.states[e, n])) and not any(bool(hole(s)) for s in res.states[e, :n])
     s = summarize(res)
     assert s["hole_rate"] == 1.0 and s["success_rate"] == 0.0
+
+
+def test_params_axis_vmaps_into_one_call_equal_to_separate_runs(planner, episodes, averse):
+    # the sweep contract (issue 6): one compiled call over a γ axis gives each γ's own episodes
+    starts, goals = episodes
+    batch = make_episode_batch(world, planner, MAX_PUSHES, **KW)
+    p = planner.default_params()
+    stacked = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), p)._replace(gamma=jnp.array([20.0, 0.0]))
+    keys = jax.random.split(jax.random.key(0), starts.shape[0])
+    out = jax.jit(jax.vmap(batch, in_axes=(None, None, None, 0)))(starts, goals, keys, stacked)
+    # the extra vmap level changes XLA's fusion and float rounding (~1e-7), which the sampling-based
+    # planner's selective weights amplify over the pushes: trajectories agree to a few cm, outcomes exactly
+    np.testing.assert_allclose(np.asarray(out.states[0]), np.asarray(averse.states), atol=0.05)
+    np.testing.assert_array_equal(np.asarray(out.success[0]), np.asarray(averse.success))
+    np.testing.assert_array_equal(np.asarray(out.pushes[0]), np.asarray(averse.pushes))
+    assert np.all(np.asarray(out.failed[1]))  # γ = 0: into the hole
 
 
 def test_algorithm_2_follows_a_low_uncertainty_path(planner, episodes):

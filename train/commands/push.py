@@ -17,9 +17,15 @@ def add_arguments(p) -> None:
 
 
 def _line(name: str, s: dict) -> str:
-    return (f"  {name:34s} success {s['success_rate']:6.1%}  hole {s['hole_rate']:6.1%}  "
-            f"pushes {s['mean_pushes_success']:5.1f}  iterations/push {s['mean_iterations_per_push']:4.1f}  "
-            f"planning {1e3 * s['planning_time_per_push_s']:.1f} ms/push")
+    import math
+
+    text = (f"  {name:34s} success {s['success_rate']:6.1%}  hole {s['hole_rate']:6.1%}  "
+            f"pushes to goal {s['mean_pushes_success']:5.1f}  iterations/push {s['mean_iterations_per_push']:4.1f}")
+    if "latency_per_push_s" in s and math.isfinite(s["latency_per_push_s"]):
+        text += f"  planning {1e3 * s['latency_per_push_s']:.1f} ms/push (one episode)"
+    if math.isfinite(s.get("planning_time_per_push_s", float("nan"))):
+        text += f", {1e3 * s['planning_time_per_push_s']:.1f} ms/push (batch, amortised)"
+    return text
 
 
 def run(args) -> int:

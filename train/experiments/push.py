@@ -38,25 +38,31 @@ RESULT_FORMAT = "fmplan.push-experiment"
 RESULT_VERSION = 1
 EXPERIMENTS = ("h1", "h2", "h3")
 
-# Our defaults, tuned on H1 with the E-MDN of the thesis setting (2500 lesioned pushes):
-#  - trajectory sampling, 4 rollouts per sequence drawn from the model's predictive Gaussian: the
-#    E-MDN's position error per push is ~0.3-0.4 m (total σ), and a plan whose *mean* passes 0.5 m from
-#    the lesion still ends in the hole often; sampled outcomes that land in the lesion are charged.
+# Our defaults, tuned on H1 (64 episodes each, the E-MDN of the thesis setting: 2500 lesioned pushes):
+#  - trajectory sampling: 32 control sequences × 8 rollouts drawn from the model's predictive Gaussian,
+#    with common random numbers (see mppi.mppi). The E-MDN's position error per push is ~0.3-0.4 m (total
+#    σ), and a plan whose *mean* passes 0.5 m from the lesion still ends in the hole often; sampled
+#    outcomes that land in the lesion are charged. Measured success at γ = 150 (same 256 model calls per
+#    step): 4 rollouts × 64 sequences 91 %, 8 × 32 95 % (94 % on other pairs), 16 × 16 98 %; 8 × 64 100 %.
+#  - γ = 200: with 8 × 32, γ = 100 / 150 / 200 / 300 gave 92 / 95 / 100 / 97 % (γ = 0: 12 %); more γ
+#    trades falls for time-outs (detours that do not reach the goal in 40 pushes).
+#    (These runs used one E-MDN and one set of 64 pairs unless noted; ±5 % is the noise of a 64-episode rate.)
 #  - σ = epistemic part of the position (x, y) only: the heading's variance (a push turns the box by up
 #    to 3 rad; σ_θ ≈ 2 rad everywhere) drowns the lesion's signal in the total variance, and the lesion
 #    is a place; the epistemic σ_xy is ~5× higher inside the lesion than outside.
 #  - σ at the predicted state (`sigma_at="predicted"`), so the step into the lesion is charged.
-#  - horizon 4 pushes (~3 m at 0.75 m mean travel: the lesion is seen before the box is at its edge),
-#    noise std 0.25 in action units (u ∈ [0, 1] walks the perimeter; 0.25 is one side), λ = 1 with
-#    δ = 0.1, 5 iterations, R = 0 (u is a place on the box, not an effort), Q = diag(1, 1, 0): the
-#    success test is on position; the box is square, so its heading matters only through the model.
+#  - horizon 4 pushes (~3 m at 0.75 m mean travel: the lesion is seen before the box is at its edge; 6
+#    was worse, 86 % against 91 % with 4 × 64 before common random numbers), noise std 0.25 in action units (u ∈ [0, 1) walks the perimeter; 0.25 is one
+#    side), λ = 1 with δ = 0.1, 5 iterations, R = 0 (u is a place on the box, not an effort), Q =
+#    diag(1, 1, 0): success is tested on position; the box is square, so its heading matters only
+#    through the model.
 #  - periodic actions: u ∈ [0, 1) walks the box's perimeter and u = 1 is u = 0, so samples wrap round.
 #    With clipping, every sample pushed past 1 lands on exactly u = 1, the corner where the push jumps
 #    from one side to the next; the E-MDN (trained on u ∈ [0, 1)) predicts that push confidently and
 #    wrongly, and 8 of the 11 falls into the hole in a 64-episode run came from u = 1.0 or 0.0 pushes.
 #    (Both presets use it: it is how the action is represented, not a tuning knob.)
-TUNED = dict(samples=64, rollouts=4, horizon=4, iterations=5, temperature=1.0, adapt=0.1, noise_std=0.25,
-             q=(1.0, 1.0, 0.0), r=(0.0,), gamma=150.0, uncertainty="epistemic", uncertainty_dims=(0, 1),
+TUNED = dict(samples=32, rollouts=8, horizon=4, iterations=5, temperature=1.0, adapt=0.1, noise_std=0.25,
+             q=(1.0, 1.0, 0.0), r=(0.0,), gamma=200.0, uncertainty="epistemic", uncertainty_dims=(0, 1),
              u_min=(0.0,), u_max=(1.0,), u_init=(0.5,), periodic=True)
 # The thesis's parameters (Fig. 3.8/3.9). Q is not given there; we use diag(1, 1, 0) as above. P (the
 # iteration cap) is not given either: 10 with the early stop after 3 unchanged iterations.
@@ -86,7 +92,8 @@ class PushSetup:
     each other. n_data: training pushes; fit_epochs: E-MDN epoch cap; gp_points/gp_steps: the GP's
     subsample and optimiser steps. h2_friction: reality's table friction in H2 (the physics model keeps
     `PushConfig().friction`); h2_min_distance: H2 start–goal distance at least this; h2_episodes: H2's
-    pairs (fewer: the physics model simulates ~130 MJX steps per prediction). preset/gamma:
+    pairs (fewer: the physics model simulates ~130 MJX steps per prediction); h3_latency_episodes: H3
+    episodes also timed one at a time (0: skip). preset/gamma:
     planner preset and its γ (None: the preset's). waypoints/waypoint_tol: Algorithm 2's path.
     seed: everything random derives from it. progress: progress bars.
     """
@@ -104,6 +111,7 @@ class PushSetup:
     h2_friction: float = 0.45
     h2_min_distance: float = 3.0
     h2_episodes: int = 16
+    h3_latency_episodes: int = 4
     preset: str = "tuned"
     gamma: float | None = None
     waypoints: int = 24
@@ -112,6 +120,9 @@ class PushSetup:
     progress: bool = True
 
     def __post_init__(self):
+        if isinstance(self.h3_latency_episodes, bool) or not isinstance(self.h3_latency_episodes, int) \
+                or self.h3_latency_episodes < 0:
+            raise ValueError(f"h3_latency_episodes must be an int >= 0, got {self.h3_latency_episodes!r}")
         for name in ("episodes", "max_pushes", "n_data", "fit_epochs", "gp_points", "gp_steps", "waypoints", "h2_episodes"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
@@ -136,7 +147,7 @@ class PushSetup:
     def quick(cls, **kw) -> "PushSetup":
         """Small sizes for tests, the demo's --quick and a first look (a few minutes on 2 cores)."""
         return cls(**{**dict(episodes=8, max_pushes=25, n_data=1000, fit_epochs=80, gp_points=200, gp_steps=60,
-                             waypoints=16, h2_episodes=4, progress=False), **kw})
+                             waypoints=16, h2_episodes=4, h3_latency_episodes=1, progress=False), **kw})
 
     def replace(self, **kw) -> "PushSetup":
         return replace(self, **kw)
@@ -333,8 +344,11 @@ def heat_grid(model_fn, n: int = 40):
     return xs, xs, np.asarray(jax.jit(position_sigma_fn(model_fn))(xy))
 
 
-def plot_episodes(path, grid, results: list[tuple[str, Any]], setup: PushSetup, world, lesion=None, goal_marks=True):
-    """One panel per (title, EpisodeResult): the heat map with trajectories over it. Written atomically."""
+def plot_episodes(path, grid, results: list[tuple[str, Any]], setup: PushSetup, world, lesion=None, max_drawn: int = 24):
+    """One panel per (title, EpisodeResult): the heat map with trajectories over it (at most `max_drawn`
+    episodes each, the same ones in every panel; falls into the hole and time-outs drawn on top of
+    successes). The titles give the rates over all episodes. Written atomically; returns the path."""
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Circle as CirclePatch
 
     from train.data import atomic_save_figure
@@ -342,43 +356,62 @@ def plot_episodes(path, grid, results: list[tuple[str, Any]], setup: PushSetup, 
 
     xs, ys, sig = grid
     n = len(results)
-    fig, axes = plt.subplots(1, n, figsize=(5.2 * n, 5.0), squeeze=False)
+    fig, axes = plt.subplots(1, n, figsize=(4.6 * n + 0.8, 4.6), squeeze=False, constrained_layout=True)
     for ax, (title, res) in zip(axes[0], results):
-        im = ax.imshow(sig, origin="lower", extent=(0, 10, 0, 10), cmap="jet", interpolation="nearest")
+        im = ax.imshow(sig, origin="lower", extent=(0, 10, 0, 10), cmap="jet", interpolation="bilinear")
         for h in world.config.holes:
-            ax.add_patch(CirclePatch(h.center, h.radius, color="black", alpha=0.6, lw=0))
+            ax.add_patch(CirclePatch(h.center, h.radius, color="black", alpha=0.7, lw=0))
         if lesion is not None:
             ax.add_patch(CirclePatch(lesion.center, lesion.radius, fill=False, ls="--", ec="white", lw=1.2))
-        states = np.asarray(res.states)
-        pushes = np.asarray(res.pushes)
-        for e in range(states.shape[0]):
-            color = "lime" if res.success[e] else ("red" if res.failed[e] else "orange")
+        states, pushes = np.asarray(res.states), np.asarray(res.pushes)
+        success, failed = np.asarray(res.success), np.asarray(res.failed)
+        drawn = np.arange(states.shape[0])[:max_drawn]
+        order = sorted(drawn, key=lambda e: (not success[e], failed[e]))  # successes first, falls last (on top)
+        for e in order:
+            color = "lime" if success[e] else ("red" if failed[e] else "orange")
             tr = states[e, : pushes[e] + 1]
-            ax.plot(tr[:, 0], tr[:, 1], "-", color=color, lw=1.0, alpha=0.85)
-            ax.plot(tr[0, 0], tr[0, 1], "o", color="white", ms=3)
+            ax.plot(tr[:, 0], tr[:, 1], "-", color=color, lw=0.9, alpha=0.9)
+            ax.plot(tr[0, 0], tr[0, 1], "o", color="white", ms=2.5)
+            ax.plot(tr[-1, 0], tr[-1, 1], "x", color=color, ms=4)
             if res.waypoints is not None:
                 wp = np.asarray(res.waypoints[e])
-                ax.plot(wp[:, 0], wp[:, 1], ":", color="white", lw=0.8, alpha=0.7)
-        s = _with_ci(summary(res))
-        ax.set_title(f"{title}\nsuccess {s['success_rate']:.0%}, hole {s['hole_rate']:.0%}, "
+                ax.plot(wp[:, 0], wp[:, 1], ":", color="white", lw=0.8, alpha=0.8)
+        s = summary(res)
+        ax.set_title(f"{title}\nsuccess {s['success_rate']:.0%}, hole {s['hole_rate']:.0%} of {s['episodes']}; "
                      f"pushes {s['mean_pushes_success']:.1f}", fontsize=9)
         ax.set_xlim(0, 10)
         ax.set_ylim(0, 10)
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
-    fig.colorbar(im, ax=axes[0].tolist(), label="E-MDN epistemic σ of (x, y), mean over pushes", shrink=0.8)
+    handles = [Line2D([], [], color=c, label=lab) for c, lab in (("lime", "reached goal"), ("red", "fell in hole"),
+                                                                 ("orange", "out of pushes"))]
+    axes[0][0].legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.6)
+    fig.colorbar(im, ax=axes[0].tolist(), label="epistemic σ of (x, y) [m], mean over pushes", shrink=0.85)
     atomic_save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
 
+def _finite_or_none(o):
+    """NaN/inf -> None, recursively, so that the JSON is strict (RFC 8259) JSON."""
+    if isinstance(o, dict):
+        return {k: _finite_or_none(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite_or_none(v) for v in o]
+    if isinstance(o, (float, np.floating)) and not math.isfinite(float(o)):
+        return None
+    return o
+
+
 def write_result(folder: Path | None, name: str, result: dict) -> dict:
+    """Write `<name>.json` (strict JSON: NaN as null) into folder (if given); returns result unchanged."""
     if folder is not None:
         from train.data import atomic_write_text
 
         folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(folder / f"{name}.json", json.dumps(result, indent=2, sort_keys=True, default=_json_default))
+        text = json.dumps(_finite_or_none(result), indent=2, sort_keys=True, default=_json_default, allow_nan=False)
+        atomic_write_text(folder / f"{name}.json", text)
     return result
 
 
@@ -467,9 +500,12 @@ def h1(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
 def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, model: LesionModel | None = None) -> dict:
     """H3: Algorithm 1 (γ > 0) vs Algorithm 2 + waypoint-following MPPI (γ = 0) on the H1 problem.
 
-    Both planners stop a decision early after 2 unchanged iterations (patience 2) so that iterations and
-    time per push show how hard each decision is; planning time is measured by replaying the decisions
-    without the world (`mppi.runner.EpisodeResult`), Algorithm 2's path optimisation included.
+    Both planners stop a decision early once the best cost has changed by < 1 % for 2 iterations (cap 10),
+    so iterations and time per push show how hard each decision is. Timing (wall clock, after compiling):
+    planning is measured by replaying the recorded decisions without the world (`mppi.runner`), Algorithm
+    2's path optimisation included. `batch_*` figures are amortised over a vmapped batch of all episodes
+    (where a decision waits for the slowest episode's early stop); `latency_*` run `h3_latency_episodes`
+    episodes one at a time, the thesis's measure (seconds per push of one box).
     """
     import jax
 
@@ -478,28 +514,43 @@ def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
     model = lesion_model(setup, key) if model is None else model
     f = model.forward()
     world = h1_world(setup)
-    cfg = setup.planner(patience=2, iterations=max(setup.planner().iterations, 8))
+    cfg = setup.planner(patience=2, tol=0.01, iterations=10)
     planner = make_planner(f, cfg)
     starts, goals = crossing_pairs(setup, jax.random.fold_in(key, 2))
     k_ep = jax.random.fold_in(key, 4)
-    alg1 = run_batch(world, planner, setup, starts, goals, k_ep, measure_planning=True)
     sigma_map, map_s = path_sigma_fn(f)
-    alg2 = run_batch(world, planner, setup, starts, goals, k_ep, uncertainty_fn=sigma_map, measure_planning=True)
+    arms = {"algorithm_1": None, "algorithm_2": sigma_map}
     result = _header("h3", setup, cfg)
+    runs = {}
+    for name, unc in arms.items():
+        res = run_batch(world, planner, setup, starts, goals, k_ep, uncertainty_fn=unc, measure_planning=True)
+        runs[name] = res
+        s = _with_ci(summary(res)) | {"episodes_detail": _episode_arrays(res)}
+        lat = []
+        for e in range(min(setup.h3_latency_episodes, setup.episodes)):
+            one = run_batch(world, planner, setup, starts[e:e + 1], goals[e:e + 1], jax.random.fold_in(k_ep, 100 + e),
+                            uncertainty_fn=unc, measure_planning=True)
+            lat.append(one.planning_time_s / setup.max_pushes)
+        s["latency_per_push_s"] = float(np.mean(lat)) if lat else float("nan")
+        s["latency_episodes"] = len(lat)
+        result[name] = s
     result.update(
-        algorithm_1=_with_ci(summary(alg1)) | {"episodes_detail": _episode_arrays(alg1)},
-        algorithm_2=_with_ci(summary(alg2)) | {"episodes_detail": _episode_arrays(alg2)},
         uncertainty_map_s=map_s,
         timing_note=("planning_time_s: wall time of a compiled replay of all decisions on the recorded poses "
-                     "(no world), after compilation; per push = planning_time_s / (episodes × max_pushes). "
-                     "Algorithm 2's path optimisation is inside it; the σ map it interpolates is built once "
-                     "per model (uncertainty_map_s) and not included."),
+                     "(no world), after compilation; planning_time_per_push_s = planning_time_s / (episodes × "
+                     "max_pushes) over the vmapped batch; latency_per_push_s: the same for single episodes run "
+                     "one at a time (mean over latency_episodes), per decision slot (decisions after the end of "
+                     "an episode are computed too). Algorithm 2's path optimisation is inside both; the σ map it "
+                     "interpolates is built once per model (uncertainty_map_s) and not included."),
     )
+    a, b = result["algorithm_1"]["latency_per_push_s"], result["algorithm_2"]["latency_per_push_s"]
+    result["latency_ratio_alg1_over_alg2"] = a / b if b > 0 else float("nan")
     a, b = result["algorithm_1"]["planning_time_per_push_s"], result["algorithm_2"]["planning_time_per_push_s"]
-    result["time_per_push_ratio_alg1_over_alg2"] = a / b if b > 0 else float("nan")
+    result["batch_time_ratio_alg1_over_alg2"] = a / b if b > 0 else float("nan")
     if folder is not None:
-        plot_episodes(folder / "h3.png", heat_grid(f), [(f"Algorithm 1, γ = {cfg.gamma:g}", alg1),
-                                                       ("Algorithm 2 + MPPI (γ = 0)", alg2)], setup, world, lesion_region(setup))
+        plot_episodes(folder / "h3.png", heat_grid(f), [(f"Algorithm 1, γ = {cfg.gamma:g}", runs["algorithm_1"]),
+                                                       ("Algorithm 2 + MPPI (γ = 0)", runs["algorithm_2"])],
+                      setup, world, lesion_region(setup))
         result["figures"] = ["h3.png"]
     return write_result(folder, "h3", result)
 
