@@ -34,7 +34,7 @@ Units: m, s, N, N/m, N·s/m.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple, Protocol
 
 import jax
@@ -526,7 +526,7 @@ def make_trial(
                 acc.k_sum + info.stiffness * motion,
                 acc.sq_ferr + ferr**2,
                 acc.f_sum + info.force,
-                jnp.maximum(acc.f_max, jnp.linalg.norm(f_meas)),
+                jnp.maximum(acc.f_max, _safe_sqrt(jnp.sum(f_meas**2))),
             )
             rec = TrialLog(t, s.x, x_ref, info.force, f_raw, info.force_pred, info.stiffness * motion, info.command)
             return (d, cs2, env, f_next, acc), rec
