@@ -153,8 +153,10 @@ def test_closed_loop_applies_the_planner_actions_to_the_step_function():
     for t in range(4):
         x = _analytic_push(x, loop.actions[t])
         np.testing.assert_allclose(np.asarray(loop.states[t + 1]), np.asarray(x), atol=1e-5)
+    d_all = np.asarray(gt.distances_to_goal(loop.states, GOAL))
+    np.testing.assert_allclose(d_all, np.linalg.norm(np.asarray(loop.states[:, :2] - GOAL[:2]), axis=-1), rtol=1e-5)
     d = float(gt.final_distance(loop.states, GOAL))
-    assert d == pytest.approx(float(jnp.linalg.norm(loop.states[-1, :2] - GOAL[:2])), rel=1e-5)
+    assert d == pytest.approx(d_all[-1], rel=1e-6)
     assert d < 0.5 * float(jnp.linalg.norm(X0[:2] - GOAL[:2]))  # 1.1 m to go, 4 pushes of 0.3 m
     with pytest.raises(ValueError, match="pushes must be an int >= 1"):
         gt.closed_loop(planner, _analytic_push, X0, GOAL, jax.random.key(1), planner.default_params(), 0)
@@ -210,6 +212,8 @@ def test_central_difference_of_a_smooth_function_has_second_order_error():
     e2 = abs(gt.central_difference(f, p, "a", 0.05) - exact)
     assert e1 == pytest.approx(exact * 0.1**2 / 6, rel=0.05)  # truncation error f'''h²/6 = cos(a)e^b h²/6
     assert e2 < e1 / 3.5
+    vec = lambda q: jnp.stack([jnp.sin(q.a), q.a * q.b])  # an array-valued fn gives the FD of each entry
+    np.testing.assert_allclose(gt.central_difference(vec, p, "a", 1e-2), [math.cos(0.7), 0.2], rtol=1e-3)
     with pytest.raises(ValueError, match="h must be > 0"):
         gt.central_difference(f, p, "a", 0.0)
     with pytest.raises(ValueError, match="field 'c'"):

@@ -12,10 +12,9 @@ import sys
 import time
 from pathlib import Path
 
+import nbclient  # the dev extra has nbclient, nbformat and ipykernel
+import nbformat
 import pytest
-
-nbformat = pytest.importorskip("nbformat")  # in the dev extra, with nbclient and ipykernel
-nbclient = pytest.importorskip("nbclient")
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"))
 CELL_TIMEOUT_S = 1200  # per cell; a shared CI machine compiles slowly
@@ -64,9 +63,9 @@ def test_notebook_runs_top_to_bottom(path, tmp_path, monkeypatch):
     t0 = time.perf_counter()
     client.execute()  # raises CellExecutionError (with the cell's traceback) on any error
     elapsed = time.perf_counter() - t0
-    print(f"{path.name}: {elapsed:.1f} s")
     last_code = [c for c in nb.cells if c.cell_type == "code"][-1]
     text = "".join(o.get("text", "") for o in last_code.outputs if o.get("output_type") == "stream")
     assert text.strip(), "the conclusion cell printed nothing"
+    print(f"\n{path.name}: {elapsed:.1f} s wall\n{text.strip()}")  # shown with pytest -s
     figures = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {})]
     assert figures, "the notebook showed no figure"

@@ -7,7 +7,7 @@ and parameters. The pieces here are what notebooks/02 and 03 and tests/test_grad
 - `refine_plan`: projected gradient descent (optax Adam, kept within the action bounds) on one control
   sequence's rollout cost (`mppi.mppi.MPPI.trajectory_cost_pure`, eq. 3.6) — one `lax.scan`, e.g. to polish
   the plan MPPI returns.
-- `closed_loop` / `mean_final_distance`: N decisions of an MPPI planner against a pure `step_fn` (the
+- `closed_loop` / `mean_distances` / `mean_final_distance`: N decisions of an MPPI planner against a pure `step_fn` (the
   "reality"; `mean_step(model)` plays it with a model's mean), a fixed number of pushes and no early stop
   (an episode that ends when the goal is reached is a discontinuous function of the parameters).
   With `patience = 0` (fixed MPPI iterations, `lax.scan`) the outcome is differentiable w.r.t.
@@ -18,13 +18,14 @@ and parameters. The pieces here are what notebooks/02 and 03 and tests/test_grad
   of the costs' spread where the gradient is to mean a sensitivity.
 - `stiffness_objective`: `StiffnessParams` -> (mean over batched MJX trials of
   `sims.impedance.tracking_loss` (RMS tracking error + weight × mean stiffness), metrics and logs);
-  `stiffness_sweep_fn`
-  adapts it to `train.sweep.run_sweep` (a grid of the same parameters in one vmapped call).
+  `stiffness_sweep_fn` adapts it to `train.sweep.run_sweep` (a grid of the same parameters in one
+  vmapped call).
 - `descend`: projected Adam with per-parameter step sizes over a NamedTuple of parameters, one call of a
   given (compiled) value-and-gradient function per step; `project_stiffness` keeps a `StiffnessParams`
   valid (K_free ≤ K_max inside the bounds, slope > 0, centre ≥ 0). The optimiser loop runs in Python —
   each step is one compiled batched call — so that the same compiled gradient also serves the
-  finite-difference check (a second compile of an MJX gradient costs ~1 min on 2 cores).
+  finite-difference check (compiling the gradient of a spring trial takes ~30-40 s of CPU on the
+  2-core machine; a second compile would double that).
 - `central_difference`, `directional_difference`, `fd_check`, `relative_error`: finite-difference checks.
 """
 
@@ -45,11 +46,12 @@ def relative_error(value: float, reference: float, floor: float = 1e-30) -> floa
     return abs(value - reference) / max(abs(reference), floor)
 
 
-def central_difference(fn: Callable[[Any], Any], params: NamedTuple, name: str, h: float) -> float:
+def central_difference(fn: Callable[[Any], Any], params: NamedTuple, name: str, h: float):
     """(fn(p + h e) − fn(p − h e)) / 2h for the scalar field `name` of the NamedTuple `params`.
 
-    fn: params -> () (a scalar; of a tuple the first entry is taken, recursively, so a value-and-gradient
-    function works too, with or without `has_aux`).
+    fn: params -> () or an array (of a tuple the first entry is taken, recursively, so a value-and-gradient
+    function works too, with or without `has_aux`). Returns a float for a scalar fn, else an ndarray of
+    fn's shape (float64).
     """
     if not h > 0:
         raise ValueError(f"h must be > 0, got {h}")
@@ -58,9 +60,10 @@ def central_difference(fn: Callable[[Any], Any], params: NamedTuple, name: str, 
     base = getattr(params, name)
     if base is None:
         raise ValueError(f"params.{name} is None")
-    up = _scalar(fn(params._replace(**{name: base + h})))
-    down = _scalar(fn(params._replace(**{name: base - h})))
-    return (up - down) / (2.0 * h)
+    up = _value(fn(params._replace(**{name: base + h})))
+    down = _value(fn(params._replace(**{name: base - h})))
+    d = (up - down) / (2.0 * h)
+    return float(d) if d.shape == () else d
 
 
 def directional_difference(fn: Callable[[Any], Any], x, direction, h: float) -> float:
@@ -85,14 +88,20 @@ def fd_check(fn: Callable[[Any], Any], grads: NamedTuple, params: NamedTuple, st
     for name, h in steps.items():
         g = float(np.asarray(getattr(grads, name)))
         fd = central_difference(fn, params, name, h)
+        if not isinstance(fd, float):
+            raise ValueError(f"fd_check needs a scalar fn, got shape {fd.shape}")
         out[name] = {"grad": g, "fd": fd, "h": float(h), "rel_error": relative_error(g, fd)}
     return out
 
 
-def _scalar(v) -> float:
+def _value(v) -> np.ndarray:
     while isinstance(v, tuple):  # (value, grads) or ((value, aux), grads): the value
         v = v[0]
-    a = np.asarray(v)
+    return np.asarray(v, np.float64)
+
+
+def _scalar(v) -> float:
+    a = _value(v)
     if a.shape != ():
         raise ValueError(f"fn must return a scalar, got shape {a.shape}")
     return float(a)
@@ -208,23 +217,35 @@ def closed_loop(planner, step_fn: Callable, start, goal, key, params, pushes: in
     return ClosedLoop(jnp.concatenate([start[None], xs]), us, best)
 
 
-def final_distance(states, goal):
-    """Distance (m) of the last pose's position from the goal's: states (..., N + 1, dx), goal (..., dx) ->
-    (...). Smooth at zero (a 1e-12 m² floor), so its gradient is finite everywhere."""
+def distances_to_goal(states, goal):
+    """Distance (m) of every pose's position from the goal's: states (..., N + 1, dx), goal (..., dx) ->
+    (..., N + 1). Smooth at zero (a 1e-12 m² floor), so its gradient is finite everywhere."""
     import jax.numpy as jnp
 
-    d = states[..., -1, :2] - goal[..., :2]
+    d = states[..., :, :2] - jnp.asarray(goal)[..., None, :2]
     return jnp.sqrt(jnp.sum(d * d, axis=-1) + 1e-12)
 
 
-def mean_final_distance(planner, step_fn: Callable, starts, goals, keys, params, pushes: int):
-    """Mean over E episodes of `final_distance` after `pushes` closed-loop decisions: starts, goals (E, dx),
-    keys (E,) PRNG keys -> (). Pure; the function of `params` to differentiate for a sensitivity."""
+def final_distance(states, goal):
+    """Distance (m) of the last pose from the goal (`distances_to_goal` at the end): (..., N + 1, dx) -> (...)."""
+    return distances_to_goal(states, goal)[..., -1]
+
+
+def mean_distances(planner, step_fn: Callable, starts, goals, keys, params, pushes: int):
+    """Mean over E episodes of the distance to the goal after n = 0..pushes closed-loop decisions:
+    starts, goals (E, dx), keys (E,) PRNG keys -> (pushes + 1,) m. Pure; `jax.jacrev` it w.r.t. `params`
+    for the sensitivity of the outcome after every number of pushes at once."""
     import jax
     import jax.numpy as jnp
 
     loops = jax.vmap(lambda s, g, k: closed_loop(planner, step_fn, s, g, k, params, pushes))(starts, goals, keys)
-    return jnp.mean(final_distance(loops.states, jnp.asarray(goals, jnp.float32)))
+    return jnp.mean(distances_to_goal(loops.states, jnp.asarray(goals, jnp.float32)), axis=0)
+
+
+def mean_final_distance(planner, step_fn: Callable, starts, goals, keys, params, pushes: int):
+    """Mean over E episodes of `final_distance` after `pushes` closed-loop decisions -> (): the last entry of
+    `mean_distances`, the scalar to `jax.grad` for a sensitivity."""
+    return mean_distances(planner, step_fn, starts, goals, keys, params, pushes)[-1]
 
 
 # ---------------------------------------------------------------------------------------------------
