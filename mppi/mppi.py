@@ -2,7 +2,8 @@
 
 For K sampled control sequences of T steps from the current state x₀, each is rolled out through the
 forward model (`lax.scan` over T of one vmapped model call over the K samples) and costed,
-S_k = φ(x_T) + Σ_j r(x_{j+1}, u_j, σ_j) (eq. 3.6); the weights w = softmax(−S/λ) (eq. 3.7, log-sum-exp
+S_k = φ(x_T) + Σ_j r(x_{j+1}, u_j, σ_{j+1}) (eq. 3.6; σ_{j+1} the model's uncertainty at the predicted
+state, see `MPPIConfig.sigma_at`); the weights w = softmax(−S/λ) (eq. 3.7, log-sum-exp
 stable) average the noise into the update Δu = Σ_k w_k δu_k (eq. 3.8), δu = ε·std with std = 1/√(ρΔt)
 (eq. 3.9) or a given one. λ adapts by eq. 3.13: (1 − δ)λ when the iteration's best sampled cost fell
 below the previous iteration's, (1 + δ)λ otherwise. Up to P iterations per decision: a `lax.while_loop`
@@ -10,8 +11,8 @@ stopping when the best cost has not changed (relative `tol`) for `patience` iter
 `patience = 0` — a fixed `lax.scan` of P iterations, through which `jax.grad` works. After a decision the
 first action is returned, the sequence is shifted and its last element set to `u_init` (warm start).
 
-What pytorch_mppi users expect is here too: control bounds (clipping; the update is a convex
-combination of clipped samples), a terminal cost, a nominal (noise-free) sample, and trajectory sampling
+What pytorch_mppi users expect is here too: control bounds (clipping — the update is a convex
+combination of clipped samples — or wrapping round for periodic actions), a terminal cost, a nominal (noise-free) sample, and trajectory sampling
 (R rollouts per control sequence of a stochastic model, costed by mean + β·std over the R). The sampled
 outcomes use common random numbers: within a decision, the r-th rollout of *every* control sequence, in
 *every* iteration, draws the same outcome noise (a sample-average approximation over R scenarios), so
@@ -64,8 +65,9 @@ class MPPIConfig:
     Noise: `noise_std` (scalar or (du,), in action units) or, when it is None, 1/√(noise_rho·noise_dt)
     (eq. 3.9). Cost weights for the thesis cost (`mppi.costs.push_cost()`): diagonal `q` (dx,), `r` (du,),
     uncertainty weight `gamma` ≥ 0. Bounds u_min/u_max (du,) or None; `u_init` (du,) fills the shifted
-    sequence. `patience` > 0: stop a decision early after that many iterations without a relative change
-    of the best cost above `tol` (`lax.while_loop`); 0: always P iterations (`lax.scan`, differentiable).
+    sequence. `patience` > 0: stop a decision early after that many iterations in which the best cost
+    changed by at most tol·|previous| + atol (`lax.while_loop`); 0: always P iterations (`lax.scan`,
+    differentiable).
     `include_nominal`: sample 0 is the current sequence itself. `risk` β: cost = mean + β·std over the R
     rollouts. `uncertainty`, `uncertainty_dims`: how σ is reduced from a `Prediction` (`mppi.costs.uncertainty`).
     `carry_temperature`: start each decision from the previous decision's final λ (the thesis's loop) instead
@@ -102,6 +104,7 @@ class MPPIConfig:
     u_init: tuple[float, ...] = (0.5,)
     patience: int = 0
     tol: float = 1e-3
+    atol: float = 0.0
     include_nominal: bool = True
     rollouts: int = 1
     risk: float = 0.0
@@ -137,6 +140,8 @@ class MPPIConfig:
             raise ValueError(f"gamma must be >= 0 and finite, got {self.gamma}")
         if not (float(self.tol) >= 0.0):
             raise ValueError(f"tol must be >= 0, got {self.tol}")
+        if not (float(self.atol) >= 0.0):
+            raise ValueError(f"atol must be >= 0, got {self.atol}")
         if not (float(self.risk) >= 0.0 and math.isfinite(float(self.risk))):
             raise ValueError(f"risk must be >= 0 and finite, got {self.risk}")
         du, dx = self.action_dim, self.state_dim
@@ -487,7 +492,7 @@ class MPPI:
             def wl_body(c):
                 p, u, lam, prev, mean, stall, bh, lh = c
                 u, lam, best, mean = body(p, u, lam, prev)
-                same = (p > 0) & (jnp.abs(best - prev) <= tol * jnp.abs(prev))
+                same = (p > 0) & (jnp.abs(best - prev) <= tol * jnp.abs(prev) + cfg.atol)
                 stall = jnp.where(same, stall + 1, 0)
                 return p + 1, u, lam, best, mean, stall, bh.at[p].set(best), lh.at[p].set(lam)
 

@@ -211,13 +211,17 @@ def optimize_path_pure(uncertainty_fn: Callable, start: Array, goal: Array, conf
     return bestX, info
 
 
-def gridded(fn: Callable, lo=(0.0, 0.0), hi=(10.0, 10.0), nodes: tuple[int, int] = (101, 101)) -> Callable:
+def gridded(fn: Callable, lo=(0.0, 0.0), hi=(10.0, 10.0), nodes: tuple[int, int] = (101, 101),
+            smooth: float = 0.0) -> Callable:
     """Tabulate a position function once and return its bilinear interpolant (clamped at the edges).
 
     fn: positions (..., 2) -> (...), evaluated here at a grid of nodes (nx, ny) spanning [lo, hi] (m) in
     one call; returns positions (..., 2) -> (...), pure and cheap. For Algorithm 2 with an expensive model:
     the uncertainty of a position does not change while a path is optimised, so one map serves every
     iteration, sample and episode (with 101 × 101 nodes on the 10 m table: 0.1 m spacing).
+    smooth (m): blur the table with a Gaussian of this standard deviation (edges extended) — the expected
+    value of fn at a position known only to about `smooth`; for a path that a controller follows with
+    that tracking error it keeps the path off the edge of an uncertain region. 0: no blur.
     """
     nx, ny = (int(n) for n in nodes)
     if nx < 2 or ny < 2:
@@ -228,6 +232,18 @@ def gridded(fn: Callable, lo=(0.0, 0.0), hi=(10.0, 10.0), nodes: tuple[int, int]
     ys = jnp.linspace(lo[1], hi[1], ny)
     table = jnp.asarray(fn(jnp.stack(jnp.meshgrid(xs, ys), -1)), jnp.float32)  # (ny, nx)
     check_finite("the tabulated function", table)
+    if not (smooth >= 0):
+        raise ValueError(f"smooth must be >= 0, got {smooth}")
+    if smooth > 0:
+        for axis, (a, b, n) in enumerate(((lo[1], hi[1], ny), (lo[0], hi[0], nx))):
+            step = (b - a) / (n - 1)
+            half = int(np.ceil(3 * smooth / float(step)))
+            k = np.exp(-0.5 * (np.arange(-half, half + 1) * float(step) / smooth) ** 2)
+            k = jnp.asarray(k / k.sum(), jnp.float32)
+            pad = [(0, 0), (0, 0)]
+            pad[axis] = (half, half)
+            padded = jnp.pad(table, pad, mode="edge")
+            table = jnp.apply_along_axis(lambda v: jnp.convolve(v, k, mode="valid"), axis, padded)
     scale = (jnp.asarray([nx, ny], jnp.float32) - 1) / (hi - lo)
 
     def interp(p):

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.stats
 
 from mppi.path import PathConfig, gridded, optimize_path, respace, smooth_noise_factor
 
@@ -103,6 +104,17 @@ def test_gridded_interpolates_bilinearly():
     np.testing.assert_allclose(np.asarray(g(jnp.array([[12.0, -1.0]]))), [f(jnp.array([10.0, 0.0]))], atol=1e-4)  # clamped
     d = gridded(disc_sigma)  # a curved function: within the cell's variation
     assert np.max(np.abs(np.asarray(d(pts)) - np.asarray(disc_sigma(pts)))) < 0.1
+
+
+def test_gridded_smoothing_is_a_gaussian_blur():
+    step = lambda p: jnp.where(p[..., 0] > 5.0, 1.0, 0.0)  # noqa: E731
+    g = gridded(step, nodes=(201, 11), smooth=0.5)
+    x = np.array([4.0, 5.0, 5.5, 6.0])
+    got = np.asarray(g(jnp.stack([jnp.asarray(x), jnp.full(4, 3.0)], -1)))
+    # the blurred step is the normal CDF of the signed distance to the edge (the grid puts the edge within 0.05 m)
+    np.testing.assert_allclose(got, scipy.stats.norm.cdf((x - 5.0) / 0.5), atol=0.05)
+    flat = gridded(lambda p: jnp.full(p.shape[:-1], 0.3), smooth=0.8)
+    np.testing.assert_allclose(np.asarray(flat(jnp.array([[0.0, 0.0], [9.9, 5.0]]))), 0.3, atol=1e-6)
 
 
 def test_bad_input_fails_clearly():

@@ -94,7 +94,9 @@ class PushSetup:
     `PushConfig().friction`); h2_min_distance: H2 start–goal distance at least this; h2_episodes: H2's
     pairs (fewer: the physics model simulates ~130 MJX steps per prediction); h3_latency_episodes: H3
     episodes also timed one at a time (0: skip). preset/gamma:
-    planner preset and its γ (None: the preset's). waypoints/waypoint_tol: Algorithm 2's path.
+    planner preset and its γ (None: the preset's). waypoints/waypoint_tol: Algorithm 2's path;
+    path_margin (m): the σ map that Algorithm 2 optimises over is blurred by a Gaussian of this std, the
+    follower's tracking error (a push moves the box 0.16-1 m), so the path keeps off the lesion's edge.
     seed: everything random derives from it. progress: progress bars.
     """
 
@@ -116,6 +118,7 @@ class PushSetup:
     gamma: float | None = None
     waypoints: int = 24
     waypoint_tol: float = 0.4
+    path_margin: float = 0.5
     seed: int = 0
     progress: bool = True
 
@@ -127,6 +130,8 @@ class PushSetup:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
                 raise ValueError(f"{name} must be an int > 0, got {v!r}")
+        if not (isinstance(self.path_margin, (int, float)) and math.isfinite(self.path_margin) and self.path_margin >= 0):
+            raise ValueError(f"path_margin must be a finite number >= 0, got {self.path_margin!r}")
         for name in ("pos_tol", "hole_radius", "pair_radius", "h2_friction", "h2_min_distance", "waypoint_tol"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -245,18 +250,19 @@ def position_sigma_fn(model_fn) -> Callable:
     return lambda xy: position_uncertainty(model_fn, xy, kind="epistemic", dims=(0, 1))
 
 
-def path_sigma_fn(model_fn, nodes: int = 101) -> tuple[Callable, float]:
+def path_sigma_fn(model_fn, nodes: int = 101, smooth: float = 0.0) -> tuple[Callable, float]:
     """Algorithm 2's uncertainty: `position_sigma_fn` tabulated once on a (nodes × nodes) grid of the table
     and interpolated bilinearly (`mppi.path.gridded`; 0.1 m spacing by default). The E-MDN costs ~5 µs per
     prediction on 2 cores and a position's σ averages 32 of them, so evaluating it for every waypoint of
     every sample of every iteration (~50 000 predictions per iteration) would make the path optimiser the
-    slowest part of an episode. Returns (fn, seconds to build the map)."""
+    slowest part of an episode. smooth (m): Gaussian blur of the map (see `mppi.path.gridded`). Returns
+    (fn, seconds to build the map)."""
     import jax
 
     from mppi.path import gridded
 
     t0 = time.perf_counter()
-    fn = gridded(jax.jit(position_sigma_fn(model_fn)), nodes=(nodes, nodes))
+    fn = gridded(jax.jit(position_sigma_fn(model_fn)), nodes=(nodes, nodes), smooth=smooth)
     return fn, time.perf_counter() - t0
 
 
@@ -500,7 +506,7 @@ def h1(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
 def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, model: LesionModel | None = None) -> dict:
     """H3: Algorithm 1 (γ > 0) vs Algorithm 2 + waypoint-following MPPI (γ = 0) on the H1 problem.
 
-    Both planners stop a decision early once the best cost has changed by < 1 % for 2 iterations (cap 10),
+    Both planners stop a decision early once the best cost has changed by < 1 % + 0.1 for 2 iterations (cap 10),
     so iterations and time per push show how hard each decision is. Timing (wall clock, after compiling):
     planning is measured by replaying the recorded decisions without the world (`mppi.runner`), Algorithm
     2's path optimisation included. `batch_*` figures are amortised over a vmapped batch of all episodes
@@ -514,11 +520,11 @@ def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
     model = lesion_model(setup, key) if model is None else model
     f = model.forward()
     world = h1_world(setup)
-    cfg = setup.planner(patience=2, tol=0.01, iterations=10)
+    cfg = setup.planner(patience=2, tol=0.01, atol=0.1, iterations=10)
     planner = make_planner(f, cfg)
     starts, goals = crossing_pairs(setup, jax.random.fold_in(key, 2))
     k_ep = jax.random.fold_in(key, 4)
-    sigma_map, map_s = path_sigma_fn(f)
+    sigma_map, map_s = path_sigma_fn(f, smooth=setup.path_margin)
     arms = {"algorithm_1": None, "algorithm_2": sigma_map}
     result = _header("h3", setup, cfg)
     runs = {}
@@ -587,11 +593,14 @@ def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) 
         res = run_batch(reality, planner, setup, starts, goals, k_ep)
         results[name] = res
         rows.append((name, _with_ci(summary(res)) | {"episodes_detail": _episode_arrays(res)}))
-    travel = _travel_check(reality, physics, ds)
+    from sims.push import collect
+
+    test = collect(reality, jax.random.fold_in(key, 16), 256)
+    errors = one_step_errors(models, test)
     result = _header("h2", setup, cfg)
     result.update(
         reality_friction=setup.h2_friction, physics_model_friction=PushConfig().friction,
-        one_step_error_m=travel, fit_s={"emdn": emdn_s, "gp": gp_s}, gp_points=setup.gp_points,
+        one_step_error_m=errors, fit_s={"emdn": emdn_s, "gp": gp_s}, gp_points=setup.gp_points,
         models={name: s for name, s in rows},
     )
     if folder is not None:
@@ -603,16 +612,18 @@ def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) 
     return write_result(folder, "h2", result)
 
 
-def _travel_check(reality, physics, ds, n: int = 256) -> dict:
-    """Mean one-push position error (m) of the physics model against reality on the first n data pushes."""
+def one_step_errors(models: dict, test) -> dict:
+    """Mean one-push position error (m) of each model's mean prediction on held-out pushes of reality
+    (x (n, 3), u (n, 1), x_next (n, 3)), and the mean travel of those pushes."""
     import jax.numpy as jnp
 
-    x, u, xn = (jnp.asarray(a[:n]) for a in (ds.x, ds.u, ds.x_next))
-    pred = physics(x, u).mean
-    err = np.linalg.norm(np.asarray(pred[:, :2] - xn[:, :2]), axis=-1)
-    travel = np.linalg.norm(np.asarray(xn[:, :2] - x[:, :2]), axis=-1)
-    return {"physics_mean_error_m": float(err.mean()), "reality_mean_travel_m": float(travel.mean()),
-            "physics_mean_travel_m": float(np.linalg.norm(np.asarray(pred[:, :2] - x[:, :2]), axis=-1).mean())}
+    x, u, xn = (jnp.asarray(a) for a in (test.x, test.u, test.x_next))
+    out = {"reality_mean_travel_m": float(np.linalg.norm(np.asarray(xn[:, :2] - x[:, :2]), axis=-1).mean()),
+           "test_pushes": int(x.shape[0])}
+    for name, fn in models.items():
+        pred = np.asarray(fn(x, u).mean)
+        out[name] = float(np.linalg.norm(pred[:, :2] - np.asarray(xn[:, :2]), axis=-1).mean())
+    return out
 
 
 # ------------------------------------------------------------------------------------------------- run
