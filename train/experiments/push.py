@@ -7,7 +7,8 @@
 - **H2** — a model learned from data of *reality* plans better than a mis-specified physics model.
   Reality is a push world whose table friction differs from the physics model's configuration; the
   physics model, a GP and an E-MDN (both trained on pushes of reality) plan with the same MPPI (γ = 0:
-  there is no lesion; H2 is about the accuracy of the prediction); pushes to goal and success rate.
+  there is no lesion; H2 is about the accuracy of the prediction); pushes to goal, success rate and each
+  model's one-push position error on held-out pushes of reality.
 - **H3** — Algorithm 2 (a low-uncertainty path first, then MPPI with γ = 0 following its waypoints)
   against Algorithm 1 (γ > 0) on the H1 problem: planning time per push, MPPI iterations per push (both
   with the early stop on), pushes to goal, success and hole rates.
@@ -582,14 +583,15 @@ def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) 
     t0 = time.perf_counter()
     gp, gp_hist = train_gp(ds, setup, k_gp)
     gp_s = time.perf_counter() - t0
-    # γ = 0: no lesion here; H2 is about how well each model predicts reality. The physics model costs
-    # ~130 MJX steps per prediction, so H2 uses a smaller planner (the same for all three models).
-    cfg = setup.planner(gamma=0.0, sigma_at="input", samples=32, rollouts=1, horizon=3, iterations=3)
+    # γ = 0: no lesion here; H2 is about how well each model predicts reality. The same planner for all
+    # three; for the physics model (zero variance) its R sampled rollouts would all be the same rollout,
+    # so it runs with R = 1, which gives identical costs at 1/R of the cost (~130 MJX steps a prediction).
+    cfg = setup.planner(gamma=0.0, sigma_at="input")
     starts, goals = random_pairs(setup, k_pairs)
     models = {"physics (mis-specified friction)": physics, "GP (reality data)": gp, "E-MDN (reality data)": emdn.bind(params)}
     results, rows = {}, []
     for name, fn in models.items():
-        planner = make_planner(fn, cfg)
+        planner = make_planner(fn, replace(cfg, rollouts=1) if fn is physics else cfg)
         res = run_batch(reality, planner, setup, starts, goals, k_ep)
         results[name] = res
         rows.append((name, _with_ci(summary(res)) | {"episodes_detail": _episode_arrays(res)}))
