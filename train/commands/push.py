@@ -8,12 +8,12 @@ HELP = "run the push-planning experiments H1 (uncertainty cost vs none), H2 (phy
 def add_arguments(p) -> None:
     p.add_argument("--experiment", default="h1", choices=("h1", "h2", "h3", "all"), help="which experiment (default h1)")
     p.add_argument("--episodes", type=int, default=None, help="start/goal pairs per setting (default 64; --quick 8)")
-    p.add_argument("--max-pushes", type=int, default=None, help="pushes per episode (default 40; --quick 25)")
+    p.add_argument("--max-pushes", type=int, default=None, help="pushes per episode (default 40)")
     p.add_argument("--preset", default="tuned", choices=("tuned", "thesis"), help="planner parameters (default tuned)")
     p.add_argument("--gamma", type=float, default=None, help="uncertainty weight γ (default: the preset's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="push_out", help="output folder (default push_out)")
-    p.add_argument("--quick", action="store_true", help="small sizes (a few minutes on 2 cores)")
+    p.add_argument("--quick", action="store_true", help="8 episodes per setting, 4 in H2 (a few minutes on 2 cores)")
 
 
 def _line(name: str, s: dict) -> str:

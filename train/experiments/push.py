@@ -151,9 +151,11 @@ class PushSetup:
 
     @classmethod
     def quick(cls, **kw) -> "PushSetup":
-        """Small sizes for tests, the demo's --quick and a first look (a few minutes on 2 cores)."""
-        return cls(**{**dict(episodes=8, max_pushes=25, n_data=1000, fit_epochs=80, gp_points=200, gp_steps=60,
-                             waypoints=16, h2_episodes=4, h3_latency_episodes=1, progress=False), **kw})
+        """Few episodes (8; H2 4) on the full-size model and data: a first look in ~2-3 minutes on 2 idle
+        cores (a smaller data set or a shorter fit leaves the E-MDN too poor to reach goals: 1000 pushes /
+        80 epochs gave 0 of 8 successes where 2500 / 400 gave 7 of 8)."""
+        return cls(**{**dict(episodes=8, gp_points=300, gp_steps=100, h2_episodes=4, h3_latency_episodes=1,
+                             progress=False), **kw})
 
     def replace(self, **kw) -> "PushSetup":
         return replace(self, **kw)
