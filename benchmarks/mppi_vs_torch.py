@@ -6,9 +6,11 @@ Problems:
             members' disagreement; the episode runs in the MJX push world.
   pendulum  pytorch_mppi's own pendulum swing-up (known dynamics, dt = 0.05, |u| ≤ 2) from hanging down.
 
-Both do one MPPI iteration per command (pytorch_mppi's scheme: fmplan with iterations = 1, δ = 0, no
+fmplan runs twice: as is, and with `shard_samples` (the K samples split over the host's CPU devices,
+`--host-devices`, default all cores: XLA:CPU alone keeps ~1.2 of 2 cores busy at K = 1024). Both do one MPPI iteration per command (pytorch_mppi's scheme: fmplan with iterations = 1, δ = 0, no
 nominal sample), so "ms per command" compares like with like. The episode cost is the summed running
-cost of the executed trajectory. Also: the FLOP count of one fmplan iteration (XLA's cost analysis), and
+cost of the executed trajectory. Also: the FLOP count of one fmplan iteration (XLA's cost analysis of
+the unrolled horizon; the push ensemble's matrix products alone are K·T·5·2·(5·64 + 64·64 + 64·3)), and
 the fraction of this machine's measured float32 matmul rate that it reaches.
 
     python benchmarks/mppi_vs_torch.py [--quick] [--samples 256 1024 ...] [--out results.json]
@@ -100,11 +102,16 @@ def jax_push_model(weights):
 
     from dynamics.protocol import Prediction
 
+    import jax
+
+    from dynamics.layers import matmul
+
     w = {k: jnp.asarray(v) for k, v in weights.items()}
 
     def model(x, u):  # one item: x (3,), u (1,) -> Prediction; vmapped by the planner
         f = push_features(jnp, x, u)
-        h = jnp.tanh(jnp.einsum("i,mij->mj", f, w["w1"]) + w["b1"])
+        # the 5-input first layer as multiply-adds (dynamics.layers: XLA:CPU's dot is slow at fan-in 5)
+        h = jnp.tanh(jax.vmap(matmul, (None, 0))(f, w["w1"]) + w["b1"])
         h = jnp.tanh(jnp.einsum("mi,mij->mj", h, w["w2"]) + w["b2"])
         d = jnp.einsum("mi,mij->mj", h, w["w3"]) + w["b3"]  # (M, 3)
         mean = x + jnp.mean(d, 0)
@@ -149,13 +156,16 @@ def pendulum_cost(xp, state):
 
 
 # ------------------------------------------------------------------------------------------- planners
-def fmplan_planner(problem: str, K: int, T: int, weights=None):
+def fmplan_planner(problem: str, K: int, T: int, weights=None, shard: bool = False):
     import jax.numpy as jnp
 
     from mppi.costs import pose_error, quadratic
     from mppi.mppi import MPPI, MPPIConfig
 
-    common = dict(samples=K, horizon=T, iterations=1, adapt=0.0, temperature=1.0, patience=0, include_nominal=False)
+    # sigma_at="input": the running cost of step j sees σ of the prediction that produced x_{j+1}, as in
+    # pytorch_mppi, whose cost reads the σ that the dynamics appended to the new state (and T model calls)
+    common = dict(samples=K, horizon=T, iterations=1, adapt=0.0, temperature=1.0, patience=0, include_nominal=False,
+                  sigma_at="input", shard_samples=shard)
     if problem == "push":
         cfg = MPPIConfig(noise_std=0.3, q=Q, r=R, gamma=GAMMA, u_min=(0.0,), u_max=(1.0,), u_init=(0.5,), **common)
         goal = jnp.asarray(PUSH_GOAL)
@@ -200,7 +210,7 @@ def torch_planner(problem: str, K: int, T: int, weights=None, device: str = "cpu
 
 
 # ------------------------------------------------------------------------------------------- episodes
-def run_fmplan(problem, planner, steps, world_step):
+def run_fmplan(problem, planner, steps, world_step, seed: int = 0):
     import jax
     import jax.numpy as jnp
 
@@ -209,8 +219,8 @@ def run_fmplan(problem, planner, steps, world_step):
         goal = np.asarray(PUSH_GOAL)
     else:
         x = jnp.asarray([math.pi, 0.0], jnp.float32)
-    state = planner.init(jax.random.PRNGKey(0))
-    u, state, _ = planner.step(state, x)  # compile
+    state = planner.init(jax.random.PRNGKey(seed))
+    u, _, _ = planner.step(state, x)  # compile
     jax.block_until_ready(u)
     times, cost = [], 0.0
     for _ in range(steps):
@@ -224,8 +234,10 @@ def run_fmplan(problem, planner, steps, world_step):
     return times, cost
 
 
-def run_torch(problem, planner, steps, world_step, device: str = "cpu"):
+def run_torch(problem, planner, steps, world_step, device: str = "cpu", seed: int = 0):
     import torch
+
+    torch.manual_seed(seed)
 
     if problem == "push":
         x = np.asarray(PUSH_START, np.float32)
@@ -235,6 +247,7 @@ def run_torch(problem, planner, steps, world_step, device: str = "cpu"):
         x = np.asarray([math.pi, 0.0], np.float32)
         state = lambda x: torch.tensor(x, device=device)  # noqa: E731
     planner.command(state(x))  # warm up
+    planner.reset()
     times, cost = [], 0.0
     for _ in range(steps):
         t0 = time.perf_counter()
@@ -259,8 +272,16 @@ def matmul_rate() -> float:
 
 
 def iteration_flops(planner, x) -> float | None:
+    """XLA's FLOP count of one iteration. Its cost analysis counts a loop body once, whatever the trip
+    count, so the horizon scan is fully unrolled for the count (the timed planner is not)."""
+    import dataclasses
+
     import jax
 
+    from mppi.mppi import MPPI
+
+    cfg = planner.config
+    planner = MPPI(planner.model, planner._running, planner._terminal, dataclasses.replace(cfg, unroll=cfg.horizon + 1))
     state = planner.init(jax.random.PRNGKey(0))
     try:
         cost = jax.jit(planner.step_pure).lower(state, x, planner.default_params()).compile().cost_analysis()
@@ -274,10 +295,16 @@ def main(argv=None) -> int:
     p = _common.parser(__doc__.splitlines()[0])
     p.add_argument("--samples", type=int, nargs="*", default=None)
     p.add_argument("--horizon", type=int, default=20)
+    p.add_argument("--episodes", type=int, default=None, help="episodes per planner and K (default 3; --quick 1)")
     p.add_argument("--problems", nargs="*", default=["push", "pendulum"])
     p.add_argument("--no-torch", action="store_true", help="fmplan only (e.g. where torch is absent)")
     p.add_argument("--torch-device", default="cpu", help="torch device for pytorch_mppi (cpu or cuda)")
+    p.add_argument("--host-devices", type=int, default=os.cpu_count() or 1,
+                   help="CPU devices for fmplan's sharded run (XLA_FLAGS; only before JAX is first imported)")
     args = p.parse_args(argv)
+    if "jax" not in sys.modules and args.host_devices > 1 and "device_count" not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                   f" --xla_force_host_platform_device_count={args.host_devices}").strip()
 
     import jax
     import jax.numpy as jnp
@@ -304,31 +331,51 @@ def main(argv=None) -> int:
     pend_step = jax.jit(lambda x, u: pendulum_step(jnp, x, u))
     world_steps = {"push": push_step, "pendulum": pend_step}
     rows = []
+    E = args.episodes or (1 if args.quick else 3)
+
+    def episodes(run, planner, *extra):
+        """E episodes (seeds 0..E-1): every command's time and the mean and std of the episode costs."""
+        times, costs = [], []
+        for e in range(E):
+            t, c = run(problem, planner, steps[problem], *extra, seed=e)
+            times += t
+            costs.append(c)
+        return times, float(np.mean(costs)), float(np.std(costs))
+
+    def figures(prefix, times, cost, cost_sd):
+        return {f"{prefix}_ms": 1e3 * float(np.median(times)), f"{prefix}_ms_min": 1e3 * min(times),
+                f"{prefix}_ms_max": 1e3 * max(times), f"{prefix}_episode_cost": cost, f"{prefix}_episode_cost_sd": cost_sd}
+
+    n_dev = len(jax.local_devices())
     for problem in args.problems:
         for K in Ks:
             planner = fmplan_planner(problem, K, T, weights)
             x0 = jnp.asarray(PUSH_START if problem == "push" else (math.pi, 0.0), jnp.float32)
             flops = iteration_flops(planner, x0)
-            times, cost = run_fmplan(problem, planner, steps[problem], world_steps[problem])
-            ms = 1e3 * float(np.median(times))
-            row = {"problem": problem, "K": K, "T": T, "fmplan_ms": ms, "fmplan_ms_min": 1e3 * min(times),
-                   "fmplan_ms_max": 1e3 * max(times), "fmplan_episode_cost": cost, "flops_per_iter": flops,
-                   "matmul_fraction": (flops / (ms / 1e3) / rate) if flops else None}
+            row = {"problem": problem, "K": K, "T": T, "episodes": E, "flops_per_iter": flops}
+            row |= figures("fmplan", *episodes(run_fmplan, planner, world_steps[problem]))
+            row["matmul_fraction"] = (flops / (row["fmplan_ms"] / 1e3) / rate) if flops else None
+            if n_dev > 1 and K % n_dev == 0:
+                sp = fmplan_planner(problem, K, T, weights, shard=True)
+                row |= figures("sharded", *episodes(run_fmplan, sp, world_steps[problem])) | {"devices": n_dev}
             if have_torch:
                 tp = torch_planner(problem, K, T, weights, args.torch_device)
                 ws = (lambda x, u: np.asarray(push_step(jnp.asarray(x), jnp.asarray(u)))) if problem == "push" else \
                      (lambda x, u: np.asarray(pend_step(jnp.asarray(x), jnp.asarray(u))))
-                t_times, t_cost = run_torch(problem, tp, steps[problem], ws, args.torch_device)
-                tms = 1e3 * float(np.median(t_times))
-                row.update({"torch_ms": tms, "torch_ms_min": 1e3 * min(t_times), "torch_ms_max": 1e3 * max(t_times),
-                            "torch_episode_cost": t_cost, "speedup": tms / ms})
+                row |= figures("torch", *episodes(run_torch, tp, ws, args.torch_device))
+                row["speedup"] = row["torch_ms"] / row["fmplan_ms"]
+                if "sharded_ms" in row:
+                    row["sharded_speedup"] = row["torch_ms"] / row["sharded_ms"]
             rows.append(row)
-            print(f"{problem} K={K}: fmplan {ms:.2f} ms" + (f", torch {row['torch_ms']:.2f} ms" if have_torch else ""), flush=True)
-    cols = ["problem", "K", "T", "fmplan_ms", "torch_ms", "speedup", "fmplan_episode_cost", "torch_episode_cost",
-            "flops_per_iter", "matmul_fraction"]
+            print(f"{problem} K={K}: fmplan {row['fmplan_ms']:.2f} ms" +
+                  (f", sharded {row['sharded_ms']:.2f} ms" if "sharded_ms" in row else "") +
+                  (f", torch {row['torch_ms']:.2f} ms" if have_torch else ""), flush=True)
+    cols = ["problem", "K", "T", "fmplan_ms", "sharded_ms", "torch_ms", "speedup", "sharded_speedup",
+            "fmplan_episode_cost", "sharded_episode_cost", "torch_episode_cost", "flops_per_iter", "matmul_fraction"]
     print(_common.table(rows, cols))
     print(f"measured float32 matmul rate: {rate / 1e9:.1f} GFLOP/s")
     path = _common.write("mppi_vs_torch", args.out, {"rows": rows, "matmul_flops_per_s": rate, "quick": args.quick,
+                                                     "host_devices": n_dev,
                                                      "steps_per_episode": steps, "have_torch": have_torch})
     print(f"-> {path}")
     return 0

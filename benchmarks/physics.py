@@ -7,9 +7,10 @@ Worlds, each the same MJCF in both engines:
           physics are not identical, the simulator work per step is the same.
   spring  the Cartesian end-effector pulling the linear spring (`sims.tasks.springs`, a MuJoCo tendon):
           both engines step the identical model with the same constant open-loop force.
-Steps per second at batch 1, 64, 1024, 8192 (one scan of `steps` steps per batch element).
+Steps per second at batch 1, 64, 1024, 8192 (one scan of `steps` steps per batch element). `--unroll
+1 10` repeats the MJX side with the scan unrolled by each factor (`PushWorld(unroll=...)`; speed only).
 
-    python benchmarks/physics.py [--quick] [--batches 1 64 1024 8192] [--out results.json]
+    python benchmarks/physics.py [--quick] [--batches 1 64 1024 8192] [--unroll 1 10] [--out results.json]
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ def native(mj_model, qpos0, qfrc, batch: int, steps: int, nthread: int, repeats:
                                                  persistent_pool=True), repeats)
 
 
-def mjx_plain(model, qpos0, qfrc, batch: int, steps: int, repeats: int) -> dict:
+def mjx_plain(model, qpos0, qfrc, batch: int, steps: int, repeats: int, unroll: int = 1) -> dict:
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
@@ -51,7 +52,7 @@ def mjx_plain(model, qpos0, qfrc, batch: int, steps: int, repeats: int) -> dict:
 
     def one(q):
         d = d0.replace(qpos=q)
-        return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), d, None, length=steps)[0].qpos
+        return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), d, None, length=steps, unroll=unroll)[0].qpos
 
     fn = jax.jit(jax.vmap(one))
     q = jnp.broadcast_to(d0.qpos, (batch,) + d0.qpos.shape)
@@ -62,6 +63,7 @@ def main(argv=None) -> int:
     p = _common.parser(__doc__.splitlines()[0])
     p.add_argument("--batches", type=int, nargs="*", default=None)
     p.add_argument("--worlds", nargs="*", default=["push", "spring"])
+    p.add_argument("--unroll", type=int, nargs="*", default=[1], help="scan unroll factors of the MJX side")
     args = p.parse_args(argv)
     import jax
     import jax.numpy as jnp
@@ -75,18 +77,20 @@ def main(argv=None) -> int:
         if world_name == "push":
             from sims.push import PushConfig, PushWorld
 
-            world = PushWorld(PushConfig())
+            worlds = {n: PushWorld(PushConfig(), unroll=n) for n in args.unroll}
+            world = worlds[args.unroll[0]]
             steps = world.config.push_steps + world.config.settle_steps
-            push = jax.jit(jax.vmap(world.trajectory))
+            pushes = {n: jax.jit(jax.vmap(w.trajectory)) for n, w in worlds.items()}
             qfrc = np.zeros((steps, 3))
             qfrc[: world.config.push_steps, 1] = world.config.push_force
             for b in batches:
                 x = jnp.tile(jnp.asarray([5.0, 5.0, 0.0]), (b, 1))
                 u = jnp.full((b, 1), 0.2)
-                t_mjx = _common.timed(lambda: push(x, u).block_until_ready(), repeats)
                 t_nat = native(world.mj_model, [5.0, 5.0, 0.0], qfrc, b, steps, nthread, repeats)
-                rows.append(_row("push", b, steps, t_mjx, t_nat, nthread))
-                print(_common.table(rows[-1:], COLS), flush=True)
+                for n, push in pushes.items():
+                    t_mjx = _common.timed(lambda: push(x, u).block_until_ready(), repeats)
+                    rows.append(_row("push", b, steps, t_mjx, t_nat, nthread, n))
+                    print(_common.table(rows[-1:], COLS), flush=True)
         elif world_name == "spring":
             from sims.tasks.springs import SpringConfig, SpringTask
 
@@ -95,10 +99,11 @@ def main(argv=None) -> int:
             steps = 50 if args.quick else 500
             qfrc = np.full(plant.mj_model.nv, 1.0)
             for b in batches:
-                t_mjx = mjx_plain(plant.model, task.start_qpos, qfrc, b, steps, repeats)
                 t_nat = native(plant.mj_model, task.start_qpos, qfrc, b, steps, nthread, repeats)
-                rows.append(_row("spring", b, steps, t_mjx, t_nat, nthread))
-                print(_common.table(rows[-1:], COLS), flush=True)
+                for n in args.unroll:
+                    t_mjx = mjx_plain(plant.model, task.start_qpos, qfrc, b, steps, repeats, n)
+                    rows.append(_row("spring", b, steps, t_mjx, t_nat, nthread, n))
+                    print(_common.table(rows[-1:], COLS), flush=True)
         else:
             raise ValueError(f"unknown world {world_name!r}")
     print(_common.table(rows, COLS))
@@ -107,11 +112,11 @@ def main(argv=None) -> int:
     return 0
 
 
-COLS = ["world", "batch", "steps", "mjx_steps_per_s", "native_steps_per_s", "mjx_over_native", "mjx_compile_s", "native_threads"]
+COLS = ["world", "batch", "steps", "unroll", "mjx_steps_per_s", "native_steps_per_s", "mjx_over_native", "mjx_compile_s", "native_threads"]
 
 
-def _row(world, b, steps, t_mjx, t_nat, nthread):
-    return {"world": world, "batch": b, "steps": steps, "mjx_steps_per_s": b * steps / t_mjx["median_s"],
+def _row(world, b, steps, t_mjx, t_nat, nthread, unroll=1):
+    return {"world": world, "batch": b, "steps": steps, "unroll": unroll, "mjx_steps_per_s": b * steps / t_mjx["median_s"],
             "native_steps_per_s": b * steps / t_nat["median_s"], "mjx_over_native": t_nat["median_s"] / t_mjx["median_s"],
             "mjx_compile_s": t_mjx["compile_s"], "native_threads": nthread, "mjx": t_mjx, "native": t_nat}
 

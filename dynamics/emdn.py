@@ -54,6 +54,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from dynamics import layers
 from dynamics.encoding import Normaliser, StateCoding
 from dynamics.protocol import ForwardModel, Prediction, check_finite, check_last_dim
 
@@ -81,7 +82,7 @@ class _MLP(nn.Module):
     @nn.compact
     def __call__(self, h):
         for width in self.hidden:
-            h = jnp.tanh(nn.Dense(width)(h))
+            h = jnp.tanh(nn.Dense(width, dot_general=layers.dot_general)(h))
         k, d = self.components, self.out_dim
         out = nn.Dense(k * (1 + 2 * d))(h)
         logits = out[..., :k]

@@ -72,7 +72,12 @@ class MPPIConfig:
     rollouts. `uncertainty`, `uncertainty_dims`: how σ is reduced from a `Prediction` (`mppi.costs.uncertainty`).
     `carry_temperature`: start each decision from the previous decision's final λ (the thesis's loop) instead
     of λ₀ (default: decisions do not depend on how long the episode has run). `unroll`: scan unroll of the
-    horizon loop (speed only). `sigma_at`: which σ the running cost of step j sees — "predicted" (default):
+    horizon loop (speed only). `shard_samples`: split the K samples over all local devices with
+    `jax.sharding` (speed only; the same actions up to float rounding): on several GPUs each takes K/n,
+    and on a CPU run with `XLA_FLAGS=--xla_force_host_platform_device_count=n` each host device is a
+    thread of its own, so the rollouts use n cores (XLA:CPU alone keeps ~1.2 of 2 cores busy on the
+    push ensemble at K = 1024; benchmarks/RESULTS.md). K must be a multiple of the device count; with
+    one device it does nothing. `sigma_at`: which σ the running cost of step j sees — "predicted" (default):
     the model's uncertainty *at* the predicted state x_{j+1} (from one more model call at x_T), so that
     a sequence is charged for the uncertain place it leads to in the same step; "input": σ of the
     prediction that produced x_{j+1}, which is the uncertainty at its input x_j — a step into an uncertain
@@ -116,6 +121,7 @@ class MPPIConfig:
     unroll: int = 1
     sigma_at: str = "predicted"
     periodic: bool = False
+    shard_samples: bool = False
 
     def __post_init__(self):
         def setf(name, value):
@@ -294,6 +300,15 @@ class MPPI:
         self._u_min = jnp.asarray(config.u_min if config.u_min is not None else (-jnp.inf,) * du, jnp.float32)
         self._u_max = jnp.asarray(config.u_max if config.u_max is not None else (jnp.inf,) * du, jnp.float32)
         self._u_init = jnp.asarray(config.u_init, jnp.float32)
+        self._sample_sharding = None
+        if config.shard_samples and len(jax.local_devices()) > 1:
+            from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+            devices = jax.local_devices()
+            if config.samples % len(devices):
+                raise ValueError(f"shard_samples needs samples to be a multiple of the {len(devices)} devices, "
+                                 f"got {config.samples}")
+            self._sample_sharding = NamedSharding(Mesh(devices, ("samples",)), PartitionSpec("samples"))
         self._step_jit = jax.jit(self.step_pure)
         self._cost_jit = jax.jit(self.trajectory_cost_pure)
 
@@ -442,6 +457,8 @@ class MPPI:
             v = self.wrap(u[None] + eps)  # (K, T, du) on the circle [u_min, u_max)
         else:
             v = jnp.clip(u[None] + eps, self._u_min, self._u_max)  # (K, T, du), within bounds
+        if self._sample_sharding is not None:  # each device rolls out its share of the samples
+            v = lax.with_sharding_constraint(v, self._sample_sharding)
         S = self.rollout_costs(x0, v, ctx, k_roll, cfg.risk)
         w = sample_weights(S, lam)
         if cfg.periodic:

@@ -312,7 +312,13 @@ class PushWorld:
     >>> x_next = world.step(jnp.array([5.0, 5.0, 0.0]), jnp.array([0.125]))  # centre of the -y side
     """
 
-    def __init__(self, config: PushConfig | None = None):
+    def __init__(self, config: PushConfig | None = None, unroll: int = 1):
+        """unroll: how many simulation steps one iteration of the push's `lax.scan` runs (speed only; the
+        same numbers up to float rounding). On a GPU the loop is launch-bound at moderate batches, and
+        unrolling lets XLA fuse consecutive steps (see benchmarks/RESULTS.md)."""
+        if isinstance(unroll, bool) or not isinstance(unroll, int) or unroll < 1:
+            raise ValueError(f"unroll must be an int >= 1, got {unroll!r}")
+        self.unroll = unroll
         self.config = config = config if config is not None else PushConfig()
         self.mj_model = mujoco.MjModel.from_xml_string(mjcf(config))
         data = mujoco.MjData(self.mj_model)
@@ -412,7 +418,8 @@ class PushWorld:
             fell = fell | self.in_hole(data.qpos)
             return (data, fell), data.qpos
 
-        (data, fell), qpos_traj = jax.lax.scan(body, (data, self.in_hole(x)), jnp.arange(n_total))
+        (data, fell), qpos_traj = jax.lax.scan(body, (data, self.in_hole(x)), jnp.arange(n_total),
+                                               unroll=min(self.unroll, n_total))
         return data.qpos, fell, qpos_traj
 
     def push(self, x: Array, u: Array) -> PushResult:

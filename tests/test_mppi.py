@@ -357,3 +357,40 @@ def test_bad_inputs_fail_clearly(bounded_planner):
     with pytest.raises(ValueError, match="running_cost must take 3"):
         MPPI(lin_model, lambda x: x, None, bounded_planner.config)
     assert isinstance(state, MPPIState)
+
+
+def test_samples_sharded_over_devices_give_the_same_plan():
+    """shard_samples on 2 forced host devices: the same action as one device; K must divide evenly."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(
+        """
+        import json, jax, jax.numpy as jnp
+        from mppi.mppi import MPPI, MPPIConfig
+        model = lambda x, u: x + 0.1 * jnp.concatenate([u, jnp.sin(u)])
+        run = lambda x, u, s: jnp.sum((x - 1.0) ** 2) + 0.01 * jnp.sum(u ** 2)
+        out = {"devices": len(jax.local_devices())}
+        for shard in (False, True):
+            cfg = MPPIConfig(samples=64, horizon=5, iterations=3, state_dim=2, q=(1.0, 1.0), u_min=(-1.0,),
+                             u_max=(1.0,), u_init=(0.0,), shard_samples=shard)
+            p = MPPI(model, run, None, cfg)
+            u, _, info = p.step(p.init(jax.random.PRNGKey(3)), jnp.zeros(2))
+            out[str(shard)] = [float(u[0]), float(info.best_cost)]
+        try:
+            MPPI(model, run, None, MPPIConfig(samples=63, horizon=5, state_dim=2, q=(1.0, 1.0), u_min=(-1.0,),
+                 u_max=(1.0,), u_init=(0.0,), shard_samples=True))
+        except ValueError as e:
+            out["error"] = str(e)
+        print(json.dumps(out))
+        """
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = __import__("json").loads(res.stdout.strip().splitlines()[-1])
+    assert out["devices"] == 2
+    np.testing.assert_allclose(out["True"], out["False"], rtol=1e-5, atol=1e-6)
+    assert "multiple of the 2 devices" in out["error"]

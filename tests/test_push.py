@@ -230,3 +230,12 @@ def test_forward_model_broadcasts_with_zero_variance(world, step):
     np.testing.assert_array_equal(pred.var, 0.0)
     np.testing.assert_array_equal(pred.epistemic, 0.0)
     np.testing.assert_allclose(pred.mean[1], step(jnp.tile(x[0], (2, 1)), u[0]), atol=1e-6)
+
+
+def test_unrolled_simulation_gives_the_same_pushes(world, step):
+    x = jnp.array([[5.0, 5.0, 0.3], [3.0, 6.0, -1.0]])
+    u = jnp.array([[0.2], [0.7]])
+    unrolled = PushWorld(PushConfig(), unroll=8)  # 200 steps: 25 iterations of 8
+    np.testing.assert_allclose(jax.jit(jax.vmap(unrolled.step))(x, u), step(x, u), atol=1e-5)
+    with pytest.raises(ValueError, match="unroll must be an int >= 1"):
+        PushWorld(PushConfig(), unroll=0)
