@@ -1,11 +1,11 @@
 """Dense-layer products for networks with few inputs.
 
 A forward model's first layer maps a handful of features (the push E-MDN: 6) to a wide hidden layer.
-XLA:CPU lowers such a product, contraction size ≤ ~16, to a generic dot that is several times slower
-than the same arithmetic written as a sum of broadcast multiply-adds, which XLA fuses with the bias
-and the activation into one loop (measured on this project's 2-core AMD EPYC, a 5 → 64 layer of a
-5-member ensemble over 1024 samples: 5.4 ms → 1.6 ms per 21-step rollout; `benchmarks/RESULTS.md`).
-On GPU the fused loop is as fast as the dot.
+XLA:CPU lowers such a product to a generic dot; written as a sum of broadcast multiply-adds, the same
+arithmetic fuses with the bias and the activation into one loop. Measured on this project's 2-core
+AMD EPYC (jax 0.10.2), a 21-step rollout of a 5-member (5 → 64 → 64 → 3) tanh ensemble over 1024
+samples: 20.4 → 14.3 ms with the members' axis first, 19.4 → 18.8 ms vmapped per sample (the MPPI
+planner's form); see benchmarks/RESULTS.md.
 
 `dot_general` is a drop-in for flax's `nn.Dense(..., dot_general=...)` (same parameters, same
 checkpoints); `matmul` is the same for plain arrays. Both fall back to `lax.dot_general` for larger
