@@ -11,6 +11,6 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT
 python3 -c "import jax; print(jax.__version__, jax.devices())" | tee -a "$OUT/gpu.txt"
 echo "== hlo profile"; timeout 150 python3 benchmarks/_hlo_profile.py --batch 8192 --unroll 1 2 5 10 2>&1 | grep -v -i warp | tee "$OUT/hlo_profile.txt"
 run() { local name=$1 limit=$2; shift 2; echo "== $name $*"; timeout "$limit" python3 "benchmarks/$name.py" --out "$OUT/$name.json" "$@" 2>&1 | grep -v -i warp | tail -30; }
-run physics 200 --batches 1024 8192 16384 --unroll 1 2 5 10 --repeats 3
-run mppi 120 --model mlp emdn --samples 16384 65536 --iterations 5
-run sweep 150
+run physics 200 --worlds push spring --batches 8192 16384 --unroll 1 2 5 10 --repeats 3
+run mppi 120 --model mlp emdn --samples 65536 --iterations 5
+run sweep 120
