@@ -314,8 +314,9 @@ class PushWorld:
 
     def __init__(self, config: PushConfig | None = None, unroll: int = 1):
         """unroll: how many simulation steps one iteration of the push's `lax.scan` runs (speed only; the
-        same numbers up to float rounding). On a GPU the loop is launch-bound at moderate batches, and
-        unrolling lets XLA fuse consecutive steps (see benchmarks/RESULTS.md)."""
+        same numbers up to float rounding). Meant for GPUs, where the push world's throughput still rises
+        with the batch at 8192 (a per-step-bound loop; `benchmarks/_hlo_profile.py` counts the kernels per
+        step). On the CPU it does not help (benchmarks/RESULTS.md)."""
         if isinstance(unroll, bool) or not isinstance(unroll, int) or unroll < 1:
             raise ValueError(f"unroll must be an int >= 1, got {unroll!r}")
         self.unroll = unroll

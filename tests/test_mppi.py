@@ -378,7 +378,10 @@ def test_samples_sharded_over_devices_give_the_same_plan():
                              u_max=(1.0,), u_init=(0.0,), shard_samples=shard)
             p = MPPI(model, run, None, cfg)
             u, _, info = p.step(p.init(jax.random.PRNGKey(3)), jnp.zeros(2))
-            out[str(shard)] = [float(u[0]), float(info.best_cost)]
+            # vmapped over episodes, as mppi.runner does
+            states = jax.vmap(p.init)(jax.random.split(jax.random.PRNGKey(4), 2))
+            uv, _, _ = jax.jit(jax.vmap(p.step_pure, (0, 0, None)))(states, jnp.ones((2, 2)), p.default_params())
+            out[str(shard)] = [float(u[0]), float(info.best_cost)] + [float(a) for a in uv[:, 0]]
         try:
             MPPI(model, run, None, MPPIConfig(samples=63, horizon=5, state_dim=2, q=(1.0, 1.0), u_min=(-1.0,),
                  u_max=(1.0,), u_init=(0.0,), shard_samples=True))
