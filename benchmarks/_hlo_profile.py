@@ -18,8 +18,8 @@ from pathlib import Path
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 
-def body_kernels(hlo: str) -> tuple[int, int]:
-    """(kernels in the largest while body, number of while loops) of compiled HLO text."""
+def body_kernels(hlo: str) -> int:
+    """Kernels in the largest while-loop body of compiled HLO text."""
     comps, name, lines = {}, None, []
     for line in hlo.splitlines():
         m = re.match(r"^(?:ENTRY )?%?([\w.\-]+) .*\{$", line.strip())
@@ -35,7 +35,7 @@ def body_kernels(hlo: str) -> tuple[int, int]:
     bodies = re.findall(r"body=%?([\w.\-]+)", hlo)
     ops = ("fusion(", "custom-call(", "copy(", "dynamic-update-slice(", "dynamic-slice(", "dot(", "call(")
     counts = [sum(any(o in l for o in ops) for l in comps.get(b, [])) for b in bodies]
-    return (max(counts) if counts else 0), len(bodies)
+    return max(counts) if counts else 0
 
 
 def main(argv=None) -> int:
@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     for n in args.unroll:
         world = PushWorld(unroll=n)
         compiled = jax.jit(jax.vmap(world.trajectory)).lower(x, u).compile()
-        k, _ = body_kernels(compiled.as_text())
+        k = body_kernels(compiled.as_text())
         steps = world.config.push_steps + world.config.settle_steps
         print(f"{n:6d}  {k:17d}  {k / n:12.1f}  {-(-steps // n):10d}")
     return 0

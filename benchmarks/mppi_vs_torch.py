@@ -156,7 +156,7 @@ def pendulum_cost(xp, state):
 
 
 # ------------------------------------------------------------------------------------------- planners
-def fmplan_planner(problem: str, K: int, T: int, weights=None, shard: bool = False):
+def fmplan_planner(problem: str, K: int, T: int, weights=None, shard: bool = False, unroll: int = 1):
     import jax.numpy as jnp
 
     from mppi.costs import pose_error, quadratic
@@ -165,7 +165,7 @@ def fmplan_planner(problem: str, K: int, T: int, weights=None, shard: bool = Fal
     # sigma_at="input": the running cost of step j sees σ of the prediction that produced x_{j+1}, as in
     # pytorch_mppi, whose cost reads the σ that the dynamics appended to the new state (and T model calls)
     common = dict(samples=K, horizon=T, iterations=1, adapt=0.0, temperature=1.0, patience=0, include_nominal=False,
-                  sigma_at="input", shard_samples=shard)
+                  sigma_at="input", shard_samples=shard, unroll=unroll)
     if problem == "push":
         cfg = MPPIConfig(noise_std=0.3, q=Q, r=R, gamma=GAMMA, u_min=(0.0,), u_max=(1.0,), u_init=(0.5,), **common)
         goal = jnp.asarray(PUSH_GOAL)
@@ -272,16 +272,10 @@ def matmul_rate() -> float:
 
 
 def iteration_flops(planner, x) -> float | None:
-    """XLA's FLOP count of one iteration. Its cost analysis counts a loop body once, whatever the trip
-    count, so the horizon scan is fully unrolled for the count (the timed planner is not)."""
-    import dataclasses
-
+    """XLA's FLOP count of one iteration of `planner`. Its cost analysis counts a loop body once, whatever
+    the trip count, so pass a planner whose horizon scan is fully unrolled (`fmplan_planner(unroll=T)`)."""
     import jax
 
-    from mppi.mppi import MPPI
-
-    cfg = planner.config
-    planner = MPPI(planner.model, planner._running, planner._terminal, dataclasses.replace(cfg, unroll=cfg.horizon + 1))
     state = planner.init(jax.random.PRNGKey(0))
     try:
         cost = jax.jit(planner.step_pure).lower(state, x, planner.default_params()).compile().cost_analysis()
@@ -333,7 +327,7 @@ def main(argv=None) -> int:
     rows = []
     E = args.episodes or (1 if args.quick else 3)
 
-    def episodes(run, planner, *extra):
+    def episodes(problem, run, planner, *extra):
         """E episodes (seeds 0..E-1): every command's time and the mean and std of the episode costs."""
         times, costs = [], []
         for e in range(E):
@@ -351,18 +345,18 @@ def main(argv=None) -> int:
         for K in Ks:
             planner = fmplan_planner(problem, K, T, weights)
             x0 = jnp.asarray(PUSH_START if problem == "push" else (math.pi, 0.0), jnp.float32)
-            flops = iteration_flops(planner, x0)
+            flops = iteration_flops(fmplan_planner(problem, K, T, weights, unroll=T), x0)
             row = {"problem": problem, "K": K, "T": T, "episodes": E, "flops_per_iter": flops}
-            row |= figures("fmplan", *episodes(run_fmplan, planner, world_steps[problem]))
+            row |= figures("fmplan", *episodes(problem, run_fmplan, planner, world_steps[problem]))
             row["matmul_fraction"] = (flops / (row["fmplan_ms"] / 1e3) / rate) if flops else None
             if n_dev > 1 and K % n_dev == 0:
                 sp = fmplan_planner(problem, K, T, weights, shard=True)
-                row |= figures("sharded", *episodes(run_fmplan, sp, world_steps[problem])) | {"devices": n_dev}
+                row |= figures("sharded", *episodes(problem, run_fmplan, sp, world_steps[problem])) | {"devices": n_dev}
             if have_torch:
                 tp = torch_planner(problem, K, T, weights, args.torch_device)
-                ws = (lambda x, u: np.asarray(push_step(jnp.asarray(x), jnp.asarray(u)))) if problem == "push" else \
-                     (lambda x, u: np.asarray(pend_step(jnp.asarray(x), jnp.asarray(u))))
-                row |= figures("torch", *episodes(run_torch, tp, ws, args.torch_device))
+                step = world_steps[problem]
+                ws = lambda x, u: np.asarray(step(jnp.asarray(x), jnp.asarray(u)))  # noqa: E731 (numpy in, numpy out)
+                row |= figures("torch", *episodes(problem, run_torch, tp, ws, args.torch_device))
                 row["speedup"] = row["torch_ms"] / row["fmplan_ms"]
                 if "sharded_ms" in row:
                     row["sharded_speedup"] = row["torch_ms"] / row["sharded_ms"]

@@ -226,14 +226,14 @@ def gridded(fn: Callable, lo=(0.0, 0.0), hi=(10.0, 10.0), nodes: tuple[int, int]
     nx, ny = (int(n) for n in nodes)
     if nx < 2 or ny < 2:
         raise ValueError(f"nodes must be at least (2, 2), got {nodes}")
+    if not (smooth >= 0):
+        raise ValueError(f"smooth must be >= 0, got {smooth}")
     lo = jnp.asarray(lo, jnp.float32)
     hi = jnp.asarray(hi, jnp.float32)
     xs = jnp.linspace(lo[0], hi[0], nx)
     ys = jnp.linspace(lo[1], hi[1], ny)
     table = jnp.asarray(fn(jnp.stack(jnp.meshgrid(xs, ys), -1)), jnp.float32)  # (ny, nx)
     check_finite("the tabulated function", table)
-    if not (smooth >= 0):
-        raise ValueError(f"smooth must be >= 0, got {smooth}")
     if smooth > 0:
         for axis, (a, b, n) in enumerate(((lo[1], hi[1], ny), (lo[0], hi[0], nx))):
             step = (b - a) / (n - 1)

@@ -34,10 +34,9 @@ class DemoSizes:
 
         # h3_latency_episodes=0: the report gives H3's batch planning time per push; timing single episodes
         # one at a time (`fmplan push h3`) would compile two more programs per arm
-        if self.quick:
-            return PushSetup.quick(seed=self.seed, h3_latency_episodes=0)
-        return PushSetup(episodes=32, max_pushes=40, n_data=2500, fit_epochs=300, seed=self.seed, progress=False,
-                         h3_latency_episodes=0)
+        setup = PushSetup.quick(seed=self.seed) if self.quick else PushSetup(
+            episodes=32, max_pushes=40, n_data=2500, fit_epochs=300, seed=self.seed, progress=False)
+        return setup.replace(h3_latency_episodes=0)
 
     def impedance(self):
         from train.experiments.impedance import ExperimentConfig

@@ -234,6 +234,14 @@ class Target:
     decisions: int  # planner decisions (push) or control steps (impedance) per configuration
 
 
+def push_setup(episodes: int, quick: bool = False, seed: int = 0):
+    """The push sweep's `train.experiments.push.PushSetup` (quick or full) with `episodes` episodes."""
+    from train.experiments import push as pe
+
+    base = pe.PushSetup.quick(seed=seed) if quick else pe.PushSetup(seed=seed, progress=False)
+    return base.replace(episodes=episodes)
+
+
 def push_target(episodes: int, quick: bool = False, seed: int = 0, samples: int | None = None,
                 horizon: int | None = None, model=None) -> Target:
     """H1's problem (pairs across the hole inside the lesion, E-MDN planner) for `episodes` episodes.
@@ -249,8 +257,7 @@ def push_target(episodes: int, quick: bool = False, seed: int = 0, samples: int 
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    base = pe.PushSetup.quick(seed=seed) if quick else pe.PushSetup(seed=seed, progress=False)
-    setup = base.replace(episodes=episodes)
+    setup = push_setup(episodes, quick, seed)
     model = pe.lesion_model(setup) if model is None else model
     world = pe.h1_world(setup)
     overrides = {k: v for k, v in (("samples", samples), ("horizon", horizon)) if v is not None}

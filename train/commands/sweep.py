@@ -27,7 +27,7 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from train.sweep import (IMPEDANCE_PARAMS, IMPEDANCE_SHAPES, PUSH_PARAMS, PUSH_SHAPES, grid_table,
-                             impedance_target, parse_param, push_target, random_table, rows, run_sweep,
+                             impedance_target, parse_param, push_setup, push_target, random_table, rows, run_sweep,
                              write_outputs)
 
     push = args.target == "push"
@@ -56,11 +56,10 @@ def run(args) -> int:
         shape = {s.name: int(v) for s, v in zip(shapes, shape_values)}
         if push:
             if model is None:
-                from train.experiments import push as pe
+                from train.experiments.push import lesion_model
 
-                setup = pe.PushSetup.quick(seed=args.seed) if args.quick else pe.PushSetup(seed=args.seed, progress=False)
                 print("fitting the E-MDN on lesioned pushes ...", flush=True)
-                model = pe.lesion_model(setup.replace(episodes=args.episodes))
+                model = lesion_model(push_setup(args.episodes, args.quick, args.seed))
             target = push_target(args.episodes, args.quick, args.seed, model=model, **shape)
         else:
             target = impedance_target(args.trials, args.task, args.steps, args.quick, args.seed, **shape)
