@@ -17,80 +17,56 @@ combination of clipped samples — or wrapping round for periodic actions), a te
 outcomes use common random numbers: within a decision, the r-th rollout of *every* control sequence, in
 *every* iteration, draws the same outcome noise (a sample-average approximation over R scenarios), so
 that costs compare control sequences, not luck. With independent draws the best sampled cost jitters by
-~5-10 % from one iteration to the next (measured on the push E-MDN with R = 8), the weights reward lucky
-draws, and neither the temperature rule (3.13) nor the early stop can see whether the cost fell.
+~5-10 % from one iteration to the next (measured on the push E-MDN with R = 8).
 
-Numeric knobs that users sweep or differentiate (λ₀, δ, noise std, γ, Q/R scales) are the traced
-`MPPIParams`; shapes (K, T, P, R) are static in `MPPIConfig`.
+The problem — dimensions, bounds, periodic entries, costs, σ — is the `mppi.Task`'s. The planner's
+numeric knobs (λ₀, δ, noise std) are the traced `MPPIParams`, and the cost's (goal, γ, Q, R) the task's
+traced cost parameters, kept in `MPPIState.cost`: both can be vmapped in sweeps and differentiated.
+Shapes (K, T, P, R) are static in `MPPIConfig`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array, lax
 
-from dynamics.protocol import Prediction, as_prediction, check_finite, check_last_dim
-from mppi.costs import UNCERTAINTY_KINDS, CostContext, cost_arity, uncertainty
+from dynamics.protocol import Prediction, as_prediction, check_finite, check_last_dim, is_concrete
+from mppi.task import Task
 
 _BIG = 1e30  # cost given to a rollout whose cost is NaN/inf, so it gets zero weight
 
 
-def _tuple(name: str, value, size: int | None = None) -> tuple[float, ...]:
-    if value is None:
-        raise ValueError(f"{name} must be given")
-    if isinstance(value, (int, float)):
-        value = (float(value),) * (size or 1)
-    try:
-        out = tuple(float(v) for v in value)
-    except TypeError as err:
-        raise ValueError(f"{name} must be a number or a sequence of numbers, got {value!r}") from err
-    if size is not None and len(out) != size:
-        raise ValueError(f"{name} must have {size} entries, got {len(out)}")
-    if not all(math.isfinite(v) for v in out):
-        raise ValueError(f"{name} must be finite, got {out}")
-    return out
-
-
 @dataclasses.dataclass(frozen=True)
 class MPPIConfig:
-    """Static MPPI settings (shapes and switches) and the defaults of the traced `MPPIParams`.
+    """How MPPI searches: sample and iteration shapes, switches, and the defaults of the traced `MPPIParams`.
 
-    samples K, horizon T, iterations P (cap per decision), rollouts R per control sequence (R > 1 or a
-    `sample_fn`: trajectory sampling). temperature λ₀ > 0 (cost units) and adapt δ ∈ [0, 1] (eq. 3.13).
-    Noise: `noise_std` (scalar or (du,), in action units) or, when it is None, 1/√(noise_rho·noise_dt)
-    (eq. 3.9). Cost weights for the thesis cost (`mppi.costs.push_cost()`): diagonal `q` (dx,), `r` (du,),
-    uncertainty weight `gamma` ≥ 0. Bounds u_min/u_max (du,) or None; `u_init` (du,) fills the shifted
-    sequence. `patience` > 0: stop a decision early after that many iterations in which the best cost
-    changed by at most tol·|previous| + atol (`lax.while_loop`); 0: always P iterations (`lax.scan`,
-    differentiable).
-    `include_nominal`: sample 0 is the current sequence itself. `risk` β: cost = mean + β·std over the R
-    rollouts. `uncertainty`, `uncertainty_dims`: how σ is reduced from a `Prediction` (`mppi.costs.uncertainty`).
-    `carry_temperature`: start each decision from the previous decision's final λ (the thesis's loop) instead
-    of λ₀ (default: decisions do not depend on how long the episode has run). `unroll`: scan unroll of the
-    horizon loop (speed only). `shard_samples`: split the K samples over all local devices with
-    `jax.sharding` (speed only; the same actions up to float rounding): on several GPUs each takes K/n,
-    and on a CPU run with `XLA_FLAGS=--xla_force_host_platform_device_count=n` each host device is a
-    thread of its own, so the rollouts use n cores (XLA:CPU alone keeps ~1.2 of 2 cores busy on the
-    push ensemble at K = 1024; benchmarks/RESULTS.md). K must be a multiple of the device count; with
-    one device it does nothing. `sigma_at`: which σ the running cost of step j sees — "predicted" (default):
-    the model's uncertainty *at* the predicted state x_{j+1} (from one more model call at x_T), so that
-    a sequence is charged for the uncertain place it leads to in the same step; "input": σ of the
-    prediction that produced x_{j+1}, which is the uncertainty at its input x_j — a step into an uncertain
-    region then goes uncharged until the next step (the planner sees a region one push late), and the
-    current state's σ, equal for all samples, is charged instead. `periodic`: the actions are points of a
-    circle [u_min, u_max) — the push world's u walks the box's perimeter, u = 1 is u = 0 — so samples and
-    updates wrap round instead of being clipped. Clipping would pile the samples pushed past a bound onto
-    exactly u_max: for the push world the corner where the perimeter closes, where the push turns
-    discontinuously from one side to the next (and a learned model, fitted to u ∈ [0, 1), predicts it
-    badly: it was the main cause of falls into the hole before this option).
+    What the problem is (dimensions, bounds, periodic entries, costs, σ reduction) belongs to the `Task`.
 
-    The defaults are for the push task (pose (x, y, θ), action in [0, 1]); see
-    `train/experiments/push.py` for the tuned push defaults and the thesis preset.
+    Args:
+      samples: K control sequences per iteration; horizon: T steps; iterations: P, the cap per decision.
+      rollouts: R rollouts per control sequence (R > 1 or a `sample_fn`: trajectory sampling), costed by
+        mean + risk·std over the R (risk = β ≥ 0).
+      temperature: λ₀ > 0 (cost units); adapt: δ ∈ [0, 1] of eq. 3.13.
+      noise_std: std of δu, a number or (du,) in action units; None: 1/√(noise_rho·noise_dt) (eq. 3.9).
+      patience: > 0 stops a decision after that many iterations in which the best cost changed by at most
+        tol·|previous| + atol (`lax.while_loop`); 0 runs all P iterations (`lax.scan`, differentiable).
+      include_nominal: sample 0 is the current sequence itself.
+      carry_temperature: start each decision from the previous decision's final λ (the thesis's loop)
+        instead of λ₀ (default: a decision does not depend on how long the episode has run).
+      sigma_at: "predicted" — step j's running cost sees σ *at* the predicted state x_{j+1} (one more model
+        call at x_T), so a step into an uncertain region is charged in that step; "input" — σ of the
+        prediction that produced x_{j+1}, i.e. at its input x_j (pytorch_mppi's semantics; a region is seen
+        one step late).
+      unroll: scan unroll of the horizon loop (speed only).
+      shard_samples: split the K samples over all local devices (speed only; the same actions up to float
+        rounding). On a CPU, start Python with `XLA_FLAGS=--xla_force_host_platform_device_count=n` so
+        that each core is a device. K must be a multiple of the device count.
     """
 
     samples: int = 256
@@ -101,33 +77,22 @@ class MPPIConfig:
     noise_std: float | tuple[float, ...] | None = 0.2
     noise_rho: float = 1.0
     noise_dt: float = 0.05
-    q: tuple[float, ...] = (1.0, 1.0, 0.0)
-    r: tuple[float, ...] = (0.0,)
-    gamma: float = 0.0
-    u_min: tuple[float, ...] | None = (0.0,)
-    u_max: tuple[float, ...] | None = (1.0,)
-    u_init: tuple[float, ...] = (0.5,)
     patience: int = 0
     tol: float = 1e-3
     atol: float = 0.0
     include_nominal: bool = True
     rollouts: int = 1
     risk: float = 0.0
-    uncertainty: str = "epistemic"
-    uncertainty_dims: tuple[int, ...] | None = None
-    state_dim: int = 3
-    action_dim: int = 1
     carry_temperature: bool = False
     unroll: int = 1
     sigma_at: str = "predicted"
-    periodic: bool = False
     shard_samples: bool = False
 
     def __post_init__(self):
         def setf(name, value):
             object.__setattr__(self, name, value)
 
-        for name in ("samples", "horizon", "iterations", "rollouts", "state_dim", "action_dim", "unroll"):
+        for name in ("samples", "horizon", "iterations", "rollouts", "unroll"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
                 raise ValueError(f"{name} must be an int > 0, got {v!r}")
@@ -135,97 +100,65 @@ class MPPIConfig:
             raise ValueError(f"patience must be an int >= 0, got {self.patience!r}")
         if self.include_nominal and self.samples < 2:
             raise ValueError(f"samples must be >= 2 with include_nominal, got {self.samples}")
-        for name, lo, hi in (("temperature", 0.0, math.inf), ("noise_rho", 0.0, math.inf), ("noise_dt", 0.0, math.inf)):
+        for name in ("temperature", "noise_rho", "noise_dt"):
             v = float(getattr(self, name))
-            if not (lo < v < hi):
+            if not (0.0 < v < math.inf):
                 raise ValueError(f"{name} must be > 0 and finite, got {getattr(self, name)}")
             setf(name, v)
         if not (0.0 <= float(self.adapt) <= 1.0):
             raise ValueError(f"adapt (δ) must be in [0, 1], got {self.adapt}")
-        if not (float(self.gamma) >= 0.0 and math.isfinite(float(self.gamma))):
-            raise ValueError(f"gamma must be >= 0 and finite, got {self.gamma}")
-        if not (float(self.tol) >= 0.0):
-            raise ValueError(f"tol must be >= 0, got {self.tol}")
-        if not (float(self.atol) >= 0.0):
-            raise ValueError(f"atol must be >= 0, got {self.atol}")
-        if not (float(self.risk) >= 0.0 and math.isfinite(float(self.risk))):
-            raise ValueError(f"risk must be >= 0 and finite, got {self.risk}")
-        du, dx = self.action_dim, self.state_dim
+        for name in ("tol", "atol", "risk"):
+            v = float(getattr(self, name))
+            if not (v >= 0.0 and math.isfinite(v)):
+                raise ValueError(f"{name} must be >= 0 and finite, got {getattr(self, name)}")
         if self.noise_std is not None:
-            std = _tuple("noise_std", self.noise_std, du)
-            if not all(s > 0 for s in std):
-                raise ValueError(f"noise_std must be > 0, got {self.noise_std}")
-            setf("noise_std", std)
-        setf("q", _tuple("q", self.q, dx))
-        setf("r", _tuple("r", self.r, du))
-        if any(v < 0 for v in self.q + self.r):
-            raise ValueError(f"q and r must be >= 0, got q={self.q}, r={self.r}")
-        for name in ("u_min", "u_max"):
-            if getattr(self, name) is not None:
-                setf(name, _tuple(name, getattr(self, name), du))
-        setf("u_init", _tuple("u_init", self.u_init, du))
-        lo = self.u_min if self.u_min is not None else (-math.inf,) * du
-        hi = self.u_max if self.u_max is not None else (math.inf,) * du
-        if not all(a < b for a, b in zip(lo, hi)):
-            raise ValueError(f"u_min must be < u_max, got u_min={self.u_min}, u_max={self.u_max}")
-        if not all(a <= v <= b for a, v, b in zip(lo, self.u_init, hi)) or (
-                self.periodic and not all(v < b for v, b in zip(self.u_init, hi))):
-            raise ValueError(f"u_init must lie within [u_min, u_max], got {self.u_init}")
-        if self.periodic and (self.u_min is None or self.u_max is None):
-            raise ValueError("periodic actions need finite u_min and u_max (one period)")
+            std = (float(self.noise_std),) if isinstance(self.noise_std, (int, float)) else tuple(map(float, self.noise_std))
+            if not std or not all(s > 0 and math.isfinite(s) for s in std):
+                raise ValueError(f"noise_std must be > 0 and finite, got {self.noise_std}")
+            setf("noise_std", std[0] if isinstance(self.noise_std, (int, float)) else std)
         if self.sigma_at not in ("predicted", "input"):
             raise ValueError(f"sigma_at must be 'predicted' or 'input', got {self.sigma_at!r}")
-        if self.uncertainty not in UNCERTAINTY_KINDS:
-            raise ValueError(f"uncertainty must be one of {UNCERTAINTY_KINDS}, got {self.uncertainty!r}")
-        if self.uncertainty_dims is not None:
-            dims = tuple(int(d) for d in self.uncertainty_dims)
-            if not dims or not all(0 <= d < dx for d in dims):
-                raise ValueError(f"uncertainty_dims must index 0..{dx - 1}, got {self.uncertainty_dims}")
-            setf("uncertainty_dims", dims)
 
-    @property
-    def std(self) -> tuple[float, ...]:
-        """The default noise standard deviation per action dimension."""
-        if self.noise_std is not None:
-            return self.noise_std
-        return (1.0 / math.sqrt(self.noise_rho * self.noise_dt),) * self.action_dim
+    def std(self, action_dim: int) -> tuple[float, ...]:
+        """The default noise standard deviation, one per action dimension."""
+        if self.noise_std is None:
+            return (1.0 / math.sqrt(self.noise_rho * self.noise_dt),) * action_dim
+        if isinstance(self.noise_std, float):
+            return (self.noise_std,) * action_dim
+        if len(self.noise_std) != action_dim:
+            raise ValueError(f"noise_std must have {action_dim} entries (the task's action_dim), got {self.noise_std}")
+        return self.noise_std
 
-    def params(self) -> "MPPIParams":
+    def params(self, action_dim: int) -> "MPPIParams":
         """The traced parameters with this config's defaults (float32 arrays)."""
         f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-        return MPPIParams(
-            temperature=f(self.temperature),
-            adapt=f(self.adapt),
-            noise_std=f(self.std),
-            gamma=f(self.gamma),
-            q_scale=f(1.0),
-            r_scale=f(1.0),
-        )
+        return MPPIParams(temperature=f(self.temperature), adapt=f(self.adapt), noise_std=f(self.std(action_dim)))
 
 
 class MPPIParams(NamedTuple):
-    """Numeric planner parameters passed as traced arrays (vmap over them for sweeps; differentiate them).
+    """Traced planner parameters (vmap over them for sweeps; differentiate them).
 
     temperature: () initial λ of a decision (cost units); adapt: () δ of eq. 3.13; noise_std: (du,) std of
-    δu (action units); gamma: () uncertainty weight; q_scale, r_scale: () multipliers on the Q and R weights.
+    δu (action units). The cost's parameters (goal, γ, Q, R) are the task's, in `MPPIState.cost`.
     """
 
     temperature: Array
     adapt: Array
     noise_std: Array
-    gamma: Array
-    q_scale: Array
-    r_scale: Array
 
 
 class MPPIState(NamedTuple):
-    """Planner state between decisions. u: (T, du) warm-start sequence; key: PRNG key;
-    temperature: () λ at the end of the last decision; goal: (dx,) target read by context-aware costs."""
+    """Planner state between decisions. u: (T, du) warm-start sequence; key: PRNG key; temperature: () λ at
+    the end of the last decision; cost: the task's cost-parameter pytree (its `goal` is the target)."""
 
     u: Array
     key: Array
     temperature: Array
-    goal: Array
+    cost: Any
+
+    @property
+    def goal(self) -> Array:
+        return self.cost.goal
 
 
 class MPPIInfo(NamedTuple):
@@ -240,6 +173,22 @@ class MPPIInfo(NamedTuple):
     best_history: Array
     temperature_history: Array
     controls: Array
+
+
+def check_params(params: MPPIParams) -> None:
+    """Refuse concrete parameters that would silently corrupt a plan: λ ≤ 0, δ outside [0, 1], noise ≤ 0,
+    or any non-finite value. Traced values pass (they are checked where they are made, e.g. by the sweep)."""
+    for name in ("temperature", "adapt", "noise_std"):
+        v = getattr(params, name)
+        if not is_concrete(v):
+            continue
+        a = np.asarray(v, np.float64)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"MPPIParams.{name} must be finite, got {a}")
+        if name == "adapt" and not np.all((a >= 0) & (a <= 1)):
+            raise ValueError(f"MPPIParams.adapt (δ) must be in [0, 1], got {a}")
+        if name != "adapt" and not np.all(a > 0):
+            raise ValueError(f"MPPIParams.{name} must be > 0, got {a}")
 
 
 def adapt_temperature(lam: Array, best: Array, prev_best: Array, delta: Array) -> Array:
@@ -257,49 +206,52 @@ def sample_weights(costs: Array, temperature: Array) -> Array:
 
 
 class MPPI:
-    """Algorithm 1 over any forward model.
+    """Algorithm 1 over any forward model, on a `Task`.
+
+    `MPPI(model, task, config)`, or pytorch_mppi's shorthand `MPPI(model, running_cost, terminal_cost,
+    config, state_dim=..., action_dim=..., u_min=..., ...)` with plain callables `running_cost(x, u, sigma)
+    -> ()` and `terminal_cost(x) -> ()` (or None) and the other `Task` fields as keywords.
 
     model(x (dx,), u (du,)) -> `Prediction` or a plain next state (dx,) (then σ = 0); called vmapped over
     samples, so a single-item function is enough (a broadcasting `ForwardModel` works as well).
-    running_cost(x (dx,), u (du,), sigma ()) -> () or running_cost(x, u, sigma, ctx: CostContext) -> ();
-    terminal_cost(x) -> () or terminal_cost(x, ctx) -> (), or None for no terminal cost.
     sample_fn(key, x (dx,), u (du,)) -> next-state sample (dx,) or a `Prediction` whose mean is the sample:
     trajectory sampling of a stochastic model (e.g. `EMDN.sample` bound to its params). Without it,
     `config.rollouts > 1` samples x' ~ N(mean, var) from the model's `Prediction`.
 
-    `state = planner.init(key, u_nominal=None, goal=None)`; `u, state, info = planner.step(state, x, params=None)`.
-    `step` takes one state; vmap it (or use `mppi.runner`) for batches. It is jitted and pure: the same
-    state and x give the same action.
+    `state = planner.init(key, goal=None, cost=None, params=None, u_nominal=None)`;
+    `u, state, info = planner.step(state, x, params=None)`. `step` takes one state; vmap it (or use
+    `mppi.runner`) for batches. It is jitted and pure: the same state and x give the same action.
     """
 
-    def __init__(
-        self,
-        model: Callable,
-        running_cost: Callable,
-        terminal_cost: Callable | None = None,
-        config: MPPIConfig = MPPIConfig(),
-        sample_fn: Callable | None = None,
-    ):
+    def __init__(self, model: Callable, task: Task | Callable, *args, config: MPPIConfig | None = None,
+                 sample_fn: Callable | None = None, **task_fields):
         if not callable(model):
             raise ValueError(f"model must be callable, got {type(model).__name__}")
+        if isinstance(task, Task):
+            if len(args) > 1 or task_fields:
+                raise ValueError("with a Task, call MPPI(model, task, config); task fields belong to the Task, "
+                                 f"got extra {args[1:] or sorted(task_fields)}")
+            config = args[0] if args else config
+        else:
+            if len(args) > 2:
+                raise ValueError("call MPPI(model, running_cost, terminal_cost, config, **task_fields)")
+            terminal = args[0] if args else task_fields.pop("terminal_cost", None)
+            config = args[1] if len(args) > 1 else config
+            task = Task.from_costs(task, terminal, **task_fields)
+        config = MPPIConfig() if config is None else config
         if not isinstance(config, MPPIConfig):
             raise ValueError(f"config must be an MPPIConfig, got {type(config).__name__}")
         if sample_fn is not None and not callable(sample_fn):
             raise ValueError(f"sample_fn must be callable, got {type(sample_fn).__name__}")
         self.model = model
+        self.task = task
         self.config = config
         self.sample_fn = sample_fn
-        run_ctx = cost_arity(running_cost, 3, "running_cost")
-        self._running = running_cost if run_ctx else (lambda x, u, s, ctx: running_cost(x, u, s))
-        if terminal_cost is None:
-            self._terminal = lambda x, ctx: jnp.zeros((), x.dtype)
-        else:
-            term_ctx = cost_arity(terminal_cost, 1, "terminal_cost")
-            self._terminal = terminal_cost if term_ctx else (lambda x, ctx: terminal_cost(x))
-        du = config.action_dim
-        self._u_min = jnp.asarray(config.u_min if config.u_min is not None else (-jnp.inf,) * du, jnp.float32)
-        self._u_max = jnp.asarray(config.u_max if config.u_max is not None else (jnp.inf,) * du, jnp.float32)
-        self._u_init = jnp.asarray(config.u_init, jnp.float32)
+        du = task.action_dim
+        config.std(du)  # refuses a noise_std of the wrong size
+        self._u_min = jnp.asarray(task.u_min if task.u_min is not None else (-jnp.inf,) * du, jnp.float32)
+        self._u_max = jnp.asarray(task.u_max if task.u_max is not None else (jnp.inf,) * du, jnp.float32)
+        self._u_init = jnp.asarray(task.u_init, jnp.float32)
         self._sample_sharding = None
         if config.shard_samples and len(jax.local_devices()) > 1:
             from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -315,58 +267,55 @@ class MPPI:
     # ----------------------------------------------------------------------------------------- state
     def default_params(self) -> MPPIParams:
         """`MPPIParams` with the config's defaults."""
-        return self.config.params()
+        return self.config.params(self.task.action_dim)
+
+    def default_cost(self, goal: Array | None = None) -> Any:
+        """The task's cost parameters with their defaults (and `goal` (dx,) if given)."""
+        cost = self.task.default_params()
+        return cost if goal is None else self.task.with_goal(cost, jnp.asarray(goal, jnp.float32))
 
     def init(self, key: Array, u_nominal: Array | None = None, goal: Array | None = None,
-             params: MPPIParams | None = None) -> MPPIState:
-        """Initial state. key: PRNG key; u_nominal: (T, du) initial sequence (default: u_init repeated,
-        clipped to the bounds, or wrapped with `periodic`); goal: (dx,) target for context-aware costs (default zeros)."""
-        cfg = self.config
+             params: MPPIParams | None = None, cost: Any = None) -> MPPIState:
+        """Initial state. key: PRNG key; u_nominal: (T, du) initial sequence (default: the task's u_init
+        repeated); goal: (dx,) target (replaces cost's goal); params: for λ₀; cost: the task's cost
+        parameters (default `task.default_params()`)."""
+        cfg, task = self.config, self.task
         if u_nominal is None:
-            u = jnp.broadcast_to(self._u_init, (cfg.horizon, cfg.action_dim))
+            u = jnp.broadcast_to(self._u_init, (cfg.horizon, task.action_dim))
         else:
             u = jnp.asarray(u_nominal, jnp.float32)
-            if u.shape != (cfg.horizon, cfg.action_dim):
-                raise ValueError(f"u_nominal must have shape ({cfg.horizon}, {cfg.action_dim}), got {u.shape}")
+            if u.shape != (cfg.horizon, task.action_dim):
+                raise ValueError(f"u_nominal must have shape ({cfg.horizon}, {task.action_dim}), got {u.shape}")
             check_finite("u_nominal", u)
-        u = self.wrap(u) if cfg.periodic else jnp.clip(u, self._u_min, self._u_max)
-        if goal is None:
-            goal = jnp.zeros((cfg.state_dim,), jnp.float32)
-        else:
+        u = self.wrap(u) if task.periodic_actions else jnp.clip(u, self._u_min, self._u_max)
+        cost = task.default_params() if cost is None else cost
+        if goal is not None:
             goal = jnp.asarray(goal, jnp.float32)
-            if goal.shape != (cfg.state_dim,):
-                raise ValueError(f"goal must have shape ({cfg.state_dim},), got {goal.shape}")
+            if goal.shape != (task.state_dim,):
+                raise ValueError(f"goal must have shape ({task.state_dim},), got {goal.shape}")
             check_finite("goal", goal)
+            cost = task.with_goal(cost, goal)
         params = self.default_params() if params is None else params
-        return MPPIState(u=u, key=key, temperature=jnp.asarray(params.temperature, jnp.float32), goal=goal)
+        check_params(params)
+        return MPPIState(u=u, key=key, temperature=jnp.asarray(params.temperature, jnp.float32), cost=cost)
 
     def _check_x(self, x):
         x = jnp.asarray(x, jnp.float32)
-        if x.shape != (self.config.state_dim,):
-            raise ValueError(f"x must have shape ({self.config.state_dim},), got {x.shape}")
+        if x.shape != (self.task.state_dim,):
+            raise ValueError(f"x must have shape ({self.task.state_dim},), got {x.shape}")
         check_finite("x", x)
         return x
-
-    def _ctx(self, goal: Array, params: MPPIParams) -> CostContext:
-        cfg = self.config
-        return CostContext(
-            goal=goal,
-            gamma=params.gamma,
-            q=jnp.asarray(cfg.q, jnp.float32),
-            r=jnp.asarray(cfg.r, jnp.float32),
-            q_scale=params.q_scale,
-            r_scale=params.r_scale,
-        )
 
     # --------------------------------------------------------------------------------------- rollouts
     def _predict(self, x: Array, u: Array) -> Prediction:
         return jax.vmap(lambda xi, ui: as_prediction(self.model(xi, ui)))(x, u)
 
     def _sigma(self, pred: Prediction) -> Array:
-        return uncertainty(pred, self.config.uncertainty, self.config.uncertainty_dims)
+        return self.task.sigma(pred)
 
-    def rollout_costs(self, x0: Array, v: Array, ctx: CostContext, key: Array, risk: float | Array = 0.0) -> Array:
-        """Cost S (eq. 3.6) of each control sequence. x0: (dx,); v: (N, T, du) -> (N,).
+    def rollout_costs(self, x0: Array, v: Array, cost: Any, key: Array, risk: float | Array = 0.0) -> Array:
+        """Cost S (eq. 3.6) of each control sequence. x0: (dx,); v: (N, T, du); cost: the task's cost
+        parameters -> (N,).
 
         Deterministic (mean propagation) unless `config.rollouts > 1` or a `sample_fn` is set; then R
         sampled rollouts per sequence, costed by mean + risk·std over them. `key` drives the sampling; the
@@ -378,7 +327,8 @@ class MPPI:
         sampling = self.sample_fn is not None or R > 1
         if not sampling:
             R = 1
-        x = jnp.broadcast_to(x0, (n * R, cfg.state_dim))
+        dx = self.task.state_dim
+        x = jnp.broadcast_to(x0, (n * R, dx))
         vt = jnp.repeat(v, R, axis=0) if R > 1 else v  # (n*R, T, du)
         vt = jnp.swapaxes(vt, 0, 1)  # (T, n*R, du)
         lookahead = cfg.sigma_at == "predicted"
@@ -401,7 +351,7 @@ class MPPI:
                 sigma = self._sigma(pred)
                 x_next = pred.mean
                 if sampling:  # rollout r: the same standard-normal draw for every sequence
-                    eps = jnp.tile(jax.random.normal(k_t, (R, cfg.state_dim), x_next.dtype), (n, 1))
+                    eps = jnp.tile(jax.random.normal(k_t, (R, dx), x_next.dtype), (n, 1))
                     x_next = x_next + jnp.sqrt(jnp.maximum(pred.var, 0.0)) * eps
             return x_next, (x_next, sigma)
 
@@ -409,30 +359,35 @@ class MPPI:
         # xs[j] = x_{j+1}; sig[j] = σ of the model at x_j
         sig = sig[1:] if lookahead else sig  # σ at x_{j+1} (the predicted state) or at x_j (the input)
         xs, vt = xs[:T], vt[:T]
-        run = jax.vmap(jax.vmap(self._running, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, None))
-        S = jnp.sum(run(xs, vt, sig, ctx), axis=0)
+        run = jax.vmap(jax.vmap(self.task.running_cost, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, None))
+        S = jnp.sum(run(xs, vt, sig, cost), axis=0)
         xT = xs[-1]
-        S = S + jax.vmap(self._terminal, in_axes=(0, None))(xT, ctx)
+        S = S + jax.vmap(self.task.terminal_cost, in_axes=(0, None))(xT, cost)
         S = jnp.nan_to_num(S.astype(jnp.float32), nan=_BIG, posinf=_BIG, neginf=-_BIG)
         if R > 1:
             S = S.reshape(n, R)
             S = jnp.mean(S, axis=1) + risk * jnp.std(S, axis=1)
         return S
 
-    def trajectory_cost_pure(self, x0: Array, controls: Array, goal: Array, params: MPPIParams, key: Array) -> Array:
-        """Cost (eq. 3.6) of one control sequence (T, du) from x0 (dx,): () — pure, differentiable."""
-        S = self.rollout_costs(x0, controls[None], self._ctx(goal, params), key, self.config.risk)
-        return S[0]
+    def trajectory_cost_pure(self, x0: Array, controls: Array, cost: Any, key: Array) -> Array:
+        """Cost (eq. 3.6) of one control sequence (T, du) from x0 (dx,) under the task's cost parameters:
+        () — pure, differentiable (in controls and in cost)."""
+        return self.rollout_costs(x0, controls[None], cost, key, self.config.risk)[0]
 
-    def trajectory_cost(self, x0, controls, goal=None, params=None, key=None) -> Array:
-        """Validated, jitted `trajectory_cost_pure` (goal default zeros, key default key(0))."""
+    def trajectory_cost(self, x0, controls, goal=None, cost=None, key=None) -> Array:
+        """Validated, jitted `trajectory_cost_pure` (cost default the task's, with `goal` if given; key
+        default key(0))."""
         x0 = self._check_x(x0)
         controls = jnp.asarray(controls, jnp.float32)
-        if controls.shape != (self.config.horizon, self.config.action_dim):
-            raise ValueError(f"controls must have shape ({self.config.horizon}, {self.config.action_dim}), got {controls.shape}")
-        goal = jnp.zeros((self.config.state_dim,), jnp.float32) if goal is None else jnp.asarray(goal, jnp.float32)
+        shape = (self.config.horizon, self.task.action_dim)
+        if controls.shape != shape:
+            raise ValueError(f"controls must have shape {shape}, got {controls.shape}")
+        check_finite("controls", controls)
+        cost = self.task.default_params() if cost is None else cost
+        if goal is not None:
+            cost = self.task.with_goal(cost, jnp.asarray(goal, jnp.float32))
         key = jax.random.key(0) if key is None else key
-        return self._cost_jit(x0, controls, goal, self.default_params() if params is None else params, key)
+        return self._cost_jit(x0, controls, cost, key)
 
     def predict_trajectory(self, x0: Array, controls: Array) -> tuple[Array, Array]:
         """Mean-propagated states (T + 1, dx) and σ (T,) of one sequence (T', du) from x0 (dx,)."""
@@ -445,23 +400,23 @@ class MPPI:
         return jnp.concatenate([x0[None], xs], 0), sig
 
     # --------------------------------------------------------------------------------------- decision
-    def _iteration(self, x0, u, lam, k_noise, k_roll, ctx, params):
+    def _iteration(self, x0, u, lam, k_noise, k_roll, cost, params):
         """One MPPI update of u (T, du) at temperature lam: returns (u_new, best, mean). k_noise draws the
         control noise; k_roll the sampled outcomes (the same for every iteration of a decision)."""
         cfg = self.config
-        eps = jax.random.normal(k_noise, (cfg.samples, cfg.horizon, cfg.action_dim), jnp.float32)
+        eps = jax.random.normal(k_noise, (cfg.samples, cfg.horizon, self.task.action_dim), jnp.float32)
         eps = eps * params.noise_std
         if cfg.include_nominal:
             eps = eps.at[0].set(0.0)
-        if cfg.periodic:
+        if self.task.periodic_actions:
             v = self.wrap(u[None] + eps)  # (K, T, du) on the circle [u_min, u_max)
         else:
             v = jnp.clip(u[None] + eps, self._u_min, self._u_max)  # (K, T, du), within bounds
         if self._sample_sharding is not None:  # each device rolls out its share of the samples
             v = lax.with_sharding_constraint(v, self._sample_sharding)
-        S = self.rollout_costs(x0, v, ctx, k_roll, cfg.risk)
+        S = self.rollout_costs(x0, v, cost, k_roll, cfg.risk)
         w = sample_weights(S, lam)
-        if cfg.periodic:
+        if self.task.periodic_actions:
             u_new = self.wrap(u + jnp.einsum("k,ktd->td", w, eps))  # eq. 3.8 on the unwrapped noise
         else:
             u_new = jnp.einsum("k,ktd->td", w, v)  # u + Σ w (v − u), eq. 3.8 with the clipped perturbation
@@ -469,7 +424,7 @@ class MPPI:
         return u_new, jnp.min(S), jnp.mean(S)
 
     def wrap(self, u: Array) -> Array:
-        """Map actions onto [u_min, u_max) periodically (for `config.periodic`). (..., du) -> (..., du)."""
+        """Map actions onto [u_min, u_max) periodically (for the task's `periodic_actions`). (..., du) -> (..., du)."""
         period = self._u_max - self._u_min
         w = self._u_min + jnp.mod(u - self._u_min, period)
         return jnp.where(w >= self._u_max, self._u_min, w)  # float rounding of a tiny negative offset
@@ -480,14 +435,13 @@ class MPPI:
         cfg = self.config
         P = cfg.iterations
         x = jnp.asarray(x, jnp.float32)
-        ctx = self._ctx(state.goal, params)
         next_key, key, k_roll = jax.random.split(state.key, 3)
         lam0 = state.temperature if cfg.carry_temperature else jnp.asarray(params.temperature, jnp.float32)
         lam0 = jnp.asarray(lam0, jnp.float32)
         inf = jnp.asarray(jnp.inf, jnp.float32)
 
         def body(p, u, lam, prev_best):
-            u_new, best, mean = self._iteration(x, u, lam, jax.random.fold_in(key, p), k_roll, ctx, params)
+            u_new, best, mean = self._iteration(x, u, lam, jax.random.fold_in(key, p), k_roll, state.cost, params)
             lam_new = jnp.where(p > 0, adapt_temperature(lam, best, prev_best, params.adapt), lam)
             return u_new, lam_new, best, mean
 
@@ -519,7 +473,7 @@ class MPPI:
 
         action = u[0]
         shifted = jnp.concatenate([u[1:], self._u_init[None]], axis=0)
-        new_state = MPPIState(u=shifted, key=next_key, temperature=lam, goal=state.goal)
+        new_state = MPPIState(u=shifted, key=next_key, temperature=lam, cost=state.cost)
         info = MPPIInfo(best_cost=best, mean_cost=mean, iterations=iters, temperature=lam,
                         best_history=bh, temperature_history=lh, controls=u)
         return action, new_state, info
@@ -528,7 +482,9 @@ class MPPI:
         """Validated, jitted `step_pure`: x (dx,) pose (NaN/inf and wrong shapes rejected when concrete)."""
         if not isinstance(state, MPPIState):
             raise ValueError(f"state must be an MPPIState (from planner.init), got {type(state).__name__}")
-        check_last_dim("x", jnp.asarray(x), self.config.state_dim)
+        check_last_dim("x", jnp.asarray(x), self.task.state_dim)
         x = self._check_x(x)
-        return self._step_jit(state, x, self.default_params() if params is None else params)
+        params = self.default_params() if params is None else params
+        check_params(params)
+        return self._step_jit(state, x, params)
 

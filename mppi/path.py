@@ -45,7 +45,8 @@ class PathConfig:
     waypoints N ≥ 3 (including start and goal); samples K; iterations (cap); noise_std (m, the largest
     std of the smooth noise, at the middle of the path); gain (step on the weighted noise); sensitivity h
     (STOMP weighting); tol (relative change of J counted as "no change") and patience (iterations of no
-    change before stopping); bounds lo, hi (2,) in m (the table) and margin (m) kept from its edges;
+    change before stopping); bounds lo, hi (2,) in m (the table; None: taken from the task's
+    `position_bounds` by the runner, see `with_bounds`) and margin (m) kept from its edges;
     respace (re-space waypoints evenly along the path after each update); noise_decay: the noise std is
     noise_std·decay^p at iteration p (annealing, so that J settles and the stopping rule can fire; 1 keeps
     it constant as in STOMP); objective "sum" (eq. 3.14,
@@ -64,8 +65,8 @@ class PathConfig:
     sensitivity: float = 10.0
     tol: float = 1e-3
     patience: int = 5
-    lo: tuple[float, float] = (0.0, 0.0)
-    hi: tuple[float, float] = (10.0, 10.0)
+    lo: tuple[float, float] | None = None
+    hi: tuple[float, float] | None = None
     margin: float = 0.3
     respace: bool = True
     objective: str = "integral"
@@ -86,23 +87,43 @@ class PathConfig:
                 raise ValueError(f"{name} must be > 0 and finite, got {getattr(self, name)}")
         if not (float(self.tol) >= 0):
             raise ValueError(f"tol must be >= 0, got {self.tol}")
+        if not (float(self.margin) >= 0):
+            raise ValueError(f"margin must be >= 0, got {self.margin}")
+        if (self.lo is None) != (self.hi is None):
+            raise ValueError(f"give both lo and hi, or neither (bounds from the task), got lo={self.lo}, hi={self.hi}")
+        if self.lo is None:
+            return
         lo, hi = tuple(map(float, self.lo)), tuple(map(float, self.hi))
         if len(lo) != 2 or len(hi) != 2:
             raise ValueError(f"lo and hi must have 2 entries, got lo={self.lo}, hi={self.hi}")
-        if not (float(self.margin) >= 0):
-            raise ValueError(f"margin must be >= 0, got {self.margin}")
+        if not all(math.isfinite(v) for v in lo + hi):
+            raise ValueError(f"lo and hi must be finite, got lo={lo}, hi={hi}")
         if not all(a + 2 * self.margin < b for a, b in zip(lo, hi)):
             raise ValueError(f"bounds less the margin must be non-empty, got lo={lo}, hi={hi}, margin={self.margin}")
         object.__setattr__(self, "lo", lo)
         object.__setattr__(self, "hi", hi)
 
+    def with_bounds(self, bounds) -> "PathConfig":
+        """This config with lo, hi = bounds ((x0, y0), (x1, y1)) where it has none of its own."""
+        if self.lo is not None:
+            return self
+        if bounds is None:
+            raise ValueError("the path needs bounds: give PathConfig(lo=, hi=) or a task with position_bounds")
+        lo, hi = bounds
+        return dataclasses.replace(self, lo=tuple(lo), hi=tuple(hi))
+
+    def _bounds(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        if self.lo is None:
+            raise ValueError("PathConfig has no bounds (lo, hi): give them, or use with_bounds(task.position_bounds)")
+        return self.lo, self.hi
+
     @property
     def inner_lo(self) -> tuple[float, float]:
-        return tuple(v + self.margin for v in self.lo)
+        return tuple(v + self.margin for v in self._bounds()[0])
 
     @property
     def inner_hi(self) -> tuple[float, float]:
-        return tuple(v - self.margin for v in self.hi)
+        return tuple(v - self.margin for v in self._bounds()[1])
 
 
 class PathInfo(NamedTuple):
@@ -211,14 +232,14 @@ def optimize_path_pure(uncertainty_fn: Callable, start: Array, goal: Array, conf
     return bestX, info
 
 
-def gridded(fn: Callable, lo=(0.0, 0.0), hi=(10.0, 10.0), nodes: tuple[int, int] = (101, 101),
+def gridded(fn: Callable, lo: tuple[float, float], hi: tuple[float, float], nodes: tuple[int, int] = (101, 101),
             smooth: float = 0.0) -> Callable:
     """Tabulate a position function once and return its bilinear interpolant (clamped at the edges).
 
     fn: positions (..., 2) -> (...), evaluated here at a grid of nodes (nx, ny) spanning [lo, hi] (m) in
     one call; returns positions (..., 2) -> (...), pure and cheap. For Algorithm 2 with an expensive model:
     the uncertainty of a position does not change while a path is optimised, so one map serves every
-    iteration, sample and episode (with 101 × 101 nodes on the 10 m table: 0.1 m spacing).
+    iteration, sample and episode (101 × 101 nodes on a 10 m table: 0.1 m spacing).
     smooth (m): blur the table with a Gaussian of this standard deviation (edges extended) — the expected
     value of fn at a position known only to about `smooth`; for a path that a controller follows with
     that tracking error it keeps the path off the edge of an uncertain region. 0: no blur.
@@ -256,20 +277,22 @@ def gridded(fn: Callable, lo=(0.0, 0.0), hi=(10.0, 10.0), nodes: tuple[int, int]
 
 
 def check_in_bounds(name: str, xy, config: PathConfig) -> None:
-    """Raise `ValueError` if a concrete (2,) position lies off the table (outside lo..hi)."""
+    """Raise `ValueError` if a concrete (2,) position lies outside the config's bounds (lo..hi)."""
+    lo, hi = config._bounds()
     if is_concrete(xy):
         a = np.asarray(xy)
-        if np.any(a < np.asarray(config.lo)) or np.any(a > np.asarray(config.hi)):
-            raise ValueError(f"{name} must lie on the table [{config.lo}, {config.hi}], got {a.tolist()}")
+        if np.any(a < np.asarray(lo)) or np.any(a > np.asarray(hi)):
+            raise ValueError(f"{name} must lie within the bounds [{lo}, {hi}], got {a.tolist()}")
 
 
 def optimize_path(uncertainty_fn: Callable, start: Array, goal: Array, config: PathConfig = PathConfig(),
-                  key: Array | None = None) -> tuple[Array, PathInfo]:
+                  key: Array | None = None, bounds=None) -> tuple[Array, PathInfo]:
     """Algorithm 2: a low-uncertainty path of `config.waypoints` positions from start to goal.
 
     uncertainty_fn: positions (..., 2) in m -> σ (...) (broadcasting; e.g. the model's σ averaged over a
     fixed set of actions and headings, `dynamics.uncertainty.position_uncertainty`). start, goal: (2,) m,
-    on the table. key: PRNG key (same key → same path). Returns waypoints (N, 2) — waypoints[0] = start,
+    within the bounds. key: PRNG key (same key → same path). bounds: ((x0, y0), (x1, y1)) m where the
+    config has none (e.g. `task.position_bounds`). Returns waypoints (N, 2) — waypoints[0] = start,
     waypoints[-1] = goal, the rest inside the bounds less the margin — and a `PathInfo`.
     """
     if not callable(uncertainty_fn):
@@ -278,6 +301,7 @@ def optimize_path(uncertainty_fn: Callable, start: Array, goal: Array, config: P
         raise ValueError(f"config must be a PathConfig, got {type(config).__name__}")
     if key is None:
         raise ValueError("key must be a PRNG key, got None")
+    config = config.with_bounds(bounds)
     start = jnp.asarray(start, jnp.float32)
     goal = jnp.asarray(goal, jnp.float32)
     for name, v in (("start", start), ("goal", goal)):

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import json
 import os
 import platform
 import statistics
@@ -97,8 +96,6 @@ def table(rows: list[dict], columns: list[str]) -> str:
 def write(name: str, out: str | None, payload: dict) -> Path:
     """Write the benchmark's JSON (atomically) and return its path."""
     path = Path(out) if out else Path(__file__).resolve().parents[1] / "benchmarks" / "results" / f"{name}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps({"benchmark": name, "machine": machine(), **payload}, indent=2, sort_keys=True))
-    os.replace(tmp, path)
-    return path
+    from train.data import write_json
+
+    return write_json(path, {"benchmark": name, "machine": machine(), **payload})

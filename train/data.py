@@ -1,4 +1,4 @@
-"""Files: push datasets (`.npz` + JSON header) and the atomic-write helpers every fmplan file goes through.
+"""Files: transition datasets (`.npz` + JSON header) and the atomic-write helpers every fmplan file goes through.
 
 A dataset file is a NumPy `.npz` archive holding the float32 arrays `x`, `u`, `x_next` and one more
 entry, `header`, a JSON document (as a uint8 array) with `format`, `version`, the world config, the
@@ -9,8 +9,10 @@ an fmplan dataset of a known version is refused with a message saying why.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
+import math
 import os
 import tempfile
 import zipfile
@@ -29,6 +31,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; a written file gets the umask's mode
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -41,9 +44,46 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     return path
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """`atomic_write_bytes` for UTF-8 text."""
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def _strict(o):
+    """o with NaN/inf as None, dataclasses as dicts and NumPy/JAX values as Python values, recursively."""
+    if dataclasses.is_dataclass(o) and not isinstance(o, type):
+        return _strict(dataclasses.asdict(o))
+    if isinstance(o, dict):
+        return {str(k): _strict(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_strict(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _strict(o.tolist())
+    if isinstance(o, (np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, (float, np.floating)):
+        v = float(o)
+        return v if math.isfinite(v) else None
+    if hasattr(o, "__array__") and getattr(o, "shape", None) is not None:  # a JAX array
+        return _strict(np.asarray(o))
+    return o
+
+
+def to_json(obj: Any) -> str:
+    """Strict JSON text (RFC 8259) of obj: NaN and ±inf become null, NumPy and JAX values plain numbers;
+    anything else that `json` cannot write raises TypeError. The one JSON writer of fmplan."""
+    return json.dumps(_strict(obj), indent=2, sort_keys=True, allow_nan=False)
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> Path:
+    """Write `to_json(obj)` to path atomically. Returns the path."""
+    return atomic_write_text(path, to_json(obj) + "\n")
 
 
 def atomic_save_figure(fig, path: str | os.PathLike, **kwargs) -> Path:
@@ -89,11 +129,11 @@ def read_npz(path: str | os.PathLike, expected_format: str, max_version: int) ->
 
 
 def save_dataset(path: str | os.PathLike, ds, meta: dict[str, Any] | None = None) -> Path:
-    """Save a `sims.push.Dataset` with a JSON header (`meta`: config, lesions, seed, ...; JSON-able)."""
-    from sims.push import Dataset
+    """Save a `dynamics.data.Dataset` with a JSON header (`meta`: config, lesions, seed, ...; JSON-able)."""
+    from dynamics.data import Dataset
 
     if not isinstance(ds, Dataset):
-        raise ValueError(f"ds must be a sims.push.Dataset, got {type(ds).__name__}")
+        raise ValueError(f"ds must be a dynamics.data.Dataset (sims.push.Dataset), got {type(ds).__name__}")
     arrays = {k: np.asarray(getattr(ds, k), np.float32) for k in Dataset._fields}
     _check_dataset_arrays(arrays, str(path))
     header = {"format": DATASET_FORMAT, "version": DATASET_VERSION, "n": int(arrays["x"].shape[0]), "meta": meta or {}}
@@ -101,10 +141,10 @@ def save_dataset(path: str | os.PathLike, ds, meta: dict[str, Any] | None = None
 
 
 def load_dataset(path: str | os.PathLike):
-    """Load a dataset saved by `save_dataset` -> (Dataset, meta)."""
+    """Load a dataset saved by `save_dataset` -> (dynamics.data.Dataset, meta); imports no simulator."""
     import jax.numpy as jnp
 
-    from sims.push import Dataset
+    from dynamics.data import Dataset
 
     arrays, header = read_npz(path, DATASET_FORMAT, DATASET_VERSION)
     missing = [k for k in Dataset._fields if k not in arrays]
@@ -120,8 +160,8 @@ def load_dataset(path: str | os.PathLike):
 def _check_dataset_arrays(arrays: dict[str, np.ndarray], where: str) -> None:
     x, u, xn = arrays["x"], arrays["u"], arrays["x_next"]
     n = x.shape[0] if x.ndim == 2 else -1
-    if x.shape != (n, 3) or u.shape != (n, 1) or xn.shape != (n, 3) or n <= 0:
-        raise ValueError(f"{where}: dataset arrays must be x (n,3), u (n,1), x_next (n,3) with n > 0; "
+    if n <= 0 or u.ndim != 2 or u.shape[0] != n or xn.shape != x.shape:
+        raise ValueError(f"{where}: dataset arrays must be x (n, dx), u (n, du), x_next (n, dx) with n > 0; "
                          f"got {x.shape}, {u.shape}, {xn.shape}")
     for k, a in arrays.items():
         if not np.all(np.isfinite(a)):

@@ -72,7 +72,7 @@ class Demo:
     # 1 -------------------------------------------------------------------------------------------
     def data_and_model(self):
         from train.data import save_dataset
-        from train.experiments.push import h1_world, lesion_model, lesion_region
+        from train.experiments.push_scenario import h1_world, lesion_model, lesion_region
         from train.plots import plot_dataset
 
         t0 = time.perf_counter()
@@ -98,7 +98,7 @@ class Demo:
 
     # 2 -------------------------------------------------------------------------------------------
     def heatmap(self):
-        from train.experiments.push import h1_world, lesion_region
+        from train.experiments.push_scenario import h1_world, lesion_region
         from train.report import lesion_contrast, plot_uncertainty_map, uncertainty_map
 
         f = self.model.forward()
@@ -123,8 +123,8 @@ class Demo:
         from train.experiments.push import h1
 
         res = h1(self.setup, out=self.folder, model=self.model)
-        a, b = res["averse"], res["no_uncertainty_cost"]
-        keep = ("success_rate", "hole_rate", "timeout_rate", "mean_pushes_success", "planning_time_per_push_s")
+        a, b = res["arms"]["averse"], res["arms"]["no_uncertainty_cost"]
+        keep = ("success_rate", "failure_rate", "timeout_rate", "steps_success_mean", "planning_time_per_step_s")
         self.doc.results["h1"] = {"gamma": res["gamma"], "averse": {k: a.get(k) for k in keep},
                                   "no_uncertainty_cost": {k: b.get(k) for k in keep}, "episodes": self.setup.episodes}
         sec = self.doc.add(Section(
@@ -132,8 +132,8 @@ class Demo:
             f"{self.setup.episodes} start/goal pairs on opposite sides of the lesion, whose straight line "
             f"crosses the hole at its centre; Algorithm 1 with γ = {res['gamma']:g} and with γ = 0."))
         sec.tables.append((["planner", "success", "hole", "timeout", "pushes (successes)"],
-                           [[f"γ = {res['gamma']:g}", a["success_rate"], a["hole_rate"], a["timeout_rate"], a.get("mean_pushes_success")],
-                            ["γ = 0", b["success_rate"], b["hole_rate"], b["timeout_rate"], b.get("mean_pushes_success")]]))
+                           [[f"γ = {res['gamma']:g}", a["success_rate"], a["failure_rate"], a["timeout_rate"], a["steps_success_mean"]],
+                            ["γ = 0", b["success_rate"], b["failure_rate"], b["timeout_rate"], b["steps_success_mean"]]]))
         sec.figures += [(name, "H1 trajectories over the uncertainty map") for name in res.get("figures", [])]
 
     # 4 -------------------------------------------------------------------------------------------
@@ -141,12 +141,11 @@ class Demo:
         from train.experiments.push import h3
 
         res = h3(self.setup, out=self.folder, model=self.model)
-        rows, keep = [], ("success_rate", "hole_rate", "mean_pushes_success", "planning_time_per_push_s")
+        rows, keep = [], ("success_rate", "failure_rate", "steps_success_mean", "planning_time_per_step_s")
         self.doc.results["h3"] = {}
-        for name in ("algorithm_1", "algorithm_2"):
-            s = res[name]
+        for name, s in res["arms"].items():
             self.doc.results["h3"][name] = {k: s.get(k) for k in keep}
-            rows.append([name, s["success_rate"], s["hole_rate"], s.get("mean_pushes_success"), s["planning_time_per_push_s"]])
+            rows.append([s["label"], s["success_rate"], s["failure_rate"], s["steps_success_mean"], s["planning_time_per_step_s"]])
         sec = self.doc.add(Section(
             "4. H3: Algorithm 1 against Algorithm 2",
             "Algorithm 2 first optimises a low-uncertainty path (path integral over waypoints), then MPPI with "

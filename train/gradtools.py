@@ -11,7 +11,7 @@ and parameters. The pieces here are what notebooks/02 and 03 and tests/test_grad
   "reality"; `mean_step(model)` plays it with a model's mean), a fixed number of pushes and no early stop
   (an episode that ends when the goal is reached is a discontinuous function of the parameters).
   With `patience = 0` (fixed MPPI iterations, `lax.scan`) the outcome is differentiable w.r.t.
-  `MPPIParams` — γ, λ, the noise — through the softmax update (eq. 3.7–3.8), but only piecewise:
+  `MPPIParams` (λ, the noise) and the task's cost parameters (γ, Q, R) through the softmax update (eq. 3.7–3.8), but only piecewise:
   eq. 3.13's λ switch (δ > 0) and periodic action wrapping are jumps, and at λ far below the spread of
   the sampled costs the weights are nearly an argmax, so the outcome is rough and its exact pointwise
   gradient large and erratic (measured in notebooks/02). Use δ = 0, clipped actions and λ of the order
@@ -151,29 +151,30 @@ def projected_descent(cost_fn: Callable, x0, steps: int, learning_rate: float,
     return Refined(best_x, best_c, jnp.concatenate([costs, c_last[None]]))
 
 
-def refine_plan(planner, x0, controls, goal, params, key, steps: int = 50, learning_rate: float = 0.02) -> Refined:
-    """Refine a control sequence by projected Adam on its rollout cost under `planner`'s model and cost.
+def refine_plan(planner, x0, controls, goal, key, cost=None, steps: int = 50, learning_rate: float = 0.02) -> Refined:
+    """Refine a control sequence by projected Adam on its rollout cost under `planner`'s model and task.
 
-    planner: `mppi.mppi.MPPI`; x0: (dx,) start; controls: (T, du) e.g. `MPPIInfo.controls`; goal: (dx,);
-    params: `MPPIParams`; key: the rollout key (fixed, so a sampled cost is a deterministic function of the
-    controls). The iterates stay within the planner's action bounds: clipped, or wrapped round for
-    periodic actions (`MPPIConfig.periodic`, as MPPI itself does). Pure and jittable (steps and
-    learning_rate are Python numbers). Returns `Refined` (history[0] = the cost of `controls`).
+    planner: `mppi.MPPI`; x0: (dx,) start; controls: (T, du) e.g. `MPPIInfo.controls`; goal: (dx,); key: the
+    rollout key (fixed, so a sampled cost is a deterministic function of the controls); cost: the task's
+    cost parameters (default the task's). The iterates stay within the task's action bounds: clipped, or
+    wrapped round for periodic actions (as MPPI itself does). Pure and jittable (steps and learning_rate
+    are Python numbers). Returns `Refined` (history[0] = the cost of `controls`).
     """
     import jax.numpy as jnp
 
-    cfg = planner.config
-    if cfg.periodic:
+    task = planner.task
+    if task.periodic_actions:
         project = planner.wrap
     else:
-        lo = -jnp.inf if cfg.u_min is None else jnp.asarray(cfg.u_min, jnp.float32)
-        hi = jnp.inf if cfg.u_max is None else jnp.asarray(cfg.u_max, jnp.float32)
+        lo = -jnp.inf if task.u_min is None else jnp.asarray(task.u_min, jnp.float32)
+        hi = jnp.inf if task.u_max is None else jnp.asarray(task.u_max, jnp.float32)
         project = lambda u: jnp.clip(u, lo, hi)  # noqa: E731
+    cost = planner.default_cost(goal) if cost is None else task.with_goal(cost, jnp.asarray(goal, jnp.float32))
 
-    def cost(u):
-        return planner.trajectory_cost_pure(x0, u, goal, params, key)
+    def objective(u):
+        return planner.trajectory_cost_pure(x0, u, cost, key)
 
-    return projected_descent(cost, controls, steps, learning_rate, project)
+    return projected_descent(objective, controls, steps, learning_rate, project)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -194,18 +195,19 @@ def mean_step(model_fn: Callable) -> Callable:
     return lambda x, u: as_prediction(model_fn(x, u)).mean
 
 
-def closed_loop(planner, step_fn: Callable, start, goal, key, params, pushes: int) -> ClosedLoop:
+def closed_loop(planner, step_fn: Callable, start, goal, key, params, pushes: int, cost=None) -> ClosedLoop:
     """`pushes` decisions of `planner` (an `MPPI`) from `start` (dx,) towards `goal` (dx,), each applied to
-    `step_fn(x, u) -> x'` (pure). No early stop. Pure; vmap it over episodes, grad it w.r.t. `params`
-    (`MPPIParams`) when `planner.config.patience == 0` (a `lax.while_loop` has no reverse-mode gradient;
-    see the module doc for where the gradient is meaningful)."""
+    `step_fn(x, u) -> x'` (pure). No early stop. params: `MPPIParams`; cost: the task's cost parameters
+    (default the task's). Pure; vmap it over episodes, grad it w.r.t. `params` or `cost` (γ, Q, R) when
+    `planner.config.patience == 0` (a `lax.while_loop` has no reverse-mode gradient; see the module doc
+    for where the gradient is meaningful)."""
     import jax
     import jax.numpy as jnp
 
     if isinstance(pushes, bool) or not isinstance(pushes, int) or pushes < 1:
         raise ValueError(f"pushes must be an int >= 1, got {pushes!r}")
     start = jnp.asarray(start, jnp.float32)
-    state0 = planner.init(key, goal=goal, params=params)
+    state0 = planner.init(key, goal=goal, params=params, cost=cost)
 
     def body(carry, _):
         x, state = carry
@@ -231,21 +233,21 @@ def final_distance(states, goal):
     return distances_to_goal(states, goal)[..., -1]
 
 
-def mean_distances(planner, step_fn: Callable, starts, goals, keys, params, pushes: int):
+def mean_distances(planner, step_fn: Callable, starts, goals, keys, params, pushes: int, cost=None):
     """Mean over E episodes of the distance to the goal after n = 0..pushes closed-loop decisions:
     starts, goals (E, dx), keys (E,) PRNG keys -> (pushes + 1,) m. Pure; `jax.jacrev` it w.r.t. `params`
-    for the sensitivity of the outcome after every number of pushes at once."""
+    or `cost` for the sensitivity of the outcome after every number of pushes at once."""
     import jax
     import jax.numpy as jnp
 
-    loops = jax.vmap(lambda s, g, k: closed_loop(planner, step_fn, s, g, k, params, pushes))(starts, goals, keys)
+    loops = jax.vmap(lambda s, g, k: closed_loop(planner, step_fn, s, g, k, params, pushes, cost))(starts, goals, keys)
     return jnp.mean(distances_to_goal(loops.states, jnp.asarray(goals, jnp.float32)), axis=0)
 
 
-def mean_final_distance(planner, step_fn: Callable, starts, goals, keys, params, pushes: int):
+def mean_final_distance(planner, step_fn: Callable, starts, goals, keys, params, pushes: int, cost=None):
     """Mean over E episodes of `final_distance` after `pushes` closed-loop decisions -> (): the last entry of
     `mean_distances`, the scalar to `jax.grad` for a sensitivity."""
-    return mean_distances(planner, step_fn, starts, goals, keys, params, pushes)[-1]
+    return mean_distances(planner, step_fn, starts, goals, keys, params, pushes, cost)[-1]
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -4,12 +4,11 @@
 from __future__ import annotations
 
 import html
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from train.data import atomic_write_text
+from train.data import atomic_write_text, write_json
 
 
 @dataclass
@@ -33,7 +32,7 @@ class ReportDoc:
     def write(self, folder: str | Path) -> Path:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(folder / "results.json", json.dumps(self.results, indent=2, sort_keys=True, default=_jsonable))
+        write_json(folder / "results.json", self.results)
         atomic_write_text(folder / "index.md", self.markdown())
         atomic_write_text(folder / "index.html", self.html())
         return folder / "index.html"
@@ -77,13 +76,3 @@ def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.4g}"
     return str(v)
-
-
-def _jsonable(v: Any):
-    import numpy as np
-
-    if isinstance(v, (np.generic,)):
-        return v.item()
-    if hasattr(v, "tolist"):
-        return np.asarray(v).tolist()
-    raise TypeError(f"not JSON-serialisable: {type(v).__name__}")

@@ -6,7 +6,7 @@ batched inside — for P configurations at once: the swept numbers become arrays
 key, so configurations are compared on the same episodes (common random numbers), and a row of the
 sweep equals the same configuration run alone.
 
-Only numeric parameters that keep array shapes can be vmapped (MPPI's γ, λ, δ, noise, Q/R scales;
+Only numeric parameters that keep array shapes can be vmapped (MPPI's λ, δ, noise; the task's γ, Q/R scales;
 the stiffness law's K_free, K_max, slope, centre; IGMM novelty). Shape-changing parameters (MPPI's
 samples K and horizon T, IGMM capacity) are swept by an outer Python loop over `shapes`, which
 compiles once per shape.
@@ -30,7 +30,6 @@ import csv
 import dataclasses
 import io
 import itertools
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -159,7 +158,7 @@ def rows(table: Mapping[str, np.ndarray], metrics: Mapping[str, np.ndarray]) -> 
 
 def write_outputs(folder: str | Path, rows_: list[dict], meta: dict, param_names: Sequence[str], metric: str) -> dict:
     """Write sweep.csv, sweep.json (pandas-free: {"meta", "rows"}) and sweep.png (metric vs 1 or 2 params)."""
-    from train.data import atomic_write_text
+    from train.data import atomic_write_text, write_json
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -168,7 +167,7 @@ def write_outputs(folder: str | Path, rows_: list[dict], meta: dict, param_names
     writer.writeheader()
     writer.writerows(rows_)
     atomic_write_text(folder / "sweep.csv", buf.getvalue())
-    atomic_write_text(folder / "sweep.json", json.dumps({"meta": meta, "rows": rows_}, indent=2))
+    write_json(folder / "sweep.json", {"meta": meta, "rows": rows_})
     plot_sweep(rows_, param_names, metric, folder / "sweep.png")
     return {"csv": str(folder / "sweep.csv"), "json": str(folder / "sweep.json"), "png": str(folder / "sweep.png")}
 
@@ -215,9 +214,11 @@ def _edges(v: Sequence[float]) -> np.ndarray:
 # ------------------------------------------------------------------------------------------------
 # Targets: what a sweep evaluates
 # ------------------------------------------------------------------------------------------------
-PUSH_PARAMS = {  # sweep name -> MPPIParams field
-    "gamma": "gamma", "temperature": "temperature", "lambda": "temperature", "adapt": "adapt", "delta": "adapt",
-    "noise": "noise_std", "q_scale": "q_scale", "r_scale": "r_scale",
+PUSH_PARAMS = {  # sweep name -> (pytree, field, how the value applies): the planner's MPPIParams or the task's CostParams
+    "gamma": ("cost", "gamma", "set"), "temperature": ("planner", "temperature", "set"),
+    "lambda": ("planner", "temperature", "set"), "adapt": ("planner", "adapt", "set"),
+    "delta": ("planner", "adapt", "set"), "noise": ("planner", "noise_std", "set"),
+    "q_scale": ("cost", "q", "scale"), "r_scale": ("cost", "r", "scale"),
 }
 PUSH_SHAPES = ("samples", "horizon")
 IMPEDANCE_PARAMS = {"k_free": "k_free", "k_max": "k_max", "slope": "slope", "centre": "centre", "novelty": "novelty_p"}
@@ -246,7 +247,8 @@ def push_target(episodes: int, quick: bool = False, seed: int = 0, samples: int 
                 horizon: int | None = None, model=None) -> Target:
     """H1's problem (pairs across the hole inside the lesion, E-MDN planner) for `episodes` episodes.
 
-    Metrics per configuration: success_rate, hole_rate, timeout_rate, mean_pushes (over successes).
+    Metrics per configuration: success_rate, failure_rate (into the hole), timeout_rate, steps_success_mean
+    (pushes to goal, over the successful episodes).
     samples/horizon: MPPI's K and T (shape parameters; one compilation per value). model: a
     `train.experiments.push.LesionModel` to reuse (default: fitted here, which takes a while).
     """
@@ -262,24 +264,27 @@ def push_target(episodes: int, quick: bool = False, seed: int = 0, samples: int 
     world = pe.h1_world(setup)
     overrides = {k: v for k, v in (("samples", samples), ("horizon", horizon)) if v is not None}
     cfg = setup.planner(**overrides)
-    planner = pe.make_planner(model.forward(), cfg)
+    planner = pe.make_planner(model.forward(), setup.task(world), cfg)
     batch = pe.episode_batch_fn(world, planner, setup)
     key = jax.random.key(seed)
     starts, goals = pe.crossing_pairs(setup, jax.random.fold_in(key, 2))
     starts, goals = jnp.asarray(starts), jnp.asarray(goals)
     keys = jax.random.split(jax.random.fold_in(key, 3), episodes)
-    defaults = planner.default_params()
+    defaults = {"planner": planner.default_params(), "cost": planner.default_cost()}
 
     def fn(values: dict, key_unused) -> dict:
-        p = defaults
+        trees = dict(defaults)
         for name, v in values.items():
-            field = PUSH_PARAMS[name]
-            p = p._replace(**{field: jnp.broadcast_to(v, jnp.shape(getattr(p, field))).astype(jnp.float32)})
-        res = batch(starts, goals, keys, p)
+            tree, field, how = PUSH_PARAMS[name]
+            old = getattr(trees[tree], field)
+            new = old * v if how == "scale" else jnp.broadcast_to(v, jnp.shape(old))
+            trees[tree] = trees[tree]._replace(**{field: new.astype(jnp.float32)})
+        res = batch(starts, goals, keys, trees["planner"], trees["cost"])
         succ = res.success.astype(jnp.float32)
-        return {"success_rate": jnp.mean(succ), "hole_rate": jnp.mean(res.failed.astype(jnp.float32)),
-                "timeout_rate": 1.0 - jnp.mean(succ) - jnp.mean(res.failed.astype(jnp.float32)),
-                "mean_pushes": jnp.sum(res.pushes * succ) / jnp.maximum(jnp.sum(succ), 1.0)}
+        fail = res.failed.astype(jnp.float32)
+        return {"success_rate": jnp.mean(succ), "failure_rate": jnp.mean(fail),
+                "timeout_rate": 1.0 - jnp.mean(succ) - jnp.mean(fail),
+                "steps_success_mean": jnp.sum(res.steps * succ) / jnp.maximum(jnp.sum(succ), 1.0)}
 
     meta = {"target": "push", "episodes": episodes, "max_pushes": setup.max_pushes, "samples": cfg.samples,
             "horizon": cfg.horizon, "iterations": cfg.iterations, "preset": setup.preset, "quick": quick}

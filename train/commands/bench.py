@@ -33,7 +33,7 @@ def run(args) -> int:
     import tempfile
     from pathlib import Path
 
-    from train.data import atomic_write_text
+    from train.data import write_json
 
     found = available()
     if args.list:
@@ -58,6 +58,6 @@ def run(args) -> int:
             if rc:
                 raise RuntimeError(f"benchmark {name} exited with {rc}")
             combined[name] = json.loads(out.read_text())
-    atomic_write_text(args.out, json.dumps(combined, indent=2, sort_keys=True))
+    write_json(args.out, combined)
     print(f"results -> {args.out}")
     return 0

@@ -16,15 +16,15 @@ def add_arguments(p) -> None:
     p.add_argument("--quick", action="store_true", help="8 episodes per setting, 4 in H2 (a few minutes on 2 cores)")
 
 
-def _line(name: str, s: dict) -> str:
+def _line(s: dict) -> str:
     import math
 
-    text = (f"  {name:34s} success {s['success_rate']:6.1%}  hole {s['hole_rate']:6.1%}  "
-            f"pushes to goal {s['mean_pushes_success']:5.1f}  iterations/push {s['mean_iterations_per_push']:4.1f}")
-    if "latency_per_push_s" in s and math.isfinite(s["latency_per_push_s"]):
-        text += f"  planning {1e3 * s['latency_per_push_s']:.1f} ms/push (one episode)"
-    if math.isfinite(s.get("planning_time_per_push_s", float("nan"))):
-        text += f", {1e3 * s['planning_time_per_push_s']:.1f} ms/push (batch, amortised)"
+    text = (f"  {s['label']:36s} success {s['success_rate']:6.1%}  hole {s['failure_rate']:6.1%}  "
+            f"pushes to goal {s['steps_success_mean']:5.1f}  iterations/push {s['iterations_per_step']:4.1f}")
+    if math.isfinite(s.get("latency_per_step_s", float("nan"))):
+        text += f"  planning {1e3 * s['latency_per_step_s']:.1f} ms/push (one episode)"
+    if math.isfinite(s.get("planning_time_per_step_s", float("nan"))):
+        text += f", {1e3 * s['planning_time_per_step_s']:.1f} ms/push (batch, amortised)"
     return text
 
 
@@ -41,15 +41,8 @@ def run(args) -> int:
     results = run_experiments(names, setup, args.out)
     for name, r in results.items():
         print(f"{name}:")
-        if name == "h1":
-            print(_line(f"Algorithm 1, gamma = {r['gamma']:g}", r["averse"]))
-            print(_line("Algorithm 1, gamma = 0", r["no_uncertainty_cost"]))
-        elif name == "h2":
-            for model, s in r["models"].items():
-                print(_line(model, s))
-        else:
-            print(_line("Algorithm 1", r["algorithm_1"]))
-            print(_line("Algorithm 2 + waypoint MPPI", r["algorithm_2"]))
+        for arm in r["arms"].values():
+            print(_line(arm))
         for fig in r.get("figures", []):
             print(f"  figure -> {args.out}/{fig}")
         print(f"  numbers -> {args.out}/{name}.json")

@@ -1,0 +1,296 @@
+"""What a planning problem is: the `Task` that every planner and the episode runner read.
+
+A task owns the problem (after hydrax's `Task`, with fmplan's traced parameters): state and action
+dimensions, action bounds and the neutral action, which action and state entries are periodic, how σ is
+reduced from a `Prediction`, the running and terminal costs over a traced cost-parameter pytree, when
+the goal is reached and when an episode has failed (a hazard). A planner owns only how to search
+(`mppi.MPPIConfig`), and a world only what happens (`step(x, u) -> x'`).
+
+Cost parameters are a pytree with a `goal` field (e.g. `CostParams`): the planner keeps them in its
+state, the runner moves their goal along Algorithm 2's waypoints, and sweeps vmap over them and
+gradients reach them like any other traced argument (γ, Q, R, goal).
+
+Write a task in one of three ways:
+- `QuadraticTask(...)`: the thesis's cost γ·σ + eᵀQe + uᵀRu with a goal tolerance and a hazard; the push
+  task (`train.tasks.push_task`) and the two-link arm task are instances of it;
+- `Task.from_costs(running_cost, terminal_cost, state_dim=, action_dim=, ...)`: plain callables
+  `running_cost(x, u, sigma) -> ()` and `terminal_cost(x) -> ()`, as pytorch_mppi users write them;
+- a subclass that overrides `running_cost`, `terminal_cost`, `reached`, `failed`, `default_params`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+from dynamics.protocol import Prediction
+from mppi.costs import UNCERTAINTY_KINDS, pose_error, quadratic, uncertainty
+
+
+class GoalParams(NamedTuple):
+    """The cost parameters of a task whose costs read only the goal. goal: (dx,)."""
+
+    goal: Array
+
+
+class CostParams(NamedTuple):
+    """Traced parameters of `QuadraticTask` (sweep or differentiate any of them).
+
+    goal: (dx,) target state; gamma: () uncertainty weight γ (cost per unit σ); q: (dx,) diagonal state
+    weights; r: (du,) diagonal action weights.
+    """
+
+    goal: Array
+    gamma: Array
+    q: Array
+    r: Array
+
+
+def _floats(name: str, value, size: int) -> tuple[float, ...]:
+    """value as `size` finite floats (a scalar is repeated); ValueError naming `name` otherwise."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        value = (float(value),) * size
+    try:
+        out = tuple(float(v) for v in value)
+    except TypeError as err:
+        raise ValueError(f"{name} must be a number or a sequence of numbers, got {value!r}") from err
+    if len(out) != size:
+        raise ValueError(f"{name} must have {size} entries, got {len(out)}")
+    if not all(math.isfinite(v) for v in out):
+        raise ValueError(f"{name} must be finite, got {out}")
+    return out
+
+
+def _dims(name: str, dims, size: int) -> tuple[int, ...]:
+    out = tuple(int(d) for d in dims)
+    if len(set(out)) != len(out) or not all(0 <= d < size for d in out):
+        raise ValueError(f"{name} must be distinct indices in 0..{size - 1}, got {dims}")
+    return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Task:
+    """A planning problem over states x (dx,) and actions u (du,); subclass it or use `from_costs`.
+
+    Args:
+      state_dim, action_dim: dx, du.
+      u_min, u_max: (du,) action bounds (None: unbounded); with `periodic_actions` one period [u_min, u_max).
+      u_init: (du,) the neutral action that fills a shifted plan (default: the middle of the bounds, or 0).
+      periodic_actions: the actions are points of a circle (the push world's u walks the box's perimeter):
+        samples and updates wrap round instead of being clipped.
+      angle_dims: state entries that are angles (rad): errors to the goal are wrapped to (−π, π].
+      uncertainty, uncertainty_dims: σ = sqrt(Σ_dims var) of the "epistemic" or "total" variance of a
+        `Prediction` (`mppi.costs.uncertainty`).
+      position_dims: the two state entries that are a position on a plane (m), for Algorithm 2's path and
+        its waypoints; None if the task has none.
+      position_bounds: ((lo_x, lo_y), (hi_x, hi_y)) m, where positions may lie (the table); starts and goals
+        are checked against it, and Algorithm 2's path stays inside it.
+    """
+
+    state_dim: int
+    action_dim: int
+    u_min: tuple[float, ...] | None = None
+    u_max: tuple[float, ...] | None = None
+    u_init: tuple[float, ...] | None = None
+    periodic_actions: bool = False
+    angle_dims: tuple[int, ...] = ()
+    uncertainty: str = "epistemic"
+    uncertainty_dims: tuple[int, ...] | None = None
+    position_dims: tuple[int, int] | None = None
+    position_bounds: tuple[tuple[float, float], tuple[float, float]] | None = None
+
+    def __post_init__(self):
+        setf = lambda name, v: object.__setattr__(self, name, v)  # noqa: E731
+        for name in ("state_dim", "action_dim"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+                raise ValueError(f"{name} must be an int > 0, got {v!r}")
+        dx, du = self.state_dim, self.action_dim
+        for name in ("u_min", "u_max"):
+            if getattr(self, name) is not None:
+                setf(name, _floats(name, getattr(self, name), du))
+        lo = self.u_min if self.u_min is not None else (-math.inf,) * du
+        hi = self.u_max if self.u_max is not None else (math.inf,) * du
+        if not all(a < b for a, b in zip(lo, hi)):
+            raise ValueError(f"u_min must be < u_max, got u_min={self.u_min}, u_max={self.u_max}")
+        if self.u_init is None:
+            mid = tuple(0.5 * (a + b) if math.isfinite(a) and math.isfinite(b) else
+                        (a if math.isfinite(a) else (b if math.isfinite(b) else 0.0)) for a, b in zip(lo, hi))
+            setf("u_init", tuple(min(max(m, a), b) for m, a, b in zip(mid, lo, hi)))
+        else:
+            setf("u_init", _floats("u_init", self.u_init, du))
+        if self.periodic_actions and (self.u_min is None or self.u_max is None):
+            raise ValueError("periodic_actions needs finite u_min and u_max (one period)")
+        if not all(a <= v <= b for a, v, b in zip(lo, self.u_init, hi)) or (
+                self.periodic_actions and not all(v < b for v, b in zip(self.u_init, hi))):
+            raise ValueError(f"u_init must lie within [u_min, u_max], got {self.u_init}")
+        setf("angle_dims", _dims("angle_dims", self.angle_dims, dx))
+        if self.uncertainty not in UNCERTAINTY_KINDS:
+            raise ValueError(f"uncertainty must be one of {UNCERTAINTY_KINDS}, got {self.uncertainty!r}")
+        if self.uncertainty_dims is not None:
+            dims = _dims("uncertainty_dims", self.uncertainty_dims, dx)
+            if not dims:
+                raise ValueError("uncertainty_dims must not be empty (None: all)")
+            setf("uncertainty_dims", dims)
+        if self.position_dims is not None:
+            dims = _dims("position_dims", self.position_dims, dx)
+            if len(dims) != 2:
+                raise ValueError(f"position_dims must name 2 state entries, got {self.position_dims}")
+            setf("position_dims", dims)
+        if self.position_bounds is not None:
+            try:
+                (x0, y0), (x1, y1) = self.position_bounds
+                b = ((float(x0), float(y0)), (float(x1), float(y1)))
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"position_bounds must be ((x0, y0), (x1, y1)), got {self.position_bounds!r}") from err
+            if not all(math.isfinite(v) for v in b[0] + b[1]) or not (b[0][0] < b[1][0] and b[0][1] < b[1][1]):
+                raise ValueError(f"position_bounds must be finite with lo < hi, got {b}")
+            if self.position_dims is None:
+                raise ValueError("position_bounds needs position_dims")
+            setf("position_bounds", b)
+
+    # ------------------------------------------------------------------ what subclasses override
+    def default_params(self) -> Any:
+        """The cost-parameter pytree with its defaults; it must have a `goal` (dx,) field."""
+        return GoalParams(goal=jnp.zeros((self.state_dim,), jnp.float32))
+
+    def running_cost(self, x: Array, u: Array, sigma: Array, params: Any) -> Array:
+        """Cost of reaching x (dx,) by action u (du,) where the model's σ is sigma (): -> ()."""
+        return jnp.zeros((), jnp.float32)
+
+    def terminal_cost(self, x: Array, params: Any) -> Array:
+        """Cost of ending a plan at x (dx,): -> ()."""
+        return jnp.zeros((), jnp.float32)
+
+    def reached(self, x: Array, goal: Array) -> Array:
+        """Whether x (dx,) has reached goal (dx,): () bool. The default never does (episodes time out)."""
+        return jnp.asarray(False)
+
+    def failed(self, x: Array) -> Array:
+        """Whether x (dx,) is a failure that ends an episode (a hazard): () bool. Default: never."""
+        return jnp.asarray(False)
+
+    def without_uncertainty(self, params: Any) -> Any:
+        """The same costs with the uncertainty term off (Algorithm 2's follower, eq. 3.15)."""
+        raise NotImplementedError(f"{type(self).__name__} does not say how to turn its uncertainty cost off "
+                                  "(needed by Algorithm 2's waypoint follower): override without_uncertainty")
+
+    # ------------------------------------------------------------------ shared helpers
+    def sigma(self, pred: Prediction) -> Array:
+        """σ of a prediction (..., dx) -> (...), by this task's `uncertainty` and `uncertainty_dims`."""
+        return uncertainty(pred, self.uncertainty, self.uncertainty_dims)
+
+    def error(self, x: Array, goal: Array) -> Array:
+        """x − goal with the angle entries wrapped to (−π, π]. (..., dx) -> (..., dx)."""
+        return pose_error(x, goal, self.angle_dims)
+
+    def with_goal(self, params: Any, goal: Array) -> Any:
+        """params with its goal replaced by goal (dx,)."""
+        return params._replace(goal=goal)
+
+    def position(self, x: Array) -> Array:
+        """The planar position of x: (..., dx) -> (..., 2) (needs `position_dims`)."""
+        if self.position_dims is None:
+            raise ValueError(f"{type(self).__name__} has no position_dims")
+        return x[..., jnp.asarray(self.position_dims)]
+
+    @staticmethod
+    def from_costs(running_cost: Callable, terminal_cost: Callable | None = None, **fields) -> "Task":
+        """A task from plain callables: running_cost(x (dx,), u (du,), sigma ()) -> (), terminal_cost(x) -> ()
+        (or None). fields: the `Task` fields (state_dim and action_dim are required)."""
+        if not callable(running_cost):
+            raise ValueError(f"running_cost must be callable, got {type(running_cost).__name__}")
+        if terminal_cost is not None and not callable(terminal_cost):
+            raise ValueError(f"terminal_cost must be callable or None, got {type(terminal_cost).__name__}")
+        missing = [k for k in ("state_dim", "action_dim") if k not in fields]
+        if missing:
+            raise ValueError(f"a task from plain costs needs {' and '.join(missing)}: "
+                             f"MPPI(model, running_cost, terminal_cost, config, state_dim=..., action_dim=...)")
+        return CallableTask(running=running_cost, terminal=terminal_cost, **fields)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CallableTask(Task):
+    """A `Task` whose costs are plain callables (see `Task.from_costs`); they see no traced parameters."""
+
+    running: Callable | None = None
+    terminal: Callable | None = None
+    done: Callable | None = None
+
+    def running_cost(self, x, u, sigma, params):
+        return self.running(x, u, sigma)
+
+    def terminal_cost(self, x, params):
+        return jnp.zeros((), x.dtype) if self.terminal is None else self.terminal(x)
+
+    def reached(self, x, goal):
+        return jnp.asarray(False) if self.done is None else jnp.asarray(self.done(x, goal), bool)
+
+    def without_uncertainty(self, params):
+        raise NotImplementedError("a task from plain costs cannot turn its uncertainty cost off; write a Task")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class QuadraticTask(Task):
+    """The thesis's cost (eq. 3.11, 3.12) with a goal tolerance and an optional hazard.
+
+    running(x, u, σ) = γ·σ + eᵀQe + uᵀRu,   terminal(x) = eᵀQe,   e = x − goal (angles wrapped),
+    with γ, Q = diag(q), R = diag(r) and the goal from the traced `CostParams`.
+
+    Args (beyond `Task`'s):
+      q: (dx,) default state weights; r: (du,) default action weights; gamma: default γ ≥ 0.
+      reach_dims: state entries tested for success (default: `position_dims`, else all); reach_tol > 0:
+        success when ‖e[reach_dims]‖ ≤ reach_tol (units of those entries).
+      hazard: x (dx,) -> () bool, a failure that ends an episode (e.g. the box in a hole), or None.
+    """
+
+    q: tuple[float, ...] | None = None
+    r: tuple[float, ...] | None = None
+    gamma: float = 0.0
+    reach_dims: tuple[int, ...] | None = None
+    reach_tol: float = 0.25
+    hazard: Callable | None = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        setf = lambda name, v: object.__setattr__(self, name, v)  # noqa: E731
+        dx, du = self.state_dim, self.action_dim
+        setf("q", _floats("q", 1.0 if self.q is None else self.q, dx))
+        setf("r", _floats("r", 0.0 if self.r is None else self.r, du))
+        if any(v < 0 for v in self.q + self.r):
+            raise ValueError(f"q and r must be >= 0, got q={self.q}, r={self.r}")
+        if not (math.isfinite(float(self.gamma)) and float(self.gamma) >= 0):
+            raise ValueError(f"gamma must be >= 0 and finite, got {self.gamma}")
+        setf("gamma", float(self.gamma))
+        dims = self.reach_dims if self.reach_dims is not None else (self.position_dims or tuple(range(dx)))
+        setf("reach_dims", _dims("reach_dims", dims, dx))
+        if not (math.isfinite(float(self.reach_tol)) and float(self.reach_tol) > 0):
+            raise ValueError(f"reach_tol must be > 0 and finite, got {self.reach_tol}")
+        setf("reach_tol", float(self.reach_tol))
+        if self.hazard is not None and not callable(self.hazard):
+            raise ValueError(f"hazard must be callable or None, got {type(self.hazard).__name__}")
+
+    def default_params(self) -> CostParams:
+        f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+        return CostParams(goal=jnp.zeros((self.state_dim,), jnp.float32), gamma=f(self.gamma), q=f(self.q), r=f(self.r))
+
+    def running_cost(self, x, u, sigma, params: CostParams):
+        e = self.error(x, params.goal.astype(x.dtype))
+        return params.gamma * sigma + quadratic(e, params.q) + quadratic(u, params.r)
+
+    def terminal_cost(self, x, params: CostParams):
+        return quadratic(self.error(x, params.goal.astype(x.dtype)), params.q)
+
+    def reached(self, x, goal):
+        e = self.error(x, goal)[..., jnp.asarray(self.reach_dims)]
+        return jnp.linalg.norm(e, axis=-1) <= self.reach_tol
+
+    def failed(self, x):
+        return jnp.asarray(False) if self.hazard is None else jnp.asarray(self.hazard(x), bool)
+
+    def without_uncertainty(self, params: CostParams) -> CostParams:
+        return params._replace(gamma=jnp.zeros_like(params.gamma))

@@ -1,0 +1,274 @@
+"""The push experiments' scenario: sizes, worlds, start/goal pairs, models and planners (Chapter 3).
+
+`PushSetup` holds the sizes and the scenario of H1–H3 (`train.experiments.push`): the lesion, the hole at
+its centre, the pairs round it, the data and fits. The pieces here build each experiment's parts from it:
+the worlds, the pairs, the lesioned E-MDN (`lesion_model`), the GP, the push task and planner
+(`train.tasks`), and one setting's batch of episodes (`run_batch`, `episode_batch_fn`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from typing import Any, Callable
+
+import numpy as np
+
+from sims.push import Circle, PushConfig, PushWorld
+from train.tasks import PUSH_PRESETS, planner_config, push_task
+
+
+@dataclass(frozen=True)
+class PushSetup:
+    """Sizes and scenario of the push experiments (SI units: m, rad).
+
+    episodes: start/goal pairs per setting; max_pushes per episode; pos_tol: success radius (heading not
+    tested). lesion (cx, cy, r): the disc left out of the training data; hole_radius: the hole at its
+    centre (H1/H3). pair_radius: H1/H3 starts and goals lie on this circle round the lesion, opposite
+    each other. n_data: training pushes; fit_epochs: E-MDN epoch cap; gp_points/gp_steps: the GP's
+    subsample and optimiser steps. h2_friction: reality's table friction in H2 (the physics model keeps
+    `PushConfig().friction`); h2_min_distance: H2 start–goal distance at least this; h2_episodes: H2's
+    pairs (fewer: the physics model simulates ~130 MJX steps per prediction); h3_latency_episodes: H3
+    episodes also timed one at a time (0: skip). preset/gamma:
+    planner preset and its γ (None: the preset's). waypoints/waypoint_tol: Algorithm 2's path;
+    path_margin (m): the σ map that Algorithm 2 optimises over is blurred by a Gaussian of this std, the
+    follower's tracking error (a push moves the box 0.16-1 m), so the path keeps off the lesion's edge.
+    seed: everything random derives from it. progress: progress bars. world: the push world's config
+    (its table holds every position; H1's holes and H2's friction are set on copies of it).
+    """
+
+    episodes: int = 64
+    max_pushes: int = 40
+    pos_tol: float = 0.3
+    lesion: tuple[float, float, float] = (5.0, 5.0, 1.5)
+    hole_radius: float = 1.0
+    pair_radius: float = 3.2
+    n_data: int = 2500
+    fit_epochs: int = 400
+    gp_points: int = 500
+    gp_steps: int = 200
+    h2_friction: float = 0.45
+    h2_min_distance: float = 3.0
+    h2_episodes: int = 16
+    h3_latency_episodes: int = 4
+    preset: str = "tuned"
+    gamma: float | None = None
+    waypoints: int = 24
+    waypoint_tol: float = 0.4
+    path_margin: float = 0.5
+    seed: int = 0
+    progress: bool = True
+    world: PushConfig = PushConfig()
+
+    def __post_init__(self):
+        if isinstance(self.h3_latency_episodes, bool) or not isinstance(self.h3_latency_episodes, int) \
+                or self.h3_latency_episodes < 0:
+            raise ValueError(f"h3_latency_episodes must be an int >= 0, got {self.h3_latency_episodes!r}")
+        for name in ("episodes", "max_pushes", "n_data", "fit_epochs", "gp_points", "gp_steps", "waypoints", "h2_episodes"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+                raise ValueError(f"{name} must be an int > 0, got {v!r}")
+        if not (isinstance(self.path_margin, (int, float)) and math.isfinite(self.path_margin) and self.path_margin >= 0):
+            raise ValueError(f"path_margin must be a finite number >= 0, got {self.path_margin!r}")
+        for name in ("pos_tol", "hole_radius", "pair_radius", "h2_friction", "h2_min_distance", "waypoint_tol"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        cx, cy, r = (float(v) for v in self.lesion)
+        object.__setattr__(self, "lesion", (cx, cy, r))
+        if not self.hole_radius < r:
+            raise ValueError(f"hole_radius ({self.hole_radius}) must be smaller than the lesion's radius ({r})")
+        w, d = self.world.table_size
+        if not (r < self.pair_radius and 0.3 <= cx - self.pair_radius and cx + self.pair_radius <= w - 0.3
+                and 0.3 <= cy - self.pair_radius and cy + self.pair_radius <= d - 0.3):
+            raise ValueError(f"pair_radius {self.pair_radius} must exceed the lesion radius and keep pairs on the table")
+        if self.preset not in PUSH_PRESETS:
+            raise ValueError(f"preset must be one of {PUSH_PRESETS}, got {self.preset!r}")
+        if self.gamma is not None and not (self.gamma >= 0 and math.isfinite(self.gamma)):
+            raise ValueError(f"gamma must be >= 0, got {self.gamma}")
+
+    @classmethod
+    def quick(cls, **kw) -> "PushSetup":
+        """Few episodes (8; H2 4) on the full-size model and data: a first look in ~2-3 minutes on 2 idle
+        cores (a smaller data set or a shorter fit leaves the E-MDN too poor to reach goals: 1000 pushes /
+        80 epochs gave 0 of 8 successes where 2500 / 400 gave 7 of 8)."""
+        return cls(**{**dict(episodes=8, gp_points=300, gp_steps=100, h2_episodes=4, h3_latency_episodes=1,
+                             progress=False), **kw})
+
+    def replace(self, **kw) -> "PushSetup":
+        return replace(self, **kw)
+
+    def planner(self, **overrides):
+        """The preset's `MPPIConfig` with field overrides."""
+        return planner_config(self.preset, **overrides)
+
+    def task(self, world, **cost):
+        """The push task on `world` with the preset's costs, this setup's γ (if set) and success radius."""
+        if self.gamma is not None:
+            cost.setdefault("gamma", float(self.gamma))
+        return push_task(world, self.preset, reach_tol=self.pos_tol, **cost)
+
+
+# ----------------------------------------------------------------------------------------------- parts
+def lesion_region(setup: PushSetup):
+    """The disc left out of the training data."""
+    cx, cy, r = setup.lesion
+    return Circle((cx, cy), r)
+
+
+def h1_world(setup: PushSetup):
+    """Reality of H1/H3: the setup's push world with a hole at the lesion's centre."""
+    cx, cy, _ = setup.lesion
+    return PushWorld(replace(setup.world, holes=(Circle((cx, cy), setup.hole_radius),)))
+
+
+def crossing_pairs(setup: PushSetup, key) -> tuple[np.ndarray, np.ndarray]:
+    """H1/H3 pairs: start at angle φ ~ U(0, 2π) on the circle of `pair_radius` round the lesion, goal at
+    φ + π (so the straight line passes through the hole's centre); start heading uniform, goal heading 0.
+    -> starts, goals (E, 3) float32."""
+    rng = np.random.default_rng(np.asarray(_key_data(key)).astype(np.uint32))
+    E = setup.episodes
+    cx, cy, _ = setup.lesion
+    phi = rng.uniform(0.0, 2 * np.pi, E)
+    r = setup.pair_radius
+    starts = np.stack([cx + r * np.cos(phi), cy + r * np.sin(phi), rng.uniform(-np.pi, np.pi, E)], -1)
+    goals = np.stack([cx - r * np.cos(phi), cy - r * np.sin(phi), np.zeros(E)], -1)
+    return starts.astype(np.float32), goals.astype(np.float32)
+
+
+def random_pairs(setup: PushSetup, key, margin: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """H2 pairs (`h2_episodes` of them): starts and goals uniform on the table less `margin`, at least
+    `h2_min_distance` apart; start heading uniform, goal heading 0. -> starts, goals (E, 3) float32."""
+    rng = np.random.default_rng(np.asarray(_key_data(key)).astype(np.uint32))
+    lo, hi = np.full(2, margin), np.asarray(setup.world.table_size) - margin
+    starts, goals = [], []
+    while len(starts) < setup.h2_episodes:
+        s, g = rng.uniform(lo, hi), rng.uniform(lo, hi)
+        if np.linalg.norm(s - g) >= setup.h2_min_distance:
+            starts.append([*s, rng.uniform(-np.pi, np.pi)])
+            goals.append([*g, 0.0])
+    return np.asarray(starts, np.float32), np.asarray(goals, np.float32)
+
+
+def _key_data(key):
+    import jax
+
+    try:
+        return jax.random.key_data(key)
+    except TypeError:
+        return key
+
+
+def collect_data(world, setup: PushSetup, key, lesions=()):
+    from sims.push import collect
+
+    return collect(world, key, setup.n_data, lesions=lesions)
+
+
+def train_emdn(ds, setup: PushSetup, key):
+    """An E-MDN (5 × (64, 64), spline prior) fitted to `ds`; returns (model, params, history)."""
+    from dynamics.emdn import EMDN
+    from train.emdn import FitConfig, fit
+
+    model = EMDN(3, 1, angle_dims=(2,))
+    params, history = fit(model, ds, key, FitConfig(max_epochs=setup.fit_epochs, progress=setup.progress))
+    return model, params, history
+
+
+def train_gp(ds, setup: PushSetup, key):
+    """A GP forward model fitted to a subsample of `ds`; returns (forward model, history)."""
+    from dynamics.gp import GP, as_forward_model
+    from train.gp import fit_dynamics
+
+    model = GP(3, 1, angle_dims=(2,))
+    state, history = fit_dynamics(model, ds, key, steps=setup.gp_steps, max_points=setup.gp_points)
+    return as_forward_model(state), history
+
+
+def position_sigma_fn(model_fn) -> Callable:
+    """Positions (..., 2) -> σ (...): the model's epistemic σ of (x, y) averaged over 8 actions × 4 headings
+    (`dynamics.uncertainty.position_uncertainty`) — Algorithm 2's uncertainty and the heat map's."""
+    from dynamics.uncertainty import position_uncertainty
+
+    return lambda xy: position_uncertainty(model_fn, xy, kind="epistemic", dims=(0, 1))
+
+
+def path_sigma_fn(model_fn, table: tuple[float, float], nodes: int = 101, smooth: float = 0.0) -> tuple[Callable, float]:
+    """Algorithm 2's uncertainty: `position_sigma_fn` tabulated once on a (nodes × nodes) grid of the table
+    [0, table] (m) and interpolated bilinearly (`mppi.path.gridded`; 0.1 m spacing by default). The E-MDN costs ~5 µs per
+    prediction on 2 cores and a position's σ averages 32 of them, so evaluating it for every waypoint of
+    every sample of every iteration (~50 000 predictions per iteration) would make the path optimiser the
+    slowest part of an episode. smooth (m): Gaussian blur of the map (see `mppi.path.gridded`). Returns
+    (fn, seconds to build the map)."""
+    import jax
+
+    from mppi.path import gridded
+
+    t0 = time.perf_counter()
+    fn = gridded(jax.jit(position_sigma_fn(model_fn)), (0.0, 0.0), table, nodes=(nodes, nodes), smooth=smooth)
+    return fn, time.perf_counter() - t0
+
+
+def make_planner(model_fn, task, config):
+    """`MPPI(model_fn, task, config)`."""
+    from mppi.mppi import MPPI
+
+    return MPPI(model_fn, task, config)
+
+
+def path_config(setup: PushSetup):
+    from mppi.path import PathConfig
+
+    return PathConfig(waypoints=setup.waypoints)
+
+
+def episode_batch_fn(world, planner, setup: PushSetup, uncertainty_fn: Callable | None = None) -> Callable:
+    """The pure batch function `batch(starts, goals, keys, params, cost)` of `mppi.runner` for this setup
+    (with an `uncertainty_fn`: Algorithm 2). For sweeps: vmap it over a params or cost axis."""
+    from mppi.runner import make_episode_batch
+
+    kw = {}
+    if uncertainty_fn is not None:
+        kw.update(uncertainty_fn=uncertainty_fn, path_config=path_config(setup), waypoint_tol=setup.waypoint_tol)
+    return make_episode_batch(world.step, planner, setup.max_pushes, **kw)
+
+
+def run_batch(world, planner, setup: PushSetup, starts, goals, key, cost=None, uncertainty_fn=None,
+              measure_planning: bool = False):
+    """All episodes of one setting in one compiled call (`mppi.runner.run_episodes`); cost: the task's
+    cost parameters (default the planner task's)."""
+    import jax.numpy as jnp
+
+    from mppi.runner import run_episodes
+
+    kw = dict(measure_planning=measure_planning, cost=cost)
+    if uncertainty_fn is not None:
+        kw.update(uncertainty_fn=uncertainty_fn, path_config=path_config(setup), waypoint_tol=setup.waypoint_tol)
+    return run_episodes(world.step, planner, jnp.asarray(starts), jnp.asarray(goals), key, setup.max_pushes, **kw)
+
+
+@dataclass
+class LesionModel:
+    """The H1/H3 model: an E-MDN trained on pushes with the lesion left out (reused across experiments)."""
+
+    model: Any
+    params: Any
+    fit_s: float
+    epochs: int
+    dataset: Any = None
+
+    def forward(self):
+        return self.model.bind(self.params)
+
+
+def lesion_model(setup: PushSetup, key=None) -> LesionModel:
+    """Collect `n_data` pushes on the default table outside the lesion and fit the E-MDN."""
+    import jax
+
+    key = jax.random.key(setup.seed) if key is None else key
+    k_data, k_fit = jax.random.split(jax.random.fold_in(key, 1))
+    ds = collect_data(PushWorld(setup.world), setup, k_data, lesions=(lesion_region(setup),))
+    t0 = time.perf_counter()
+    model, params, hist = train_emdn(ds, setup, k_fit)
+    return LesionModel(model, params, time.perf_counter() - t0, int(hist.get("epochs", -1)), ds)
