@@ -5,6 +5,7 @@ failure); `MPPI(model, task, config)` plans on it; `run_episodes` joins a world,
 Imports `dynamics`' protocol and helpers only: a world reaches a planner as a forward-model function.
 """
 
+from dynamics._version import __version__
 from mppi.costs import pose_error, quadratic, uncertainty
 from mppi.mppi import MPPI, MPPIConfig, MPPIInfo, MPPIParams, MPPIState, adapt_temperature, sample_weights
 from mppi.path import PathConfig, PathInfo, gridded, optimize_path
@@ -12,6 +13,7 @@ from mppi.runner import EpisodeBatch, EpisodeResult, make_episode, make_episode_
 from mppi.task import CallableTask, CostParams, GoalParams, QuadraticTask, Task
 
 __all__ = [
+    "__version__",
     "MPPI", "MPPIConfig", "MPPIInfo", "MPPIParams", "MPPIState", "adapt_temperature", "sample_weights",
     "Task", "QuadraticTask", "CallableTask", "CostParams", "GoalParams",
     "PathConfig", "PathInfo", "gridded", "optimize_path",

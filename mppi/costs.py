@@ -12,14 +12,10 @@ import math
 import jax.numpy as jnp
 from jax import Array
 
+from dynamics.encoding import wrap_angle
 from dynamics.protocol import Prediction
 
 UNCERTAINTY_KINDS = ("epistemic", "total")
-
-
-def wrap_angle(a: Array) -> Array:
-    """Wrap angles (rad, any shape) to (-π, π]."""
-    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
 
 
 def pose_error(x: Array, goal: Array, angle_dims: tuple[int, ...] = ()) -> Array:

@@ -24,6 +24,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="fmplan",
         description="Learn forward models of robot manipulation with their uncertainty; plan and control with them.",
     )
+    from dynamics._version import __version__
+
+    parser.add_argument("--version", action="version", version=f"fmplan {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module_name in COMMANDS.items():
         module = importlib.import_module(module_name)

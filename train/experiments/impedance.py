@@ -24,9 +24,8 @@ the thesis's orderings as measured booleans. `save_experiment` writes JSON + PNG
 from __future__ import annotations
 
 import json
-import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -177,14 +176,14 @@ def stage_params(cfg, stage: str):
 # Running
 # ----------------------------------------------------------------------------------------------
 class _Runner:
-    """Caches one batched, jitted trial function per (task, controller config, steps)."""
+    """Runs the stages of one experiment: one batched, jitted trial function per (task, controller config,
+    steps), kept in the compile cache (`dynamics.compile`) under the task."""
 
     def __init__(self, exp: ExperimentConfig, progress: Callable[[str], None] | None):
         import jax
 
         self.exp = exp
         self.progress = progress or (lambda msg: None)
-        self.cache: dict = {}
         key = jax.random.PRNGKey(exp.seed)
         k_noise, k_off = jax.random.split(key)
         self.keys = jax.random.split(k_noise, exp.trials)
@@ -194,15 +193,14 @@ class _Runner:
     def run(self, name: str, task, cfg, params, model_states=None, steps=None, record=True):
         import jax
 
+        from dynamics.compile import cached
         from sims import impedance as imp
 
         steps = self.exp.steps if steps is None else steps
         rec = self.exp.record_every if record and steps % self.exp.record_every == 0 else 0
-        key = (id(task), cfg, steps, rec)
-        if key not in self.cache:
-            chunk = self.exp.chunk or imp.default_chunk(task.plant)
-            self.cache[key] = imp.batch_trials(imp.make_trial(task, cfg, steps, record_every=rec), chunk=chunk)
-        fn = self.cache[key]
+        chunk = self.exp.chunk or imp.default_chunk(task.plant)
+        fn = cached(task, ("trials", cfg, steps, rec, chunk),
+                    lambda: imp.batch_trials(imp.make_trial(task, cfg, steps, record_every=rec), chunk=chunk))
         t0 = time.perf_counter()
         metrics, log, cs = fn(params, self.keys, self.offsets_raw, model_states)
         jax.block_until_ready(metrics)
@@ -369,23 +367,9 @@ def format_table(summary: dict[str, Any]) -> str:
 # ----------------------------------------------------------------------------------------------
 # Files
 # ----------------------------------------------------------------------------------------------
-def _jsonable(x):
-    if hasattr(x, "__dataclass_fields__"):
-        return {k: _jsonable(v) for k, v in asdict(x).items()}
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
 def save_experiment(result: dict[str, Any], out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
     """Write ``impedance_<task>.json`` (config, table, orderings, timing) and PNG plots into out_dir."""
-    from train.data import atomic_write_text
+    from train.data import write_json
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -394,14 +378,14 @@ def save_experiment(result: dict[str, Any], out_dir: str | Path, plots: bool = T
     doc = {
         "format": RESULT_FORMAT,
         "version": RESULT_VERSION,
-        "experiment": _jsonable(exp),
-        "task_config": _jsonable(result["task"]),
+        "experiment": exp,
+        "task_config": result["task"],
         "dt": result["dt"],
-        "table": _jsonable(summary["rows"]),
-        "orderings": _jsonable(summary["orderings"]),
-        "timing_s": _jsonable(result["timing"]),
+        "table": summary["rows"],
+        "orderings": summary["orderings"],
+        "timing_s": result["timing"],
     }
-    paths = {"json": atomic_write_text(out_dir / f"impedance_{exp.task}.json", json.dumps(doc, indent=2))}
+    paths = {"json": write_json(out_dir / f"impedance_{exp.task}.json", doc)}
     if plots:
         paths.update(plot_experiment(result, out_dir))
     return paths
