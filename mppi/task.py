@@ -12,10 +12,11 @@ gradients reach them like any other traced argument (γ, Q, R, goal).
 
 Write a task in one of three ways:
 - `QuadraticTask(...)`: the thesis's cost γ·σ + eᵀQe + uᵀRu with a goal tolerance and a hazard; the push
-  task (`train.tasks.push_task`) and the two-link arm task are instances of it;
+  task (`train.tasks.push_task`) is one;
 - `Task.from_costs(running_cost, terminal_cost, state_dim=, action_dim=, ...)`: plain callables
   `running_cost(x, u, sigma) -> ()` and `terminal_cost(x) -> ()`, as pytorch_mppi users write them;
-- a subclass that overrides `running_cost`, `terminal_cost`, `reached`, `failed`, `default_params`.
+- a subclass that overrides `running_cost`, `terminal_cost`, `reached`, `failed`, `default_params` (and
+  `without_uncertainty` for Algorithm 2), as `train.tasks.ReachTask` does for the two-link arm.
 """
 
 from __future__ import annotations
