@@ -255,7 +255,7 @@ def push_target(episodes: int, quick: bool = False, seed: int = 0, samples: int 
     import jax
     import jax.numpy as jnp
 
-    from train.experiments import push as pe
+    from train.experiments import push_scenario as pe
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
