@@ -7,7 +7,7 @@ Models (`--model`):
         size of the issue's target (one iteration at K = 1024, T = 20 in ≤ 14 ms on 2 cores).
   emdn  fmplan's E-MDN (`dynamics.emdn.EMDN`, 5 × (64, 64), with its randomized spline prior), untrained
         (timing does not depend on the weights), normalised on random pushes.
-Cost: the thesis's eq. 3.11/3.12 with γ > 0 (`mppi.costs.push_cost`). A *decision* is `--iterations`
+Cost: the thesis's eq. 3.11/3.12 with γ > 0 (`mppi.QuadraticTask` on the push pose). A *decision* is `--iterations`
 fixed iterations (the scan path) plus the shift; "ms/iteration" is one decision's time divided by its
 iterations; "1-iteration step" is a decision of one iteration (the fixed cost of a decision included).
 GFLOP/s counts the ensemble's matmuls only (2·MACs·K·(T + 1) per iteration: T steps and the σ lookahead).
@@ -89,17 +89,19 @@ def bench_one(model_name: str, K: int, T: int, iterations: int, repeats: int) ->
     import jax
     import jax.numpy as jnp
 
-    from mppi.costs import push_cost
     from mppi.mppi import MPPI, MPPIConfig
+    from mppi.task import QuadraticTask
 
     model = mlp_ensemble(jax.random.key(0)) if model_name == "mlp" else emdn_model(jax.random.key(0))
     goal = jnp.array([6.5, 0.5, 0.0], jnp.float32)
     x0 = jnp.array([2.0, 5.0, 0.3], jnp.float32)
     row = {"model": model_name, "K": K, "T": T, "P": iterations}
-    for label, P in (("step1", 1), ("decision", iterations)):
-        cfg = MPPIConfig(samples=K, horizon=T, iterations=P, temperature=1.0, adapt=0.1, noise_std=0.2,
+    # the push pose (x, y, θ) and action u ∈ [0, 1] (clipped), σ the epistemic σ of the whole pose
+    task = QuadraticTask(state_dim=3, action_dim=1, u_min=(0.0,), u_max=(1.0,), u_init=(0.5,), angle_dims=(2,),
                          q=(1.0, 1.0, 0.1), r=(0.17,), gamma=115.0)
-        planner = MPPI(model, *push_cost(), config=cfg)
+    for label, P in (("step1", 1), ("decision", iterations)):
+        cfg = MPPIConfig(samples=K, horizon=T, iterations=P, temperature=1.0, adapt=0.1, noise_std=0.2)
+        planner = MPPI(model, task, cfg)
         state = planner.init(jax.random.key(1), goal=goal)
         params = planner.default_params()
         t0 = time.perf_counter()

@@ -159,26 +159,22 @@ def pendulum_cost(xp, state):
 def fmplan_planner(problem: str, K: int, T: int, weights=None, shard: bool = False, unroll: int = 1):
     import jax.numpy as jnp
 
-    from mppi.costs import pose_error, quadratic
     from mppi.mppi import MPPI, MPPIConfig
+    from mppi.task import QuadraticTask
 
     # sigma_at="input": the running cost of step j sees σ of the prediction that produced x_{j+1}, as in
     # pytorch_mppi, whose cost reads the σ that the dynamics appended to the new state (and T model calls)
     common = dict(samples=K, horizon=T, iterations=1, adapt=0.0, temperature=1.0, patience=0, include_nominal=False,
                   sigma_at="input", shard_samples=shard, unroll=unroll)
     if problem == "push":
-        cfg = MPPIConfig(noise_std=0.3, q=Q, r=R, gamma=GAMMA, u_min=(0.0,), u_max=(1.0,), u_init=(0.5,), **common)
-        goal = jnp.asarray(PUSH_GOAL)
-
-        def running(x, u, sigma):
-            return GAMMA * sigma + quadratic(pose_error(x, goal), jnp.asarray(Q)) + quadratic(u, jnp.asarray(R))
-
-        def terminal(x):
-            return quadratic(pose_error(x, goal), jnp.asarray(Q))
-
-        return MPPI(jax_push_model(weights), running, terminal, cfg)
-    cfg = MPPIConfig(noise_std=1.0, state_dim=2, q=(1.0, 0.1), r=(0.0,), u_min=(-2.0,), u_max=(2.0,), u_init=(0.0,), **common)
-    return MPPI(lambda x, u: pendulum_step(jnp, x, u), lambda x, u, s: pendulum_cost(jnp, x), None, cfg)
+        # running γ·σ + eᵀQe + uᵀRu, terminal eᵀQe, e = x − goal with θ wrapped; σ = sqrt(Σ epistemic var);
+        # u clipped to [0, 1] (not periodic: pytorch_mppi clips); the goal is set by `planner.init(goal=...)`
+        task = QuadraticTask(state_dim=3, action_dim=1, u_min=(0.0,), u_max=(1.0,), u_init=(0.5,), angle_dims=(2,),
+                             q=Q, r=R, gamma=GAMMA, uncertainty="epistemic")
+        return MPPI(jax_push_model(weights), task, MPPIConfig(noise_std=0.3, **common))
+    cfg = MPPIConfig(noise_std=1.0, **common)
+    return MPPI(lambda x, u: pendulum_step(jnp, x, u), lambda x, u, s: pendulum_cost(jnp, x), None, cfg,
+                state_dim=2, action_dim=1, u_min=(-2.0,), u_max=(2.0,), u_init=(0.0,))
 
 
 def torch_planner(problem: str, K: int, T: int, weights=None, device: str = "cpu"):
@@ -219,7 +215,7 @@ def run_fmplan(problem, planner, steps, world_step, seed: int = 0):
         goal = np.asarray(PUSH_GOAL)
     else:
         x = jnp.asarray([math.pi, 0.0], jnp.float32)
-    state = planner.init(jax.random.PRNGKey(seed))
+    state = planner.init(jax.random.PRNGKey(seed), goal=PUSH_GOAL if problem == "push" else None)
     u, _, _ = planner.step(state, x)  # compile
     jax.block_until_ready(u)
     times, cost = [], 0.0
