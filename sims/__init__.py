@@ -1,1 +1,11 @@
-"""MuJoCo MJX worlds and the controllers that run inside them: push world, end-effectors, impedance tasks, filters."""
+"""MuJoCo MJX worlds and the controllers that run inside them: push world, any-MJCF world (`MJXWorld`),
+the two-link arm, end-effectors, impedance tasks, filters.
+
+    from sims import PushWorld, PushConfig, MJXWorld, two_link_world
+"""
+
+from sims.mjx_world import MJXWorld
+from sims.push import Circle, Patch, PushConfig, PushWorld, Rect
+from sims.two_link import two_link_world
+
+__all__ = ["Circle", "MJXWorld", "Patch", "PushConfig", "PushWorld", "Rect", "two_link_world"]

@@ -39,6 +39,8 @@ import numpy as np
 from jax import Array
 from mujoco import mjx
 
+from sims.mjx_world import constraint_rows
+
 ASSET_DIR = Path(__file__).resolve().parent / "assets"
 EE_FILES = {"cartesian": "cartesian_ee.xml", "arm7": "arm7.xml"}
 EE_BODY = "ee"
@@ -156,7 +158,7 @@ def make_plant(spec: mujoco.MjSpec, config: EEConfig, home_qpos: np.ndarray | No
     model = mjx.put_model(mj_model)
     # MJX allocates constraint rows statically (contact pairs, limits, friction loss); the solver runs only
     # when there are some, as in `mjx.forward`.
-    has_constraints = int(mjx.make_data(model)._impl.efc_J.shape[0]) > 0
+    has_constraints = constraint_rows(model) > 0
     return Plant(config, mj_model, model, site_id, body_id, has_constraints, home_qpos)
 
 
