@@ -270,6 +270,9 @@ def run_episodes(
     params = planner.default_params() if params is None else params
     check_params(params)
     cost = planner.default_cost() if cost is None else cost
+    # plain numbers in the pytrees (cost._replace(gamma=0.0)) as arrays of their dtype (not weak), so that they
+    # have shapes for the compile cache's signature and reuse the executable compiled for arrays
+    params, cost = (jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.asarray(a).dtype), t) for t in (params, cost))
     E = starts.shape[0]
     keys = jax.random.split(key, E)
     kwargs = dict(uncertainty_fn=uncertainty_fn, path_config=path_config, waypoint_tol=float(waypoint_tol))

@@ -36,7 +36,7 @@ def test_report_numbers_are_the_results_json_numbers(report):
     e = r["heatmap"]["epistemic"]
     assert f"| epistemic σ | {fmt(e['inside'])} | {fmt(e['outside'])} | {fmt(e['ratio'])} |" in md
     a = r["h1"]["averse"]
-    assert f"| {fmt(float(a['success_rate']))} | {fmt(float(a['hole_rate']))} |" in md
+    assert f"| {fmt(float(a['success_rate']))} | {fmt(float(a['failure_rate']))} |" in md
     stage4 = r["impedance"]["stages"]["adaptive"]
     assert f"{1e3 * stage4['rms_error_mean'][0]:.2f} ± {1e3 * stage4['rms_error_std'][0]:.2f}" in md
 
@@ -47,7 +47,7 @@ def test_report_facts_hold(report):
     assert r["heatmap"]["epistemic"]["ratio"] > 1.0
     for side in ("averse", "no_uncertainty_cost"):
         s = r["h1"][side]
-        assert 0.0 <= s["success_rate"] <= 1.0 and s["success_rate"] + s["hole_rate"] <= 1.0 + 1e-9
+        assert 0.0 <= s["success_rate"] <= 1.0 and s["success_rate"] + s["failure_rate"] <= 1.0 + 1e-9
     # stage 1 (high stiffness) tracks better than stage 2 (low stiffness, no model): physics
     st = r["impedance"]["stages"]
     assert sum(st["high"]["rms_error_mean"]) < sum(st["low"]["rms_error_mean"])

@@ -17,11 +17,13 @@ import numpy as np
 import pytest
 
 from dynamics.emdn import EMDN
-from mppi.costs import push_cost
 from mppi.mppi import MPPI, MPPIConfig
+from mppi.task import QuadraticTask
 from train import gradtools as gt
 
 RTOL = 1e-2
+# the push-shaped task of these checks: pose (x, y, θ), u ∈ [0, 1] clipped, success tested nowhere
+PUSH_LIKE = dict(state_dim=3, action_dim=1, u_init=(0.5,), angle_dims=(2,), q=(1.0, 1.0, 0.0), r=(0.0,))
 
 
 def toy_pushes(n: int, seed: int = 0):
@@ -55,8 +57,9 @@ def emdn():
 
 @pytest.fixture(scope="module")
 def planner(emdn):
-    cfg = MPPIConfig(samples=16, horizon=4, iterations=3, noise_std=0.25, gamma=1.0, uncertainty_dims=(0, 1))
-    return MPPI(emdn, *push_cost(), config=cfg)
+    cfg = MPPIConfig(samples=16, horizon=4, iterations=3, noise_std=0.25)
+    task = QuadraticTask(**PUSH_LIKE, u_min=(0.0,), u_max=(1.0,), gamma=1.0, uncertainty_dims=(0, 1))
+    return MPPI(emdn, task, cfg)
 
 
 X0 = jnp.array([3.0, 3.0, 0.3])
@@ -67,8 +70,8 @@ U0 = jnp.array([[0.4], [0.5], [0.6], [0.7]])
 # ------------------------------------------------------------------------------------ E-MDN rollout cost
 @pytest.fixture(scope="module")
 def rollout_cost(planner):
-    params = planner.default_params()
-    return jax.jit(jax.value_and_grad(lambda u: planner.trajectory_cost_pure(X0, u, GOAL, params, jax.random.key(0))))
+    cost = planner.default_cost(GOAL)
+    return jax.jit(jax.value_and_grad(lambda u: planner.trajectory_cost_pure(X0, u, cost, jax.random.key(0))))
 
 
 def test_rollout_cost_gradient_wrt_controls_matches_central_differences(rollout_cost):
@@ -88,15 +91,14 @@ def test_rollout_cost_gradient_wrt_controls_matches_central_differences(rollout_
 
 
 def test_refine_plan_lowers_the_rollout_cost_and_keeps_the_bounds(planner):
-    params = planner.default_params()
-    refine = jax.jit(lambda u: gt.refine_plan(planner, X0, u, GOAL, params, jax.random.key(0), steps=30,
+    refine = jax.jit(lambda u: gt.refine_plan(planner, X0, u, GOAL, jax.random.key(0), steps=30,
                                               learning_rate=0.05))
     out = refine(U0)
-    start_cost = float(planner.trajectory_cost(X0, U0, GOAL, params, jax.random.key(0)))
+    start_cost = float(planner.trajectory_cost(X0, U0, GOAL, key=jax.random.key(0)))
     assert float(out.history[0]) == pytest.approx(start_cost, rel=1e-5)
     assert float(out.cost) < 0.95 * start_cost  # the untrained model moves the box little: ~9 % at the bound u = 1
     assert float(out.cost) == pytest.approx(float(np.min(np.asarray(out.history))), rel=1e-6)
-    assert float(planner.trajectory_cost(X0, out.controls, GOAL, params, jax.random.key(0))) == pytest.approx(
+    assert float(planner.trajectory_cost(X0, out.controls, GOAL, key=jax.random.key(0))) == pytest.approx(
         float(out.cost), rel=1e-5)
     assert np.all(np.asarray(out.controls) >= 0.0) and np.all(np.asarray(out.controls) <= 1.0)
 
@@ -113,16 +115,18 @@ def test_closed_loop_outcome_gradient_wrt_gamma_and_lambda_matches_central_diffe
     At γ = 10 the uncertainty term moves the outcome by ~1 mm per unit γ; at γ = 1 only by ~0.2 mm, which
     float32 central differences of a ~1.5 m outcome cannot resolve to 1 % (rounding ~ 1e-7 · 1.5 m / h).
     """
-    cfg = MPPIConfig(samples=16, horizon=4, iterations=3, noise_std=0.25, gamma=1.0, adapt=0.0, uncertainty_dims=(0, 1))
-    planner = MPPI(emdn, *push_cost(), config=cfg)
+    cfg = MPPIConfig(samples=16, horizon=4, iterations=3, noise_std=0.25, adapt=0.0)
+    task = QuadraticTask(**PUSH_LIKE, u_min=(0.0,), u_max=(1.0,), gamma=1.0, uncertainty_dims=(0, 1))
+    planner = MPPI(emdn, task, cfg)
     starts = jnp.array([[3.0, 3.0, 0.3], [6.0, 6.0, 1.0]])
     goals = jnp.array([[4.5, 3.5, 0.0], [5.0, 7.2, 0.0]])
     keys = jax.random.split(jax.random.key(5), 2)
-    base = planner.default_params()
+    base, cost = planner.default_params(), planner.default_cost()
     step = gt.mean_step(emdn)
 
-    def outcome(gamma, lam):
-        return gt.mean_final_distance(planner, step, starts, goals, keys, base._replace(gamma=gamma, temperature=lam), 3)
+    def outcome(gamma, lam):  # γ is the task's traced cost parameter, λ the planner's
+        return gt.mean_final_distance(planner, step, starts, goals, keys, base._replace(temperature=lam), 3,
+                                      cost=cost._replace(gamma=gamma))
 
     value_and_grad = jax.jit(jax.value_and_grad(outcome, argnums=(0, 1)))
     g0, l0 = jnp.float32(10.0), jnp.float32(1.0)
@@ -145,8 +149,8 @@ def _analytic_push(x, u):
 def test_closed_loop_applies_the_planner_actions_to_the_step_function():
     """The loop is the planner's decisions fed through step_fn: replaying its actions reproduces the states,
     and the planner (whose model is this world) brings the box towards the goal."""
-    cfg = MPPIConfig(samples=32, horizon=3, iterations=3, noise_std=0.25, u_min=None, u_max=None)
-    planner = MPPI(_analytic_push, *push_cost(), config=cfg)
+    cfg = MPPIConfig(samples=32, horizon=3, iterations=3, noise_std=0.25)
+    planner = MPPI(_analytic_push, QuadraticTask(**PUSH_LIKE), cfg)  # unbounded actions
     loop = jax.jit(lambda k: gt.closed_loop(planner, _analytic_push, X0, GOAL, k, planner.default_params(), 4))(
         jax.random.key(1))
     x = X0

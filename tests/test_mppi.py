@@ -1,4 +1,4 @@
-"""MPPI (Algorithm 1) and the push costs: against LQR, eq. 3.7/3.13, bounds, shift, sampling, bad input."""
+"""MPPI (Algorithm 1) and the quadratic task's costs: against LQR, eq. 3.7/3.13, bounds, shift, sampling, bad input."""
 
 from __future__ import annotations
 
@@ -12,8 +12,9 @@ import scipy.linalg
 import scipy.special
 
 from dynamics.protocol import Prediction
-from mppi.costs import CostContext, pose_error, push_cost, uncertainty, wrap_angle
+from mppi.costs import pose_error, uncertainty, wrap_angle
 from mppi.mppi import MPPI, MPPIConfig, MPPIState, adapt_temperature, sample_weights
+from mppi.task import CostParams, QuadraticTask, Task
 
 # ----------------------------------------------------------------------------- linear system + LQR oracle
 A = np.array([[1.0, 0.1], [0.0, 1.0]])  # double integrator, Δt = 0.1
@@ -21,6 +22,7 @@ B = np.array([[0.0], [0.1]])
 Q = np.diag([1.0, 0.1])
 R = np.array([[0.01]])
 T_LQR = 15
+LIN = dict(state_dim=2, action_dim=1)  # the shorthand's task fields: unbounded actions, u_init 0
 
 
 def lin_model(x, u):
@@ -51,9 +53,8 @@ def exact_sequence(x0: np.ndarray, T: int) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def lqr_planner():
-    cfg = MPPIConfig(samples=512, horizon=T_LQR, iterations=30, temperature=0.01, adapt=0.0, noise_std=1.0,
-                     q=(1.0, 1.0), r=(0.0,), u_min=None, u_max=None, u_init=(0.0,), state_dim=2, action_dim=1)
-    return MPPI(lin_model, lin_running, lin_terminal, cfg)
+    cfg = MPPIConfig(samples=512, horizon=T_LQR, iterations=30, temperature=0.01, adapt=0.0, noise_std=1.0)
+    return MPPI(lin_model, lin_running, lin_terminal, cfg, **LIN)
 
 
 def test_converges_to_lqr_action(lqr_planner):
@@ -82,9 +83,8 @@ def test_weights_finite_for_costs_spread_over_1e6():
 
 
 def test_planner_finite_when_sample_costs_spread_over_1e6():
-    cfg = MPPIConfig(samples=64, horizon=4, iterations=3, temperature=1.0, noise_std=50.0, q=(1.0, 1.0),
-                     r=(0.0,), u_min=None, u_max=None, u_init=(0.0,), state_dim=2, action_dim=1)
-    planner = MPPI(lin_model, lambda x, u, s: 1e3 * jnp.sum(u * u), None, cfg)  # costs ~ 1e3 · 50² · 4 ≈ 1e7
+    cfg = MPPIConfig(samples=64, horizon=4, iterations=3, temperature=1.0, noise_std=50.0)
+    planner = MPPI(lin_model, lambda x, u, s: 1e3 * jnp.sum(u * u), None, cfg, **LIN)  # costs ~ 1e3 · 50² · 4 ≈ 1e7
     u, state, info = planner.step(planner.init(jax.random.key(1)), jnp.array([1.0, 0.0]))
     assert float(info.best_history[0]) < 1e5 and float(info.mean_cost) > 1e6
     assert np.all(np.isfinite(np.asarray(u))) and np.all(np.isfinite(np.asarray(state.u)))
@@ -106,7 +106,7 @@ def test_temperature_rule_on_scripted_costs():
 def test_planner_temperature_follows_its_own_best_costs(lqr_planner):
     cfg = MPPIConfig(**{**lqr_planner.config.__dict__, "iterations": 12, "adapt": 0.3, "temperature": 0.5,
                         "noise_std": 0.5, "samples": 32})
-    planner = MPPI(lin_model, lin_running, lin_terminal, cfg)
+    planner = MPPI(lin_model, lin_running, lin_terminal, cfg, **LIN)
     _, state, info = planner.step(planner.init(jax.random.key(3)), jnp.array([1.0, -0.5]))
     best = np.asarray(info.best_history, np.float64)
     lam = [0.5]
@@ -117,9 +117,8 @@ def test_planner_temperature_follows_its_own_best_costs(lqr_planner):
 
 
 def test_early_stop_after_patience_on_flat_cost():
-    cfg = MPPIConfig(samples=16, horizon=3, iterations=20, patience=3, state_dim=2, action_dim=1,
-                     q=(1.0, 1.0), r=(0.0,))
-    planner = MPPI(lin_model, lambda x, u, s: jnp.float32(7.0), None, cfg)  # every sample costs the same
+    cfg = MPPIConfig(samples=16, horizon=3, iterations=20, patience=3)
+    planner = MPPI(lin_model, lambda x, u, s: jnp.float32(7.0), None, cfg, **LIN)  # every sample costs the same
     _, _, info = planner.step(planner.init(jax.random.key(0)), jnp.array([0.0, 0.0]))
     assert int(info.iterations) == 4  # iteration 1, then 3 without change
     hist = np.asarray(info.best_history)
@@ -129,10 +128,10 @@ def test_early_stop_after_patience_on_flat_cost():
 # ------------------------------------------------------------------------------------- bounds, shift, key
 @pytest.fixture(scope="module")
 def bounded_planner():
-    cfg = MPPIConfig(samples=64, horizon=6, iterations=5, noise_std=0.3, u_min=(0.2,), u_max=(0.6,), temperature=0.1,
-                     u_init=(0.4,), q=(1.0, 1.0), r=(0.0,), state_dim=2, action_dim=1)
+    cfg = MPPIConfig(samples=64, horizon=6, iterations=5, noise_std=0.3, temperature=0.1)
     # the cost wants u = 5, far above the bound
-    return MPPI(lin_model, lambda x, u, s: jnp.sum((u - 5.0) ** 2), None, cfg)
+    return MPPI(lin_model, lambda x, u, s: jnp.sum((u - 5.0) ** 2), None, cfg, **LIN, u_min=(0.2,), u_max=(0.6,),
+                u_init=(0.4,))
 
 
 def test_bounds_respected(bounded_planner):
@@ -147,15 +146,15 @@ def test_bounds_respected(bounded_planner):
 
 def test_periodic_actions_wrap_round_instead_of_clipping():
     # the cost wants u = 0.95; from u = 0.05 the short way is down through 0, which clipping cannot take
-    cfg = MPPIConfig(samples=64, horizon=3, iterations=8, noise_std=0.1, u_min=(0.0,), u_max=(1.0,), temperature=0.01,
-                     u_init=(0.05,), q=(1.0, 1.0), r=(0.0,), state_dim=2, action_dim=1, periodic=True)
+    cfg = MPPIConfig(samples=64, horizon=3, iterations=8, noise_std=0.1, temperature=0.01)
+    bounds = dict(LIN, u_min=(0.0,), u_max=(1.0,), u_init=(0.05,))
 
     def circular(x, u, s):
         d = jnp.mod(u - 0.95 + 0.5, 1.0) - 0.5  # distance on the circle of circumference 1
         return jnp.sum(d * d)
 
-    planner = MPPI(lin_model, circular, None, cfg)
-    clipped = MPPI(lin_model, circular, None, MPPIConfig(**{**cfg.__dict__, "periodic": False}))
+    planner = MPPI(lin_model, circular, None, cfg, **bounds, periodic_actions=True)
+    clipped = MPPI(lin_model, circular, None, cfg, **bounds, periodic_actions=False)
     x = jnp.zeros(2)
     _, _, info = planner.step(planner.init(jax.random.key(0)), x)
     _, _, info_c = clipped.step(clipped.init(jax.random.key(0)), x)
@@ -206,12 +205,11 @@ def test_trajectory_sampling_costs_match_the_expected_cost():
     v = jnp.array([[[0.3], [0.2], [-0.1], [0.4]]])  # (1, T, 1)
     means = 1.0 + np.cumsum(np.asarray(v[0, :, 0]))
     expected = float(np.sum(means**2 + s * s * np.arange(1, T + 1)))
-    ctx = CostContext(jnp.zeros(1), jnp.float32(0), jnp.ones(1), jnp.zeros(1), jnp.float32(1), jnp.float32(1))
     run = lambda x, u, sig: jnp.sum(x * x)  # noqa: E731
     for fn in (None, sample_fn):
-        cfg = MPPIConfig(samples=2, horizon=T, rollouts=20000, state_dim=1, action_dim=1, q=(1.0,), r=(0.0,),
-                         u_min=None, u_max=None, u_init=(0.0,))
-        planner = MPPI(model, run, None, cfg, sample_fn=fn)
+        cfg = MPPIConfig(samples=2, horizon=T, rollouts=20000)
+        planner = MPPI(model, run, None, cfg, sample_fn=fn, state_dim=1, action_dim=1)
+        ctx = planner.default_cost()
         costs = jax.jit(planner.rollout_costs)
         S = float(costs(jnp.array([1.0]), v, ctx, jax.random.key(0), 0.0)[0])
         assert S == pytest.approx(expected, rel=0.02)
@@ -225,10 +223,9 @@ def test_sampled_rollouts_share_their_draws_across_sequences():
     def model(x, u):
         return Prediction(x + u, jnp.ones_like(x), jnp.zeros_like(x))
 
-    cfg = MPPIConfig(samples=2, horizon=3, rollouts=4, state_dim=1, action_dim=1, q=(1.0,), r=(0.0,),
-                     u_min=None, u_max=None, u_init=(0.0,))
-    planner = MPPI(model, lambda x, u, s: jnp.sum(x * x), None, cfg)
-    ctx = CostContext(jnp.zeros(1), jnp.float32(0), jnp.ones(1), jnp.zeros(1), jnp.float32(1), jnp.float32(1))
+    cfg = MPPIConfig(samples=2, horizon=3, rollouts=4)
+    planner = MPPI(model, lambda x, u, s: jnp.sum(x * x), None, cfg, state_dim=1, action_dim=1)
+    ctx = planner.default_cost()
     v = jnp.array([[[0.2], [0.2], [0.2]], [[0.2], [0.2], [0.2]], [[-0.3], [-0.3], [-0.3]]])
     costs = jax.jit(planner.rollout_costs)
     S = np.asarray(costs(jnp.array([1.0]), v, ctx, jax.random.key(3), 0.0))
@@ -239,16 +236,15 @@ def test_sampled_rollouts_share_their_draws_across_sequences():
 
 # ------------------------------------------------------------------------------------------ differentiable
 def test_gradient_through_fixed_iteration_decision():
-    cfg = MPPIConfig(samples=32, horizon=5, iterations=3, temperature=1.0, adapt=0.1, noise_std=0.5,
-                     q=(1.0, 1.0), r=(0.0,), u_min=None, u_max=None, u_init=(0.0,), state_dim=2, action_dim=1)
-    planner = MPPI(lin_model, lin_running, lin_terminal, cfg)
+    cfg = MPPIConfig(samples=32, horizon=5, iterations=3, temperature=1.0, adapt=0.1, noise_std=0.5)
+    planner = MPPI(lin_model, lin_running, lin_terminal, cfg, **LIN)
     state = planner.init(jax.random.key(0))
     x = jnp.array([1.0, 0.0])
 
     def outcome(lam):
         params = planner.default_params()._replace(temperature=lam)
         _, _, info = planner.step_pure(state, x, params)
-        return planner.trajectory_cost_pure(x, info.controls, state.goal, params, jax.random.key(0))
+        return planner.trajectory_cost_pure(x, info.controls, state.cost, jax.random.key(0))
 
     value_and_grad = jax.jit(jax.value_and_grad(outcome))
     g = float(value_and_grad(jnp.float32(1.0))[1])
@@ -259,26 +255,29 @@ def test_gradient_through_fixed_iteration_decision():
 
 
 # -------------------------------------------------------------------------------------------------- costs
-def test_push_cost_is_eq_3_11_and_3_12():
+def test_quadratic_task_cost_is_eq_3_11_and_3_12():
     goal = jnp.array([6.5, 0.5, 0.0])
     x = jnp.array([5.0, 2.5, 3.0])
     u = jnp.array([0.4])
-    running, terminal = push_cost(goal, Q=jnp.array([1.0, 2.0, 0.5]), R=jnp.array([[0.17]]), gamma=115.0)
-    ctx = CostContext(jnp.zeros(3), jnp.float32(0.0), jnp.zeros(3), jnp.zeros(1), jnp.float32(1.0), jnp.float32(1.0))
+    task = QuadraticTask(state_dim=3, action_dim=1, angle_dims=(2,), q=(1.0, 2.0, 0.5), r=(0.17,), gamma=115.0)
+    params = task.default_params()._replace(goal=goal)
+    assert isinstance(params, CostParams)
     e = np.array([-1.5, 2.0, 3.0])
     quad = 1.0 * e[0] ** 2 + 2.0 * e[1] ** 2 + 0.5 * e[2] ** 2
-    assert float(running(x, u, jnp.float32(0.2), ctx)) == pytest.approx(115 * 0.2 + quad + 0.17 * 0.16, rel=1e-5)
-    assert float(terminal(x, ctx)) == pytest.approx(quad, rel=1e-5)
-    # the context form reads goal, γ and the (scaled) weights from the planner
-    r2, t2 = push_cost()
-    ctx2 = CostContext(goal, jnp.float32(115.0), jnp.array([1.0, 2.0, 0.5]), jnp.array([0.17]), jnp.float32(2.0), jnp.float32(1.0))
-    assert float(r2(x, u, jnp.float32(0.2), ctx2)) == pytest.approx(115 * 0.2 + 2 * quad + 0.17 * 0.16, rel=1e-5)
-    assert float(t2(x, ctx2)) == pytest.approx(2 * quad, rel=1e-5)
+    assert float(task.running_cost(x, u, jnp.float32(0.2), params)) == pytest.approx(115 * 0.2 + quad + 0.17 * 0.16, rel=1e-5)
+    assert float(task.terminal_cost(x, params)) == pytest.approx(quad, rel=1e-5)
+    # the costs read goal, γ and the weights from the traced parameters (here Q scaled by 2), not the fields
+    p2 = params._replace(q=2.0 * params.q)
+    assert float(task.running_cost(x, u, jnp.float32(0.2), p2)) == pytest.approx(115 * 0.2 + 2 * quad + 0.17 * 0.16, rel=1e-5)
+    assert float(task.terminal_cost(x, p2)) == pytest.approx(2 * quad, rel=1e-5)
 
 
 def test_heading_error_wraps():
-    e = pose_error(jnp.array([0.0, 0.0, -math.pi + 0.1]), jnp.array([0.0, 0.0, math.pi - 0.1]))
+    e = pose_error(jnp.array([0.0, 0.0, -math.pi + 0.1]), jnp.array([0.0, 0.0, math.pi - 0.1]), angle_dims=(2,))
     assert float(e[2]) == pytest.approx(0.2, abs=1e-5)
+    # no angle entries by default (a generic state): the error is the plain difference
+    e = pose_error(jnp.array([0.0, 0.0, -math.pi + 0.1]), jnp.array([0.0, 0.0, math.pi - 0.1]))
+    assert float(e[2]) == pytest.approx(-2 * math.pi + 0.2, abs=1e-5)
     assert float(wrap_angle(jnp.float32(3 * math.pi / 2))) == pytest.approx(-math.pi / 2, abs=1e-5)
 
 
@@ -298,10 +297,15 @@ def _half_line_planner(sigma_at: str, horizon: int) -> MPPI:
         sig2 = jnp.where(x > 0.0, 1.0, 0.0)
         return Prediction(x + u, sig2, sig2)
 
-    cfg = MPPIConfig(samples=256, horizon=horizon, iterations=10, noise_std=0.5, q=(1.0,), r=(0.0,), gamma=0.0,
-                     u_min=(-1.0,), u_max=(1.0,), u_init=(0.0,), state_dim=1, action_dim=1, temperature=0.1,
-                     sigma_at=sigma_at)
-    return MPPI(model, *push_cost(angle_dims=()), config=cfg)
+    cfg = MPPIConfig(samples=256, horizon=horizon, iterations=10, noise_std=0.5, temperature=0.1, sigma_at=sigma_at)
+    task = QuadraticTask(state_dim=1, action_dim=1, q=(1.0,), r=(0.0,), gamma=0.0, u_min=(-1.0,), u_max=(1.0,),
+                         u_init=(0.0,))
+    return MPPI(model, task, cfg)
+
+
+def _with_gamma(state, gamma):
+    """The planner state with the task's traced γ set (the cost parameters live in the state)."""
+    return state._replace(cost=state.cost._replace(gamma=jnp.float32(gamma)))
 
 
 def test_gamma_steers_plans_away_from_uncertainty():
@@ -309,7 +313,7 @@ def test_gamma_steers_plans_away_from_uncertainty():
     planner = _half_line_planner("predicted", 3)
     state = planner.init(jax.random.key(0), goal=jnp.array([1.0]))
     u0, _, _ = planner.step(state, jnp.array([-0.5]))
-    u1, _, _ = planner.step(state, jnp.array([-0.5]), planner.default_params()._replace(gamma=jnp.float32(10.0)))
+    u1, _, _ = planner.step(_with_gamma(state, 10.0), jnp.array([-0.5]))
     assert float(-0.5 + u0[0]) > 0.3  # crosses into x > 0
     assert float(-0.5 + u1[0]) <= 0.0  # stays on the known side
 
@@ -319,8 +323,8 @@ def test_sigma_at_predicted_state_sees_the_region_one_step_earlier():
     # charges σ at x_0 (the same for every sample) and walks in
     for sigma_at, crosses in (("predicted", False), ("input", True)):
         planner = _half_line_planner(sigma_at, 1)
-        params = planner.default_params()._replace(gamma=jnp.float32(10.0))
-        u, _, _ = planner.step(planner.init(jax.random.key(0), goal=jnp.array([1.0])), jnp.array([-0.5]), params)
+        state = _with_gamma(planner.init(jax.random.key(0), goal=jnp.array([1.0])), 10.0)
+        u, _, _ = planner.step(state, jnp.array([-0.5]))
         assert (float(-0.5 + u[0]) > 0.3) == crosses, sigma_at
 
 
@@ -334,10 +338,10 @@ def test_bad_config_values_fail_clearly():
         MPPIConfig(adapt=1.5)
     with pytest.raises(ValueError, match="temperature"):
         MPPIConfig(temperature=0.0)
-    with pytest.raises(ValueError, match="u_min must be < u_max"):
-        MPPIConfig(u_min=(1.0,), u_max=(0.0,))
-    with pytest.raises(ValueError, match="q must have 3 entries"):
-        MPPIConfig(q=(1.0, 1.0))
+    with pytest.raises(ValueError, match="u_min must be < u_max"):  # bounds are the task's now
+        Task(state_dim=3, action_dim=1, u_min=(1.0,), u_max=(0.0,))
+    with pytest.raises(ValueError, match="q must have 3 entries"):  # and so are the cost weights
+        QuadraticTask(state_dim=3, action_dim=1, q=(1.0, 1.0))
     with pytest.raises(ValueError, match="noise_std"):
         MPPIConfig(noise_std=-0.1)
 
@@ -354,8 +358,17 @@ def test_bad_inputs_fail_clearly(bounded_planner):
         bounded_planner.init(jax.random.key(0), goal=jnp.zeros(3))
     with pytest.raises(ValueError, match="state must be an MPPIState"):
         bounded_planner.step(tuple(state), jnp.zeros(2))
-    with pytest.raises(ValueError, match="running_cost must take 3"):
-        MPPI(lin_model, lambda x: x, None, bounded_planner.config)
+    # the pytorch_mppi shorthand builds a task: it needs its dims, callables, and a Task takes no extra fields
+    with pytest.raises(ValueError, match="needs state_dim and action_dim"):
+        MPPI(lin_model, lin_running, None, bounded_planner.config)
+    with pytest.raises(ValueError, match="running_cost must be callable"):
+        MPPI(lin_model, 3.0, None, bounded_planner.config, **LIN)
+    with pytest.raises(ValueError, match="terminal_cost must be callable or None"):
+        MPPI(lin_model, lin_running, 3.0, bounded_planner.config, **LIN)
+    with pytest.raises(ValueError, match="task fields belong to the Task"):
+        MPPI(lin_model, bounded_planner.task, bounded_planner.config, u_min=(0.0,))
+    with pytest.raises(ValueError, match="config must be an MPPIConfig"):
+        MPPI(lin_model, bounded_planner.task, {"samples": 4})
     assert isinstance(state, MPPIState)
 
 
@@ -373,18 +386,17 @@ def test_samples_sharded_over_devices_give_the_same_plan():
         model = lambda x, u: x + 0.1 * jnp.concatenate([u, jnp.sin(u)])
         run = lambda x, u, s: jnp.sum((x - 1.0) ** 2) + 0.01 * jnp.sum(u ** 2)
         out = {"devices": len(jax.local_devices())}
+        task = dict(state_dim=2, action_dim=1, u_min=(-1.0,), u_max=(1.0,), u_init=(0.0,))
         for shard in (False, True):
-            cfg = MPPIConfig(samples=64, horizon=5, iterations=3, state_dim=2, q=(1.0, 1.0), u_min=(-1.0,),
-                             u_max=(1.0,), u_init=(0.0,), shard_samples=shard)
-            p = MPPI(model, run, None, cfg)
+            cfg = MPPIConfig(samples=64, horizon=5, iterations=3, shard_samples=shard)
+            p = MPPI(model, run, None, cfg, **task)
             u, _, info = p.step(p.init(jax.random.PRNGKey(3)), jnp.zeros(2))
             # vmapped over episodes, as mppi.runner does
             states = jax.vmap(p.init)(jax.random.split(jax.random.PRNGKey(4), 2))
             uv, _, _ = jax.jit(jax.vmap(p.step_pure, (0, 0, None)))(states, jnp.ones((2, 2)), p.default_params())
             out[str(shard)] = [float(u[0]), float(info.best_cost)] + [float(a) for a in uv[:, 0]]
         try:
-            MPPI(model, run, None, MPPIConfig(samples=63, horizon=5, state_dim=2, q=(1.0, 1.0), u_min=(-1.0,),
-                 u_max=(1.0,), u_init=(0.0,), shard_samples=True))
+            MPPI(model, run, None, MPPIConfig(samples=63, horizon=5, shard_samples=True), **task)
         except ValueError as e:
             out["error"] = str(e)
         print(json.dumps(out))

@@ -11,6 +11,8 @@ import pytest
 import scipy.stats
 
 from train.experiments import push as X
+from train.stats import wilson_interval, with_intervals
+from train.tasks import planner_config, push_preset, push_task
 
 
 def test_crossing_pairs_cross_the_hole_centre():
@@ -40,18 +42,36 @@ def test_random_pairs_are_far_enough_apart():
 def test_wilson_interval_matches_scipy():
     for k, n in ((58, 64), (0, 10), (10, 10), (3, 7)):
         ci = scipy.stats.binomtest(k, n).proportion_ci(method="wilson")
-        np.testing.assert_allclose(X.wilson_interval(k, n), (ci.low, ci.high), atol=1e-9)
+        np.testing.assert_allclose(wilson_interval(k, n), (ci.low, ci.high), atol=1e-9)
+    assert all(math.isnan(v) for v in wilson_interval(0, 0))
+    s = with_intervals({"episodes": 10, "success_rate": 0.7, "failure_rate": 0.2, "timeout_rate": 0.1})
+    np.testing.assert_allclose(s["success_ci95"], wilson_interval(7, 10), atol=1e-12)
+    np.testing.assert_allclose(s["failure_ci95"], wilson_interval(2, 10), atol=1e-12)
+    np.testing.assert_allclose(s["timeout_ci95"], wilson_interval(1, 10), atol=1e-12)
 
 
 def test_presets():
-    thesis = X.planner_config("thesis")
-    assert (thesis.samples, thesis.horizon, thesis.gamma, thesis.r) == (20, 3, 115.0, (0.17,))
-    assert thesis.std[0] == pytest.approx(1 / math.sqrt(1.0 * 0.05))  # eq. 3.9 with ρ = 1, Δt = 0.05
-    tuned = X.planner_config("tuned")
-    assert tuned.periodic and tuned.uncertainty == "epistemic" and tuned.gamma > 0
-    assert X.PushSetup(gamma=7.0).planner().gamma == 7.0
+    from sims.push import PushWorld
+
+    thesis = push_preset("thesis")
+    assert (thesis.config.samples, thesis.config.horizon, thesis.cost["gamma"], thesis.cost["r"]) == (20, 3, 115.0, (0.17,))
+    assert thesis.config.std(1)[0] == pytest.approx(1 / math.sqrt(1.0 * 0.05))  # eq. 3.9 with ρ = 1, Δt = 0.05
+    assert planner_config("thesis") == thesis.config
+    world = PushWorld()
+    tuned = push_task(world, "tuned")
+    assert tuned.periodic_actions and tuned.uncertainty == "epistemic" and tuned.gamma > 0
+    assert (tuned.u_min, tuned.u_max, tuned.angle_dims, tuned.position_dims) == ((0.0,), (1.0,), (2,), (0, 1))
+    assert tuned.position_bounds == ((0.0, 0.0), tuple(map(float, world.config.table_size)))  # the world's table
+    assert tuned.hazard is None  # the default table has no holes
+    assert push_task(world, "thesis").uncertainty == "total"
+    assert X.PushSetup(gamma=7.0).task(world).gamma == 7.0
+    assert X.PushSetup(pos_tol=0.4).task(world).reach_tol == 0.4
+    h1_task = X.PushSetup().task(X.h1_world(X.PushSetup()))
+    assert h1_task.hazard is not None and bool(h1_task.failed(np.float32([5.0, 5.0, 0.0])))  # the hole at the lesion
     with pytest.raises(ValueError, match="preset"):
-        X.planner_config("fast")
+        planner_config("fast")
+    with pytest.raises(ValueError, match="world must be a sims.PushWorld"):
+        push_task(object())
 
 
 def test_setup_validation():
@@ -71,13 +91,18 @@ def test_h1_end_to_end_writes_consistent_json_and_figure(tmp_path):
     saved = json.loads((tmp_path / "h1.json").read_text())
     assert saved["format"] == X.RESULT_FORMAT and saved["experiment"] == "h1"
     assert (tmp_path / "h1.png").stat().st_size > 10_000
+    assert set(saved["arms"]) == {"averse", "no_uncertainty_cost"}
     for arm in ("averse", "no_uncertainty_cost"):
-        s, detail = saved[arm], saved[arm]["episodes_detail"]
-        assert s["episodes"] == 2 and len(detail["pushes"]) == 2
+        s, detail = saved["arms"][arm], saved["arms"][arm]["episodes_detail"]
+        assert s["episodes"] == 2 and len(detail["steps"]) == 2
         assert s["success_rate"] == pytest.approx(np.mean(detail["success"]))
-        assert s["hole_rate"] == pytest.approx(np.mean(detail["failed"]))
-        assert s["mean_pushes"] == pytest.approx(np.mean(detail["pushes"]))
-        assert all(0 <= p <= 3 for p in detail["pushes"])
-        assert s["success_rate"] + s["hole_rate"] + s["timeout_rate"] == pytest.approx(1.0)
-    assert saved["gamma"] == X.PushSetup().planner().gamma > 0
-    assert result["success_gain"] == pytest.approx(saved["averse"]["success_rate"] - saved["no_uncertainty_cost"]["success_rate"])
+        assert s["failure_rate"] == pytest.approx(np.mean(detail["failed"]))
+        assert s["steps_mean"] == pytest.approx(np.mean(detail["steps"]))
+        assert all(0 <= p <= 3 for p in detail["steps"])
+        assert s["success_rate"] + s["failure_rate"] + s["timeout_rate"] == pytest.approx(1.0)
+        assert s["success_ci95"] == pytest.approx(list(wilson_interval(int(sum(detail["success"])), 2)))
+    assert saved["arms"]["averse"]["label"] == f"Algorithm 1, γ = {saved['gamma']:g}"
+    assert saved["arms"]["no_uncertainty_cost"]["label"] == "Algorithm 1, γ = 0"
+    assert saved["gamma"] == push_preset().cost["gamma"] > 0 and saved["task"]["gamma"] == saved["gamma"]
+    arms = saved["arms"]
+    assert result["success_gain"] == pytest.approx(arms["averse"]["success_rate"] - arms["no_uncertainty_cost"]["success_rate"])

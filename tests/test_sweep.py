@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from train.cli import main
-from train.sweep import grid_table, impedance_target, parse_param, random_table, rows, run_sweep
+from train.sweep import PUSH_PARAMS, grid_table, impedance_target, parse_param, random_table, rows, run_sweep
 
 KNOWN = ["gamma", "temperature"]
 
@@ -48,6 +48,16 @@ def test_grid_is_the_cartesian_product_and_random_stays_in_range():
     assert r["gamma"].shape == (50,) and r["gamma"].min() >= 10 and r["gamma"].max() <= 20
     with pytest.raises(ValueError, match="given twice"):
         grid_table([parse_param("gamma=1", KNOWN), parse_param("gamma=2", KNOWN)])
+
+
+def test_push_params_name_fields_of_the_planner_params_or_the_task_cost_params():
+    from mppi import CostParams, MPPIParams
+
+    for name, (tree, field, how) in PUSH_PARAMS.items():
+        fields = {"planner": MPPIParams._fields, "cost": CostParams._fields}[tree]
+        assert field in fields and how in ("set", "scale"), name
+    # γ, Q and R are the task's (swept in its cost pytree), λ, δ and the noise the planner's
+    assert {n for n, (t, _, _) in PUSH_PARAMS.items() if t == "cost"} == {"gamma", "q_scale", "r_scale"}
 
 
 @pytest.fixture(scope="module")
