@@ -30,6 +30,7 @@ import numpy as np
 from jax import Array
 from mujoco import mjx
 
+from dynamics.compile import cached
 from dynamics.protocol import ForwardModel, Prediction, broadcast_single, check_finite, check_last_dim
 from dynamics.data import Dataset
 
@@ -127,7 +128,6 @@ class MJXWorld:
         # (an eager `lax.scan` would compile its body on every call); under an outer jit/vmap they inline.
         self._step = jax.jit(self._advance)
         self._trajectory = jax.jit(self._record)
-        self._batched = None
 
     @property
     def state_dim(self) -> int:
@@ -189,19 +189,18 @@ class MJXWorld:
         return jax.lax.scan(body, self._data(x, u), None, length=self.substeps)[1]
 
     def batched_step(self) -> Callable[[Array, Array], Array]:
-        """A jit-compiled `vmap(step)`: x (n, nq + nv), u (n, nu) -> (n, nq + nv), built once per world."""
-        if self._batched is None:
-            fn = jax.jit(jax.vmap(self.step))
+        """A jit-compiled `vmap(step)`: x (n, nq + nv), u (n, nu) -> (n, nq + nv), kept in the compile cache
+        (`dynamics.compile`) per world."""
+        fn = cached(self, "batched_step", lambda: jax.jit(jax.vmap(self.step)))
 
-            def run(x, u):
-                check_last_dim("x", x, self.state_dim)
-                check_last_dim("u", u, self.action_dim)
-                check_finite("x", x)
-                check_finite("u", u)
-                return fn(jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32))
+        def run(x, u):
+            check_last_dim("x", x, self.state_dim)
+            check_last_dim("u", u, self.action_dim)
+            check_finite("x", x)
+            check_finite("u", u)
+            return fn(jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32))
 
-            self._batched = run
-        return self._batched
+        return run
 
     def forward_model(self) -> ForwardModel:
         """This world as a zero-variance forward model: (x (..., nq + nv), u (..., nu)) -> `Prediction`.
