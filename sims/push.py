@@ -46,6 +46,7 @@ import numpy as np
 from jax import Array
 from mujoco import mjx
 
+from dynamics.data import Dataset  # what `collect` returns; sims.push.Dataset stays an alias
 from dynamics.protocol import ForwardModel, Prediction, broadcast_single, check_finite, check_last_dim
 
 GRAVITY = 9.81
@@ -489,14 +490,6 @@ def wrap_pose(x: Array) -> Array:
 # --------------------------------------------------------------------------------------------------
 # Data collection
 # --------------------------------------------------------------------------------------------------
-
-
-class Dataset(NamedTuple):
-    """Random-push data: float32 arrays x (n, 3), u (n, 1), x_next (n, 3)."""
-
-    x: Array
-    u: Array
-    x_next: Array
 
 
 def free_space_fraction(world: PushWorld, lesions: Sequence[Region] = (), grid: int = 200) -> float:

@@ -32,6 +32,28 @@ def test_round_trip_keeps_arrays_and_meta(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["d.npz"]  # no temp file left behind
 
 
+def test_reading_a_dataset_needs_no_mujoco(tmp_path):
+    """A 4-D system's data round-trips through train.data in a fresh interpreter that never imports mujoco."""
+    import subprocess
+    import sys
+
+    from dynamics.data import Dataset as Home
+
+    assert Dataset is Home  # sims.push.Dataset is an alias
+    rng = np.random.default_rng(1)
+    ds = Home(*(rng.normal(size=s).astype(np.float32) for s in ((5, 4), (5, 2), (5, 4))))
+    path = save_dataset(tmp_path / "d4.npz", ds, {"system": "4-D"})
+    code = (
+        "import sys, train.data\n"
+        f"ds, meta = train.data.load_dataset({str(path)!r})\n"
+        "assert ds.x.shape == (5, 4) and ds.u.shape == (5, 2) and meta == {'system': '4-D'}\n"
+        "train.data.save_dataset(sys.argv[1], ds)\n"
+        "assert 'mujoco' not in sys.modules, sorted(m for m in sys.modules if 'mujoco' in m)\n"
+    )
+    subprocess.run([sys.executable, "-c", code, str(tmp_path / "again.npz")], check=True, timeout=120)
+    np.testing.assert_array_equal(load_dataset(tmp_path / "again.npz")[0].u, ds.u)
+
+
 def test_truncated_file_is_refused(tmp_path):
     path = save_dataset(tmp_path / "d.npz", _dataset())
     data = path.read_bytes()
