@@ -62,17 +62,18 @@ def bench(capacity: int, dim: int, steps: int, trials: int, chunk: int, repeats:
     from jax import lax
 
     from dynamics import igmm
+    from sims import features
 
     sig = (0.05,) * 3 + (1.0,) * (dim - 3)
     cfg = igmm.IGMMConfig(dim=dim, capacity=capacity, sigma_init=sig)
-    in_idx = igmm.IN_IDX if dim == igmm.FEATURE_DIM else igmm.IN_IDX_EFFERENT
+    in_idx = features.IN_IDX if dim == features.FEATURE_DIM else features.IN_IDX_EFFERENT
     d_in = len(in_idx)
     warm = igmm.fit(igmm.init(cfg), stream(2000, dim), cfg)
     xs = jnp.asarray(stream(steps, dim, seed=1))
 
     def make_step(params):  # the public functions, as a controller calls them inside its jitted loop
         def step(s, x):
-            mean, _ = igmm.predict(s, x[:d_in], in_idx)
+            mean = igmm.predict(s, x[:d_in], in_idx).mean
             return igmm.update(s, x, cfg, params), mean
 
         return step

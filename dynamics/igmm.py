@@ -2,7 +2,8 @@
 
 The impedance controller of the thesis (Ch. 4) learns the joint density of points
 ``X_t = [S_{t-1}, f_t]`` one datum per control step and predicts ``f_{t+1} | S_t`` by Gaussian
-mixture regression. Here the mixture has a fixed capacity of ``C`` component slots with an
+mixture regression (the feature layout lives with the task, in ``sims.features``); ``predict`` returns
+a `Prediction` and ``as_forward_model`` binds a fitted mixture as a `ForwardModel`. Here the mixture has a fixed capacity of ``C`` component slots with an
 ``active`` mask, so that ``update`` and ``predict`` are pure, jittable, vmappable over trials and
 usable inside ``lax.scan``.
 
@@ -53,65 +54,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from dynamics.protocol import check_finite, is_concrete
+from dynamics.protocol import ForwardModel, Prediction, check_finite, is_concrete
 
 DOWNDATE_KEEP = 0.1
 """Smallest factor by which one update may scale a component's variance along the datum's direction."""
 
 _LOG_2PI = math.log(2.0 * math.pi)
-
-# ----------------------------------------------------------------------------------------------
-# Features of the thesis (Sec. 4.2.2, 5.1): X_t = [S_{t-1}, f_t], S = [xdot, f] or [xdot, f, u].
-# ----------------------------------------------------------------------------------------------
-VEL_DIM = 3
-FORCE_DIM = 3
-CMD_DIM = 3
-STATE_DIM = VEL_DIM + FORCE_DIM  # S = [xdot, f]: 6
-STATE_DIM_EFFERENT = STATE_DIM + CMD_DIM  # S = [xdot, f, u]: 9
-FEATURE_DIM = STATE_DIM + FORCE_DIM  # X = [S_{t-1}, f_t]: 9
-FEATURE_DIM_EFFERENT = STATE_DIM_EFFERENT + FORCE_DIM  # 12
-IN_IDX = tuple(range(STATE_DIM))  # (0..5): condition on S
-OUT_IDX = tuple(range(STATE_DIM, FEATURE_DIM))  # (6, 7, 8): predict f
-IN_IDX_EFFERENT = tuple(range(STATE_DIM_EFFERENT))  # (0..8)
-OUT_IDX_EFFERENT = tuple(range(STATE_DIM_EFFERENT, FEATURE_DIM_EFFERENT))  # (9, 10, 11)
-
-
-def _check_3(name: str, a) -> Array:
-    a = jnp.asarray(a, dtype=jnp.float32)
-    if a.ndim == 0 or a.shape[-1] != 3:
-        raise ValueError(f"{name} must have shape (..., 3), got {tuple(a.shape)}")
-    check_finite(name, a)
-    return a
-
-
-def state_vector(xdot: Array, f: Array, u: Array | None = None) -> Array:
-    """The model's input ``S_t = [xdot_t, f_t]`` (6) or, efferent copy, ``[xdot_t, f_t, u_t]`` (9).
-
-    xdot: (..., 3) end-effector velocity, m/s; f: (..., 3) measured (filtered) force, N;
-    u: (..., 3) commanded task-space force, N, or None. Returns (..., 6) or (..., 9) float32.
-    Use it as ``x_in`` of ``predict(state, S_t, IN_IDX)`` to get ``f_{t+1}``.
-    """
-    parts = [_check_3("xdot", xdot), _check_3("f", f)]
-    if u is not None:
-        parts.append(_check_3("u", u))
-    lead = jnp.broadcast_shapes(*(p.shape[:-1] for p in parts))
-    return jnp.concatenate([jnp.broadcast_to(p, lead + (3,)) for p in parts], axis=-1)
-
-
-def feature_vector(xdot_prev: Array, f_prev: Array, f_now: Array, u_prev: Array | None = None) -> Array:
-    """One IGMM datum ``X_t = [S_{t-1}, f_t]``: ``[xdot_{t-1}, f_{t-1}, (u_{t-1},) f_t]``.
-
-    xdot_prev: (..., 3) m/s; f_prev, f_now: (..., 3) N; u_prev: (..., 3) N or None.
-    Returns (..., 9) (FEATURE_DIM) or, with ``u_prev``, (..., 12) (FEATURE_DIM_EFFERENT), float32.
-    Its first ``STATE_DIM`` (or ``STATE_DIM_EFFERENT``) entries are ``state_vector(...)`` of t-1.
-    """
-    s = state_vector(xdot_prev, f_prev, u_prev)
-    f_now = _check_3("f_now", f_now)
-    lead = jnp.broadcast_shapes(s.shape[:-1], f_now.shape[:-1])
-    return jnp.concatenate(
-        [jnp.broadcast_to(s, lead + s.shape[-1:]), jnp.broadcast_to(f_now, lead + (3,))], axis=-1
-    )
-
 
 def sigma_init_from_data(x, delta: float = 0.1, minimum: float = 1e-3) -> tuple[float, ...]:
     """Per-dimension ``sigma_init = delta * range`` of sample data (Engel & Heinen's rule).
@@ -148,7 +96,7 @@ def _per_dim(name: str, value, dim: int) -> tuple[float, ...]:
 class IGMMConfig:
     """Static settings of an incremental GMM over D-dimensional data.
 
-    dim:        D, data dimension (FEATURE_DIM = 9 for the thesis's features, 12 with efferent copy).
+    dim:        D, data dimension (9 for the impedance features of `sims.features`, 12 with efferent copy).
     capacity:   C, number of component slots (fixed shapes; creation replaces the weakest when full).
     novelty_p:  a datum is novel when it lies outside the ``novelty_p`` chi-square(D) ellipsoid of
                 every component. Default 0.99: at 0.95, 1 datum in 20 drawn from a component already
@@ -649,22 +597,101 @@ def _predict(state: IGMMState, x_in: Array, in_idx, out_idx):
 _predict_jit = jax.jit(_predict, static_argnames=("in_idx", "out_idx"))
 
 
-def predict(state: IGMMState, x_in: Array, in_idx: Sequence[int] = IN_IDX) -> tuple[Array, Array]:
-    """GMR prediction of the dims not in ``in_idx`` given ``x_in`` (Din,) at dims ``in_idx`` (static).
-
-    For the thesis's model, ``predict(state, state_vector(xdot_t, f_t), IN_IDX)`` gives the mean
-    (3,) N and covariance (3, 3) N^2 of ``f_{t+1}``. Weights are the priors ``sp_j / sum sp`` of
-    the active components. With no active component: mean zeros and the initial covariance
-    ``diag(sigma_init[out]^2)``. For leading ``in_idx`` (0..Din-1, as IN_IDX) it needs no
-    factorisation (O(C D^2)); other ``in_idx`` go through ``gmr``. One trial's state, one query per
-    call; vmap over trials. Concrete ``x_in`` is validated (shape, NaN/inf).
-    """
+def _check_query(state: IGMMState, x_in, in_idx) -> tuple[tuple[int, ...], tuple[int, ...]]:
     if not isinstance(state, IGMMState):
         raise ValueError(f"state must be an IGMMState (from init), got {type(state).__name__}")
     if jnp.ndim(state.means) != 2:
         raise ValueError(f"state must be one trial's state with means (C, D) (vmap for a batch), got {jnp.shape(state.means)}")
     in_idx, out_idx = _split(in_idx, state.means.shape[-1])
-    if jnp.shape(x_in) != (len(in_idx),):
-        raise ValueError(f"x_in must have shape ({len(in_idx)},) to match in_idx, got {jnp.shape(x_in)}")
+    shape = jnp.shape(x_in)
+    if len(shape) == 0 or shape[-1] != len(in_idx):
+        raise ValueError(f"x_in must have shape (..., {len(in_idx)}) to match in_idx, got {shape}")
     check_finite("x_in", x_in)
+    return in_idx, out_idx
+
+
+def conditional(state: IGMMState, x_in: Array, in_idx: Sequence[int]) -> tuple[Array, Array]:
+    """GMR's moment-matched Gaussian ``p(x_out | x_in)`` of the state's mixture, full covariance.
+
+    Args:
+      state: one trial's mixture (means (C, D)); vmap over trials.
+      x_in: (Din,) values of the dims ``in_idx``, one query (vmap for more).
+      in_idx: static tuple of Din distinct dims; the outputs are the other dims, in increasing order.
+
+    Returns:
+      ``(mean (Dout,), cov (Dout, Dout))``, with gates ``h_j ∝ π_j N(x_in | μ_j,i, Σ_j,ii)`` over the
+      active components (priors ``π_j = sp_j / Σ sp``):
+
+      .. math::
+         m_j = μ_{j,o} + Σ_{j,oi} Σ_{j,ii}^{-1} (x_{in} − μ_{j,i}),\quad
+         \mathrm{mean} = Σ_j h_j m_j,\quad
+         \mathrm{cov} = Σ_j h_j (Σ_{j,oo} − Σ_{j,oi} Σ_{j,ii}^{-1} Σ_{j,io} + (m_j − \mathrm{mean})(m_j − \mathrm{mean})^T).
+
+      With no active component: mean zeros and the initial covariance ``diag(sigma_init[out]^2)``.
+      Leading ``in_idx`` (0..Din-1) need no factorisation (O(C D^2), read off the stored inverse
+      Cholesky factors); other ``in_idx`` go through ``gmr``. Concrete ``x_in`` is validated.
+    """
+    in_idx, out_idx = _check_query(state, x_in, in_idx)
+    if jnp.ndim(x_in) != 1:
+        raise ValueError(f"x_in must have shape ({len(in_idx)},) (one query; vmap for more), got {jnp.shape(x_in)}")
     return _predict_jit(state, jnp.asarray(x_in, jnp.float32), in_idx, out_idx)
+
+
+def _prediction(state: IGMMState, x_in: Array, in_idx, out_idx) -> Prediction:
+    if x_in.ndim == 1:
+        mean, cov = _predict(state, x_in, in_idx, out_idx)
+    else:
+        lead = x_in.shape[:-1]
+        mean, cov = jax.vmap(lambda q: _predict(state, q, in_idx, out_idx))(x_in.reshape(-1, x_in.shape[-1]))
+        mean, cov = mean.reshape(lead + mean.shape[-1:]), cov.reshape(lead + cov.shape[-2:])
+    var = jnp.diagonal(cov, axis1=-2, axis2=-1)
+    return Prediction(mean, var, jnp.zeros_like(var))
+
+
+_prediction_jit = jax.jit(_prediction, static_argnames=("in_idx", "out_idx"))
+
+
+def predict(state: IGMMState, x_in: Array, in_idx: Sequence[int]) -> Prediction:
+    """GMR prediction of the dims not in ``in_idx`` given their complement ``x_in``, as a `Prediction`.
+
+    Args:
+      state: one trial's mixture (means (C, D)); vmap over trials.
+      x_in: (..., Din) values of the dims ``in_idx``; leading axes are queries.
+      in_idx: static tuple of Din distinct dims (the impedance layout: ``sims.features.IN_IDX``).
+
+    Returns:
+      ``Prediction(mean, var, epistemic)``, each (..., Dout): the mean and the diagonal of the
+      covariance of `conditional` (the conditional mixture's total variance), epistemic zeros (a single
+      mixture has no members to disagree). Concrete ``x_in`` is validated (shape, NaN/inf).
+    """
+    in_idx, out_idx = _check_query(state, x_in, in_idx)
+    return _prediction_jit(state, jnp.asarray(x_in, jnp.float32), in_idx, out_idx)
+
+
+def as_forward_model(state: IGMMState, in_idx: Sequence[int]) -> ForwardModel:
+    """A fitted mixture as a `ForwardModel` (x, u) -> Prediction: GMR given x ‖ u at the dims ``in_idx``.
+
+    Args:
+      state: one fitted mixture over D dims (means (C, D)), closed over.
+      in_idx: static tuple of dx + du dims that take the entries of ``concatenate([x, u], -1)`` in order;
+        the prediction covers the other D − dx − du dims. A mixture fitted on rows [x_t, u_t, x_{t+1}]
+        with ``in_idx = range(dx + du)`` predicts the next state.
+
+    Returns:
+      ``forward(x (..., dx), u (..., du)) -> Prediction`` (each (..., D − dx − du)), leading axes
+      broadcast; pure and jittable, ``predict(state, x ‖ u, in_idx)``.
+    """
+    if not isinstance(state, IGMMState):
+        raise ValueError(f"state must be an IGMMState (from init), got {type(state).__name__}")
+    in_idx, _ = _split(in_idx, jnp.shape(state.means)[-1])
+
+    def forward(x: Array, u: Array) -> Prediction:
+        x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
+        if jnp.ndim(x) == 0 or jnp.ndim(u) == 0 or x.shape[-1] + u.shape[-1] != len(in_idx):
+            raise ValueError(f"x (..., dx) and u (..., du) must have dx + du = len(in_idx) = {len(in_idx)}, "
+                             f"got {jnp.shape(x)} and {jnp.shape(u)}")
+        lead = jnp.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        x_in = jnp.concatenate([jnp.broadcast_to(x, lead + x.shape[-1:]), jnp.broadcast_to(u, lead + u.shape[-1:])], -1)
+        return predict(state, x_in, in_idx)
+
+    return forward

@@ -45,7 +45,7 @@ from jax import Array
 from dynamics import igmm
 from dynamics.protocol import check_finite, check_last_dim, is_concrete
 from sims import ee as ee_mod
-from sims import filters
+from sims import features, filters
 
 STIFFNESS_MODES = ("adaptive", "free", "max")
 DAMPING_RULES = ("critical", "thesis")
@@ -84,7 +84,7 @@ def default_igmm_config(
     vel_sigma: m/s; force_sigma, cmd_sigma: N (σ of a new component along velocity, force, command).
     """
     sig = [vel_sigma] * 3 + [force_sigma] * 3 + ([cmd_sigma] * 3 if efferent else []) + [force_sigma] * 3
-    dim = igmm.FEATURE_DIM_EFFERENT if efferent else igmm.FEATURE_DIM
+    dim = features.FEATURE_DIM_EFFERENT if efferent else features.FEATURE_DIM
     return igmm.IGMMConfig(dim=dim, capacity=capacity, novelty_p=novelty_p, sigma_init=tuple(sig))
 
 
@@ -174,7 +174,7 @@ class ImpedanceConfig:
             raise ValueError(f"filter_cutoff_hz must be > 0, got {self.filter_cutoff_hz}")
         if self.igmm is None:
             object.__setattr__(self, "igmm", default_igmm_config(self.efferent))
-        want = igmm.FEATURE_DIM_EFFERENT if self.efferent else igmm.FEATURE_DIM
+        want = features.FEATURE_DIM_EFFERENT if self.efferent else features.FEATURE_DIM
         if not isinstance(self.igmm, igmm.IGMMConfig) or self.igmm.dim != want:
             got = getattr(self.igmm, "dim", type(self.igmm).__name__)
             raise ValueError(f"igmm must be an IGMMConfig of dim {want} (efferent={self.efferent}), got dim {got}")
@@ -362,12 +362,12 @@ def controller_step(
         err = jnp.where(first, abs_err, state.err + alpha * (abs_err - state.err))
         if config.learn:
             u_datum = state.u_prev2 if config.efferent else None
-            datum = igmm.feature_vector(state.xdot_prev, state.f_prev, f, u_datum)
+            datum = features.feature_vector(state.xdot_prev, state.f_prev, f, u_datum)
             new_model = igmm.update(model, datum, config.igmm, _igmm_params(config, params))
             model = jax.tree_util.tree_map(lambda n, o: jnp.where(first, o, n), new_model, model)
-        s_in = igmm.state_vector(xdot, f, state.u_prev if config.efferent else None)
-        in_idx = igmm.IN_IDX_EFFERENT if config.efferent else igmm.IN_IDX
-        f_next, _ = igmm.predict(model, s_in, in_idx)
+        s_in = features.state_vector(xdot, f, state.u_prev if config.efferent else None)
+        in_idx = features.IN_IDX_EFFERENT if config.efferent else features.IN_IDX
+        f_next = igmm.predict(model, s_in, in_idx).mean
     else:
         err = state.err
         f_next = jnp.zeros(3, jnp.float32)

@@ -284,49 +284,100 @@ def test_gmr_two_components_hand_computed():
     assert float(m0[0]) == pytest.approx(h[0] * 0.0 + h[1] * (4.0 + 0.6), rel=1e-5)
 
 
-def test_predict_agrees_with_gmr_on_the_mixture(fitted2):
+def test_conditional_agrees_with_gmr_on_the_mixture(fitted2):
     w, mu, cov = igmm.mixture(fitted2)
     for x in (-3.0, 0.0, 2.0):
-        m1, c1 = igmm.predict(fitted2, np.array([x], np.float32), (0,))  # cached-factor path
+        m1, c1 = igmm.conditional(fitted2, np.array([x], np.float32), (0,))  # cached-factor path
         m2, c2 = igmm.gmr(w, mu, cov, np.array([x], np.float32), (0,))
         np.testing.assert_allclose(np.asarray(m1), np.asarray(m2), rtol=1e-4, atol=1e-4)
         np.testing.assert_allclose(np.asarray(c1), np.asarray(c2), rtol=1e-3, atol=1e-4)
-        m3, _ = igmm.predict(fitted2, np.array([x + 1.0], np.float32), (1,))  # through gmr
+        m3, _ = igmm.conditional(fitted2, np.array([x + 1.0], np.float32), (1,))  # through gmr
         m4, _ = igmm.gmr(w, mu, cov, np.array([x + 1.0], np.float32), (1,))
         np.testing.assert_allclose(np.asarray(m3), np.asarray(m4), rtol=1e-5, atol=1e-5)
     # the learned regression follows the clusters: near x = 2 the output is the second mean
-    assert float(igmm.predict(fitted2, np.array([2.0], np.float32), (0,))[0][0]) == pytest.approx(-1.0, abs=0.1)
+    assert float(igmm.predict(fitted2, np.array([2.0], np.float32), (0,)).mean[0]) == pytest.approx(-1.0, abs=0.1)
+
+
+def test_predict_is_a_prediction_of_the_conditional_and_broadcasts_over_queries(fitted2):
+    xs = np.array([[-3.0], [0.0], [2.0]], np.float32)
+    pred = igmm.predict(fitted2, xs, (0,))
+    assert pred.mean.shape == pred.var.shape == pred.epistemic.shape == (3, 1)
+    for i, x in enumerate(xs):
+        m, c = igmm.conditional(fitted2, x, (0,))
+        np.testing.assert_allclose(pred.mean[i], m, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(pred.var[i], np.diag(c), rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(pred.epistemic, 0.0)
 
 
 def test_predict_with_no_component_returns_zeros_and_the_initial_covariance():
-    cfg = igmm.IGMMConfig(dim=igmm.FEATURE_DIM, capacity=3, sigma_init=(0.1,) * 6 + (2.0, 3.0, 4.0))
-    m, c = igmm.predict(igmm.init(cfg), np.zeros(igmm.STATE_DIM, np.float32), igmm.IN_IDX)
+    cfg = igmm.IGMMConfig(dim=5, capacity=3, sigma_init=(0.1, 0.1, 2.0, 3.0, 4.0))
+    m, c = igmm.conditional(igmm.init(cfg), np.zeros(2, np.float32), (0, 1))
     np.testing.assert_array_equal(np.asarray(m), np.zeros(3))
     np.testing.assert_allclose(np.asarray(c), np.diag([4.0, 9.0, 16.0]), rtol=1e-6)
+    pred = igmm.predict(igmm.init(cfg), np.zeros(2, np.float32), (0, 1))
+    np.testing.assert_allclose(pred.var, [4.0, 9.0, 16.0], rtol=1e-6)
 
 
 def test_thesis_features_predict_the_next_force():
-    cfg = igmm.IGMMConfig(dim=igmm.FEATURE_DIM, capacity=8, sigma_init=(0.05,) * 3 + (1.0,) * 6)
+    from sims import features
+
+    cfg = igmm.IGMMConfig(dim=features.FEATURE_DIM, capacity=8, sigma_init=(0.05,) * 3 + (1.0,) * 6)
     xs = _thesis_like_stream(2000, seed=1)
     s = igmm.fit(igmm.init(cfg), xs, cfg)
     # query at a state of the stream: the predicted f_{t+1} is close to the logged one
     k = 1500
-    s_t = igmm.state_vector(xs[k + 1, :3], xs[k + 1, 3:6])
+    s_t = features.state_vector(xs[k + 1, :3], xs[k + 1, 3:6])
     np.testing.assert_allclose(np.asarray(s_t), xs[k + 1, :6])
-    m, c = igmm.predict(s, s_t, igmm.IN_IDX)
+    m, c = igmm.conditional(s, s_t, features.IN_IDX)
     assert np.all(np.abs(np.asarray(m) - xs[k + 1, 6:]) < 0.5)
     assert np.all(np.linalg.eigvalsh(np.asarray(c)) > 0)
 
 
-def test_feature_vector_layout():
-    xd, fp, fn, u = (np.full(3, v, np.float32) for v in (1.0, 2.0, 3.0, 4.0))
-    np.testing.assert_array_equal(np.asarray(igmm.feature_vector(xd, fp, fn)), [1] * 3 + [2] * 3 + [3] * 3)
-    x12 = np.asarray(igmm.feature_vector(xd, fp, fn, u))
-    np.testing.assert_array_equal(x12, [1] * 3 + [2] * 3 + [4] * 3 + [3] * 3)
-    assert x12.shape == (igmm.FEATURE_DIM_EFFERENT,)
-    assert igmm.OUT_IDX_EFFERENT == (9, 10, 11) and igmm.IN_IDX == tuple(range(6))
-    batch = igmm.feature_vector(np.zeros((5, 3)), np.zeros((5, 3)), np.zeros(3))
-    assert batch.shape == (5, 9)
+# --------------------------------------------------------------------------------------------
+# a fitted IGMM as a forward model
+# --------------------------------------------------------------------------------------------
+def _state_of(weights, means, covs):
+    """An IGMMState holding exactly this mixture (sp = weights, every slot active)."""
+    u = np.linalg.inv(np.linalg.cholesky(covs))  # inverse Cholesky factors, C^-1 = U^T U
+    c = len(weights)
+    return igmm.IGMMState(jnp.asarray(means, jnp.float32), jnp.asarray(u, jnp.float32),
+                          jnp.asarray(weights, jnp.float32), jnp.ones((c,), jnp.float32),
+                          jnp.ones((c,), bool), jnp.zeros((), jnp.int32))
+
+
+def test_igmm_as_forward_model_is_gmr_of_the_next_state_given_x_and_u_by_hand():
+    """Two components over [x (1), u (1), x' (2)]: the forward model at (x, u) is the moment-matched
+    GMR conditional p(x' | x, u), computed here by hand in numpy."""
+    from scipy.stats import multivariate_normal
+
+    rng = np.random.default_rng(3)
+    weights = np.array([1.0, 3.0])  # priors 0.25, 0.75
+    means = np.array([[0.0, 0.5, 1.0, -1.0], [1.0, -0.5, 2.0, 0.5]])
+    covs = np.stack([spd(rng, 4), spd(rng, 4, 0.5)])
+    fm = igmm.as_forward_model(_state_of(weights, means, covs), in_idx=(0, 1))
+    x = np.array([[0.2], [0.9], [-0.4]], np.float32)
+    u = np.array([[0.1], [-0.3], [0.6]], np.float32)
+    pred = jax.jit(fm)(x, u)
+    assert pred.mean.shape == pred.var.shape == pred.epistemic.shape == (3, 2)
+    ii, oo = [0, 1], [2, 3]
+    for q in range(3):
+        z = np.array([x[q, 0], u[q, 0]], np.float64)
+        gate = np.array([w * multivariate_normal.pdf(z, m[ii], c[np.ix_(ii, ii)]) for w, m, c in zip(weights, means, covs)])
+        gate /= gate.sum()
+        cms, ccovs = zip(*(gauss_conditional(m, c, z, ii) for m, c in zip(means, covs)))
+        mean = sum(h * cm for h, cm in zip(gate, cms))
+        cov = sum(h * (cc + np.outer(cm - mean, cm - mean)) for h, cm, cc in zip(gate, cms, ccovs))
+        np.testing.assert_allclose(pred.mean[q], mean, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(pred.var[q], np.diag(cov), rtol=1e-4, atol=1e-6)
+    np.testing.assert_array_equal(pred.epistemic, 0.0)
+    # leading axes broadcast: one state, three actions
+    np.testing.assert_allclose(fm(x[0], u).mean[0], pred.mean[0], rtol=1e-6)
+    # x ‖ u at non-leading dims (through gmr): the state and action are entries 2 and 0
+    perm = [1, 2, 0, 3]  # new dims: u, x'_1, x, x'_2
+    fm2 = igmm.as_forward_model(_state_of(weights, means[:, perm], covs[:, perm][:, :, perm]), (2, 0))
+    np.testing.assert_allclose(fm2(x, u).mean, pred.mean, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="dx \\+ du"):
+        fm(x, np.zeros((3, 2), np.float32))
 
 
 # --------------------------------------------------------------------------------------------
@@ -365,10 +416,6 @@ def test_public_entry_points_reject_bad_input():
         igmm.predict(s, np.zeros(2), (0,))
     with pytest.raises(ValueError, match="in_idx"):
         igmm.predict(s, np.zeros(2), (0, 1))
-    with pytest.raises(ValueError, match="f_now must have shape"):
-        igmm.feature_vector(np.zeros(3), np.zeros(3), np.zeros(2))
-    with pytest.raises(ValueError, match="f must be finite"):
-        igmm.state_vector(np.zeros(3), np.array([0.0, np.nan, 0.0]))
     with pytest.raises(ValueError, match="weights must be >= 0"):
         igmm.gmr(np.array([-1.0, 1.0]), np.zeros((2, 2)), np.stack([np.eye(2)] * 2), np.zeros(1), (0,))
     with pytest.raises(ValueError, match="positive definite"):
