@@ -7,40 +7,44 @@ ensemble is the uniform mixture of eq. 3.3, summarised by μ* (eq. 3.4) and σ*�
 Encoding (see `dynamics.encoding`): the input is (x, u) with every angle as (cos, sin), normalised by the
 training data's mean/std; the output is the normalised state *change* Δ, angle changes wrapped.
 
-Where-data-is-missing uncertainty. A plain deep ensemble whose data do not depend on position has
-no reason to disagree more inside a lesion than elsewhere (measured on 2500 MJX pushes around a
-lesion of radius 1.5 m: inside/outside epistemic σ ≈ 1.0). The remedy is a *randomized prior
-function* (Osband et al. 2018) over the position-like state entries p: member m's component means
-get the extra term β·g_m(p), in units of the data's output std, with
+Where-data-is-missing uncertainty: a *randomized prior function* (Osband et al. 2018) over the prior
+dims p of the state (default: every non-angle entry, e.g. the push world's position). Member m's
+component means get the extra term β·g_m(p), in units of the data's output std, with
 
     g_m(p) = b(p)ᵀ (W_m + L_m),   W_m ~ N(0, I) a random prior (J × dx),
+    L_m = −(BᵀB + λI)⁻¹ Bᵀ(B W_m + ε_m),
 
-b(p) a fixed basis of J functions of p, and L_m the linear head that best cancels the prior on the
-n training positions: the ridge solution L_m = −(BᵀB + λI)⁻¹ BᵀB W_m (B the n × J basis matrix).
-So g_m is the prior draw minus its ridge regression on zero observations at the data: near the data
-g_m ≈ 0 and does not disturb the fit, far from them g_m keeps its prior spread, and the members'
-means disagree by ≈ β output stds inside a lesion. With `prior_perturb` the zero targets get noise
-ε ~ N(0, λ), which makes g_m an exact posterior sample of the Bayesian linear model g = bᵀw,
-w ~ N(0, I), observed as 0 with noise variance λ (variance λ b(p)ᵀ(BᵀB + λI)⁻¹ b(p)).
-The head is solved in closed form by `condition_prior` (once, from the training positions, before
-the networks are trained). Fitting it by Adam jointly with the networks (Osband's recipe) was
-measured first on the same data (K = 1): the head stayed far from this optimum, the outside σ
-doubled (0.63 vs 0.33) and the validation NLL was 1.8 nats worse than the plain ensemble's. With the
-closed-form head, 256 random Fourier features gave an inside/outside ratio of only 1.2 (a global
-basis lets the data around a lesion predict the prior inside it); the local spline basis gives ≈ 3–4
-(numbers: benchmarks/train_emdn.py).
+b(p) a fixed basis of J functions of p with Σ_j b_j(p)² = 1, B the n × J basis matrix at the training
+positions and ε_m = 0 (or ~ N(0, λ) with `prior_perturb`: then g_m is an exact posterior sample of the
+Bayesian linear model g = bᵀw, w ~ N(0, I), observed as 0 with noise variance λ at the data). So g_m is
+≈ 0 near the data and keeps its unit prior spread where there are none, and the members' means disagree
+by ≈ β output stds inside a lesion. `condition_prior` solves L in closed form, once, before training.
 
-Bases (`prior_basis`): "spline" — tensor cubic B-splines on a grid of `prior_nodes` per dimension
-spanning the training positions, each b(p) normalised to unit length so the prior has unit variance
-everywhere; local support makes BᵀB sparse and the lesion's nodes untouched by data. "fourier" —
-`fourier_features` random Fourier features of lengthscale `prior_lengthscale` (an RBF-GP prior).
-"none" — the plain ensemble of the thesis.
+Bases (`prior_basis`, default "auto": "spline" for at most `MAX_SPLINE_DIMS` prior dims, "rbf" beyond):
+"spline" — tensor cubic B-splines on a grid of `prior_nodes` per dim spanning the training positions
+(prior_nodes^P nodes: the push world's 25² = 625); "rbf" — `rbf_centres` Gaussian bumps on a scrambled
+Halton set over the data's box, of width ℓ = rbf_width · J^(−1/P) box sides (`EMDN._rbf_basis`), whose
+size does not grow with P; "fourier" — `fourier_features` random Fourier features of lengthscale
+`prior_lengthscale` (a global basis); "none" — the plain ensemble of the thesis. The local bases keep a
+lesion's functions untouched by the data around it.
 
 flax API: linen. Members are stacked by `jax.vmap` over `init`/`apply` with an explicit params
 pytree, which gives one fused call over the member axis (the first layer becomes one GEMM over all
 members, later layers batched GEMMs), serialises with `flax.serialization`, and keeps `predict`
 a pure function of (params, x, u). nnx would need split/merge around every vmap for the same result.
 """
+
+# Measured (benchmarks/train_emdn.py, benchmarks/emdn_lesion.py; figures in benchmarks/RESULTS.md):
+# - A plain deep ensemble whose data do not depend on position is as unsure inside a lesion as outside:
+#   inside/outside epistemic σ ≈ 1.0 on 2500 MJX pushes around a lesion of radius 1.5 m.
+# - Fitting the head L by Adam jointly with the networks (Osband's recipe) instead of in closed form, on
+#   the same data (K = 1): the head stayed far from the optimum, the outside σ doubled (0.63 vs 0.33) and
+#   the validation NLL was 1.8 nats worse than the plain ensemble's.
+# - With the closed-form head, 256 random Fourier features gave a ratio of only 1.2 (a global basis lets
+#   the data around a lesion predict the prior inside it); the local spline gives ≈ 3–4 on the push world.
+# - On 3-, 4-, 6-D synthetic systems (2500 transitions, a ball lesion of 10 % of the volume) a spline over
+#   two of the dims gives 1.2, 0.94, 0.82 (the lesion's projection has data), the plain ensemble 1.07,
+#   0.96, 0.83; see RESULTS.md for the rbf figures that set rbf_centres and rbf_width.
 
 from __future__ import annotations
 
@@ -52,9 +56,11 @@ from typing import NamedTuple
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from dynamics import layers
+from dynamics.compile import cached
 from dynamics.encoding import Normaliser, StateCoding
 from dynamics.protocol import ForwardModel, Prediction, check_finite, check_last_dim
 
@@ -91,10 +97,24 @@ class _MLP(nn.Module):
         return logits, mu, raw_sigma
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1))
 def _jit_method(model: "EMDN", name: str, *args):
-    """Call model.<name>(*args) compiled, cached per (model, name, argument shapes)."""
-    return getattr(model, name)(*args)
+    """Call model.<name>(*args) compiled: one `jax.jit` per (model, name) in `dynamics.compile`."""
+    return cached(model, name, lambda: jax.jit(getattr(model, name)))(*args)
+
+
+PRIOR_BASES = ("spline", "rbf", "fourier", "none")
+"""The explicit choices of `EMDN.prior_basis`; the default "auto" picks one of them (see `EMDN`)."""
+
+MAX_SPLINE_DIMS = 2
+"""Most prior dims for which "auto" picks the tensor spline (25^P nodes; 25^3 is too many for the J × J solve)."""
+
+
+@functools.lru_cache(maxsize=16)
+def _halton_centres(n: int, dim: int) -> np.ndarray:
+    """n points of a scrambled Halton sequence in [0, 1]^dim, float32 (n, dim); fixed seed, so always the same."""
+    from scipy.stats import qmc
+
+    return qmc.Halton(dim, scramble=True, seed=0).random(n).astype(np.float32)
 
 
 def mixture_moments(logits: Array, mu: Array, sigma: Array) -> tuple[Array, Array]:
@@ -130,22 +150,27 @@ def mixture_nll(logits: Array, mu: Array, sigma: Array, y: Array) -> Array:
 
 @dataclasses.dataclass(frozen=True)
 class EMDN:
-    """An ensemble of M mixture density networks over (x, u) -> x_next.
+    """An ensemble of M mixture density networks over (x, u) -> x_next, with a randomized prior.
 
-    state_dim, action_dim: dx, du.  members: M >= 1.  components: K >= 1 per member.
-    hidden: tanh layer widths.  angle_dims: state entries that are angles (push world: (2,)).
-    prior_basis: basis of the head + randomized prior over the position: "spline" (tensor cubic
-        B-splines on a grid of prior_nodes per dim spanning the training positions), "fourier"
-        (fourier_features random Fourier features of lengthscale prior_lengthscale, state units)
-        or "none" (the plain ensemble).
-    prior_scale: β, scale of the randomized prior function in output-std units (0: no prior).
-    prior_ridge: λ, ridge of the head's least-squares fit to −prior at the training positions, i.e. the
+    Args:
+      state_dim, action_dim: dx, du.
+      members: M >= 1.  components: K >= 1 per member.  hidden: tanh layer widths.
+      angle_dims: state entries that are angles (push world: (2,)).
+      prior_basis: basis b(p) of the head + randomized prior over the prior dims (module docstring):
+        "auto" (default; resolved on construction: "spline" for at most 2 prior dims, else "rbf"),
+        "spline", "rbf", "fourier" or "none" (the plain ensemble).
+      prior_scale: β, scale of the randomized prior function in output-std units (0: no prior).
+      prior_nodes: spline nodes per prior dim (J = prior_nodes^P, at most 8192).
+      rbf_centres: J, number of RBF centres (a scrambled Halton set over the data's box).
+      rbf_width: RBF width ℓ in units of the box side per centre, J^(−1/P) (ℓ = rbf_width · J^(−1/P)).
+      fourier_features: J of the Fourier basis.  prior_lengthscale: its lengthscale, state units.
+      prior_ridge: λ, ridge of the head's least-squares fit to −prior at the training positions, i.e. the
         noise variance of the zero observations that condition the prior (smaller: cancelled more tightly).
-    prior_perturb: perturb those zero targets by ε ~ N(0, λ), which makes each member's prior term an exact
-        posterior sample (Osband et al.'s noise-perturbed targets); off by default, as it adds spread
+      prior_perturb: perturb those zero targets by ε ~ N(0, λ), which makes each member's prior term an
+        exact posterior sample (Osband et al.'s noise-perturbed targets); off by default, as it adds spread
         near the data where the networks' own disagreement already measures data noise.
-    prior_dims: state entries the basis sees (default: all non-angle entries, i.e. the position).
-    min_std, max_std: bounds of a component's σ in normalised output units (log σ is squashed).
+      prior_dims: the P state entries the basis sees (default: all non-angle entries, e.g. the position).
+      min_std, max_std: bounds of a component's σ in normalised output units (log σ is squashed).
     """
 
     state_dim: int
@@ -154,9 +179,11 @@ class EMDN:
     components: int = 1
     hidden: tuple[int, ...] = (64, 64)
     angle_dims: tuple[int, ...] = ()
-    prior_basis: str = "spline"
+    prior_basis: str = "auto"
     prior_scale: float = 1.5
     prior_nodes: int = 25
+    rbf_centres: int = 1024
+    rbf_width: float = 0.35
     fourier_features: int = 256
     prior_lengthscale: float = 0.5
     prior_ridge: float = 1e-3
@@ -174,12 +201,16 @@ class EMDN:
             raise ValueError(f"components must be >= 1, got {self.components}")
         if any(h < 1 for h in self.hidden):
             raise ValueError(f"hidden widths must be >= 1, got {self.hidden}")
-        if self.prior_basis not in ("spline", "fourier", "none"):
-            raise ValueError(f"prior_basis must be 'spline', 'fourier' or 'none', got {self.prior_basis!r}")
+        if self.prior_basis not in ("auto",) + PRIOR_BASES:
+            raise ValueError(f"prior_basis must be 'auto', 'spline', 'rbf', 'fourier' or 'none', got {self.prior_basis!r}")
         if self.prior_scale < 0:
             raise ValueError(f"prior_scale must be >= 0, got {self.prior_scale}")
         if self.prior_nodes < 4:
             raise ValueError(f"prior_nodes must be >= 4, got {self.prior_nodes}")
+        if self.rbf_centres < 1:
+            raise ValueError(f"rbf_centres must be >= 1, got {self.rbf_centres}")
+        if not self.rbf_width > 0:
+            raise ValueError(f"rbf_width must be > 0, got {self.rbf_width}")
         if self.fourier_features < 1:
             raise ValueError(f"fourier_features must be >= 1, got {self.fourier_features}")
         if not self.prior_ridge > 0:
@@ -193,6 +224,9 @@ class EMDN:
         for d in dims:
             if d not in coding.plain_dims:
                 raise ValueError(f"prior_dims must be non-angle state entries {coding.plain_dims}, got {d}")
+        if self.prior_basis == "auto":  # the spline where its P-D grid is small, local RBFs beyond
+            basis = "none" if not dims else "spline" if len(dims) <= MAX_SPLINE_DIMS else "rbf"
+            object.__setattr__(self, "prior_basis", basis)
         if self.prior_basis != "none" and not dims:
             raise ValueError(f"prior_basis {self.prior_basis!r} needs at least one non-angle state entry")
         if self.prior_basis == "spline" and self.prior_nodes ** len(dims) > 8192:
@@ -220,6 +254,8 @@ class EMDN:
         """Number of basis functions J of the head/prior (0 for the plain ensemble)."""
         if self.prior_basis == "spline":
             return self.prior_nodes ** len(self.prior_dims)
+        if self.prior_basis == "rbf":
+            return self.rbf_centres
         if self.prior_basis == "fourier":
             return self.fourier_features
         return 0
@@ -264,19 +300,24 @@ class EMDN:
     def with_normalisation(self, params: dict, x: Array, u: Array, x_next: Array) -> dict:
         """Params with "norm" set from data x: (n, dx), u: (n, du), x_next: (n, dx).
 
-        The spline grid spans the data's position range, with one node spacing to spare each side.
+        The spline grid spans the data's position range, with one node spacing to spare each side; the
+        RBF box ("grid_lo", "grid_step" = its lower corner and side lengths) is the data's position range.
         """
         fin = Normaliser.fit(self.coding.features(x, u))
         fout = Normaliser.fit(self.coding.delta(x, x_next))
         pos = jnp.asarray(x, jnp.float32)[:, list(self.prior_dims)]
         lo, hi = jnp.min(pos, axis=0), jnp.max(pos, axis=0)
-        step = jnp.maximum((hi - lo) / (self.prior_nodes - 3), 1e-6)
+        if self.prior_basis == "rbf":
+            grid_lo, step = lo, jnp.maximum(hi - lo, 1e-6)
+        else:
+            step = jnp.maximum((hi - lo) / (self.prior_nodes - 3), 1e-6)
+            grid_lo = lo - step
         norm = {
             "in_mean": fin.mean,
             "in_std": fin.std,
             "out_mean": fout.mean,
             "out_std": fout.std,
-            "grid_lo": lo - step,
+            "grid_lo": grid_lo,
             "grid_step": step,
         }
         return {**params, "norm": norm}
@@ -303,11 +344,33 @@ class EMDN:
         w = w * jax.lax.rsqrt(jnp.sum(w**2, axis=-1, keepdims=True) + 1e-12)
         return w, flat
 
+    def _rbf_basis(self, pos: Array, norm: dict) -> Array:
+        """Normalised Gaussian RBF features at raw positions pos: (..., P) -> w (..., J).
+
+        With z = (p − grid_lo) / grid_step the position in the data's box [0, 1]^P and c_j the J centres
+        (`rbf_centres`) of a scrambled Halton sequence over that box,
+
+            w_j(p) = exp(−|z − c_j|² / 2ℓ²) / (Σ_k exp(−|z − c_k|² / ℓ²))^½,   ℓ = rbf_width · J^(−1/P),
+
+        ℓ being rbf_width times the side of the cube each centre covers. Σ_j w_j² = 1 everywhere (the prior
+        has unit variance, far from the box too, where the nearest centres take over); computed in log space.
+        """
+        J, P = self.rbf_centres, len(self.prior_dims)
+        centres = jnp.asarray(_halton_centres(J, P))  # (J, P), a compile-time constant
+        ell = self.rbf_width * J ** (-1.0 / P)
+        z = (pos - norm["grid_lo"]) / norm["grid_step"]
+        d2 = jnp.sum(z**2, -1, keepdims=True) - 2.0 * z @ centres.T + jnp.sum(centres**2, -1)
+        log_b = -0.5 * jnp.maximum(d2, 0.0) / ell**2
+        return jnp.exp(log_b - 0.5 * jax.nn.logsumexp(2.0 * log_b, axis=-1, keepdims=True))
+
     def _basis(self, fixed: dict, norm: dict, pos: Array) -> tuple[Array, Array | None]:
         """ONE member's basis at raw positions pos: (..., P) -> (w (..., S), node (..., S) or None).
 
-        Spline: the S = 4^P non-zero weights and their node indices; Fourier: all S = J features, node None.
+        Spline: the S = 4^P non-zero weights and their node indices; RBF and Fourier: all S = J features,
+        node None.
         """
+        if self.prior_basis == "rbf":
+            return self._rbf_basis(pos, norm), None
         if self.prior_basis == "fourier":
             phi = jnp.cos(pos @ fixed["omega"] + fixed["phase"]) * math.sqrt(2.0 / self.fourier_features)
             return phi, None
@@ -341,6 +404,14 @@ class EMDN:
         norm, J, lam = params["norm"], self.basis_size, self.prior_ridge
         eps = math.sqrt(lam) * jax.random.normal(key, (self.members, x.shape[0], self.state_dim), jnp.float32)
         eps = eps if self.prior_perturb else jnp.zeros_like(eps)
+
+        if self.prior_basis == "rbf":  # one basis for all members: one Gram matrix, one factorisation
+            B = self._rbf_basis(pos, norm)  # (n, J)
+            chol = jnp.linalg.cholesky(B.T @ B + lam * jnp.eye(J, dtype=jnp.float32))
+            W = params["fixed"]["prior"]  # (M, J, dx)
+            rhs = jnp.einsum("nj,mnd->mjd", B, jnp.einsum("nj,mjd->mnd", B, W) + eps)
+            L = -jax.vmap(lambda r: jax.scipy.linalg.cho_solve((chol, True), r))(rhs)
+            return {**params, "fixed": {**params["fixed"], "table": W + L}}
 
         def one(fixed, eps_m):
             w, node = self._basis(fixed, norm, pos)
@@ -407,6 +478,8 @@ class EMDN:
                 w, node = self._spline_basis(pos, norm)  # (..., S), shared by the members
                 table = jnp.moveaxis(fixed["table"], 0, 1)  # (J, M, dx)
                 g = jnp.einsum("...s,...smd->m...d", w, table[node])
+            elif self.prior_basis == "rbf":
+                g = jnp.einsum("...j,mjd->m...d", self._rbf_basis(pos, norm), fixed["table"])
             else:
                 g = jax.vmap(self.prior_term, in_axes=(0, None, None))(fixed, norm, pos)
             mu = mu + self.prior_scale * g[..., None, :]

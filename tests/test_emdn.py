@@ -12,7 +12,7 @@ from scipy import stats
 
 from dynamics.emdn import EMDN, ensemble_moments, mixture_moments, mixture_nll
 from dynamics.encoding import StateCoding, wrap_angle
-from train.emdn import FitConfig, adversarial_inputs, fit
+from train.emdn import FitConfig, adversarial_inputs, fit, member_losses, training_loss
 
 
 class Data:
@@ -95,10 +95,10 @@ def test_predict_is_eq_3_5_of_the_members_raw_outputs(small):
     np.testing.assert_allclose(pred.epistemic, mean_m.var(0), rtol=1e-3, atol=1e-7)
 
 
-@pytest.mark.parametrize("basis", ["spline", "fourier"])
+@pytest.mark.parametrize("basis", ["spline", "rbf", "fourier"])
 def test_fused_member_evaluation_equals_the_per_member_training_path(basis):
     model = EMDN(3, 1, members=3, components=2, hidden=(8,), angle_dims=(2,), prior_basis=basis,
-                 prior_nodes=8, fourier_features=16)
+                 prior_nodes=8, rbf_centres=32, fourier_features=16)
     ds = toy_push(100, seed=4)
     p = prepared(model, ds)
     h = model.encode(p, ds.x[:9], ds.u[:9])
@@ -215,7 +215,66 @@ def test_conditioned_prior_vanishes_at_data_and_keeps_its_spread_in_a_gap():
     assert 0.7 < np.std(centre) < 1.3  # ~ N(0, 1) across members in the gap
 
 
+def test_rbf_prior_conditioning_is_the_ridge_solution_and_has_unit_variance():
+    model = EMDN(4, 1, members=2, hidden=(4,), rbf_centres=64, prior_perturb=True)
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, (150, 4)).astype(np.float32)
+    ds = Data(x, rng.uniform(-1, 1, (150, 1)).astype(np.float32), x + 0.1)
+    p = prepared(model, ds)
+    B = np.asarray(model._rbf_basis(jnp.asarray(x), p["norm"]), np.float64)  # (n, J)
+    np.testing.assert_allclose(np.sum(B**2, -1), 1.0, rtol=1e-5)  # unit prior variance, at the data ...
+    far = np.asarray(model._rbf_basis(jnp.full((1, 4), 50.0), p["norm"]))
+    np.testing.assert_allclose(np.sum(far**2, -1), 1.0, rtol=1e-5)  # ... and far from them (no underflow)
+    # the perturbed targets of member m: eps with the key that `prepared` passed
+    eps = math.sqrt(model.prior_ridge) * jax.random.normal(jax.random.PRNGKey(1), (2, 150, 4), jnp.float32)
+    for m in range(2):
+        W = np.asarray(p["fixed"]["prior"][m], np.float64)
+        L = -np.linalg.solve(B.T @ B + model.prior_ridge * np.eye(64), B.T @ (B @ W + np.asarray(eps[m])))
+        table = np.asarray(p["fixed"]["table"][m], np.float64)
+        np.testing.assert_allclose(table, W + L, atol=1e-2)  # float32 normal equations
+        np.testing.assert_allclose(B @ table, B @ (W + L), atol=1e-3)  # the prior at the data
+
+
+def test_default_prior_basis_is_the_spline_on_a_2d_position_and_rbf_beyond():
+    push = EMDN(3, 1, angle_dims=(2,))
+    assert push.prior_basis == "spline" and push.basis_size == 25**2 and push.prior_dims == (0, 1)
+    assert push == EMDN(3, 1, angle_dims=(2,), prior_basis="spline")  # the push model is unchanged
+    assert push.config_dict()["prior_basis"] == "spline"
+    assert EMDN(1, 0).prior_basis == "spline"
+    for d in (3, 4, 6):
+        assert EMDN(d, 1).prior_basis == "rbf" and EMDN(d, 1).basis_size == 1024
+    assert EMDN(6, 1, prior_dims=(0, 3)).prior_basis == "spline"
+    assert EMDN(2, 1, angle_dims=(0, 1)).prior_basis == "none"  # nothing but angles: no position prior
+    with pytest.raises(ValueError, match="spline nodes is too many"):
+        EMDN(3, 1, prior_basis="spline")
+
+
 # ------------------------------------------------------------------------------------- training
+def test_training_loss_is_the_sum_over_members_of_their_mean_mixture_nll():
+    model = EMDN(2, 1, members=2, components=2, hidden=(4,), prior_nodes=6)
+    rng = np.random.default_rng(7)
+    x = rng.uniform(-1, 1, (40, 2)).astype(np.float32)
+    p = prepared(model, Data(x, rng.uniform(-1, 1, (40, 1)).astype(np.float32), x + rng.normal(0, 0.1, x.shape).astype(np.float32)))
+    h = jnp.asarray(rng.normal(size=(2, 3, model.coding.feature_dim)), jnp.float32)  # (M, B, F)
+    y = jnp.asarray(rng.normal(size=(2, 3, 2)), jnp.float32)  # (M, B, dx)
+    outs = jax.jit(jax.vmap(model.member_apply, in_axes=(0, 0, None, 0)))(p["net"], p["fixed"], p["norm"], h)
+    expect = []
+    for m in range(2):  # scipy: -mean_b log sum_k pi_k prod_d N(y_d | mu_kd, sigma_kd)
+        logits, mu, sigma = (np.asarray(a[m], np.float64) for a in outs)
+        pi = np.exp(logits) / np.exp(logits).sum(-1, keepdims=True)
+        dens = np.sum(pi * np.prod(stats.norm.pdf(np.asarray(y[m])[:, None, :], mu, sigma), -1), -1)  # (B,)
+        expect.append(-np.mean(np.log(dens)))
+    losses = jax.jit(member_losses, static_argnums=0)
+    loss = jax.jit(training_loss, static_argnums=0)
+    np.testing.assert_allclose(losses(model, p["net"], p["fixed"], p["norm"], h, y), expect, rtol=1e-5)
+    total, per_member = loss(model, p["net"], p["fixed"], p["norm"], h, y)
+    np.testing.assert_allclose(per_member, expect, rtol=1e-5)
+    assert float(total) == pytest.approx(sum(expect), rel=1e-5)
+    # adversarial training adds the loss at h + step · sign(grad): a zero step counts the clean loss twice
+    total2, _ = loss(model, p["net"], p["fixed"], p["norm"], h, y, jnp.zeros(model.coding.feature_dim))
+    assert float(total2) == pytest.approx(2 * sum(expect), rel=1e-5)
+
+
 def test_adversarial_inputs_step_along_the_gradient_sign():
     h = jnp.array([[0.5, -1.0], [2.0, 0.0]])
     step = jnp.array([0.1, 0.2])
@@ -235,6 +294,25 @@ def test_fit_history_and_determinism_on_tiny_data():
     assert np.all(np.isfinite(h1["train_nll"])) and h1["train_nll"][-1] < h1["train_nll"][0]
     for a, b in zip(jax.tree_util.tree_leaves(p1), jax.tree_util.tree_leaves(p2)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_second_fit_of_the_same_shapes_compiles_nothing():
+    model = EMDN(3, 1, members=2, hidden=(8,), angle_dims=(2,), prior_nodes=6)  # as in the test above: its
+    cfg = FitConfig(max_epochs=6, batch_size=32, patience=50, progress=False, bootstrap=True)  # compiles serve
+    fit(model, toy_push(120, seed=5), jax.random.PRNGKey(0), cfg)
+    compiles = []
+
+    def listen(event, seconds, **kw):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(kw)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        fit(EMDN(3, 1, members=2, hidden=(8,), angle_dims=(2,), prior_nodes=6), toy_push(120, seed=6),
+            jax.random.PRNGKey(1), cfg)  # an equal model, other data and key
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert compiles == []
 
 
 def test_ensemble_grows_uncertain_outside_the_cubic_toy_data():
@@ -261,7 +339,7 @@ def test_bad_input_is_refused_with_clear_errors(small):
     with pytest.raises(ValueError, match="members must be >= 1"):
         EMDN(3, 1, members=0)
     with pytest.raises(ValueError, match="prior_basis"):
-        EMDN(3, 1, prior_basis="rbf")
+        EMDN(3, 1, prior_basis="wavelet")
     with pytest.raises(ValueError, match="x must have shape"):
         model.predict(p, jnp.zeros((4, 2)), jnp.zeros((4, 1)))
     with pytest.raises(ValueError, match="u must be finite"):
@@ -314,3 +392,62 @@ def test_thesis_setting_is_twice_as_uncertain_inside_the_lesion(thesis):
     umap = uncertainty_map(model.bind(params), grid=(40, 40))
     c = lesion_contrast(umap, [lesion], "epistemic")
     assert c["ratio"] >= 2.0, c
+
+
+# ------------------------------------------------------------------------------ any state size
+def lesioned_system(d, n, seed=0, fraction=0.1):
+    """x' = x + 0.1 tanh(A x + B u) + 0.005 ε on the cube [−1, 1]^d less the ball around 0 holding
+    `fraction` of its volume (the lesion); u ∈ [−1, 1]. Returns (Data, lesion radius)."""
+    rng = np.random.default_rng(1000 + d)
+    A, B = rng.normal(size=(d, d)) / math.sqrt(d), rng.normal(size=(1, d))
+    radius = 2.0 * (fraction * math.gamma(d / 2 + 1) / math.pi ** (d / 2)) ** (1.0 / d)
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, (4 * n, d))
+    x = x[np.linalg.norm(x, axis=1) > radius][:n]
+    u = rng.uniform(-1, 1, (n, 1))
+    xn = x + 0.1 * np.tanh(x @ A + u @ B) + 0.005 * rng.normal(size=x.shape)
+    return Data(*(a.astype(np.float32) for a in (x, u, xn))), radius
+
+
+def ball_states(d, n, radius, seed):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, (int(4 * n * 2**d / (math.pi ** (d / 2) / math.gamma(d / 2 + 1) * radius**d)) + n, d))
+    return x[np.linalg.norm(x, axis=1) <= radius][:n].astype(np.float32)
+
+
+def mean_epistemic_sigma(fm, x, seed):
+    u = np.random.default_rng(seed).uniform(-1, 1, (len(x), 1)).astype(np.float32)
+    return float(np.mean(np.sqrt(np.sum(np.asarray(fm(x, u).epistemic), -1))))
+
+
+@pytest.mark.parametrize("d", [3, 4, 6])
+def test_default_emdn_fits_any_state_size_and_is_unsure_inside_a_lesion(d):
+    """EMDN(d, 1) with default arguments (an RBF prior over all d dims) on 2000 transitions around a ball
+    lesion holding 10 % of the cube. Measured (benchmarks/emdn_lesion.py, these sizes and 100 epochs):
+    inside/outside epistemic σ over the whole ball 10.8 (3-D), 6.4 (4-D), 1.7 (6-D: most of a 6-D ball
+    lies within one data spacing of its surface, where no model can tell it from the data); deeper than
+    one data spacing 14.7, 12.2, 6.3."""
+    from scipy.spatial import cKDTree
+
+    n = 2000
+    full, radius = lesioned_system(d, n + 500)
+    train = Data(full.x[:n], full.u[:n], full.x_next[:n])
+    held_out = full.x[n:]  # states of the training distribution, outside the lesion
+    model = EMDN(d, 1)
+    assert model.prior_basis == "rbf"
+    params, history = fit(model, train, jax.random.PRNGKey(0), FitConfig(max_epochs=100, progress=False))
+    # it fits: far better than a constant Gaussian on held-out transitions
+    c = StateCoding(d, 1)
+    d_tr = np.asarray(c.delta(train.x, train.x_next))
+    d_te = np.asarray(c.delta(held_out, full.x_next[n:]))
+    baseline = -stats.norm.logpdf(d_te, d_tr.mean(0), d_tr.std(0)).sum(-1).mean()
+    nll = -float(jnp.mean(model.log_prob(params, held_out, full.u[n:], full.x_next[n:])))
+    assert nll < baseline - 3.0, (nll, baseline)
+    # and it is unsure where there are no data
+    fm = jax.jit(model.bind(params))
+    spacing = float(np.mean(cKDTree(train.x).query(train.x, k=2)[0][:, 1]))
+    outside = mean_epistemic_sigma(fm, held_out, 2)
+    deep = mean_epistemic_sigma(fm, ball_states(d, 500, radius - spacing, 1), 2)
+    assert deep >= 3.0 * outside, (deep, outside)
+    if d <= 4:
+        assert mean_epistemic_sigma(fm, ball_states(d, 500, radius, 1), 2) >= 3.0 * outside

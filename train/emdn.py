@@ -6,17 +6,17 @@ updates all of them at once — Adam is elementwise, so the summed loss gives ev
 own update. One compiled call runs several epochs (a `lax.scan` over epochs, each a `lax.scan` over
 mini-batches, plus the validation pass and each member's early-stopping bookkeeping: its best
 parameters so far and its epochs without improvement), at least ~5000 samples per member per call, so
-Python runs rarely; the compiled functions are cached per model, config and shapes.
+Python runs rarely; the compiled functions are kept per model, config and shapes in `dynamics.compile`.
 
-Loss: the Gaussian-mixture negative log-likelihood (log-sum-exp) of the normalised state change;
-optionally adversarial training (Lakshminarayanan et al. 2017): x' = x + ε·sign(∇ₓ loss), with
-ε = `adversarial_eps` × each input feature's range over the training data, and the loss on both.
+Loss (`training_loss`): the sum over members of each member's mean Gaussian-mixture negative
+log-likelihood (log-sum-exp) of the normalised state change on its own mini-batch; optionally
+adversarial training (Lakshminarayanan et al. 2017): x' = x + ε·sign(∇ₓ loss), with ε =
+`adversarial_eps` × each input feature's range over the training data, and the loss on both.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import time
 from typing import NamedTuple
@@ -27,6 +27,7 @@ import numpy as np
 import optax
 from jax import Array
 
+from dynamics.compile import cached
 from dynamics.emdn import EMDN
 from dynamics.protocol import check_finite
 
@@ -87,6 +88,53 @@ def adversarial_inputs(loss_fn, h: Array, step: Array) -> Array:
     return jax.lax.stop_gradient(h + step * jnp.sign(g))
 
 
+def member_losses(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: Array) -> Array:
+    """Each member's mean mixture negative log-likelihood on its own mini-batch (normalised units).
+
+    Args:
+      model: the ensemble (its K, prior and σ bounds).
+      net, fixed: stacked member parameters, leading axis M on every leaf (``params["net"]``, ``params["fixed"]``).
+      norm: the data normalisation ``params["norm"]`` (no member axis).
+      h: (M, B, F) normalised input features, member m's batch in row m (``model.encode``).
+      y: (M, B, dx) normalised targets, the standardised state change (``model.encode_target``).
+
+    Returns:
+      (M,) nats per sample, in normalised output units (add Σ log out_std for state-change units):
+
+      .. math::
+         L_m = -\frac{1}{B} \sum_b \log \sum_k \pi_{mk}(h_{mb})\, \mathcal{N}(y_{mb} \mid \mu_{mk}(h_{mb}), \operatorname{diag} \sigma_{mk}^2(h_{mb})),
+
+      with μ_mk including the member's conditioned randomized prior β g_m (`EMDN.member_apply`).
+    """
+    per_member = jax.vmap(lambda n, fx, hh, yy: jnp.mean(model.member_nll(n, fx, norm, hh, yy)))
+    return per_member(net, fixed, h, y)
+
+
+def training_loss(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: Array,
+                  adversarial_step: Array | None = None) -> tuple[Array, Array]:
+    """The E-MDN training objective: the sum over members of each member's mean mixture NLL.
+
+    Args:
+      model, net, fixed, norm, h (M, B, F), y (M, B, dx): as in `member_losses`.
+      adversarial_step: None, or (F,) the per-feature step ε·range of adversarial training
+        (Lakshminarayanan et al. 2017), which adds each member's loss at its fast-gradient-sign inputs
+        ``h + step · sign(∇_h Σ_m L_m)`` (`adversarial_inputs`).
+
+    Returns:
+      ``(total, per_member)``: total () = Σ_m L_m (each member's gradient is its own, since the members
+      share no parameter), per_member (M,) = L_m (+ L_m at the adversarial inputs), nats per sample:
+
+      .. math::
+         \mathcal{L} = \sum_{m=1}^{M} L_m(h_m, y_m) \; [+\, L_m(h_m^{adv}, y_m)].
+    """
+    per_member = member_losses(model, net, fixed, norm, h, y)
+    if adversarial_step is not None:
+        h_adv = adversarial_inputs(lambda hh: jnp.sum(member_losses(model, net, fixed, norm, hh, y)), h,
+                                   adversarial_step)
+        per_member = per_member + member_losses(model, net, fixed, norm, h_adv, y)
+    return jnp.sum(per_member), per_member
+
+
 def check_dataset(dataset, state_dim: int | None = None, action_dim: int | None = None):
     """Validate a Dataset-like (x: (n, dx), u: (n, du), x_next: (n, dx)); return float32 numpy arrays."""
     try:
@@ -109,14 +157,17 @@ def check_dataset(dataset, state_dim: int | None = None, action_dim: int | None 
     return x, u, x_next
 
 
-@functools.lru_cache(maxsize=16)
 def _compiled(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: bool):
-    """The compiled pieces of `fit` for one model, config and batch layout (cached, so that a second
-    fit of the same shapes — another seed, a test — does not compile again).
+    """The compiled pieces of `fit` for one model, config and batch layout, kept in `dynamics.compile`
+    (so that a second fit of the same shapes — another seed, a test — does not compile again).
 
     Returns (prepare, epochs, per_call): prepare(k_init, k_prior, x_tr, u_tr, xn_tr, x_va, u_va, xn_va)
     -> (params, (h_tr, y_tr, h_va, y_va)); epochs(carry, keys, indices, data) runs per_call epochs.
     """
+    return cached(model, ("fit", config, steps, batch, has_val), lambda: _build(model, config, steps, batch, has_val))
+
+
+def _build(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: bool):
     M = model.members
     opt = optax.adam(config.learning_rate)
 
@@ -131,14 +182,9 @@ def _compiled(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: b
 
     def run_epochs(carry: _Carry, keys, indices, data):
         h_tr, y_tr, h_va, y_va, pools, adv_step, fixed, norm = data
-        member_nll = jax.vmap(lambda net, fx, h, y: jnp.mean(model.member_nll(net, fx, norm, h, y)))
 
-        def loss_fn(net, h, y):  # h: (M, B, F), y: (M, B, dx) -> scalar (sum over members)
-            per_member = member_nll(net, fixed, h, y)
-            if config.adversarial:
-                h_adv = adversarial_inputs(lambda hh: jnp.sum(member_nll(net, fixed, hh, y)), h, adv_step)
-                per_member = per_member + member_nll(net, fixed, h_adv, y)
-            return jnp.sum(per_member), per_member
+        def loss_fn(net, h, y):  # h: (M, B, F), y: (M, B, dx) -> (scalar, (M,))
+            return training_loss(model, net, fixed, norm, h, y, adv_step if config.adversarial else None)
 
         def train_step(carry, idx):  # idx: (M, B) rows of the training split
             net, opt_state = carry
@@ -151,8 +197,8 @@ def _compiled(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: b
             perm = jax.vmap(lambda k, pool: jax.random.permutation(k, pool))(keys, pools)
             idx = perm[:, : steps * batch].reshape(M, steps, batch).transpose(1, 0, 2)
             (net, opt_state), losses = jax.lax.scan(train_step, (carry.net, carry.opt_state), idx)
-            val = member_nll(net, fixed, jnp.broadcast_to(h_va, (M,) + h_va.shape),
-                             jnp.broadcast_to(y_va, (M,) + y_va.shape))  # (M,)
+            val = member_losses(model, net, fixed, norm, jnp.broadcast_to(h_va, (M,) + h_va.shape),
+                                jnp.broadcast_to(y_va, (M,) + y_va.shape))  # (M,)
             better = val < carry.best_val - config.min_delta
             pick = lambda new, old: jnp.where(better.reshape((M,) + (1,) * (new.ndim - 1)), new, old)
             best_net = jax.tree_util.tree_map(pick, net, carry.best_net)
