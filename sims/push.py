@@ -47,6 +47,7 @@ from jax import Array
 from mujoco import mjx
 
 from dynamics.data import Dataset  # what `collect` returns; sims.push.Dataset stays an alias
+from dynamics.encoding import wrap_angle
 from dynamics.protocol import ForwardModel, Prediction, broadcast_single, check_finite, check_last_dim
 
 GRAVITY = 9.81
@@ -477,11 +478,6 @@ def _check_item(x, u) -> tuple[Array, Array]:
     return x, u
 
 
-def wrap_angle(theta: Array) -> Array:
-    """Wrap angles to (-pi, pi]."""
-    return jnp.pi - jnp.mod(jnp.pi - theta, 2 * jnp.pi)
-
-
 def wrap_pose(x: Array) -> Array:
     """(..., 3) poses with theta wrapped to (-pi, pi]."""
     return jnp.concatenate([x[..., :2], wrap_angle(x[..., 2:3])], axis=-1)
@@ -549,12 +545,10 @@ def collect(world: PushWorld, key: Array, n: int, lesions: Sequence[Region] = ()
 
 
 def batched_step(world: PushWorld):
-    """A jit-compiled `vmap(world.step)`: x (n, 3), u (n, 1) -> (n, 3). Cached per world."""
-    fn = getattr(world, "_batched_step", None)
-    if fn is None:
-        fn = jax.jit(jax.vmap(world.step))
-        world._batched_step = fn
-    return _checked(fn)
+    """A jit-compiled `vmap(world.step)`: x (n, 3), u (n, 1) -> (n, 3), kept in the compile cache per world."""
+    from dynamics.compile import cached
+
+    return _checked(cached(world, "batched_step", lambda: jax.jit(jax.vmap(world.step))))
 
 
 def _checked(fn):
