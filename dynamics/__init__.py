@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING
 
+from dynamics._version import __version__
 from dynamics.data import Dataset
 from dynamics.protocol import ForwardModel, Prediction, as_prediction
 
@@ -23,7 +24,7 @@ _LAZY = {
     "igmm": "dynamics.igmm",
 }
 
-__all__ = ["Dataset", "EMDN", "ForwardModel", "GP", "IGMMConfig", "IGMMState", "Prediction", "as_prediction", "igmm"]
+__all__ = ["__version__", "Dataset", "EMDN", "ForwardModel", "GP", "IGMMConfig", "IGMMState", "Prediction", "as_prediction", "igmm"]
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time __getattr__ loads these on demand
     from dynamics import igmm
