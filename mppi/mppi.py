@@ -191,6 +191,17 @@ def check_params(params: MPPIParams) -> None:
             raise ValueError(f"MPPIParams.{name} must be > 0, got {a}")
 
 
+def params_valid(params: MPPIParams) -> Array:
+    """() bool: the traced twin of `check_params` — λ > 0, noise > 0, δ ∈ [0, 1], all finite. `step_pure`
+    returns a NaN action and NaN costs where it is False (a traced λ ≤ 0 or zero noise would otherwise plan
+    greedily or not explore, silently), and `mppi.runner.run_episodes` counts a NaN action as a failure."""
+    lam = jnp.asarray(params.temperature, jnp.float32)
+    delta = jnp.asarray(params.adapt, jnp.float32)
+    std = jnp.asarray(params.noise_std, jnp.float32)
+    return (jnp.all(jnp.isfinite(lam) & (lam > 0)) & jnp.all(jnp.isfinite(std) & (std > 0))
+            & jnp.all(jnp.isfinite(delta) & (delta >= 0) & (delta <= 1)))
+
+
 def adapt_temperature(lam: Array, best: Array, prev_best: Array, delta: Array) -> Array:
     """Eq. 3.13: (1 − δ)λ if best < prev_best (the cost fell), else (1 + δ)λ. Scalars (or broadcasting)."""
     return jnp.where(best < prev_best, (1.0 - delta) * lam, (1.0 + delta) * lam)
@@ -431,7 +442,8 @@ class MPPI:
 
     def step_pure(self, state: MPPIState, x: Array, params: MPPIParams) -> tuple[Array, MPPIState, MPPIInfo]:
         """One decision from pose x (dx,): (u (du,), new state, info). Pure; jit/vmap/grad-able (grad only
-        with patience = 0)."""
+        with patience = 0). Traced params that `check_params` would refuse (λ ≤ 0, noise ≤ 0, δ ∉ [0, 1],
+        non-finite; see `params_valid`) give a NaN action and NaN best/mean cost: a visibly failed decision."""
         cfg = self.config
         P = cfg.iterations
         x = jnp.asarray(x, jnp.float32)
@@ -471,7 +483,10 @@ class MPPI:
             c0 = (jnp.asarray(0, jnp.int32), state.u, lam0, inf, inf, jnp.asarray(0, jnp.int32), nan, nan)
             iters, u, lam, best, mean, _, bh, lh = lax.while_loop(cond, wl_body, c0)
 
-        action = u[0]
+        # parameters outside what check_params accepts (traced, so not refused): a visibly failed decision
+        ok = params_valid(params)
+        action = jnp.where(ok, u[0], jnp.nan)
+        best, mean = jnp.where(ok, best, jnp.nan), jnp.where(ok, mean, jnp.nan)
         shifted = jnp.concatenate([u[1:], self._u_init[None]], axis=0)
         new_state = MPPIState(u=shifted, key=next_key, temperature=lam, cost=state.cost)
         info = MPPIInfo(best_cost=best, mean_cost=mean, iterations=iters, temperature=lam,

@@ -5,9 +5,10 @@ the "reality" (e.g. `sims.PushWorld.step` or `sims.MJXWorld.step`, pure and vmap
 resulting state back, for up to `max_steps` steps (`lax.scan`); episodes are `vmap`ped. An episode ends
 (and its state freezes) when the planner's task says the goal is reached (`task.reached(x, goal)`:
 success) or the state has failed (`task.failed(x)`, e.g. the box in a hole, or a non-finite state from
-the world: failure). In Algorithm-2 mode (an `uncertainty_fn` and a `PathConfig` given) each episode first
-optimises a low-uncertainty path over the task's position (`task.position_dims`, within
-`task.position_bounds` unless the path config has bounds of its own), then the planner follows its
+the world: failure; so is a non-finite action, which `MPPI.step_pure` returns for traced parameters that
+`mppi.mppi.check_params` would refuse, e.g. λ ≤ 0 in a sweep). In Algorithm-2 mode (an `uncertainty_fn` and
+a `PathConfig` given) each episode first optimises a low-uncertainty path over the task's position
+(`task.position_dims`, within `task.position_bounds` unless the path config has bounds of its own), then the planner follows its
 waypoints with the task's uncertainty cost off (`task.without_uncertainty`): its goal is the current
 waypoint, which advances past every waypoint the position has come within `waypoint_tol` of (eq. 3.15);
 the last waypoint is the goal.
@@ -163,7 +164,7 @@ def make_episode(
             x_next = world_step(x, u) if replay is None else replay[m + 1]
             x_next = jnp.where(done, x, jnp.asarray(x_next, jnp.float32))
             new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state, new_state)
-            bad = ended(x_next) & ~done
+            bad = (ended(x_next) | ~jnp.all(jnp.isfinite(u))) & ~done  # a NaN action: the planner failed
             hit = jnp.asarray(task.reached(x_next, goal), bool) & ~done & ~bad
             if alg2:
                 idx = jnp.where(done, idx, advance_waypoint(x_next[pos], wp, idx, waypoint_tol))

@@ -9,6 +9,7 @@ an fmplan dataset of a known version is refused with a message saying why.
 
 from __future__ import annotations
 
+import contextvars
 import dataclasses
 import io
 import json
@@ -29,6 +30,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write `data` to `path` atomically (temp file in the same folder, fsync, rename). Returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    for manifest in _RECORDING.get():  # listed before it exists: a crash leaves no unlisted file of ours
+        manifest.add(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; a written file gets the umask's mode
@@ -42,6 +45,181 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+# ------------------------------------------------------------------------------------------------
+# Outputs: checked before the work; folders that fmplan may replace carry a manifest of what it wrote
+# ------------------------------------------------------------------------------------------------
+MANIFEST_NAME = ".fmplan-manifest.json"
+MANIFEST_FORMAT = "fmplan.manifest"
+MANIFEST_VERSION = 1
+_RECORDING: contextvars.ContextVar[tuple["Manifest", ...]] = contextvars.ContextVar("fmplan_manifests", default=())
+
+
+class Manifest:
+    """The files one run wrote into `folder`, kept in `folder/.fmplan-manifest.json`.
+
+    While `with Manifest(folder):` is active, every file written through `atomic_write_bytes` under the
+    folder is added to the manifest (rewritten atomically *before* the file itself is written), so the
+    manifest always lists every file of ours. `check_output_dir(..., fresh=True)` and
+    `prepare_output_dir` use it: `--force` removes only listed files, never a folder's other contents.
+    """
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+        self._root = self.folder.resolve()
+        self.files: list[str] = []
+        self._token = None
+
+    def add(self, path: str | os.PathLike) -> None:
+        """List path (a file under the folder; others are ignored) and rewrite the manifest."""
+        try:
+            rel = Path(path).resolve().relative_to(self._root).as_posix()
+        except ValueError:
+            return
+        if rel == MANIFEST_NAME or rel in self.files:
+            return
+        self.files.append(rel)
+        self.write()
+
+    def write(self) -> None:
+        doc = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION, "files": sorted(self.files)}
+        token = _RECORDING.set(())  # the manifest does not list itself
+        try:
+            write_json(self.folder / MANIFEST_NAME, doc)
+        finally:
+            _RECORDING.reset(token)
+
+    def __enter__(self) -> "Manifest":
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.write()
+        self._token = _RECORDING.set(_RECORDING.get() + (self,))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        _RECORDING.reset(self._token)
+
+
+def read_manifest(folder: str | os.PathLike) -> list[str] | None:
+    """The relative paths listed in folder's manifest, or None where it has none; a broken one is refused."""
+    path = Path(folder) / MANIFEST_NAME
+    if not path.is_file():
+        return None
+    try:
+        doc = json.loads(path.read_text("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: unreadable fmplan manifest ({err}); remove the folder by hand") from None
+    files = doc.get("files") if isinstance(doc, dict) and doc.get("format") == MANIFEST_FORMAT else None
+    if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+        raise ValueError(f"{path}: not an fmplan manifest; remove the folder by hand")
+    if any(Path(f).is_absolute() or ".." in Path(f).parts for f in files):
+        raise ValueError(f"{path}: the manifest lists a path outside its folder; refusing to use it")
+    return files
+
+
+def _check_parent_writable(path: Path) -> None:
+    """The nearest existing ancestor of path must be a writable folder (fmplan creates the rest)."""
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"cannot write {path}: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"cannot write {path}: folder {parent} is not writable")
+
+
+def check_output_file(path: str | os.PathLike, force: bool = True, others: tuple = ()) -> Path:
+    """Refuse, before any work, an output file that could not be written at the end.
+
+    Refused: an existing folder at path; an existing file when `force` is False; a path that is one of
+    `others` (the command's inputs and other outputs: it would overwrite them); a parent that is a file or
+    not writable. Raises ValueError or FileExistsError (exit code 2 in `fmplan`); returns path.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"output {path} is an existing folder; give a file name")
+    if path.exists() and not force:
+        raise FileExistsError(f"{path} exists; pass --force to replace it")
+    for other in others:
+        if other is not None and path.resolve() == Path(other).resolve():
+            raise ValueError(f"output {path} is also {other}, another file of this command; give another name")
+    _check_parent_writable(path)
+    return path
+
+
+def _unlisted(folder: Path, listed: set[str]) -> list[str]:
+    """Paths under folder that fmplan did not write: neither listed, nor our temp files of a listed name,
+    nor a folder on the way to a listed file (relative, sorted)."""
+    dirs = {p.as_posix() for f in listed for p in Path(f).parents if p != Path(".")}
+    out = []
+    for p in sorted(folder.rglob("*")):
+        rel = p.relative_to(folder).as_posix()
+        if rel == MANIFEST_NAME or rel in listed:
+            continue
+        if p.is_dir() and not p.is_symlink() and rel in dirs:
+            continue
+        parent = Path(rel).parent
+        if p.name.startswith(".") and p.name.endswith(".tmp") and any(
+                p.name.startswith(f".{Path(f).name}.") and Path(f).parent == parent for f in listed):
+            continue  # a crash's leftover of atomic_write_bytes for one of our files
+        out.append(rel)
+    return out
+
+
+def check_output_dir(path: str | os.PathLike, force: bool = False, files: tuple = (), fresh: bool = False) -> Path:
+    """Refuse, before any work, an output folder that could not be written at the end.
+
+    files: names the command will write inside (each must not be an existing folder there).
+    fresh: the folder is to hold this run's files only (a report): an existing non-empty folder needs `force`,
+    and then every file in it must be listed in its manifest (`Manifest`) — the files that a previous fmplan
+    run wrote; anything else is named in the refusal and nothing is removed.
+    Raises ValueError or FileExistsError (exit code 2 in `fmplan`); returns path.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise FileExistsError(f"output folder {path} is an existing file")
+    if not path.exists():
+        _check_parent_writable(path / "x")
+        return path
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise ValueError(f"output folder {path} is not writable")
+    for name in files:
+        check_output_file(path / name)
+    if fresh and any(path.iterdir()):
+        if not force:
+            raise FileExistsError(f"{path} exists and is not empty; pass --force to replace what fmplan wrote there")
+        listed = read_manifest(path)
+        if listed is None:
+            raise FileExistsError(f"{path} has no {MANIFEST_NAME} (it was not written by fmplan, or by an older "
+                                  "version); refusing to replace it: remove it by hand or choose another folder")
+        other = _unlisted(path, set(listed))
+        if other:
+            shown = ", ".join(other[:8]) + (f" and {len(other) - 8} more" if len(other) > 8 else "")
+            raise FileExistsError(f"{path} holds files fmplan did not write ({shown}); refusing to replace it: "
+                                  "move them away or choose another folder")
+    return path
+
+
+def prepare_output_dir(path: str | os.PathLike, force: bool = False) -> Manifest:
+    """check_output_dir(path, force, fresh=True), then remove what the previous run's manifest lists (files
+    only, then the folders left empty by that) and return a new, not yet entered, `Manifest` of the folder."""
+    path = check_output_dir(path, force, fresh=True)
+    listed = read_manifest(path) if path.is_dir() else None
+    for rel in listed or ():
+        f = path / rel
+        for tmp in f.parent.glob(f".{f.name}.*.tmp") if f.parent.is_dir() else ():
+            tmp.unlink()
+        if f.is_file() or f.is_symlink():
+            f.unlink()
+    for rel in sorted({p.as_posix() for f in listed or () for p in Path(f).parents if p != Path(".")},
+                      key=lambda r: -len(Path(r).parts)):
+        d = path / rel
+        if d.is_dir() and not any(d.iterdir()):
+            d.rmdir()
+    if listed is not None and (path / MANIFEST_NAME).exists():
+        (path / MANIFEST_NAME).unlink()
+    path.mkdir(parents=True, exist_ok=True)
+    return Manifest(path)
 
 
 def _umask() -> int:

@@ -12,7 +12,6 @@ the dataset, and each experiment's own JSON and PNGs.
 
 from __future__ import annotations
 
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,17 +45,14 @@ class DemoSizes:
         return ExperimentConfig(task="spring", trials=16, steps=3000, efferent=False, seed=self.seed)
 
 
-def prepare_folder(out: str | Path, force: bool) -> Path:
-    """Create the report folder; an existing one is replaced only with `force` and only if it is a report."""
-    out = Path(out)
-    if out.exists():
-        if not force:
-            raise FileExistsError(f"{out} exists; pass --force to replace it")
-        if out.is_file() or (any(out.iterdir()) and not (out / "results.json").exists()):
-            raise FileExistsError(f"{out} exists and is not an fmplan report folder; refusing to replace it")
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
-    return out
+def prepare_folder(out: str | Path, force: bool):
+    """The report folder, checked and cleared (`train.data.prepare_output_dir`): an existing non-empty folder
+    needs `force`, and then only the files its `.fmplan-manifest.json` lists (what an earlier fmplan run wrote)
+    are removed; a folder holding anything else is refused, naming those files. Returns the folder's new
+    `train.data.Manifest` (enter it while writing, so that every file written is listed)."""
+    from train.data import prepare_output_dir
+
+    return prepare_output_dir(out, force)
 
 
 class Demo:
@@ -194,10 +190,16 @@ def _plain(v):
 
 
 def run_demo(out: str | Path = "fmplan-report", quick: bool = False, force: bool = False, seed: int = 0) -> Path:
-    """Run every stage and write the report; returns the path of index.html."""
+    """Run every stage and write the report into the folder `out` (see `prepare_folder` for `force`; every file
+    written is listed in its manifest as it is written); returns the path of index.html."""
+    manifest = prepare_folder(out, force)
+    with manifest:
+        return _run(manifest.folder, quick, seed)
+
+
+def _run(folder: Path, quick: bool, seed: int) -> Path:
     from tqdm.auto import tqdm
 
-    folder = prepare_folder(out, force)
     demo = Demo(folder, DemoSizes(quick=quick, seed=seed))
     stages = [("data + E-MDN", demo.data_and_model), ("uncertainty map", demo.heatmap), ("H1 episodes", demo.h1),
               ("H3 episodes", demo.h3), ("impedance, 4 stages", demo.impedance)]

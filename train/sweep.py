@@ -225,6 +225,114 @@ IMPEDANCE_PARAMS = {"k_free": "k_free", "k_max": "k_max", "slope": "slope", "cen
 IMPEDANCE_SHAPES = ("capacity",)
 
 
+@dataclass(frozen=True)
+class Limit:
+    """The values a swept parameter may take: low (<, or <= where low_open is False) v (<, <=) high, in float32."""
+
+    low: float
+    high: float = math.inf
+    low_open: bool = True
+    high_open: bool = True
+    what: str = ""
+
+    def ok(self, v: float) -> bool:
+        lo = v > self.low if self.low_open else v >= self.low
+        hi = v < self.high if self.high_open else v <= self.high
+        return lo and hi
+
+    def text(self) -> str:
+        if self.high == math.inf:
+            return f"{'>' if self.low_open else '>='} {self.low:g}"
+        return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+
+
+# what the planner and the task accept (mppi.mppi.check_params, mppi.task.CostParams); a traced value outside
+# these would not be refused inside the compiled sweep (MPPI makes NaN actions of a bad λ or noise: a failure)
+PUSH_LIMITS = {
+    "gamma": Limit(0.0, low_open=False, what="the uncertainty weight γ"),
+    "temperature": Limit(0.0, what="MPPI's temperature λ"), "lambda": Limit(0.0, what="MPPI's temperature λ"),
+    "adapt": Limit(0.0, 1.0, False, False, "the temperature adaptation δ"),
+    "delta": Limit(0.0, 1.0, False, False, "the temperature adaptation δ"),
+    "noise": Limit(0.0, what="the std of MPPI's control noise"),
+    "q_scale": Limit(0.0, low_open=False, what="the scale of the state cost Q"),
+    "r_scale": Limit(0.0, low_open=False, what="the scale of the action cost R"),
+}
+# sims.impedance.check_params and ImpedanceConfig: K within its k_bounds clip, K_free <= K_max, slope > 0
+IMPEDANCE_LIMITS = {
+    "k_free": Limit(0.0, what="the free-space stiffness K_free (N/m)"),
+    "k_max": Limit(0.0, what="the stiffness of a useless model K_max (N/m)"),
+    "slope": Limit(0.0, what="the stiffness law's logistic slope (1/N)"),
+    "centre": Limit(0.0, low_open=False, what="the stiffness law's logistic centre (N)"),
+    "novelty": Limit(0.0, 1.0, what="the IGMM's novelty probability"),
+}
+
+
+def check_values(name: str, values, target: str) -> None:
+    """Refuse values of sweep parameter `name` of `target` ("push" or "impedance") outside its `Limit`, non-finite,
+    or beyond float32 range (as float32 values: 1e-50 is 0 there). Raises ValueError naming the parameter."""
+    limits = {"push": PUSH_LIMITS, "impedance": IMPEDANCE_LIMITS}[target]
+    if name not in limits:
+        raise ValueError(f"unknown {target} sweep parameter {name!r}; known: {', '.join(limits)}")
+    lim = limits[name]
+    v64 = np.atleast_1d(np.asarray(values, np.float64))
+    if not np.all(np.isfinite(v64)):
+        raise ValueError(f"sweep parameter {name}: values must be finite, got {v64[~np.isfinite(v64)][:3].tolist()}")
+    with np.errstate(over="ignore"):
+        v32 = v64.astype(np.float32)
+    if not np.all(np.isfinite(v32)):
+        raise ValueError(f"sweep parameter {name}: {v64[~np.isfinite(v32)][0]:g} is beyond float32 range "
+                         f"(|v| <= {float(np.finfo(np.float32).max):.3g})")
+    bad = [float(v) for v, w in zip(v64, v32) if not lim.ok(float(w))]
+    if bad:
+        note = " (in float32)" if all(lim.ok(v) for v in bad) else ""
+        raise ValueError(f"sweep parameter {name} ({lim.what}) must be {lim.text()}{note}, got {bad[0]:g}")
+
+
+def check_table(table: Mapping[str, np.ndarray], target: str, defaults: Mapping[str, float] | None = None,
+                k_bounds: tuple[float, float] | None = None) -> None:
+    """Refuse, before a sweep starts, values that the planner or controller does not accept.
+
+    table: {name: (P,)} of `target` "push" or "impedance" (`PUSH_LIMITS` / `IMPEDANCE_LIMITS`): every value
+    must be finite, representable in float32 (it is swept as float32) and within its limit there. Impedance
+    also needs K_free <= K_max row by row (an unswept one taken from `defaults`) and both within `k_bounds`
+    (the controller's hard clip; a value outside would be clipped, so rows would silently repeat).
+    Raises ValueError naming the parameter.
+    """
+    for name, values in table.items():
+        check_values(name, values, target)
+    if target == "impedance":
+        if k_bounds is not None:
+            lo, hi = k_bounds
+            for name in ("k_free", "k_max"):
+                if name in table and np.any((table[name] < lo) | (table[name] > hi)):
+                    raise ValueError(f"sweep parameter {name} must lie in the controller's k_bounds [{lo:g}, {hi:g}] "
+                                     f"N/m (it clips the stiffness there), got {np.asarray(table[name]).tolist()}")
+        defaults = defaults or {}
+        n = table_size(table)
+        k = {}
+        for name in ("k_free", "k_max"):
+            v = table.get(name, defaults.get(name))
+            k[name] = None if v is None else np.broadcast_to(np.asarray(v, np.float32), (n,))
+        if k["k_free"] is not None and k["k_max"] is not None:
+            rev = np.flatnonzero(k["k_free"] > k["k_max"])
+            if rev.size:
+                i = rev[0]
+                raise ValueError(f"sweep parameters k_free and k_max: need k_free <= k_max in every row, got "
+                                 f"k_free {k['k_free'][i]:g} > k_max {k['k_max'][i]:g} ({rev.size} of {n} rows)")
+
+
+def impedance_defaults() -> tuple[dict[str, float], tuple[float, float]]:
+    """The impedance sweep's unswept K_free, K_max (`train.experiments.impedance.ExperimentConfig`) and the
+    controller's k_bounds (`sims.impedance.ImpedanceConfig`), read from the dataclass defaults."""
+    from train.experiments.impedance import ExperimentConfig
+
+    fields = {f.name: f.default for f in dataclasses.fields(ExperimentConfig)}
+    from sims.impedance import ImpedanceConfig
+
+    bounds = {f.name: f.default for f in dataclasses.fields(ImpedanceConfig)}["k_bounds"]
+    return {"k_free": fields["k_free"], "k_max": fields["k_max"]}, tuple(bounds)
+
+
 @dataclass
 class Target:
     """A sweepable experiment: `fn(params: {name: ()}, key) -> {metric: ()}` and what it ran on."""

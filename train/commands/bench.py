@@ -41,6 +41,9 @@ def run(args) -> int:
             doc = (path.read_text().split('"""')[1].strip().splitlines() or [""])[0] if '"""' in path.read_text() else ""
             print(f"{name:20s} {doc}")
         return 0
+    from train.data import check_output_file
+
+    check_output_file(args.out)
     names = args.names or list(found)
     unknown = [n for n in names if n not in found]
     if unknown:

@@ -19,6 +19,12 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    from train.data import check_output_file
+
+    check_output_file(args.out)
+    if args.plot:
+        check_output_file(args.plot, others=(args.out,))
+
     import time
 
     import jax

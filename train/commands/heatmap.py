@@ -17,6 +17,12 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    from train.data import check_output_file
+
+    check_output_file(args.out, others=(args.model, args.data))
+    if args.grid < 1:
+        raise ValueError(f"grid must be >= 1, got {args.grid}")
+
     from sims.push import PushConfig, parse_region, region_from_json
     from train.checkpoint import load_model, read_header
     from train.report import lesion_contrast, plot_uncertainty_map, uncertainty_map
@@ -33,8 +39,6 @@ def run(args) -> int:
     else:
         lesions = tuple(region_from_json(r) for r in data_meta.get("lesions", []))
     config = PushConfig.from_json(data_meta["config"]) if "config" in data_meta else PushConfig()
-    if args.grid < 1:
-        raise ValueError(f"grid must be >= 1, got {args.grid}")
     umap = uncertainty_map(model.bind(params), grid=(args.grid, args.grid), table_size=config.table_size)
     title = f"{header['kind']}: {'predictive σ*' if args.kind == 'total' else 'epistemic σ'}"
     plot_uncertainty_map(umap, args.out, args.kind, data=data, lesions=lesions, config=config, title=title)

@@ -5,15 +5,70 @@ from __future__ import annotations
 HELP = "run the push-planning experiments H1 (uncertainty cost vs none), H2 (physics vs GP vs E-MDN), H3 (Alg. 1 vs 2)"
 
 
+EXPERIMENT_CHOICES = ("h1", "h2", "h3", "all")
+
+
+@dataclass(frozen=True)
+class PushRun:
+    """What `fmplan push` adds to `PushSetup` and the planner."""
+
+    experiment: str = field(default="h1", metadata={"help": "which experiment"})
+    quick: bool = field(default=False, metadata={"help": "PushSetup.quick: 8 episodes per setting, 4 in H2 (a few "
+                                                         "minutes on 2 cores), under the file's and flags' values"})
+
+
+def schema():
+    from train.config import Part, Schema
+    from train.experiments.push_scenario import PushSetup
+    from train.tasks import PUSH_PRESETS, push_preset
+
+    return Schema("push", [
+        Part("", PushRun()),
+        Part("", PushSetup(), title="setup (train.experiments.push_scenario.PushSetup; --world.*: sims.push.PushConfig)"),
+        Part("planner", push_preset("tuned").config,
+             title="planner (mppi.MPPIConfig; defaults: the tuned preset's, --preset thesis changes them; H2 plans "
+                   "with sigma_at=input, H3 with its early stop: patience 2, tol 0.01, atol 0.1, iterations 10)"),
+    ], choices={"experiment": EXPERIMENT_CHOICES, "preset": PUSH_PRESETS})
+
+
 def add_arguments(p) -> None:
-    p.add_argument("--experiment", default="h1", choices=("h1", "h2", "h3", "all"), help="which experiment (default h1)")
-    p.add_argument("--episodes", type=int, default=None, help="start/goal pairs per setting (default 64; --quick 8)")
-    p.add_argument("--max-pushes", type=int, default=None, help="pushes per episode (default 40)")
-    p.add_argument("--preset", default="tuned", choices=("tuned", "thesis"), help="planner parameters (default tuned)")
-    p.add_argument("--gamma", type=float, default=None, help="uncertainty weight γ (default: the preset's)")
-    p.add_argument("--seed", type=int, default=0)
+    schema().add_arguments(p)
     p.add_argument("--out", default="push_out", help="output folder (default push_out)")
-    p.add_argument("--quick", action="store_true", help="8 episodes per setting, 4 in H2 (a few minutes on 2 cores)")
+
+
+def configure(args):
+    """(PushRun, the PushSetup whose `planner()` is the configured MPPIConfig) of parsed arguments: defaults
+    (PushSetup.quick's with --quick; the preset's planner) < file < flags."""
+    from train.config import build
+    from train.experiments.push_scenario import PushSetup
+    from train.tasks import planner_config
+
+    values = args.config_values
+    opts = build(PushRun(), values)
+    setup = build(PlannedSetup.quick() if opts.quick else PlannedSetup(), values)
+    planner = build(planner_config(setup.preset), values, "planner")
+    return opts, setup.replace(planner_settings=planner)
+
+
+def _planned_setup():
+    """`PushSetup` with a full planner config instead of only the preset's (defined on first use: it imports
+    the push world)."""
+    global PlannedSetup
+    from train.experiments.push_scenario import PushSetup
+
+    @dataclass(frozen=True)
+    class PlannedSetup(PushSetup):
+        """A PushSetup whose planner is `planner_settings` (the preset's when None), with the experiment's
+        overrides (H2's sigma_at, H3's early stop) on top."""
+
+        planner_settings: Any = None
+
+        def planner(self, **overrides):
+            if self.planner_settings is None:
+                return super().planner(**overrides)
+            return dataclasses.replace(self.planner_settings, **overrides)
+
+    return PlannedSetup
 
 
 def _line(s: dict) -> str:
@@ -29,6 +84,11 @@ def _line(s: dict) -> str:
 
 
 def run(args) -> int:
+    from train.data import check_output_dir
+
+    names = ["h1", "h2", "h3"] if args.experiment == "all" else [args.experiment]
+    check_output_dir(args.out, files=tuple(f"{n}.{ext}" for n in names for ext in ("json", "png")))
+
     from train.experiments.push import PushSetup, run_experiments
 
     changes = {"preset": args.preset, "gamma": args.gamma, "seed": args.seed}
@@ -37,7 +97,6 @@ def run(args) -> int:
     if args.max_pushes is not None:
         changes["max_pushes"] = args.max_pushes
     setup = PushSetup.quick(**changes) if args.quick else PushSetup(**changes)
-    names = ["h1", "h2", "h3"] if args.experiment == "all" else [args.experiment]
     results = run_experiments(names, setup, args.out)
     for name, r in results.items():
         print(f"{name}:")

@@ -26,9 +26,9 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from train.sweep import (IMPEDANCE_PARAMS, IMPEDANCE_SHAPES, PUSH_PARAMS, PUSH_SHAPES, grid_table,
-                             impedance_target, parse_param, push_setup, push_target, random_table, rows, run_sweep,
-                             write_outputs)
+    from train.sweep import (IMPEDANCE_PARAMS, IMPEDANCE_SHAPES, PUSH_PARAMS, PUSH_SHAPES, check_table, check_values,
+                             grid_table, impedance_defaults, impedance_target, parse_param, push_setup, push_target,
+                             random_table, rows, run_sweep, write_outputs)
 
     push = args.target == "push"
     known, shape_names = (PUSH_PARAMS, PUSH_SHAPES) if push else (IMPEDANCE_PARAMS, IMPEDANCE_SHAPES)
@@ -45,7 +45,19 @@ def run(args) -> int:
         raise ValueError(f"--trials must be >= 1, got {args.trials}")
     if args.random is not None and args.random < 1:
         raise ValueError(f"--random must be >= 1, got {args.random}")
+    for s in specs:  # the whole range of a random search, not only the values drawn
+        check_values(s.name, (s.low, s.high, *s.values), args.target)
     table = random_table(specs, args.random, args.seed) if args.random else grid_table(specs)
+    if push:
+        check_table(table, "push")
+    else:
+        defaults, k_bounds = impedance_defaults()
+        check_table(table, "impedance", defaults, k_bounds)
+        if args.steps is not None and args.steps < 1:
+            raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    from train.data import check_output_dir
+
+    check_output_dir(args.out, files=("sweep.csv", "sweep.json", "sweep.png"))
     metric = args.metric or ("success_rate" if push else "rms_mean")
 
     import itertools

@@ -41,6 +41,10 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    from train.data import check_output_file
+
+    check_output_file(args.out, others=(args.data,))
+
     import time
 
     import jax

@@ -1,0 +1,267 @@
+"""Trust (issue 15): what `--force` may remove, outputs checked before the work, sweep values the planner
+refuses, a traced bad λ failing visibly, file modes and strict JSON. No fits: the expensive calls are
+replaced by functions that fail the test if they are reached."""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import train.data as tdata
+from train.cli import main
+from train.data import MANIFEST_NAME, Manifest, check_output_dir, check_output_file, prepare_output_dir, write_json
+
+
+def _boom(*a, **k):
+    raise AssertionError("the work started before the output check")
+
+
+@pytest.fixture
+def no_work(monkeypatch, tmp_path_factory):
+    """Every command's expensive first step (collect, fit, load, run) made to fail the test if reached."""
+    bench = tmp_path_factory.mktemp("benchmarks")
+    (bench / "fake.py").write_text("def main(argv):\n    raise AssertionError('a benchmark ran before the output check')\n")
+    monkeypatch.setattr("train.commands.bench.benchmarks_dir", lambda: bench)
+    import sims.push
+    import train.checkpoint
+    import train.experiments.impedance as ie
+    import train.experiments.push as pe
+    import train.sweep as sw
+
+    for obj, name in ((sims.push, "collect"), (pe, "run_experiments"), (pe, "lesion_model"), (ie, "run_experiment"),
+                      (sw, "run_sweep"), (sw, "push_target"), (sw, "impedance_target"), (tdata, "load_dataset"),
+                      (train.checkpoint, "load_model"), (train.checkpoint, "read_header")):
+        monkeypatch.setattr(obj, name, _boom)
+    monkeypatch.setattr("train.demo._run", _boom)
+
+
+def _fails_fast(argv, capsys, message):
+    t0 = time.perf_counter()
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert message in err, err
+    assert time.perf_counter() - t0 < 10.0
+    return err
+
+
+# ----------------------------------------------------------------------------- 1. --force removes only ours
+def _fake_demo(monkeypatch, names=("results.json", "index.html", "sub/h1.json")):
+    """train.demo._run replaced by one that writes `names` through the atomic writer (as the stages do)."""
+
+    def run(folder, quick, seed):
+        for n in names:
+            write_json(folder / n, {"n": n})
+        return folder / "index.html"
+
+    monkeypatch.setattr("train.demo._run", run)
+
+
+def test_force_replaces_only_listed_files_and_refuses_a_folder_with_a_user_file(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "report"
+    _fake_demo(monkeypatch, ("results.json", "index.html", "sub/h1.json", "old.png"))
+    assert main(["demo", "--out", str(out)]) == 0
+    listed = json.loads((out / MANIFEST_NAME).read_text())
+    assert listed["format"] == "fmplan.manifest"
+    assert listed["files"] == ["index.html", "old.png", "results.json", "sub/h1.json"]
+    _fails_fast(["demo", "--out", str(out)], capsys, "--force")  # exists, no --force
+
+    # --force: the previous run's files go (old.png is not written again), the new run's are listed
+    _fake_demo(monkeypatch, ("results.json", "index.html"))
+    assert main(["demo", "--out", str(out), "--force"]) == 0
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == [MANIFEST_NAME, "index.html", "results.json"]
+    assert json.loads((out / MANIFEST_NAME).read_text())["files"] == ["index.html", "results.json"]
+
+    # a file fmplan did not write: refused, naming it, and nothing is removed
+    (out / "notes.txt").write_text("mine")
+    (out / "mine").mkdir()
+    (out / "mine" / "data.csv").write_text("1,2")
+    monkeypatch.setattr("train.demo._run", _boom)
+    err = _fails_fast(["demo", "--out", str(out), "--force"], capsys, "notes.txt")
+    assert "mine/data.csv" in err and "did not write" in err
+    assert (out / "notes.txt").read_text() == "mine" and (out / "mine" / "data.csv").read_text() == "1,2"
+    assert (out / "results.json").exists() and (out / MANIFEST_NAME).exists()
+
+
+def test_force_refuses_folders_without_a_manifest_or_with_a_bad_one(tmp_path, capsys, no_work):
+    old = tmp_path / "old_report"  # a results.json but no manifest (a user's folder, or an older fmplan)
+    old.mkdir()
+    (old / "results.json").write_text("{}")
+    (old / "keep.txt").write_text("keep")
+    _fails_fast(["demo", "--out", str(old), "--force"], capsys, f"has no {MANIFEST_NAME}")
+    assert sorted(p.name for p in old.iterdir()) == ["keep.txt", "results.json"]
+
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    write_json(bad / MANIFEST_NAME, {"format": "fmplan.manifest", "version": 1, "files": ["../outside.txt"]})
+    (tmp_path / "outside.txt").write_text("x")
+    _fails_fast(["demo", "--out", str(bad), "--force"], capsys, "outside its folder")
+    assert (tmp_path / "outside.txt").exists()
+    (bad / MANIFEST_NAME).write_text("{not json")
+    _fails_fast(["demo", "--out", str(bad), "--force"], capsys, "unreadable fmplan manifest")
+
+    afile = tmp_path / "report.txt"
+    afile.write_text("x")
+    _fails_fast(["demo", "--out", str(afile), "--force"], capsys, "is an existing file")
+    assert afile.read_text() == "x"
+
+
+def test_manifest_lists_each_file_before_it_is_written_and_crash_leftovers_are_ours(tmp_path):
+    out = tmp_path / "r"
+    (out).mkdir()  # an existing empty folder needs no --force
+    m = prepare_output_dir(out, force=False)
+    seen = []
+    with m:
+        tdata.atomic_write_text(out / "a.txt", "a")
+        seen.append(json.loads((out / MANIFEST_NAME).read_text())["files"])
+        tdata.atomic_write_text(tmp_path / "elsewhere.txt", "x")  # outside the folder: not listed
+    tdata.atomic_write_text(out / "b.txt", "b")  # after the run: not listed
+    assert seen == [["a.txt"]] and m.files == ["a.txt"]
+    (out / ".a.txt.abc123.tmp").write_text("half")  # what a killed atomic write of a.txt leaves
+    with pytest.raises(FileExistsError, match="b.txt"):
+        check_output_dir(out, force=True, fresh=True)
+    (out / "b.txt").unlink()
+    prepare_output_dir(out, force=True)
+    assert sorted(p.name for p in out.iterdir()) == []  # a.txt, its leftover and the manifest removed
+    assert (tmp_path / "elsewhere.txt").exists()
+
+
+# ----------------------------------------------------------------------------- 2. outputs checked first
+def test_every_command_checks_its_outputs_before_the_work(tmp_path, capsys, no_work):
+    d = tmp_path / "adir"
+    d.mkdir()
+    f = tmp_path / "afile"
+    f.write_text("x")
+    data = tmp_path / "data.npz"
+    data.write_bytes(b"not read")
+    ckpt = tmp_path / "m.ckpt"
+    ckpt.write_bytes(b"not read")
+    cases = [
+        (["collect", "--out", str(d)], "is an existing folder"),
+        (["collect", "--out", str(tmp_path / "d.npz"), "--plot", str(d)], "is an existing folder"),
+        (["collect", "--out", str(tmp_path / "d.npz"), "--plot", str(tmp_path / "d.npz")], "another file of this command"),
+        (["collect", "--out", str(f / "d.npz")], "is a file, not a folder"),
+        (["train", "--data", str(data), "--out", str(d)], "is an existing folder"),
+        (["train", "--data", str(data), "--out", str(data)], "another file of this command"),
+        (["heatmap", "--model", str(ckpt), "--out", str(d)], "is an existing folder"),
+        (["heatmap", "--model", str(ckpt), "--out", str(ckpt)], "another file of this command"),
+        (["push", "--out", str(f)], "is an existing file"),
+        (["impedance", "--task", "spring", "--out", str(f)], "is an existing file"),
+        (["sweep", "push", "--param", "gamma=0,1", "--out", str(f)], "is an existing file"),
+        (["sweep", "impedance", "--param", "k_free=100,200", "--out", str(f)], "is an existing file"),
+        (["bench", "--out", str(d)], "is an existing folder"),
+        (["demo", "--out", str(f)], "is an existing file"),
+    ]
+    # a file the command writes inside its folder is an existing folder there
+    for sub, argv in (("h1.json", ["push"]), ("impedance_spring.json", ["impedance", "--task", "spring"]),
+                      ("sweep.csv", ["sweep", "push", "--param", "gamma=0,1"])):
+        folder = tmp_path / f"out_{argv[0]}"
+        (folder / sub).mkdir(parents=True)
+        cases.append(([*argv, "--out", str(folder)], "is an existing folder"))
+    for argv, message in cases:
+        _fails_fast(argv, capsys, message)
+
+
+def test_an_unwritable_parent_is_refused_first(tmp_path, capsys, no_work, monkeypatch):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    real = os.access
+    monkeypatch.setattr(tdata.os, "access", lambda p, mode: False if str(p) == str(locked) else real(p, mode))
+    data = tmp_path / "data.npz"
+    data.write_bytes(b"not read")
+    _fails_fast(["train", "--data", str(data), "--out", str(locked / "new" / "m.ckpt")], capsys, "is not writable")
+    _fails_fast(["push", "--out", str(locked)], capsys, "is not writable")
+    _fails_fast(["demo", "--out", str(locked / "report")], capsys, "is not writable")
+    assert check_output_file(tmp_path / "ok" / "x.json") == tmp_path / "ok" / "x.json"  # missing folders are made
+
+
+# ----------------------------------------------------------------------------- 3. sweep values refused
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["push", "--param", "temperature=-1,1"], "temperature (MPPI's temperature λ) must be > 0, got -1"),
+        (["push", "--param", "lambda=0:1:3"], "lambda (MPPI's temperature λ) must be > 0, got 0"),
+        (["push", "--param", "temperature=1e-50"], "must be > 0 (in float32), got 1e-50"),
+        (["push", "--param", "noise=0,0.5"], "noise (the std of MPPI's control noise) must be > 0"),
+        (["push", "--param", "noise=-0.3"], "noise (the std of MPPI's control noise) must be > 0"),
+        (["push", "--param", "gamma=-5:5:3"], "gamma (the uncertainty weight γ) must be >= 0, got -5"),
+        (["push", "--param", "delta=0:1.5:4"], "delta (the temperature adaptation δ) must be in [0, 1]"),
+        (["push", "--param", "adapt=-0.1"], "adapt (the temperature adaptation δ) must be in [0, 1]"),
+        (["push", "--param", "q_scale=-1"], "q_scale (the scale of the state cost Q) must be >= 0"),
+        (["push", "--param", "gamma=1e39"], "gamma: 1e+39 is beyond float32 range"),
+        (["push", "--param", "gamma=nan"], "finite"),
+        (["push", "--param", "gamma=0:inf:3"], "finite"),
+        (["push", "--param", "temperature=-1:10", "--random", "4"], "temperature (MPPI's temperature λ) must be > 0"),
+        (["impedance", "--param", "k_free=2000"], "k_free must lie in the controller's k_bounds [100, 1000]"),
+        (["impedance", "--param", "k_max=50,500"], "k_max must lie in the controller's k_bounds"),
+        (["impedance", "--param", "k_free=500", "--param", "k_max=200"], "need k_free <= k_max in every row"),
+        (["impedance", "--param", "slope=0"], "slope (the stiffness law's logistic slope (1/N)) must be > 0"),
+        (["impedance", "--param", "centre=-1"], "centre (the stiffness law's logistic centre (N)) must be >= 0"),
+        (["impedance", "--param", "novelty=1"], "novelty (the IGMM's novelty probability) must be in (0, 1)"),
+        (["impedance", "--param", "k_free=100", "--steps", "0"], "--steps must be >= 1"),
+    ],
+)
+def test_sweep_values_the_planner_refuses_stop_the_sweep_before_it_starts(tmp_path, capsys, no_work, argv, message):
+    out = tmp_path / "sw"
+    _fails_fast(["sweep", *argv, "--out", str(out)], capsys, message)
+    assert not out.exists()
+
+
+def test_a_traced_bad_temperature_or_noise_fails_the_episode_visibly():
+    """Under jit + vmap over λ (a sweep through the API, no check_table): λ ≤ 0, NaN, zero noise or δ > 1 give
+    NaN actions and the runner counts every such episode as failed; a valid λ plans as before."""
+    from mppi import MPPI, MPPIConfig
+    from mppi.mppi import params_valid
+    from mppi.runner import make_episode_batch
+    from train.sweep import run_sweep
+
+    world = lambda x, u: x + 0.5 * jnp.clip(u, -1.0, 1.0)  # noqa: E731
+    planner = MPPI(world, lambda x, u, s: jnp.sum((x - 2.0) ** 2), None,
+                   MPPIConfig(samples=16, horizon=3, iterations=2, noise_std=0.5, patience=0),
+                   state_dim=1, action_dim=1, u_min=(-1.0,), u_max=(1.0,))
+    batch = make_episode_batch(world, planner, 4)
+    starts, goals = jnp.zeros((2, 1)), jnp.full((2, 1), 2.0)
+    keys = jax.random.split(jax.random.key(0), 2)
+    base, cost = planner.default_params(), planner.default_cost()
+
+    def fn(v, key):
+        p = base._replace(temperature=v["temperature"], noise_std=base.noise_std * v["noise"], adapt=v["adapt"])
+        res = batch(starts, goals, keys, p, cost)
+        return {"failed": jnp.mean(res.failed.astype(jnp.float32)), "nan_actions": jnp.mean(jnp.isnan(res.actions)),
+                "valid": params_valid(p).astype(jnp.float32)}
+
+    table = {"temperature": np.array([1.0, -1.0, 0.0, np.nan, 1.0, 1.0], np.float32),
+             "noise": np.array([1.0, 1.0, 1.0, 1.0, 0.0, 1.0], np.float32),
+             "adapt": np.array([0.1, 0.1, 0.1, 0.1, 0.1, 1.5], np.float32)}
+    m, _ = run_sweep(fn, table, None)
+    np.testing.assert_array_equal(m["valid"], [1, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(m["failed"], [0, 1, 1, 1, 1, 1])
+    assert m["nan_actions"][0] == 0 and np.all(m["nan_actions"][1:] == 1)  # failed at the first step
+    # a single decision under jit: NaN action and NaN cost
+    state = planner.init(jax.random.key(1))
+    u, _, info = jax.jit(planner.step_pure)(state, jnp.zeros(1), base._replace(temperature=jnp.float32(-1)))
+    assert np.isnan(np.asarray(u)).all() and np.isnan(float(info.best_cost))
+
+
+# ----------------------------------------------------------------------------- done by others: verified here
+def test_files_follow_the_umask_and_json_is_strict(tmp_path):
+    old = os.umask(0o027)
+    try:
+        p = write_json(tmp_path / "r.json", {"a": float("nan"), "b": [np.float32(np.inf), 1.5], "c": np.int64(3)})
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(p.stat().st_mode) == 0o640
+    text = p.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict token {c}")) == {
+        "a": None, "b": [None, 1.5], "c": 3}
+    with Manifest(tmp_path / "m"):
+        pass
+    assert json.loads((tmp_path / "m" / MANIFEST_NAME).read_text())["files"] == []
