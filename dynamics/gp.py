@@ -166,6 +166,9 @@ def _predict_latent(state: GPState, x: Array, chunk: int = 4096) -> tuple[Array,
     lead, d = x.shape[:-1], x.shape[-1]
     z = state.in_norm.apply(x.reshape(-1, d).astype(state.x_train.dtype))
     h = state.hyper
+    if z.shape[0] == 0:  # no queries: empty results (lax.map cannot take a batch of none)
+        empty = jnp.zeros(lead + (state.y_train.shape[-1],), state.y_train.dtype)
+        return empty, empty
 
     def rows(zq):  # zq: (d,) one query
         def one(ls, sv, L, a):

@@ -449,6 +449,8 @@ def mixture(state: IGMMState) -> tuple[Array, Array, Array]:
 
 def log_density(state: IGMMState, x: Array) -> Array:
     """log p(x) of the mixture at one point x (D,) (log-sum-exp); -inf when no component is active."""
+    if jnp.shape(x) != jnp.shape(state.means)[-1:]:
+        raise ValueError(f"x must have shape {jnp.shape(state.means)[-1:]} (one point; vmap for more), got {jnp.shape(x)}")
     log_n, _, _ = _log_gauss(state.inv_chol, state.means, jnp.asarray(x, jnp.float32))
     w = priors(state)
     return jax.nn.logsumexp(jnp.where(state.active, log_n, -jnp.inf), b=jnp.where(state.active, w, 0.0))

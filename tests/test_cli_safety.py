@@ -265,3 +265,46 @@ def test_files_follow_the_umask_and_json_is_strict(tmp_path):
     with Manifest(tmp_path / "m"):
         pass
     assert json.loads((tmp_path / "m" / MANIFEST_NAME).read_text())["files"] == []
+
+
+# ----------------------------------------------------------------------------- 4. degenerate data, empty batches
+def test_gp_refuses_too_few_distinct_points_and_keeps_a_constant_output_honest():
+    from dynamics.gp import GP, predict
+    from train.gp import fit
+
+    rng = np.random.default_rng(0)
+    gp = GP(2, 1)
+    xs, us = rng.normal(size=(12, 2)).astype(np.float32), rng.normal(size=(12, 1)).astype(np.float32)
+    z, delta = gp.data(jnp.asarray(xs), jnp.asarray(us), jnp.asarray(xs + np.c_[np.sin(xs[:, :1]), np.zeros((12, 1))]))
+    z, delta = np.asarray(z), np.asarray(delta)  # (12, 3), (12, 2); the second state entry never changes
+    for zz, dd in ((z[:1], delta[:1]), (np.repeat(z[:1], 5, 0), np.repeat(delta[:1], 5, 0))):
+        with pytest.raises(ValueError, match="at least 2 distinct input points"):
+            fit(zz, dd, jax.random.key(0), steps=10, progress=False)
+    for kwargs, message in (({"steps": float("inf")}, "steps must be an integer"), ({"steps": 2.5}, "steps must be an integer"),
+                            ({"max_points": 1}, "max_points must be an integer >= 2"),
+                            ({"learning_rate": float("nan")}, "learning_rate must be a finite number > 0"),
+                            ({"min_noise": 0.0}, "min_noise must be a finite number > 0"),
+                            ({"jitter": float("inf")}, "jitter must be a finite number >= 0")):
+        with pytest.raises(ValueError, match=message):
+            fit(z, delta, jax.random.key(0), **{"steps": 10, **kwargs}, progress=False)
+    state, _ = fit(z, delta, jax.random.key(0), steps=10, progress=False)
+    _, var = predict(state, jnp.asarray(np.r_[z[:2], z[:2] + 5.0]))
+    assert np.all(np.sqrt(np.asarray(var[:, 1])) >= 0.9e-2)  # >= sqrt(min_noise) in the output's units, not 1e-6
+    # empty batches: empty results, no ZeroDivisionError
+    m, v = predict(state, jnp.zeros((0, 3)))
+    assert m.shape == v.shape == (0, 2)
+    p = gp.predict(gp.attach(state), jnp.zeros((0, 2)), jnp.zeros((0, 1)))
+    assert p.mean.shape == p.var.shape == p.epistemic.shape == (0, 2)
+
+
+def test_igmm_empty_batches_and_a_batch_where_one_point_is_meant():
+    from dynamics import igmm
+
+    cfg = igmm.IGMMConfig(dim=3, capacity=4, sigma_init=(1.0, 1.0, 1.0))
+    state = igmm.fit(igmm.init(cfg), jnp.asarray(np.random.default_rng(1).normal(size=(20, 3)), jnp.float32), cfg)
+    p = igmm.predict(state, jnp.zeros((0, 2)), (0, 1))
+    assert p.mean.shape == p.var.shape == (0, 1)
+    p = igmm.as_forward_model(state, (0, 1))(jnp.zeros((0, 1)), jnp.zeros((0, 1)))
+    assert p.mean.shape == (0, 1)
+    with pytest.raises(ValueError, match=r"x must have shape \(3,\) \(one point; vmap for more\)"):
+        igmm.log_density(state, jnp.zeros((0, 3)))

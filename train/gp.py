@@ -3,7 +3,8 @@
 Every optimiser step factorises one N × N kernel matrix per output: O(N³) time and O(N²) memory,
 with N = min(n, max_points). At N = 500 a step takes ~0.1 s on a 2-core CPU, at N = 2500 (the
 thesis's data set) ~100× that; hence the subsample. Inputs and outputs are standardised first, and
-the hyperparameters start at ℓ = 1, s² = 1, σ_n² = 0.1 in those units.
+the hyperparameters start at ℓ = 1, s² = 1, σ_n² = 0.1 in those units (a column that does not vary in the
+data is left in its own units: `honest_normaliser`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,22 @@ from jax import Array
 from dynamics.encoding import Normaliser
 from dynamics.gp import GP, DEFAULT_JITTER, GPState, Hyper, log_marginal_likelihood, posterior
 from dynamics.protocol import check_finite
+
+
+def _check_int(name: str, v, low: int) -> None:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+
+
+def honest_normaliser(v: np.ndarray) -> Normaliser:
+    """`Normaliser.fit(v)` (v: (n, d)) with a column that does not vary (std <= 1e-6·max(1, |mean|)) left in
+    raw units (std 1) instead of divided by the floor 1e-6: the GP's variances are scaled back by std², so
+    that floor would make it claim σ ≈ 1e-6 of that output everywhere (and an input that is constant in the
+    data would count a change of 1e-6 as far from every datum)."""
+    norm = Normaliser.fit(v)
+    std = np.std(np.asarray(v, np.float64), axis=0)
+    flat = std <= 1e-6 * np.maximum(1.0, np.abs(np.asarray(norm.mean, np.float64)))
+    return Normaliser(norm.mean, jnp.where(jnp.asarray(flat), 1.0, norm.std).astype(jnp.float32))
 
 
 def fit(
@@ -39,6 +56,11 @@ def fit(
     over log ℓ, log s², log σ_n² (σ_n² floored at `min_noise`, normalised units). The returned state
     is the posterior on the subsample with the hyperparameters of the best step. history: "nll"
     (per step, nats per point, summed over outputs), "points", "seconds".
+
+    Degenerate data: fewer than 2 distinct input rows is refused (ValueError); a column that does not vary
+    is not normalised (`honest_normaliser`), so a constant output keeps a noise σ >= sqrt(min_noise) in
+    its own units rather than 1e-6 of them. steps, max_points: integers (steps >= 0, max_points >= 2);
+    learning_rate, min_noise > 0 and jitter >= 0, finite.
     """
     x, y = np.asarray(x, np.float32), np.asarray(y, np.float32)
     if x.ndim != 2 or y.ndim != 2 or x.shape[0] != y.shape[0]:
@@ -47,16 +69,23 @@ def fit(
         raise ValueError("dataset is empty (n = 0)")
     check_finite("x", x)
     check_finite("y", y)
-    if steps < 0:
-        raise ValueError(f"steps must be >= 0, got {steps}")
-    if max_points < 1:
-        raise ValueError(f"max_points must be >= 1, got {max_points}")
+    _check_int("steps", steps, 0)
+    _check_int("max_points", max_points, 2)
+    for name, v, low in (("learning_rate", learning_rate, 0.0), ("min_noise", min_noise, 0.0)):
+        if not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > low):
+            raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+    if not (isinstance(jitter, (int, float, np.floating)) and np.isfinite(jitter) and jitter >= 0):
+        raise ValueError(f"jitter must be a finite number >= 0, got {jitter!r}")
     n, d = x.shape
     dy = y.shape[1]
     if n > max_points:
         rows = np.sort(np.asarray(jax.random.choice(key, n, (max_points,), replace=False)))
         x, y = x[rows], y[rows]
-    in_norm, out_norm = Normaliser.fit(x), Normaliser.fit(y)
+    distinct = len(np.unique(x, axis=0))
+    if distinct < 2:
+        raise ValueError(f"a GP needs at least 2 distinct input points to fit its hyperparameters, got {n} "
+                         f"point(s) with {distinct} distinct input(s)")
+    in_norm, out_norm = honest_normaliser(x), honest_normaliser(y)
     z, t = in_norm.apply(jnp.asarray(x)), out_norm.apply(jnp.asarray(y))
     log_min_noise = float(np.log(min_noise))
 
