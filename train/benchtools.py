@@ -98,4 +98,7 @@ def write(name: str, out: str | None, payload: dict) -> Path:
     path = Path(out) if out else Path(__file__).resolve().parents[1] / "benchmarks" / "results" / f"{name}.json"
     from train.data import write_json
 
-    return write_json(path, {"benchmark": name, "machine": machine(), **payload})
+    from train.provenance import provenance
+
+    return write_json(path, {"benchmark": name, "machine": machine(), "provenance": provenance(payload.get("seed")),
+                             **payload})

@@ -23,7 +23,10 @@ from train.report_doc import ReportDoc, Section
 
 @dataclass(frozen=True)
 class DemoSizes:
-    """How big the demo's runs are: the push setup and the impedance experiment."""
+    """How big the demo's runs are: the push setup and the impedance experiment.
+
+    quick: small sizes (about 2 minutes on 2 cores); seed: of everything random in the demo.
+    """
 
     quick: bool = False
     seed: int = 0
@@ -197,20 +200,33 @@ def run_demo(out: str | Path = "fmplan-report", quick: bool = False, force: bool
         return _run(manifest.folder, quick, seed)
 
 
-def _run(folder: Path, quick: bool, seed: int) -> Path:
-    from tqdm.auto import tqdm
+def config_schema():
+    """The demo's configuration (`DemoSizes`) as `fmplan demo --config` reads it and config.toml records it."""
+    from train.config import Part, Schema
 
-    demo = Demo(folder, DemoSizes(quick=quick, seed=seed))
+    return Schema("demo", [Part("", DemoSizes())])
+
+
+def _run(folder: Path, quick: bool, seed: int) -> Path:
+    from train.config import write_config
+    from train.logs import progress, stage
+    from train.provenance import provenance
+
+    sizes = DemoSizes(quick=quick, seed=seed)
+    demo = Demo(folder, sizes)
+    demo.doc.results["provenance"] = provenance(seed)
     stages = [("data + E-MDN", demo.data_and_model), ("uncertainty map", demo.heatmap), ("H1 episodes", demo.h1),
               ("H3 episodes", demo.h3), ("impedance, 4 stages", demo.impedance)]
     t0 = time.perf_counter()
     timings = {}
-    with tqdm(stages, desc="fmplan demo", unit="stage") as bar:
+    with progress(stages, desc="fmplan demo", unit="stage") as bar:
         for name, fn in bar:
             bar.set_postfix_str(name)
             t = time.perf_counter()
-            fn()
+            with stage(f"demo: {name}", "train.demo"):
+                fn()
             timings[name] = time.perf_counter() - t
+    write_config(folder / "config.toml", config_schema(), [sizes])
     demo.doc.results["stage_s"] = timings
     demo.doc.results["wall_s"] = time.perf_counter() - t0
     sec = demo.doc.add(Section("Run", f"Wall time {demo.doc.results['wall_s']:.0f} s"

@@ -30,6 +30,7 @@ import csv
 import dataclasses
 import io
 import itertools
+import logging
 import math
 import time
 from dataclasses import dataclass
@@ -37,6 +38,9 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
+
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -140,10 +144,14 @@ def run_sweep(
     if n_dev > 1:
         mesh = Mesh(np.asarray(devices), ("config",))
         args = jax.device_put(args, NamedSharding(mesh, PartitionSpec("config")))
+    from train.logs import stage
+
     t0 = time.perf_counter()
-    compiled = batched.lower(args, key).compile()
+    with stage(f"sweep: compile {P} configurations in one call", _log):
+        compiled = batched.lower(args, key).compile()
     t1 = time.perf_counter()
-    out = jax.block_until_ready(compiled(args, key))
+    with stage(f"sweep: run {P} configurations on {n_dev} device(s)", _log):
+        out = jax.block_until_ready(compiled(args, key))
     t2 = time.perf_counter()
     metrics = {k: np.asarray(v)[:P] for k, v in out.items()}
     return metrics, {"compile_s": t1 - t0, "run_s": t2 - t1, "devices": n_dev, "configs": P}
@@ -167,7 +175,9 @@ def write_outputs(folder: str | Path, rows_: list[dict], meta: dict, param_names
     writer.writeheader()
     writer.writerows(rows_)
     atomic_write_text(folder / "sweep.csv", buf.getvalue())
-    write_json(folder / "sweep.json", {"meta": meta, "rows": rows_})
+    from train.provenance import provenance
+
+    write_json(folder / "sweep.json", {"meta": meta, "provenance": provenance(meta.get("seed")), "rows": rows_})
     plot_sweep(rows_, param_names, metric, folder / "sweep.png")
     return {"csv": str(folder / "sweep.csv"), "json": str(folder / "sweep.json"), "png": str(folder / "sweep.png")}
 

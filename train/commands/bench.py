@@ -34,6 +34,7 @@ def run(args) -> int:
     from pathlib import Path
 
     from train.data import write_json
+    from train.logs import stage
 
     found = available()
     if args.list:
@@ -51,16 +52,18 @@ def run(args) -> int:
     combined = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
-            print(f"== {name}", flush=True)
             spec = importlib.util.spec_from_file_location(f"fmplan_bench_{name}", found[name])
             module = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(module)
             out = Path(tmp) / f"{name}.json"
             argv = ["--out", str(out)] + (["--quick"] if args.quick else [])
-            rc = module.main(argv)
+            with stage(f"benchmark {name}", "train.commands"):
+                rc = module.main(argv)
             if rc:
                 raise RuntimeError(f"benchmark {name} exited with {rc}")
             combined[name] = json.loads(out.read_text())
-    write_json(args.out, combined)
+    from train.provenance import provenance
+
+    write_json(args.out, {**combined, "provenance": provenance()} if "provenance" not in found else combined)
     print(f"results -> {args.out}")
     return 0

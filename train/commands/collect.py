@@ -2,18 +2,44 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 HELP = "collect random-push data in the MJX push world (with lesions) and save it as .npz"
 
 
+@dataclass(frozen=True)
+class CollectRun:
+    """What `fmplan collect` collects in the world (`--world.*`: `sims.push.PushConfig`)."""
+
+    n: int = field(default=2500, metadata={"help": "number of pushes (2500, as the thesis)"})
+    lesion: tuple[str, ...] = field(default=(), metadata={
+        "help": "region left out of the data: circle:cx,cy,r or rect:x0,y0,x1,y1"})
+    seed: int = 0
+
+    def __post_init__(self):
+        from sims.push import parse_region
+
+        if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 1:
+            raise ValueError(f"n must be an int >= 1, got {self.n!r}")
+        for spec in self.lesion:
+            parse_region(spec)
+
+    def lesions(self):
+        from sims.push import parse_region
+
+        return tuple(parse_region(s) for s in self.lesion)
+
+
+def schema():
+    from sims.push import PushConfig
+    from train.config import Part, Schema
+
+    return Schema("collect", [Part("", CollectRun()), Part("world", PushConfig())],
+                  aliases={"--hole": "world.holes", "--slippery": "world.regions", "--friction": "world.friction"})
+
+
 def add_arguments(p) -> None:
-    p.add_argument("--n", type=int, default=2500, help="number of pushes (default 2500, as the thesis)")
-    p.add_argument("--lesion", action="append", default=[], metavar="SPEC",
-                   help="region left out of the data: circle:cx,cy,r or rect:x0,y0,x1,y1 (repeatable)")
-    p.add_argument("--hole", action="append", default=[], metavar="SPEC", help="a hole in the world (repeatable)")
-    p.add_argument("--slippery", action="append", default=[], metavar="SPEC",
-                   help="a slippery patch (friction 0.40) in the world (repeatable)")
-    p.add_argument("--friction", type=float, default=None, help="table friction coefficient (default 0.48)")
-    p.add_argument("--seed", type=int, default=0)
+    schema().add_arguments(p)
     p.add_argument("--out", default="data.npz", help="dataset file to write (.npz)")
     p.add_argument("--plot", default=None, metavar="PNG", help="also draw start->end arrows to this PNG")
 
@@ -25,27 +51,26 @@ def run(args) -> int:
     if args.plot:
         check_output_file(args.plot, others=(args.out,))
 
-    import time
-
     import jax
 
-    from sims.push import SLIPPERY_FRICTION, Patch, PushConfig, PushWorld, collect, parse_region
+    from sims.push import PushConfig, PushWorld, collect
+    from train.config import build, config_path, write_config
     from train.data import save_dataset
+    from train.logs import stage
+    from train.provenance import provenance
 
-    lesions = tuple(parse_region(s) for s in args.lesion)
-    changes = dict(holes=tuple(parse_region(s) for s in args.hole),
-                   regions=tuple(Patch(parse_region(s), SLIPPERY_FRICTION) for s in args.slippery))
-    if args.friction is not None:
-        changes["friction"] = args.friction
-    config = PushConfig(**changes)
+    opts = build(CollectRun(), args.config_values)
+    config = build(PushConfig(), args.config_values, "world")
+    lesions = opts.lesions()
     world = PushWorld(config)
-    t0 = time.perf_counter()
-    ds = collect(world, jax.random.PRNGKey(args.seed), args.n, lesions)
-    jax.block_until_ready(ds)
-    seconds = time.perf_counter() - t0
-    meta = {"config": config.to_json(), "lesions": [r.to_json() for r in lesions], "seed": args.seed}
+    with stage(f"collect {opts.n} random pushes (one vmapped MJX call, compilation included)", "train.commands"):
+        ds = collect(world, jax.random.PRNGKey(opts.seed), opts.n, lesions)
+        jax.block_until_ready(ds)
+    meta = {"config": config.to_json(), "lesions": [r.to_json() for r in lesions], "seed": opts.seed,
+            "provenance": provenance(opts.seed)}
     save_dataset(args.out, ds, meta)
-    print(f"collected {args.n} pushes in {seconds:.1f} s (including compilation) -> {args.out}")
+    write_config(config_path(args.out, folder=False), schema(), [opts, config])
+    print(f"collected {opts.n} pushes -> {args.out} (config: {config_path(args.out, folder=False)})")
     if args.plot:
         from train.plots import plot_dataset
 

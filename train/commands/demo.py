@@ -6,14 +6,18 @@ HELP = "run the main job on embedded defaults and write a report folder (index.h
 
 
 def add_arguments(p) -> None:
+    from train.demo import config_schema
+
+    config_schema().add_arguments(p)  # --quick: small sizes (about 2 minutes on 2 cores); --seed
     p.add_argument("--out", default="fmplan-report", help="report folder (default fmplan-report/)")
     p.add_argument("--force", action="store_true", help="replace the report folder if it exists")
-    p.add_argument("--quick", action="store_true", help="small sizes (about 2 minutes on 2 cores)")
 
 
 def run(args) -> int:
-    from train.demo import run_demo
+    from train.config import build
+    from train.demo import DemoSizes, run_demo
 
-    index = run_demo(args.out, quick=args.quick, force=args.force)
-    print(f"report: {index}")
+    sizes = build(DemoSizes(), args.config_values)
+    index = run_demo(args.out, quick=sizes.quick, force=args.force, seed=sizes.seed)
+    print(f"report: {index} (config: {index.parent / 'config.toml'})")
     return 0

@@ -2,18 +2,32 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 HELP = "draw a trained forward model's uncertainty over the table as a heat map (PNG)"
 
 
+@dataclass(frozen=True)
+class HeatmapRun:
+    """What `fmplan heatmap` draws."""
+
+    model: str | None = field(default=None, metadata={"help": "checkpoint from `fmplan train`; required"})
+    data: str | None = field(default=None, metadata={"help": "dataset (.npz) whose pushes are drawn over the map"})
+    kind: str = field(default="total", metadata={"help": "predictive σ* (total) or epistemic σ"})
+    grid: int = field(default=50, metadata={"help": "cells per table side"})
+    lesion: tuple[str, ...] = field(default=(), metadata={
+        "help": "lesion to outline: circle:cx,cy,r or rect:x0,y0,x1,y1 (none given: those of the data)"})
+
+
+def schema():
+    from train.config import Part, Schema
+
+    return Schema("heatmap", [Part("", HeatmapRun())], choices={"kind": ("total", "epistemic")})
+
+
 def add_arguments(p) -> None:
-    p.add_argument("--model", required=True, help="checkpoint from `fmplan train`")
+    schema().add_arguments(p)
     p.add_argument("--out", default="map.png", help="image to write (default map.png)")
-    p.add_argument("--data", default=None, help="dataset (.npz) whose pushes are drawn over the map")
-    p.add_argument("--kind", choices=("total", "epistemic"), default="total",
-                   help="predictive σ* (total, default) or epistemic σ")
-    p.add_argument("--grid", type=int, default=50, help="cells per table side (default 50)")
-    p.add_argument("--lesion", action="append", default=[], metavar="SPEC",
-                   help="lesion to outline: circle:cx,cy,r or rect:x0,y0,x1,y1 (default: those of the data)")
 
 
 def run(args) -> int:
@@ -23,6 +37,8 @@ def run(args) -> int:
     if args.grid < 1:
         raise ValueError(f"grid must be >= 1, got {args.grid}")
 
+    if not args.model:
+        raise ValueError("give the model: --model CHECKPOINT (from `fmplan train`)")
     from sims.push import PushConfig, parse_region, region_from_json
     from train.checkpoint import load_model, read_header
     from train.report import lesion_contrast, plot_uncertainty_map, uncertainty_map
@@ -50,4 +66,7 @@ def run(args) -> int:
         except ValueError:
             pass
     print(line)
+    from train.config import build, config_path, write_config
+
+    write_config(config_path(args.out, folder=False), schema(), [build(HeatmapRun(), args.config_values)])
     return 0

@@ -2,47 +2,69 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 HELP = "run the four-stage variable-impedance experiment (online IGMM + adaptive stiffness) on one MJX task"
 
 
-def add_arguments(p) -> None:
-    from train.experiments.impedance import EE_KINDS, TASK_NAMES
+@dataclass(frozen=True)
+class ImpedanceRun:
+    """What `fmplan impedance` adds to `ExperimentConfig`."""
 
-    p.add_argument("--task", required=True, choices=TASK_NAMES, help="which task")
-    p.add_argument("--trials", type=int, default=None, help="trials per stage (default 16; --quick 2)")
-    p.add_argument("--steps", type=int, default=None, help="2 ms control steps per trial (default 3000; --quick 500)")
-    p.add_argument("--ee", default="cartesian", choices=EE_KINDS, help="end-effector (default cartesian)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--record-every", type=int, default=None, help="log every n-th step for the plots")
-    p.add_argument("--no-efferent", action="store_true", help="skip the efferent-copy variant (H2)")
+    quick: bool = field(default=False, metadata={"help": "tiny sizes (ExperimentConfig.quick: 2 trials x 500 steps, "
+                                                         "no efferent variant) under the file's and flags' values"})
+
+
+def schema():
+    from train.config import Part, Schema
+    from train.experiments.impedance import EE_KINDS, TASK_NAMES, ExperimentConfig
+
+    return Schema("impedance", [Part("", ImpedanceRun()), Part("", ExperimentConfig(), title="experiment "
+                                                                "(train.experiments.impedance.ExperimentConfig)")],
+                  choices={"task": TASK_NAMES, "ee": EE_KINDS})
+
+
+def add_arguments(p) -> None:
+    schema().add_arguments(p)
     p.add_argument("--no-plots", action="store_true", help="write the JSON only")
     p.add_argument("--out", default="impedance_out", help="output folder (default impedance_out)")
-    p.add_argument("--quick", action="store_true", help="tiny sizes (smoke run)")
+
+
+def configure(args):
+    """(ImpedanceRun, ExperimentConfig) of parsed arguments: defaults (quick's with --quick) < file < flags.
+    A --steps that the default record_every does not divide logs every step, and --quick's pretraining
+    follows --steps, unless those are set too."""
+    from train.config import build
+    from train.experiments.impedance import ExperimentConfig
+
+    values = dict(args.config_values)
+    opts = build(ImpedanceRun(), values)
+    base = ExperimentConfig.quick(values.get("task", "spring")) if opts.quick else ExperimentConfig()
+    if "steps" in values:
+        if "record_every" not in values and values["steps"] % base.record_every:
+            values["record_every"] = 1
+        if "pretrain_steps" not in values and base.pretrain_steps is not None:
+            values["pretrain_steps"] = values["steps"]
+    return opts, build(base, values)
 
 
 def run(args) -> int:
-    from train.experiments.impedance import ExperimentConfig, format_table, run_experiment, save_experiment, summarise
+    from train.data import check_output_dir
 
-    changes = {}
-    if args.trials is not None:
-        changes["trials"] = args.trials
-    if args.steps is not None:
-        changes["steps"] = args.steps
-        changes.setdefault("pretrain_steps", args.steps)
-    if args.record_every is not None:
-        changes["record_every"] = args.record_every
-    if args.no_efferent:
-        changes["efferent"] = False
-    changes.update(task=args.task, ee=args.ee, seed=args.seed)
-    if args.quick:
-        config = ExperimentConfig.quick(**changes)
-    else:
-        if "steps" in changes and "record_every" not in changes and changes["steps"] % 5:
-            changes["record_every"] = 1
-        config = ExperimentConfig(**changes)
+    opts, config = configure(args)
+    names = [f"impedance_{config.task}.json"]
+    if not args.no_plots:
+        names += [f"impedance_{config.task}{s}_{p}.png" for s in ("", "_surface2")
+                  for p in ("tracking", "force", "stiffness")]
+    check_output_dir(args.out, files=(*names, "config.toml"))
+
+    from train.config import config_path, write_config
+    from train.experiments.impedance import format_table, run_experiment, save_experiment, summarise
+
     result = run_experiment(config)
     print(format_table(summarise(result)))
     paths = save_experiment(result, args.out, plots=not args.no_plots)
+    paths["config"] = write_config(config_path(args.out, folder=True), schema(), [opts, config])
     for kind, path in paths.items():
         print(f"{kind:>10} -> {path}")
     return 0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 HELP = "run the push-planning experiments H1 (uncertainty cost vs none), H2 (physics vs GP vs E-MDN), H3 (Alg. 1 vs 2)"
 
 
@@ -28,7 +30,7 @@ def schema():
         Part("planner", push_preset("tuned").config,
              title="planner (mppi.MPPIConfig; defaults: the tuned preset's, --preset thesis changes them; H2 plans "
                    "with sigma_at=input, H3 with its early stop: patience 2, tol 0.01, atol 0.1, iterations 10)"),
-    ], choices={"experiment": EXPERIMENT_CHOICES, "preset": PUSH_PRESETS})
+    ], choices={"experiment": EXPERIMENT_CHOICES, "preset": PUSH_PRESETS, "planner.sigma_at": ("predicted", "input")})
 
 
 def add_arguments(p) -> None:
@@ -40,7 +42,7 @@ def configure(args):
     """(PushRun, the PushSetup whose `planner()` is the configured MPPIConfig) of parsed arguments: defaults
     (PushSetup.quick's with --quick; the preset's planner) < file < flags."""
     from train.config import build
-    from train.experiments.push_scenario import PushSetup
+    from train.experiments.push import PlannedSetup
     from train.tasks import planner_config
 
     values = args.config_values
@@ -48,27 +50,6 @@ def configure(args):
     setup = build(PlannedSetup.quick() if opts.quick else PlannedSetup(), values)
     planner = build(planner_config(setup.preset), values, "planner")
     return opts, setup.replace(planner_settings=planner)
-
-
-def _planned_setup():
-    """`PushSetup` with a full planner config instead of only the preset's (defined on first use: it imports
-    the push world)."""
-    global PlannedSetup
-    from train.experiments.push_scenario import PushSetup
-
-    @dataclass(frozen=True)
-    class PlannedSetup(PushSetup):
-        """A PushSetup whose planner is `planner_settings` (the preset's when None), with the experiment's
-        overrides (H2's sigma_at, H3's early stop) on top."""
-
-        planner_settings: Any = None
-
-        def planner(self, **overrides):
-            if self.planner_settings is None:
-                return super().planner(**overrides)
-            return dataclasses.replace(self.planner_settings, **overrides)
-
-    return PlannedSetup
 
 
 def _line(s: dict) -> str:
@@ -89,15 +70,13 @@ def run(args) -> int:
     names = ["h1", "h2", "h3"] if args.experiment == "all" else [args.experiment]
     check_output_dir(args.out, files=tuple(f"{n}.{ext}" for n in names for ext in ("json", "png")))
 
-    from train.experiments.push import PushSetup, run_experiments
+    from train import logs
+    from train.config import config_path, write_config
+    from train.experiments.push import run_experiments
 
-    changes = {"preset": args.preset, "gamma": args.gamma, "seed": args.seed}
-    if args.episodes is not None:
-        changes["episodes"] = args.episodes
-    if args.max_pushes is not None:
-        changes["max_pushes"] = args.max_pushes
-    setup = PushSetup.quick(**changes) if args.quick else PushSetup(**changes)
-    results = run_experiments(names, setup, args.out)
+    opts, setup = configure(args)
+    run_setup = setup if logs.bars_enabled() else setup.replace(progress=False)  # -q: no fit bars either
+    results = run_experiments(names, run_setup, args.out)
     for name, r in results.items():
         print(f"{name}:")
         for arm in r["arms"].values():
@@ -105,4 +84,6 @@ def run(args) -> int:
         for fig in r.get("figures", []):
             print(f"  figure -> {args.out}/{fig}")
         print(f"  numbers -> {args.out}/{name}.json")
+    path = write_config(config_path(args.out, folder=True), schema(), [opts, setup, setup.planner_settings])
+    print(f"config -> {path} (fmplan push --config {path} repeats the run)")
     return 0

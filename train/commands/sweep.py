@@ -2,26 +2,52 @@
 
 from __future__ import annotations
 
+import logging
+from dataclasses import dataclass, field
+
 HELP = "sweep planner (push) or controller (impedance) parameters: one compiled call per shape"
+_log = logging.getLogger(__name__)
+
+
+TARGETS = ("push", "impedance")
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """The sizes and axes of `fmplan sweep` (the planner and experiment are the sweep targets' defaults:
+    `train.sweep.push_target`, `train.sweep.impedance_target`)."""
+
+    target: str | None = field(default=None, metadata={"help": "what to sweep (also the positional argument)"})
+    param: tuple[str, ...] = field(default=(), metadata={
+        "help": "name=lo:hi:n, name=v1,v2,... (grid = Cartesian product). push: gamma, temperature|lambda, "
+                "adapt|delta, noise, q_scale, r_scale; impedance: k_free, k_max, slope, centre, novelty"})
+    shape: tuple[str, ...] = field(default=(), metadata={
+        "help": "shape parameter, one compilation per value: push samples=..., horizon=...; impedance capacity=..."})
+    random: int | None = field(default=None, metadata={"help": "N uniform draws instead of the grid"})
+    episodes: int = field(default=64, metadata={"help": "push: episodes per configuration"})
+    trials: int = field(default=16, metadata={"help": "impedance: trials per configuration"})
+    task: str = field(default="spring", metadata={"help": "impedance task"})
+    steps: int | None = field(default=None, metadata={"help": "impedance: control steps per trial (none: the "
+                                                               "experiment's)"})
+    metric: str | None = field(default=None, metadata={"help": "metric to plot (none: success_rate / rms_mean)"})
+    quick: bool = field(default=False, metadata={"help": "small experiment sizes"})
+    seed: int = 0
+
+
+def schema():
+    from train.config import Part, Schema
+
+    return Schema("sweep", [Part("", SweepConfig())], choices={"target": TARGETS})
 
 
 def add_arguments(p) -> None:
-    p.add_argument("target", choices=("push", "impedance"), help="what to sweep")
-    p.add_argument("--param", action="append", default=[], metavar="SPEC",
-                   help="name=lo:hi:n, name=v1,v2,... (repeatable; grid = Cartesian product). push: gamma, "
-                        "temperature|lambda, adapt|delta, noise, q_scale, r_scale; impedance: k_free, k_max, "
-                        "slope, centre, novelty")
-    p.add_argument("--shape", action="append", default=[], metavar="SPEC",
-                   help="shape parameter, one compilation per value: push samples=..., horizon=...; "
-                        "impedance capacity=...")
-    p.add_argument("--random", type=int, default=None, metavar="N", help="N uniform draws instead of the grid")
-    p.add_argument("--episodes", type=int, default=64, help="push: episodes per configuration")
-    p.add_argument("--trials", type=int, default=16, help="impedance: trials per configuration")
-    p.add_argument("--task", default="spring", help="impedance task")
-    p.add_argument("--steps", type=int, default=None, help="impedance: control steps per trial")
-    p.add_argument("--metric", default=None, help="metric to plot (default success_rate / rms_mean)")
-    p.add_argument("--quick", action="store_true", help="small experiment sizes")
-    p.add_argument("--seed", type=int, default=0)
+    import argparse
+
+    from train.config import DEST_PREFIX
+
+    p.add_argument(DEST_PREFIX + "target", nargs="?", metavar="{push,impedance}", default=argparse.SUPPRESS,
+                   help="what to sweep (or `target` in --config)")
+    schema().add_arguments(p)
     p.add_argument("--out", default="sweep-out", help="folder for sweep.csv, sweep.json, sweep.png")
 
 
@@ -30,6 +56,9 @@ def run(args) -> int:
                              grid_table, impedance_defaults, impedance_target, parse_param, push_setup, push_target,
                              random_table, rows, run_sweep, write_outputs)
 
+    if args.target not in TARGETS:
+        raise ValueError(f"give what to sweep: fmplan sweep {{{','.join(TARGETS)}}} (or target in --config), "
+                         f"got {args.target!r}")
     push = args.target == "push"
     known, shape_names = (PUSH_PARAMS, PUSH_SHAPES) if push else (IMPEDANCE_PARAMS, IMPEDANCE_SHAPES)
     specs = [parse_param(s, list(known)) for s in args.param]
@@ -62,15 +91,19 @@ def run(args) -> int:
 
     import itertools
 
+    from train.config import build, config_path, write_config
+    from train.logs import progress
+
+    config = build(SweepConfig(), args.config_values)
     all_rows, timings, model = [], [], None
     shape_grid = list(itertools.product(*(s.values for s in shapes))) or [()]
-    for shape_values in shape_grid:
+    for shape_values in progress(shape_grid, desc="sweep shapes", unit="shape"):
         shape = {s.name: int(v) for s, v in zip(shapes, shape_values)}
         if push:
             if model is None:
                 from train.experiments.push import lesion_model
 
-                print("fitting the E-MDN on lesioned pushes ...", flush=True)
+                _log.info("the push sweep's model: the E-MDN on lesioned pushes")
                 model = lesion_model(push_setup(args.episodes, args.quick, args.seed))
             target = push_target(args.episodes, args.quick, args.seed, model=model, **shape)
         else:
@@ -79,10 +112,11 @@ def run(args) -> int:
         timing["per_decision_s"] = timing["run_s"] / (timing["configs"] * target.decisions)
         timings.append({**shape, **timing})
         all_rows += [{**shape, **r} for r in rows(table, metrics)]
-        print(f"{shape or 'sweep'}: {timing['configs']} configurations in {timing['run_s']:.1f} s "
-              f"(+ {timing['compile_s']:.1f} s compile) on {timing['devices']} device(s)", flush=True)
+        _log.info("%s: %d configurations in %.1f s (+ %.1f s compile) on %d device(s)", shape or "sweep",
+                  timing["configs"], timing["run_s"], timing["compile_s"], timing["devices"])
     meta = {**target.meta, "params": [s.name for s in specs], "shapes": [s.name for s in shapes],
             "timings": timings, "random": args.random, "seed": args.seed}
     paths = write_outputs(args.out, all_rows, meta, [s.name for s in specs], metric)
-    print(f"sweep -> {paths['csv']}, {paths['json']}, {paths['png']}")
+    paths["config"] = write_config(config_path(args.out, folder=True), schema(), [config])
+    print(f"sweep -> {paths['csv']}, {paths['json']}, {paths['png']}; config -> {paths['config']}")
     return 0

@@ -2,42 +2,68 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 HELP = "train a forward model (E-MDN ensemble or Gaussian process) on a push dataset; save a checkpoint"
 
 
-def _ints(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(v) for v in text.split(",") if v.strip() != "")
-    except ValueError:
-        raise ValueError(f"expected comma-separated integers, got {text!r}") from None
+@dataclass(frozen=True)
+class TrainRun:
+    """What `fmplan train` trains on; the model and its fit are the `--emdn.*`, `--fit.*` and `--gp.*` flags."""
+
+    model: str = field(default="emdn", metadata={"help": "model kind: emdn (E-MDN ensemble) or gp"})
+    data: str | None = field(default=None, metadata={"help": "dataset file from `fmplan collect` (.npz); required"})
+    seed: int = 0
+    angle_dims: tuple[int, ...] = field(default=(2,), metadata={"help": "state entries that are angles (the pose's θ)"})
+    progress: bool = field(default=True, metadata={"help": "progress bar of the fit"})
+
+    def __post_init__(self):
+        if self.model not in MODELS:
+            raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
+
+
+@dataclass(frozen=True)
+class GPFit:
+    """The GP's fit (`train.gp.fit_dynamics`)."""
+
+    steps: int = field(default=200, metadata={"help": "marginal-likelihood optimiser steps"})
+    max_points: int = field(default=500, metadata={"help": "training subsample for the O(N^3) GP"})
+
+    def __post_init__(self):
+        for name in ("steps", "max_points"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+
+
+MODELS = ("emdn", "gp")
+# the E-MDN of `fmplan train` unless flags say otherwise: 3 components, the spline prior
+EMDN_DEFAULTS = dict(components=3, prior_basis="spline")
+PUSH_DIMS = dict(state_dim=3, action_dim=1, angle_dims=(2,))  # --help's; the data's dims at run time
+
+
+def schema():
+    from dynamics.emdn import EMDN, PRIOR_BASES
+    from train.config import Part, Schema
+    from train.emdn import FitConfig
+
+    aliases = {"--members": "emdn.members", "--components": "emdn.components", "--hidden": "emdn.hidden",
+               "--prior": "emdn.prior_basis", "--prior-scale": "emdn.prior_scale", "--prior-nodes": "emdn.prior_nodes",
+               "--prior-ridge": "emdn.prior_ridge", "--epochs": "fit.max_epochs", "--patience": "fit.patience",
+               "--batch-size": "fit.batch_size", "--lr": "fit.learning_rate", "--val-fraction": "fit.val_fraction",
+               "--bootstrap": "fit.bootstrap", "--adversarial": "fit.adversarial", "--gp-steps": "gp.steps",
+               "--max-points": "gp.max_points"}
+    return Schema("train", [
+        Part("", TrainRun()),
+        Part("emdn", EMDN(**PUSH_DIMS, **EMDN_DEFAULTS), skip=("state_dim", "action_dim", "angle_dims", "encoding")),
+        Part("fit", FitConfig(), skip=("progress",)),
+        Part("gp", GPFit(), title="--gp.* (the GP's fit: train.gp.fit_dynamics)"),
+    ], aliases=aliases, choices={"model": MODELS, "emdn.prior_basis": ("auto",) + tuple(PRIOR_BASES)})
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--model", choices=("emdn", "gp"), default="emdn", help="model kind (default emdn)")
-    p.add_argument("--data", required=True, help="dataset file from `fmplan collect` (.npz)")
+    schema().add_arguments(p)
     p.add_argument("--out", default="model.ckpt", help="checkpoint to write (default model.ckpt)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--angle-dims", default="2", help="state entries that are angles (default 2: the pose's θ)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    e = p.add_argument_group("E-MDN")
-    e.add_argument("--members", type=int, default=5, help="ensemble size M (default 5)")
-    e.add_argument("--components", type=int, default=3, help="mixture components K per member (default 3)")
-    e.add_argument("--hidden", default="64,64", help="hidden layer widths (default 64,64)")
-    e.add_argument("--epochs", type=int, default=1000, help="maximum epochs (default 1000; early stopping ends sooner)")
-    e.add_argument("--patience", type=int, default=25, help="early-stopping patience in epochs (default 25)")
-    e.add_argument("--batch-size", type=int, default=250)
-    e.add_argument("--lr", type=float, default=1e-2, help="Adam learning rate (default 1e-2)")
-    e.add_argument("--val-fraction", type=float, default=0.1)
-    e.add_argument("--bootstrap", action="store_true", help="train each member on its own bootstrap resample")
-    e.add_argument("--adversarial", action="store_true", help="adversarial training (Lakshminarayanan et al.)")
-    e.add_argument("--prior", choices=("spline", "fourier", "none"), default="spline",
-                   help="randomized-prior basis over position (default spline; none = plain ensemble)")
-    e.add_argument("--prior-scale", type=float, default=1.5, help="prior scale β in output stds (default 1.5)")
-    e.add_argument("--prior-nodes", type=int, default=25, help="spline nodes per position axis (default 25)")
-    e.add_argument("--prior-ridge", type=float, default=1e-3, help="ridge λ of the prior conditioning (default 1e-3)")
-    g = p.add_argument_group("GP")
-    g.add_argument("--gp-steps", type=int, default=200, help="marginal-likelihood optimiser steps (default 200)")
-    g.add_argument("--max-points", type=int, default=500, help="training subsample for the O(N^3) GP (default 500)")
 
 
 def run(args) -> int:
@@ -45,29 +71,42 @@ def run(args) -> int:
 
     check_output_file(args.out, others=(args.data,))
 
+    import dataclasses
     import time
 
     import jax
 
+    from train import logs
     from train.checkpoint import save_model
+    from train.config import build, config_path, write_config
     from train.data import load_dataset
+    from train.provenance import provenance
 
-    ds, data_meta = load_dataset(args.data)
-    angle_dims = _ints(args.angle_dims)
-    key = jax.random.PRNGKey(args.seed)
+    values = args.config_values
+    opts = build(TrainRun(), values)
+    if opts.data is None:
+        raise ValueError("give the dataset: --data FILE (from `fmplan collect`)")
+    from dynamics.emdn import EMDN
+    from train.emdn import FitConfig
+
+    fit_config = build(FitConfig(), values, "fit")
+    gp_fit = build(GPFit(), values, "gp")
+    ds, data_meta = load_dataset(opts.data)
+    dx, du = int(ds.x.shape[-1]), int(ds.u.shape[-1])
+    progress = opts.progress and logs.bars_enabled()
+    key = jax.random.PRNGKey(opts.seed)
     t0 = time.perf_counter()
-    meta = {"data": str(args.data), "seed": args.seed, "data_meta": data_meta}
-    if args.model == "emdn":
-        from dynamics.emdn import EMDN
-        from train.emdn import FitConfig, fit
+    meta = {"data": str(opts.data), "seed": opts.seed, "data_meta": data_meta, "provenance": provenance(opts.seed)}
+    if opts.model == "emdn":
+        from train.emdn import fit
 
-        model = EMDN(3, 1, members=args.members, components=args.components, hidden=_ints(args.hidden),
-                     angle_dims=angle_dims, prior_basis=args.prior, prior_scale=args.prior_scale,
-                     prior_nodes=args.prior_nodes, prior_ridge=args.prior_ridge)
-        config = FitConfig(learning_rate=args.lr, batch_size=args.batch_size, max_epochs=args.epochs,
-                           patience=args.patience, val_fraction=args.val_fraction, bootstrap=args.bootstrap,
-                           adversarial=args.adversarial, progress=not args.no_progress)
-        params, history = fit(model, ds, key, config)
+        # built on the data's dims from the given values (prior_basis "auto" resolves on these dims)
+        model = EMDN(dx, du, angle_dims=opts.angle_dims,
+                     **{**EMDN_DEFAULTS, **{k[len("emdn."):]: v for k, v in values.items() if k.startswith("emdn.")}})
+        with logs.stage(f"fit the E-MDN ({model.members} members, {fit_config.max_epochs} epochs at most) on "
+                        f"{len(ds.x)} transitions", "train.commands") as info:
+            params, history = fit(model, ds, key, dataclasses.replace(fit_config, progress=progress))
+            info["epochs"] = history["epochs"]
         best = min(history["val_nll"]) if history["n_val"] else float("nan")
         meta["history"] = {k: history[k] for k in ("epochs", "seconds", "n_train", "n_val", "best_epoch")}
         meta["history"]["best_val_nll"] = best
@@ -76,13 +115,16 @@ def run(args) -> int:
         from dynamics.gp import GP
         from train.gp import fit_dynamics
 
-        model = GP(3, 1, angle_dims)
-        params, history = fit_dynamics(model, ds, key, steps=args.gp_steps, max_points=args.max_points,
-                                       progress=not args.no_progress)
+        model = GP(dx, du, opts.angle_dims)
+        with logs.stage(f"fit the GP ({gp_fit.max_points} points at most, {gp_fit.steps} steps)", "train.commands"):
+            params, history = fit_dynamics(model, ds, key, steps=gp_fit.steps, max_points=gp_fit.max_points,
+                                           progress=progress)
         meta["history"] = {"points": history["points"], "seconds": history["seconds"],
                            "final_nll": history["nll"][-1] if history["nll"] else None}
-        summary = f"{history['points']} points, {args.gp_steps} steps"
+        summary = f"{history['points']} points, {gp_fit.steps} steps"
     seconds = time.perf_counter() - t0
     save_model(args.out, model, params, meta)
-    print(f"trained {args.model} on {len(ds.x)} pushes in {seconds:.1f} s ({summary}) -> {args.out}")
+    emdn = model if opts.model == "emdn" else build(EMDN(**PUSH_DIMS, **EMDN_DEFAULTS), values, "emdn")
+    write_config(config_path(args.out, folder=False), schema(), [opts, emdn, fit_config, gp_fit])
+    print(f"trained {opts.model} on {len(ds.x)} transitions in {seconds:.1f} s ({summary}) -> {args.out}")
     return 0

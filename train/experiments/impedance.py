@@ -24,6 +24,7 @@ the thesis's orderings as measured booleans. `save_experiment` writes JSON + PNG
 from __future__ import annotations
 
 import json
+import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +34,7 @@ import numpy as np
 
 TASK_NAMES = ("spring", "nonlinear-spring", "polishing", "porridge")
 EE_KINDS = ("cartesian", "arm7")
+_log = logging.getLogger(__name__)
 RESULT_FORMAT = "fmplan.impedance-experiment"
 RESULT_VERSION = 1
 AXES = ("x", "y", "z")
@@ -182,8 +184,11 @@ class _Runner:
     def __init__(self, exp: ExperimentConfig, progress: Callable[[str], None] | None):
         import jax
 
+        from train.logs import progress as bar
+
         self.exp = exp
         self.progress = progress or (lambda msg: None)
+        self.bar = bar(desc=f"impedance {exp.task}", total=stage_count(exp), unit="stage")
         key = jax.random.PRNGKey(exp.seed)
         k_noise, k_off = jax.random.split(key)
         self.keys = jax.random.split(k_noise, exp.trials)
@@ -201,12 +206,25 @@ class _Runner:
         chunk = self.exp.chunk or imp.default_chunk(task.plant)
         fn = cached(task, ("trials", cfg, steps, rec, chunk),
                     lambda: imp.batch_trials(imp.make_trial(task, cfg, steps, record_every=rec), chunk=chunk))
+        from train.logs import stage
+
         t0 = time.perf_counter()
-        metrics, log, cs = fn(params, self.keys, self.offsets_raw, model_states)
-        jax.block_until_ready(metrics)
+        label = f"impedance {self.exp.task} stage {name} ({STAGE_LABELS.get(name, 'pretraining on the epicycle')}), " \
+                f"{self.exp.trials} trials x {steps} steps"
+        with stage(label, _log):
+            metrics, log, cs = fn(params, self.keys, self.offsets_raw, model_states)
+            jax.block_until_ready(metrics)
         self.timing[name] = time.perf_counter() - t0
+        self.bar.update()
         self.progress(f"  {name:<11} {self.timing[name]:6.1f} s  ({STAGE_LABELS.get(name, name)})")
         return metrics, log, cs
+
+
+def stage_count(exp: ExperimentConfig) -> int:
+    """How many batched runs (stages and pretraining runs) `run_experiment` makes for `exp`."""
+    if exp.task == "polishing":
+        return 1 + 4 + (2 if exp.efferent else 0) + 4
+    return 4 + (1 if exp.efferent else 0)
 
 
 def _to_numpy(tree):
@@ -215,12 +233,21 @@ def _to_numpy(tree):
     return jax.tree_util.tree_map(lambda a: np.asarray(a), tree)
 
 
-def run_experiment(exp: ExperimentConfig, progress: Callable[[str], None] | None = print) -> dict[str, Any]:
+def run_experiment(exp: ExperimentConfig, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run every stage of `exp` and return the results (numpy): {"config", "task", "report_axes",
-    "stages": {name: {"metrics": TrialMetrics (per trial), "log": TrialLog of all trials}}, "timing"}."""
+    "stages": {name: {"metrics": TrialMetrics (per trial), "log": TrialLog of all trials}}, "timing"}.
+
+    Each stage logs a start and an end line (logger "train.experiments.impedance"; a bar over the stages on
+    a terminal); progress: also called with one line per stage (e.g. `print`)."""
+    _log.info("impedance experiment: task %s, %d trials x %d steps, ee %s", exp.task, exp.trials, exp.steps, exp.ee)
     runner = _Runner(exp, progress)
-    if progress:
-        progress(f"impedance experiment: task {exp.task}, {exp.trials} trials x {exp.steps} steps, ee {exp.ee}")
+    try:
+        return _run_stages(exp, runner)
+    finally:
+        runner.bar.close()
+
+
+def _run_stages(exp: ExperimentConfig, runner: "_Runner") -> dict[str, Any]:
     stages: dict[str, dict] = {}
 
     def keep(name, out):
@@ -375,9 +402,12 @@ def save_experiment(result: dict[str, Any], out_dir: str | Path, plots: bool = T
     out_dir.mkdir(parents=True, exist_ok=True)
     exp: ExperimentConfig = result["config"]
     summary = summarise(result)
+    from train.provenance import provenance
+
     doc = {
         "format": RESULT_FORMAT,
         "version": RESULT_VERSION,
+        "provenance": provenance(exp.seed),
         "experiment": exp,
         "task_config": result["task"],
         "dt": result["dt"],

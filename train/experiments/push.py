@@ -22,23 +22,42 @@ Each experiment returns a JSON-able dict and, given a folder, writes `<name>.jso
 
 from __future__ import annotations
 
+import logging
 import time
-from dataclasses import asdict, replace
+from contextlib import nullcontext
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from mppi.mppi import MPPIConfig
 from mppi.runner import summarize
 from sims.push import PushWorld, collect
 from train.experiments.push_plots import heat_grid, plot_episodes
 from train.experiments.push_scenario import (LesionModel, PushSetup, collect_data, crossing_pairs, h1_world,
                                              lesion_model, lesion_region, make_planner, path_sigma_fn, random_pairs,
                                              run_batch, train_emdn, train_gp)
+from train.logs import stage
 from train.stats import with_intervals
 
+_log = logging.getLogger(__name__)
 RESULT_FORMAT = "fmplan.push-experiment"
 RESULT_VERSION = 2
 EXPERIMENTS = ("h1", "h2", "h3")
+
+
+@dataclass(frozen=True)
+class PlannedSetup(PushSetup):
+    """A `PushSetup` that also pins the planner: `planner_settings`, a full `mppi.MPPIConfig` (None: the
+    preset's), under the experiments' own overrides (H2's sigma_at, H3's early stop). `fmplan push` runs it,
+    so that every planner field can be set from a flag or a config file."""
+
+    planner_settings: MPPIConfig | None = None
+
+    def planner(self, **overrides):
+        if self.planner_settings is None:
+            return super().planner(**overrides)
+        return replace(self.planner_settings, **overrides)
 
 
 def _stats(label: str, res) -> dict:
@@ -50,9 +69,24 @@ def _stats(label: str, res) -> dict:
 
 
 def _header(name: str, setup: PushSetup, planner_cfg, task) -> dict:
+    from train.provenance import provenance
+
     cost = {k: getattr(task, k) for k in ("gamma", "q", "r", "uncertainty", "uncertainty_dims", "reach_tol")}
     return {"format": RESULT_FORMAT, "version": RESULT_VERSION, "experiment": name, "setup": asdict(setup),
-            "planner": asdict(planner_cfg), "task": cost}
+            "planner": asdict(planner_cfg), "task": cost, "provenance": provenance(setup.seed)}
+
+
+def _arms(name: str, arms, setup: PushSetup):
+    """(arm name, arm) pairs of an experiment under a progress bar over its arms (off with -q or no terminal)."""
+    from train.logs import progress
+
+    items = list(arms.items() if isinstance(arms, dict) else arms)
+    return progress(items, desc=f"{name} arms ({setup.episodes} episodes each)", unit="arm")
+
+
+def _arm(name: str, label: str, setup: PushSetup, episodes: int | None = None):
+    """The start and end lines of one arm's batch of episodes."""
+    return stage(f"{name} arm {label!r}: {episodes or setup.episodes} episodes x {setup.max_pushes} pushes", _log)
 
 
 def write_result(folder: Path | None, name: str, result: dict) -> dict:
@@ -79,8 +113,14 @@ def h1(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
     planner = make_planner(f, task, cfg)
     starts, goals = crossing_pairs(setup, jax.random.fold_in(key, 2))
     k_ep = jax.random.fold_in(key, 3)
-    averse = run_batch(world, planner, setup, starts, goals, k_ep)
-    blind = run_batch(world, planner, setup, starts, goals, k_ep, cost=task.without_uncertainty(task.default_params()))
+    costs = [(f"Algorithm 1, γ = {task.gamma:g}", None),
+             ("Algorithm 1, γ = 0", task.without_uncertainty(task.default_params()))]
+    runs = []
+    for label, cost in _arms("H1", costs, setup):
+        with _arm("H1", label, setup) as info:
+            runs.append(run_batch(world, planner, setup, starts, goals, k_ep, cost=cost))
+            info["success"] = f"{float(np.mean(np.asarray(runs[-1].success))):.0%}"
+    averse, blind = runs
     result = _header("h1", setup, cfg, task)
     result.update(
         model={"kind": "emdn", "fit_s": model.fit_s, "epochs": model.epochs, "n_data": setup.n_data},
@@ -120,21 +160,26 @@ def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
     planner = make_planner(f, task, cfg)
     starts, goals = crossing_pairs(setup, jax.random.fold_in(key, 2))
     k_ep = jax.random.fold_in(key, 4)
-    sigma_map, map_s = path_sigma_fn(f, world.config.table_size, smooth=setup.path_margin)
+    with stage("H3: Algorithm 2's uncertainty map (101 x 101 positions)", _log):
+        sigma_map, map_s = path_sigma_fn(f, world.config.table_size, smooth=setup.path_margin)
     arms = {"algorithm_1": (f"Algorithm 1, γ = {task.gamma:g}", None),
             "algorithm_2": ("Algorithm 2 + waypoint MPPI (γ = 0)", sigma_map)}
     result = _header("h3", setup, cfg, task)
     result["arms"] = {}
     runs = {}
-    for name, (label, unc) in arms.items():
-        res = run_batch(world, planner, setup, starts, goals, k_ep, uncertainty_fn=unc, measure_planning=True)
+    for name, (label, unc) in _arms("H3", arms, setup):
+        with _arm("H3", label, setup) as info:
+            res = run_batch(world, planner, setup, starts, goals, k_ep, uncertainty_fn=unc, measure_planning=True)
+            info["success"] = f"{float(np.mean(np.asarray(res.success))):.0%}"
         runs[name] = res
         s = _stats(label, res)
         lat = []
-        for e in range(min(setup.h3_latency_episodes, setup.episodes)):
-            one = run_batch(world, planner, setup, starts[e:e + 1], goals[e:e + 1], jax.random.fold_in(k_ep, 100 + e),
-                            uncertainty_fn=unc, measure_planning=True)
-            lat.append(one.planning_time_s / setup.max_pushes)
+        n_lat = min(setup.h3_latency_episodes, setup.episodes)
+        with _arm("H3", f"{label}, one episode at a time (latency)", setup, n_lat) if n_lat else nullcontext():
+            for e in range(n_lat):
+                one = run_batch(world, planner, setup, starts[e:e + 1], goals[e:e + 1],
+                                jax.random.fold_in(k_ep, 100 + e), uncertainty_fn=unc, measure_planning=True)
+                lat.append(one.planning_time_s / setup.max_pushes)
         s["latency_per_step_s"] = float(np.mean(lat)) if lat else float("nan")
         s["latency_episodes"] = len(lat)
         result["arms"][name] = s
@@ -172,12 +217,16 @@ def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) 
     # is at rest after < 0.3 s, see sims.push), which cuts its cost per prediction by 30 % and changes nothing
     physics = PushWorld(replace(setup.world, settle_time=0.4)).forward_model()
     k_data, k_emdn, k_gp, k_pairs, k_ep = (jax.random.fold_in(key, i) for i in (11, 12, 13, 14, 15))
-    ds = collect_data(reality, setup, k_data)
+    with stage(f"H2: collect {setup.n_data} pushes of reality (friction {setup.h2_friction:g})", _log):
+        ds = collect_data(reality, setup, k_data)
     t0 = time.perf_counter()
-    emdn, params, hist = train_emdn(ds, setup, k_emdn)
+    with stage(f"H2: fit the E-MDN ({setup.fit_epochs} epochs at most)", _log) as info:
+        emdn, params, hist = train_emdn(ds, setup, k_emdn)
+        info["epochs"] = hist.get("epochs")
     emdn_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    gp, gp_hist = train_gp(ds, setup, k_gp)
+    with stage(f"H2: fit the GP ({setup.gp_points} points, {setup.gp_steps} steps)", _log):
+        gp, gp_hist = train_gp(ds, setup, k_gp)
     gp_s = time.perf_counter() - t0
     # γ = 0: no lesion here; H2 is about how well each model predicts reality. The same planner for all
     # three; for the physics model (zero variance) its R sampled rollouts would all be the same rollout,
@@ -186,9 +235,11 @@ def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) 
     starts, goals = random_pairs(setup, k_pairs)
     models = {"physics (mis-specified friction)": physics, "GP (reality data)": gp, "E-MDN (reality data)": emdn.bind(params)}
     results, rows = {}, []
-    for name, fn in models.items():
+    for name, fn in _arms("H2", models, setup):
         planner = make_planner(fn, task, replace(cfg, rollouts=1) if fn is physics else cfg)
-        res = run_batch(reality, planner, setup, starts, goals, k_ep)
+        with _arm("H2", name, setup, setup.h2_episodes) as info:
+            res = run_batch(reality, planner, setup, starts, goals, k_ep)
+            info["success"] = f"{float(np.mean(np.asarray(res.success))):.0%}"
         results[name] = res
         rows.append((name, _stats(name, res)))
     test = collect(reality, jax.random.fold_in(key, 16), 256)
@@ -235,5 +286,6 @@ def run_experiments(names, setup: PushSetup = PushSetup(), out: str | Path | Non
     for name in names:
         fn = {"h1": h1, "h2": h2, "h3": h3}[name]
         kw = {"model": model} if name != "h2" else {}
-        results[name] = fn(setup, out, key, **kw)
+        with stage(f"experiment {name.upper()}", _log):
+            results[name] = fn(setup, out, key, **kw)
     return results

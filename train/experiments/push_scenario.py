@@ -267,8 +267,13 @@ def lesion_model(setup: PushSetup, key=None) -> LesionModel:
     import jax
 
     key = jax.random.key(setup.seed) if key is None else key
+    from train.logs import stage
+
     k_data, k_fit = jax.random.split(jax.random.fold_in(key, 1))
-    ds = collect_data(PushWorld(setup.world), setup, k_data, lesions=(lesion_region(setup),))
+    with stage(f"collect {setup.n_data} random pushes outside the lesion", "train.experiments"):
+        ds = collect_data(PushWorld(setup.world), setup, k_data, lesions=(lesion_region(setup),))
     t0 = time.perf_counter()
-    model, params, hist = train_emdn(ds, setup, k_fit)
+    with stage(f"fit the lesion E-MDN ({setup.fit_epochs} epochs at most)", "train.experiments") as info:
+        model, params, hist = train_emdn(ds, setup, k_fit)
+        info["epochs"] = hist.get("epochs")
     return LesionModel(model, params, time.perf_counter() - t0, int(hist.get("epochs", -1)), ds)
