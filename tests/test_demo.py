@@ -23,7 +23,7 @@ def test_report_has_index_results_and_every_figure(report):
     figures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
     assert {"data.png", "heatmap.png", "h1.png", "h3.png"} <= set(figures)
     for name in figures:
-        assert (report / name).read_bytes()[:4] == b"\x89PNG", name
+        assert (report / name).read_bytes()[:4] == (b"GIF8" if name.endswith(".gif") else b"\x89PNG"), name
         assert f'src="{name}"' in html
 
 
@@ -36,7 +36,8 @@ def test_report_numbers_are_the_results_json_numbers(report):
     e = r["heatmap"]["epistemic"]
     assert f"| epistemic σ | {fmt(e['inside'])} | {fmt(e['outside'])} | {fmt(e['ratio'])} |" in md
     a = r["h1"]["averse"]
-    assert f"| {fmt(float(a['success_rate']))} | {fmt(float(a['failure_rate']))} |" in md
+    pct = lambda v: f"{100 * float(v):.1f} %"  # noqa: E731  (rates as percentages)
+    assert f"| {pct(a['success_rate'])} | {pct(a['failure_rate'])} | {pct(a['timeout_rate'])} |" in md
     stage4 = r["impedance"]["stages"]["adaptive"]
     assert f"{1e3 * stage4['rms_error_mean'][0]:.2f} ± {1e3 * stage4['rms_error_std'][0]:.2f}" in md
 
@@ -51,6 +52,36 @@ def test_report_facts_hold(report):
     # stage 1 (high stiffness) tracks better than stage 2 (low stiffness, no model): physics
     st = r["impedance"]["stages"]
     assert sum(st["high"]["rms_error_mean"]) < sum(st["low"]["rms_error_mean"])
+
+
+def test_report_shows_the_episode_videos(report):
+    """The videos exist, have frames, are referenced by index.html and index.md, and show what they say."""
+    from PIL import Image
+
+    from train.render import load_episode
+
+    r = json.loads((report / "results.json").read_text())
+    html, md = (report / "index.html").read_text(), (report / "index.md").read_text()
+    videos = r["videos"]
+    assert set(videos) == {"h1_episode", "h3_algorithm_2", "impedance_spring"}
+    for name, v in videos.items():
+        with Image.open(report / v["file"]) as im:
+            assert im.format == "GIF" and im.n_frames > 1, name
+        assert v["frames"] > 1 and (v["renderer"] == "matplotlib" or v["renderer"].startswith("mujoco-"))
+        assert f'src="{v["file"]}"' in html and f"]({v['file']})" in md
+        for f in v["episode_files"]:
+            assert load_episode(report / f).states.shape[0] >= 1
+            assert f"fmplan view {v['episode_files'][0]}" in md
+    # the H1 video shows episode e of both arms with the outcomes h1.json records for it
+    h1 = json.loads((report / "h1.json").read_text())
+    e = videos["h1_episode"]["episode"]
+    assert e == h1["shown_episode"] and set(videos["h1_episode"]["outcomes"]) == {"averse", "no_uncertainty_cost"}
+    for arm, outcome in videos["h1_episode"]["outcomes"].items():
+        detail = h1["arms"][arm]["episodes_detail"]
+        assert outcome == ("success" if detail["success"][e] else "failed" if detail["failed"][e] else "timeout")
+    alg2 = load_episode(report / "h3_algorithm_2.episode.npz")
+    assert alg2.extras["waypoints"].shape[1] == 2  # Algorithm 2's path travels with its episode
+    assert r["sigma_scale"]["vmin"] < r["sigma_scale"]["vmax"]
 
 
 def test_existing_folder_needs_force(report, capsys):

@@ -19,6 +19,7 @@ COMMANDS: dict[str, str] = {
     "sweep": "train.commands.sweep",
     "bench": "train.commands.bench",
     "push": "train.commands.push",
+    "view": "train.commands.view",
 }
 
 # -v / -q, before or after the command's name

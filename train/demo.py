@@ -5,9 +5,12 @@ Stages (each a call a user would make; every number in the report comes from the
 2. its uncertainty heat map over the table, with the lesion contrast (`train.report`);
 3. H1: Algorithm 1 with and without the uncertainty cost on start/goal pairs across the hole;
 4. H3: Algorithm 1 against Algorithm 2 (path optimiser + waypoint MPPI);
-5. one impedance task (the linear spring) through the four stages (`train.experiments.impedance`).
-The folder gets index.html and index.md (text, tables, figures), results.json (every number shown),
-the dataset, and each experiment's own JSON and PNGs.
+5. one impedance task (the linear spring) through the four stages (`train.experiments.impedance`);
+6. episode videos (`train.render`): an H1 start with γ > 0 beside γ = 0, an Algorithm-2 episode with its
+   path, an impedance trial — MuJoCo's renderer where OpenGL can be had, else top-down matplotlib.
+The folder gets index.html and index.md (text, tables, figures, videos), results.json (every number
+shown), the dataset, each experiment's own JSON and PNGs, the GIFs and each shown episode as
+`<name>.episode.npz` (`fmplan view` replays it). Every σ map of the report shares one colour scale.
 """
 
 from __future__ import annotations
@@ -67,6 +70,8 @@ class Demo:
         self.doc.results["quick"] = sizes.quick
         self.setup = sizes.push_setup()
         self.model = None
+        self.sigma_range = None  # (vmin, vmax): the one σ colour scale of every figure and video
+        self.pending_videos: list[dict] = []  # episodes to render, and the section that shows each
 
     # 1 -------------------------------------------------------------------------------------------
     def data_and_model(self):
@@ -101,17 +106,24 @@ class Demo:
         from train.report import lesion_contrast, plot_uncertainty_map, uncertainty_map
 
         f = self.model.forward()
-        umap = uncertainty_map(f, grid=(30, 30) if self.sizes.quick else (50, 50))
+        # dims (x, y): the σ that the planners and every other map of the report show (one quantity, one scale)
+        umap = uncertainty_map(f, grid=(30, 30) if self.sizes.quick else (50, 50), dims=(0, 1))
         lesion = lesion_region(self.setup)
         epi = lesion_contrast(umap, [lesion], "epistemic")
         tot = lesion_contrast(umap, [lesion], "total")
+        self.sigma_range = (float(np.min(umap.epistemic)), float(np.max(umap.epistemic)))
         plot_uncertainty_map(umap, self.folder / "heatmap.png", kind="epistemic", data=self.model.dataset,
-                             lesions=[lesion], config=h1_world(self.setup).config)
+                             lesions=[lesion], config=h1_world(self.setup).config, vmin=self.sigma_range[0],
+                             vmax=self.sigma_range[1], title="epistemic σ of the predicted position (x, y)")
         self.doc.results["heatmap"] = {"epistemic": epi, "total": tot}
+        self.doc.results["sigma_scale"] = {"vmin": self.sigma_range[0], "vmax": self.sigma_range[1],
+                                           "quantity": "epistemic σ of (x, y) in m, mean over 8 pushes x 4 headings"}
         sec = self.doc.add(Section(
             "2. Where the model does not know",
-            "Mean epistemic σ (members' disagreement) and predictive σ* over the table, averaged over a fixed "
-            "set of pushes and headings. The ratio is the mean inside the lesion over the mean outside it."))
+            "Mean epistemic σ (members' disagreement) and predictive σ* of the predicted position (x, y) over the "
+            "table, averaged over a fixed set of pushes and headings. The ratio is the mean inside the lesion over "
+            "the mean outside it. Every map of this report colours this epistemic σ on the same scale, "
+            f"{self.sigma_range[0]:.3g} to {self.sigma_range[1]:.3g} m (viridis)."))
         sec.tables.append((["score", "inside lesion", "outside", "ratio"],
                            [["epistemic σ", epi["inside"], epi["outside"], epi["ratio"]],
                             ["predictive σ*", tot["inside"], tot["outside"], tot["ratio"]]]))
@@ -121,7 +133,8 @@ class Demo:
     def h1(self):
         from train.experiments.push import h1
 
-        res = h1(self.setup, out=self.folder, model=self.model)
+        runs: dict = {}
+        res = h1(self.setup, out=self.folder, model=self.model, sigma_range=self.sigma_range, runs_out=runs)
         a, b = res["arms"]["averse"], res["arms"]["no_uncertainty_cost"]
         keep = ("success_rate", "failure_rate", "timeout_rate", "steps_success_mean", "planning_time_per_step_s")
         self.doc.results["h1"] = {"gamma": res["gamma"], "averse": {k: a.get(k) for k in keep},
@@ -131,30 +144,43 @@ class Demo:
             f"{self.setup.episodes} start/goal pairs on opposite sides of the lesion, whose straight line "
             f"crosses the hole at its centre; Algorithm 1 with γ = {res['gamma']:g} and with γ = 0."))
         sec.tables.append((["planner", "success", "hole", "timeout", "pushes (successes)"],
-                           [[f"γ = {res['gamma']:g}", a["success_rate"], a["failure_rate"], a["timeout_rate"], a["steps_success_mean"]],
-                            ["γ = 0", b["success_rate"], b["failure_rate"], b["timeout_rate"], b["steps_success_mean"]]]))
-        sec.figures += [(name, "H1 trajectories over the uncertainty map") for name in res.get("figures", [])]
+                           [[f"γ = {res['gamma']:g}", _pct(a["success_rate"]), _pct(a["failure_rate"]), _pct(a["timeout_rate"]),
+                             a["steps_success_mean"]],
+                            ["γ = 0", _pct(b["success_rate"]), _pct(b["failure_rate"]), _pct(b["timeout_rate"]),
+                             b["steps_success_mean"]]]))
+        e = res["shown_episode"]
+        sec.figures += [(name, f"H1 trajectories over the uncertainty map; episode {e} bold")
+                        for name in res.get("figures", [])]
+        self._push_video(sec, "h1_episode", runs, e, [("averse", f"γ = {res['gamma']:g}"), ("no_uncertainty_cost", "γ = 0")],
+                         "H1, episode {e}: one start and goal with γ = {g} (left) and γ = 0 (right)", res["gamma"])
 
     # 4 -------------------------------------------------------------------------------------------
     def h3(self):
         from train.experiments.push import h3
 
-        res = h3(self.setup, out=self.folder, model=self.model)
+        runs: dict = {}
+        res = h3(self.setup, out=self.folder, model=self.model, sigma_range=self.sigma_range, runs_out=runs)
         rows, keep = [], ("success_rate", "failure_rate", "steps_success_mean", "planning_time_per_step_s")
         self.doc.results["h3"] = {}
         for name, s in res["arms"].items():
             self.doc.results["h3"][name] = {k: s.get(k) for k in keep}
-            rows.append([s["label"], s["success_rate"], s["failure_rate"], s["steps_success_mean"], s["planning_time_per_step_s"]])
+            rows.append([s["label"], _pct(s["success_rate"]), _pct(s["failure_rate"]), s["steps_success_mean"],
+                         s["planning_time_per_step_s"]])
         sec = self.doc.add(Section(
             "4. H3: Algorithm 1 against Algorithm 2",
             "Algorithm 2 first optimises a low-uncertainty path (path integral over waypoints), then MPPI with "
             "γ = 0 follows it. Planning time per push is the compiled batch's planning time per decision."))
         sec.tables.append((["planner", "success", "hole", "pushes (successes)", "planning s / push"], rows))
-        sec.figures += [(name, "H3 trajectories") for name in res.get("figures", [])]
+        e = res["shown_episode"]
+        sec.figures += [(name, f"H3 trajectories; episode {e} bold, with Algorithm 2's path") for name in res.get("figures", [])]
+        self._push_video(sec, "h3_algorithm_2", runs, e, [("algorithm_2", "Algorithm 2")],
+                         "H3, episode {e}: Algorithm 2 follows its low-uncertainty path (white)")
 
     # 5 -------------------------------------------------------------------------------------------
     def impedance(self):
         from train.experiments.impedance import run_experiment, save_experiment, summarise
+
+        from train.render import impedance_episode
 
         exp = self.sizes.impedance()
         result = run_experiment(exp, progress=None)
@@ -179,6 +205,57 @@ class Demo:
         header = ["stage", *[f"RMS {a} mm" for a in axes], "mean K N/m", "force prediction RMS N"]
         sec.tables.append((header, table_rows))
         sec.figures += [(Path(p).name, f"impedance: {k}") for k, p in paths.items() if str(p).endswith(".png")]
+        ep = impedance_episode(result, "adaptive", trial=0)
+        ep.meta["label"] = "stage 4, trial 0"
+        self.pending_videos.append({"section": sec, "name": f"impedance_{exp.task}", "episodes": {"adaptive": ep},
+                                    "caption": f"{exp.task}, stage 4 (model, adaptive stiffness), trial 0: the effector "
+                                               "on the spring, its trail (blue) and the reference (red)", "index": 0})
+
+    # 6 -------------------------------------------------------------------------------------------
+    def _push_video(self, sec, name, runs, e, arms, caption, gamma=None):
+        """Queue push episode e of each (arm, label) of `runs` (an experiment's runs_out) as one video."""
+        from train.experiments.push_scenario import lesion_region
+        from train.render import push_episode
+
+        eps = {arm: push_episode(runs[arm], e, runs["world"], goal=runs["goals"][e], label=label,
+                                 sigma_grid=runs["sigma_grid"], lesion=lesion_region(self.setup), goal_tol=self.setup.pos_tol)
+               for arm, label in arms}
+        self.pending_videos.append({"section": sec, "name": name, "episodes": eps, "index": int(e),
+                                    "caption": caption.format(e=int(e), g=f"{gamma:g}" if gamma is not None else "")})
+
+    def videos(self):
+        """Render the queued episodes (one GIF each, panels side by side), save each episode for `fmplan view`,
+        and show the GIFs in their sections."""
+        from train.render import render_video, save_episode
+
+        out = self.doc.results["videos"] = {}
+        vmin, vmax = self.sigma_range or (None, None)
+        size = (320, 320) if self.sizes.quick else (400, 400)
+        for v in self.pending_videos:
+            eps = v["episodes"]
+            files = []
+            for arm, ep in eps.items():
+                files.append(f"{v['name']}_{arm}.episode.npz" if len(eps) > 1 else f"{v['name']}.episode.npz")
+                save_episode(self.folder / files[-1], ep)
+            push = next(iter(eps.values())).world == "push"
+            path, renderer, frames = render_video(self.folder / f"{v['name']}.gif", list(eps.values()), size=size,
+                                                  frames_per_step=3 if push else 1, hold=8, vmin=vmin, vmax=vmax)
+            outcomes = {arm: ep.meta.get("outcome") for arm, ep in eps.items()}
+            out[v["name"]] = {"file": path.name, "renderer": renderer, "frames": frames, "episode": v["index"],
+                              "outcomes": outcomes, "episode_files": files}
+            told = ", ".join(f"{ep.label} {_OUTCOME_WORDS[ep.meta['outcome']]}" for ep in eps.values()
+                             if ep.meta.get("outcome") in _OUTCOME_WORDS)
+            how = "MuJoCo's renderer" if renderer.startswith("mujoco") else "top-down matplotlib (no OpenGL here)"
+            parts = [v["caption"], told, f"drawn by {how}", "replay: " + ", ".join(f"fmplan view {f}" for f in files)]
+            v["section"].figures.append((path.name, "; ".join(p for p in parts if p)))
+
+
+_OUTCOME_WORDS = {"success": "reached the goal", "failed": "fell into the hole", "timeout": "ran out of pushes"}
+
+
+def _pct(rate: float) -> str:
+    """A rate (fraction) as a percentage for the report's tables."""
+    return f"{100 * float(rate):.1f} %"
 
 
 def _plain(v):
@@ -216,7 +293,7 @@ def _run(folder: Path, quick: bool, seed: int) -> Path:
     demo = Demo(folder, sizes)
     demo.doc.results["provenance"] = provenance(seed)
     stages = [("data + E-MDN", demo.data_and_model), ("uncertainty map", demo.heatmap), ("H1 episodes", demo.h1),
-              ("H3 episodes", demo.h3), ("impedance, 4 stages", demo.impedance)]
+              ("H3 episodes", demo.h3), ("impedance, 4 stages", demo.impedance), ("episode videos", demo.videos)]
     t0 = time.perf_counter()
     timings = {}
     with progress(stages, desc="fmplan demo", unit="stage") as bar:

@@ -13,6 +13,25 @@ import numpy as np  # noqa: E402
 
 from train.data import atomic_save_figure  # noqa: E402
 
+# Colours shared by every figure: σ maps in a perceptually uniform map (one scale per report: pass vmin, vmax),
+# episode outcomes in colours that stay legible over it (drawn with a dark outline).
+SIGMA_CMAP = "viridis"
+OUTCOME_COLOURS = {"success": "#39ff14", "failed": "#ff3030", "timeout": "#ffa500"}
+OUTCOME_LABELS = {"success": "reached goal", "failed": "fell in hole", "timeout": "out of pushes"}
+
+
+def outline(lw: float, colour: str = "black"):
+    """Path effects that draw a line with a dark outline (legible over any colour map)."""
+    from matplotlib import patheffects
+
+    return [patheffects.withStroke(linewidth=lw + 1.6, foreground=colour)]
+
+
+def legend_below(fig, handles=None, ncol: int = 4, **kw):
+    """A figure legend outside the axes, below them (needs constrained layout, or leaves room below)."""
+    kw = {"loc": "outside lower center", "ncol": ncol, "fontsize": 7, "frameon": False, **kw}
+    return fig.legend(handles=handles, **kw) if handles is not None else fig.legend(**kw)
+
 
 def draw_regions(ax, regions: Sequence, color: str, label: str | None = None, alpha: float = 0.25) -> None:
     """Shade `sims.push.Circle` / `Rect` regions on a table axis."""
@@ -46,14 +65,13 @@ def plot_dataset(ds, config, lesions: Sequence = (), path: str | os.PathLike = "
     """Start -> end arrows of random pushes over the table (the thesis's Figure 3.4, left). Returns path."""
     x, xn = np.asarray(ds.x), np.asarray(ds.x_next)
     idx = np.arange(len(x))[:max_arrows]
-    fig, ax = plt.subplots(figsize=(6, 6))
+    fig, ax = plt.subplots(figsize=(6, 6.4), layout="constrained")
     draw_world(ax, config, lesions)
     ax.quiver(x[idx, 0], x[idx, 1], xn[idx, 0] - x[idx, 0], xn[idx, 1] - x[idx, 1], angles="xy",
               scale_units="xy", scale=1, width=0.002, color="tab:red", alpha=0.7)
     ax.plot(x[idx, 0], x[idx, 1], ".", ms=1.5, color="tab:green", label="start")
     ax.set_title(f"{len(x)} random pushes")
-    ax.legend(loc="upper right", fontsize=7)
-    fig.tight_layout()
+    legend_below(fig, ncol=4)
     atomic_save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path

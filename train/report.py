@@ -92,12 +92,15 @@ def plot_uncertainty_map(
     config=None,
     max_arrows: int = 400,
     title: str | None = None,
+    vmin: float | None = None,
+    vmax: float | None = None,
 ):
-    """Heat map of `umap` (kind "total" or "epistemic") with the data's start→end arrows (a random
-    subset of max_arrows, if `data` with x, x_next is given) and the lesions outlined. `config`: a
-    `PushConfig` whose patches and holes are drawn too. Written atomically; returns the path."""
-    from train.plots import draw_regions, plt
+    """Heat map of `umap` (kind "total" or "epistemic"; viridis, colours from vmin to vmax — pass a report's
+    one σ scale — default the map's range) with the data's start→end arrows (a random subset of max_arrows,
+    if `data` with x, x_next is given) and the lesions outlined. `config`: a `PushConfig` whose patches and
+    holes are drawn too. The legend sits below the map. Written atomically; returns the path."""
     from train.data import atomic_save_figure
+    from train.plots import SIGMA_CMAP, draw_regions, legend_below, plt
 
     if kind not in ("total", "epistemic"):
         raise ValueError(f"kind must be 'total' or 'epistemic', got {kind!r}")
@@ -105,8 +108,9 @@ def plot_uncertainty_map(
     dx = umap.xs[1] - umap.xs[0] if len(umap.xs) > 1 else 1.0
     dy = umap.ys[1] - umap.ys[0] if len(umap.ys) > 1 else 1.0
     extent = (umap.xs[0] - dx / 2, umap.xs[-1] + dx / 2, umap.ys[0] - dy / 2, umap.ys[-1] + dy / 2)
-    fig, ax = plt.subplots(figsize=(6.4, 5.6))
-    im = ax.imshow(score, origin="lower", extent=extent, cmap="jet", interpolation="nearest", aspect="equal")
+    fig, ax = plt.subplots(figsize=(6.4, 6.2), layout="constrained")
+    im = ax.imshow(score, origin="lower", extent=extent, cmap=SIGMA_CMAP, vmin=vmin, vmax=vmax,
+                   interpolation="nearest", aspect="equal")
     fig.colorbar(im, ax=ax, label=("predictive σ*" if kind == "total" else "epistemic σ") + " (mean over pushes)")
     if config is not None:
         draw_regions(ax, [p.region for p in config.regions], "white", "slippery patch", alpha=0.3)
@@ -124,9 +128,8 @@ def plot_uncertainty_map(
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(title or ("predictive uncertainty" if kind == "total" else "epistemic uncertainty"))
-    if data is not None or lesions:
-        ax.legend(loc="upper right", fontsize=7, framealpha=0.6)
-    fig.tight_layout()
+    if data is not None or lesions or (config is not None and (config.holes or config.regions)):
+        legend_below(fig, ncol=4, facecolor="0.55", frameon=True)
     atomic_save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path

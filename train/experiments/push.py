@@ -33,7 +33,7 @@ import numpy as np
 from mppi.mppi import MPPIConfig
 from mppi.runner import summarize
 from sims.push import PushWorld, collect
-from train.experiments.push_plots import heat_grid, plot_episodes
+from train.experiments.push_plots import contrast_episode, heat_grid, plot_episodes
 from train.experiments.push_scenario import (LesionModel, PushSetup, collect_data, crossing_pairs, h1_world,
                                              lesion_model, lesion_region, make_planner, path_sigma_fn, random_pairs,
                                              run_batch, train_emdn, train_gp)
@@ -100,8 +100,14 @@ def write_result(folder: Path | None, name: str, result: dict) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------- H1
-def h1(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, model: LesionModel | None = None) -> dict:
-    """H1: Algorithm 1 with γ > 0 vs γ = 0 on pairs whose straight line crosses the hole."""
+def h1(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, model: LesionModel | None = None,
+       *, sigma_range: tuple[float, float] | None = None, runs_out: dict | None = None) -> dict:
+    """H1: Algorithm 1 with γ > 0 vs γ = 0 on pairs whose straight line crosses the hole.
+
+    `shown_episode` in the result: the episode h1.png highlights (`contrast_episode`: γ > 0 reached the goal
+    where γ = 0 fell in, where there is one). sigma_range: (vmin, vmax) of the σ map's colours (a report's
+    one scale). runs_out: a dict filled with what is not JSON — each arm's `EpisodeResult` ("averse",
+    "no_uncertainty_cost"), "starts", "goals", "world", "sigma_grid" (`heat_grid`) — for videos."""
     import jax
 
     key = jax.random.key(setup.seed) if key is None else key
@@ -121,6 +127,7 @@ def h1(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
             runs.append(run_batch(world, planner, setup, starts, goals, k_ep, cost=cost))
             info["success"] = f"{float(np.mean(np.asarray(runs[-1].success))):.0%}"
     averse, blind = runs
+    shown = contrast_episode(averse, blind)
     result = _header("h1", setup, cfg, task)
     result.update(
         model={"kind": "emdn", "fit_s": model.fit_s, "epochs": model.epochs, "n_data": setup.n_data},
@@ -130,16 +137,21 @@ def h1(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
     )
     arms = result["arms"]
     result["success_gain"] = arms["averse"]["success_rate"] - arms["no_uncertainty_cost"]["success_rate"]
+    result["shown_episode"] = shown
+    grid = heat_grid(f, world.config.table_size) if folder is not None or runs_out is not None else None
     if folder is not None:
-        plot_episodes(folder / "h1.png", heat_grid(f, world.config.table_size),
+        plot_episodes(folder / "h1.png", grid,
                       [(f"Algorithm 1, γ = {task.gamma:g}", averse), ("Algorithm 1, γ = 0", blind)],
-                      world, lesion_region(setup))
+                      world, lesion_region(setup), highlight=shown, sigma_range=sigma_range)
         result["figures"] = ["h1.png"]
+    if runs_out is not None:
+        runs_out.update(averse=averse, no_uncertainty_cost=blind, starts=starts, goals=goals, world=world, sigma_grid=grid)
     return write_result(folder, "h1", result)
 
 
 # ------------------------------------------------------------------------------------------------- H3
-def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, model: LesionModel | None = None) -> dict:
+def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, model: LesionModel | None = None,
+       *, sigma_range: tuple[float, float] | None = None, runs_out: dict | None = None) -> dict:
     """H3: Algorithm 1 (γ > 0) vs Algorithm 2 + waypoint-following MPPI (γ = 0) on the H1 problem.
 
     Both planners stop a decision early once the best cost has changed by < 1 % + 0.1 for 2 iterations (cap 10),
@@ -147,7 +159,9 @@ def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
     planning is measured by replaying the recorded decisions without the world (`mppi.runner`), Algorithm
     2's path optimisation included. `batch_*` figures are amortised over a vmapped batch of all episodes
     (where a decision waits for the slowest episode's early stop); `latency_*` run `h3_latency_episodes`
-    episodes one at a time, the thesis's measure (seconds per push of one box).
+    episodes one at a time, the thesis's measure (seconds per push of one box). `shown_episode`: the episode
+    h3.png highlights (Algorithm 2 reached the goal where Algorithm 1 did not, where there is one);
+    sigma_range and runs_out (arms "algorithm_1", "algorithm_2"): as in `h1`.
     """
     import jax
 
@@ -197,11 +211,16 @@ def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
     result["latency_ratio_alg1_over_alg2"] = a / b if b > 0 else float("nan")
     a, b = a1["planning_time_per_step_s"], a2["planning_time_per_step_s"]
     result["batch_time_ratio_alg1_over_alg2"] = a / b if b > 0 else float("nan")
+    shown = result["shown_episode"] = contrast_episode(runs["algorithm_2"], runs["algorithm_1"])
+    grid = heat_grid(f, world.config.table_size) if folder is not None or runs_out is not None else None
     if folder is not None:
-        plot_episodes(folder / "h3.png", heat_grid(f, world.config.table_size),
+        plot_episodes(folder / "h3.png", grid,
                       [(f"Algorithm 1, γ = {task.gamma:g}", runs["algorithm_1"]),
-                       ("Algorithm 2 + MPPI (γ = 0)", runs["algorithm_2"])], world, lesion_region(setup))
+                       ("Algorithm 2 + MPPI (γ = 0)", runs["algorithm_2"])], world, lesion_region(setup),
+                      highlight=shown, sigma_range=sigma_range)
         result["figures"] = ["h3.png"]
+    if runs_out is not None:  # the arms' EpisodeResults etc., as in h1
+        runs_out.update(runs, starts=starts, goals=goals, world=world, sigma_grid=grid)
     return write_result(folder, "h3", result)
 
 
