@@ -19,6 +19,7 @@ COMMANDS: dict[str, str] = {
     "sweep": "train.commands.sweep",
     "bench": "train.commands.bench",
     "push": "train.commands.push",
+    "two-link": "train.commands.two_link",
     "view": "train.commands.view",
 }
 

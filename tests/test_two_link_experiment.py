@@ -1,0 +1,90 @@
+"""The two-link H1 experiment (train.experiments.two_link) at a tiny size: geometry, data, result, physics."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from mppi import MPPIConfig
+from sims import two_link
+from train.experiments import two_link as tl
+
+TINY = tl.TwoLinkSetup(episodes=4, max_steps=25, n_data=300, fit_epochs=3,
+                       planner=MPPIConfig(samples=32, horizon=5, iterations=2, noise_std=1.5))
+
+
+def _segment_distance(a, b, c):
+    """Distance from point c to the segments a-b: a, b (E, 2), c (2,) -> (E,)."""
+    ab = b - a
+    t = np.clip(np.sum((c - a) * ab, -1) / np.sum(ab * ab, -1), 0.0, 1.0)
+    return np.linalg.norm(a + t[:, None] * ab - c, axis=-1)
+
+
+def test_crossing_pairs_straight_lines_cross_the_hazard():
+    setup = tl.TwoLinkSetup(episodes=32)
+    starts, goals = tl.crossing_pairs(setup, jax.random.key(3))
+    assert starts.shape == goals.shape == (32, 4) and np.all(starts[:, 2:] == 0) and np.all(goals[:, 2:] == 0)
+    a, b = np.asarray(two_link.end_effector(starts)), np.asarray(two_link.end_effector(goals))
+    c = np.asarray(two_link.HAZARD.center)
+    # IK is exact (all points in reach), ends on the pair circle, outside the lesion, on either side
+    np.testing.assert_allclose(np.linalg.norm(a - c, axis=-1), setup.pair_radius, atol=1e-4)
+    np.testing.assert_allclose(np.linalg.norm(b - c, axis=-1), setup.pair_radius, atol=1e-4)
+    assert np.all(np.linalg.norm(a - c, axis=-1) > setup.lesion_radius)
+    assert not np.any(np.asarray(two_link.in_hazard(starts))) and not np.any(np.asarray(two_link.in_hazard(goals)))
+    assert np.all(_segment_distance(a, b, c) < 1e-4)  # through the centre ...
+    assert np.all(_segment_distance(a, b, c) < two_link.HAZARD.radius)  # ... so across the hazard
+    assert np.any(a[:, 1] > c[1]) and np.any(a[:, 1] < c[1])
+
+
+def test_setup_validation():
+    with pytest.raises(ValueError, match="lesion_radius"):
+        tl.TwoLinkSetup(lesion_radius=0.1)
+    with pytest.raises(ValueError, match="lesion_radius"):
+        tl.TwoLinkSetup(lesion_radius=0.4)
+    with pytest.raises(ValueError, match="out of reach"):
+        tl.TwoLinkSetup(pair_radius=0.5, lesion_radius=0.3)
+    with pytest.raises(ValueError, match="episodes"):
+        tl.TwoLinkSetup(episodes=0)
+    assert tl.TwoLinkSetup.quick().episodes == 16 and tl.TwoLinkSetup.quick(episodes=3).episodes == 3
+
+
+def test_h1_tiny_result_structure_lesion_and_physics(tmp_path):
+    key = jax.random.key(TINY.seed)
+    # the lesion is excluded from the data: no end-effector within lesion_radius of the hazard's centre
+    data = tl.collect_data(TINY, jax.random.fold_in(key, 7))
+    tips = np.asarray(two_link.end_effector(data.x))
+    assert data.x.shape == (TINY.n_data, 4)
+    assert np.min(np.linalg.norm(tips - np.asarray(two_link.HAZARD.center), axis=-1)) >= TINY.lesion_radius
+
+    r = tl.h1(TINY, tmp_path)
+    saved = json.loads((tmp_path / tl.RESULT_FILE).read_text())
+    assert saved["format"] == tl.RESULT_FORMAT and saved["arms"].keys() == r["arms"].keys()
+    assert set(r["arms"]) == {"averse", "no_uncertainty_cost"}
+    assert r["arms"]["averse"]["gamma"] == TINY.gamma and r["arms"]["no_uncertainty_cost"]["gamma"] == 0.0
+    for arm in r["arms"].values():
+        assert arm["episodes"] == TINY.episodes
+        assert arm["success_rate"] + arm["failure_rate"] + arm["timeout_rate"] == pytest.approx(1.0)
+        for rate in ("success", "failure", "timeout"):
+            lo, hi = arm[f"{rate}_ci95"]
+            assert 0.0 <= lo <= arm[f"{rate}_rate"] <= hi <= 1.0
+        assert len(arm["episodes_detail"]["success"]) == TINY.episodes
+    assert r["hazard_reduction"] == pytest.approx(r["arms"]["no_uncertainty_cost"]["failure_rate"]
+                                                  - r["arms"]["averse"]["failure_rate"])
+    assert r["model"]["n_data"] == TINY.n_data and r["model"]["config"]["prior_dims"] == [0, 1]
+    c = r["lesion_contrast"]
+    assert c["inside"] > 0 and c["outside"] > 0 and c["ratio"] == pytest.approx(c["inside"] / c["outside"])
+    assert 0 < r["one_step"]["tip_error_m"] and 0 < r["one_step"]["tip_travel_m"]
+
+    # the task and planner alone: MPPI on the true physics with γ = 0 reaches some goals (the hazard is in no
+    # cost, so it may also cross it)
+    world = two_link.two_link_world()
+    starts, goals = tl.crossing_pairs(TINY, jax.random.fold_in(key, 1))
+    res = tl.run_arm(TINY, world, world.forward_model(), starts, goals, jax.random.fold_in(key, 3), 0.0)
+    assert np.any(np.asarray(res.success))
+    reached = np.asarray(res.success)
+    final = np.asarray(res.states)[np.arange(TINY.episodes), np.asarray(res.steps)]
+    d = np.linalg.norm(np.asarray(two_link.end_effector(final)) - np.asarray(two_link.end_effector(goals)), axis=-1)
+    assert np.all(d[reached] <= 0.05 + 1e-6)

@@ -1,0 +1,254 @@
+"""H1 on a system no chapter of the thesis has: a planar two-link arm reaching round a hazard disc.
+
+The arm (`sims.two_link`, MJCF in `sims/assets/two_link.xml`) is stepped by MJX (`sims.MJXWorld`, 0.1 s a
+step); the E-MDN is fitted to random transitions with a *lesion* — no data where the end-effector is within
+`lesion_radius` of the hazard's centre — and MPPI plans on the reaching task (`train.tasks.two_link_task`)
+with γ > 0 and with γ = 0 on start/goal pairs whose straight line crosses the hazard. The hazard is in no
+cost: the planner meets it only through the model's uncertainty where the data are missing. As in the
+push world's H1: success (end-effector within the task's `reach_tol` = 5 cm of the goal's) and hazard
+(failure) rates over the episodes, with 95 % Wilson intervals. Optionally a third arm plans γ = 0 on the
+true physics (`MJXWorld.forward_model()`): it separates what the task and planner do from what the model does.
+
+The settings (`TwoLinkSetup` defaults) were tuned on 16 episodes; what was measured is in the comments at
+the numbers. `fmplan two-link` runs it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mppi import MPPI, MPPIConfig, run_episodes, summarize
+from sims import two_link
+from sims.mjx_world import collect
+from sims.push import Circle
+from train.stats import with_intervals
+from train.tasks import two_link_task
+
+RESULT_FORMAT = "fmplan.two-link-experiment"
+RESULT_VERSION = 1
+RESULT_FILE = "two_link_h1.json"
+
+# The planner, tuned on 16 episodes: horizon 10 (1 s) and 15 gave the same rates at γ = 800 on four seeds (hazard
+# 0/16 each; success 13, 16, 15-16, 16 of 16), so the cheaper 10; 256 samples, noise 1.0 N·m or λ = 10 were no
+# better at γ = 600-1000 (more time-outs).
+PLANNER = MPPIConfig(samples=128, horizon=10, iterations=3, noise_std=1.5, temperature=1.0)
+
+
+@dataclass(frozen=True)
+class TwoLinkSetup:
+    """Sizes and settings of the two-link H1 (SI units: m, rad, s, N·m).
+
+    Args:
+      episodes: start/goal pairs (each arm runs all of them).
+      max_steps: decisions per episode, 0.1 s each (60: 6 s; a successful reach takes 1.5-2.5 s).
+      pair_radius: m, starts and goals lie on this circle round the hazard's centre, opposite each other.
+      lesion_radius: m, no training data where the end-effector is this close to the hazard's centre
+        (hazard radius 0.15 m < lesion_radius < pair_radius).
+      n_data: random lesion-free transitions (states from `sims.two_link.sample_states`, torques uniform in
+        ±3 N·m).
+      fit_epochs: cap on the E-MDN's training epochs (`train.emdn.FitConfig.max_epochs`; other settings default).
+      prior_dims: the state entries the E-MDN's randomized prior sees (`EMDN.prior_dims`): the joint angles
+        (q1, q2), where the lesion is. None: EMDN's default (every non-angle entry, here all four).
+      gamma: the uncertainty weight γ of the averse arm, cost per rad of σ per step (σ = √(Σ epistemic
+        variance of the predicted q1, q2)).
+      planner: the MPPI settings (`PLANNER`).
+      physics_arm: also run γ = 0 on the true physics model (costs ~3× an E-MDN arm).
+      seed: the one seed of data, fit, pairs and episodes.
+    """
+
+    episodes: int = 64
+    max_steps: int = 60
+    pair_radius: float = 0.35
+    lesion_radius: float = 0.3
+    n_data: int = 4000
+    fit_epochs: int = 300
+    # EMDN(4, 2)'s own default prior sees all four entries (a 4-D RBF basis): σ inside/outside the lesion 0.95
+    # (seed 0), and γ = 0, 40, 200 gave the same 31 % success / 69 % hazard. Over (q1, q2) it is the 25 × 25
+    # spline: 11, 5.8, 6.6, 8.7 on seeds 0-3 (40 nodes a dim: 30, but a sharper σ edge and more hazards).
+    prior_dims: tuple[int, ...] | None = (0, 1)
+    # γσ has to outweigh the tip cost 20·d² (5 a step at d = 0.5 m) with σ ≈ 0.008-0.016 rad inside the lesion
+    # (seed to seed): on seed 0 γ = 100/300/400 gave 38/6/0 % hazard, on seed 1 γ = 300/400 19 %; 800 gave 0 %
+    # on seeds 0-3. The price: on seed 0, 12-25 % of episodes at γ = 600-1000 stop 6-7 cm short of a goal 5 cm
+    # from the lesion's edge, where σ has begun to rise (time-outs); a tip weight of 40 instead of 20 cured that
+    # on seed 0 but let 19-25 % into the hazard on seeds 1-3.
+    gamma: float = 800.0
+    planner: MPPIConfig = PLANNER
+    physics_arm: bool = False
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("episodes", "max_steps", "n_data", "fit_epochs"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+                raise ValueError(f"{name} must be an int > 0, got {v!r}")
+        if not 0 < two_link.HAZARD.radius < self.lesion_radius < self.pair_radius:
+            raise ValueError(f"need hazard radius < lesion_radius < pair_radius, got {two_link.HAZARD.radius}, "
+                             f"{self.lesion_radius}, {self.pair_radius}")
+        far = float(np.hypot(*two_link.HAZARD.center)) + self.pair_radius
+        if far > sum(two_link.LINK_LENGTHS):
+            raise ValueError(f"pair_radius {self.pair_radius} puts goals out of reach ({far:.2f} m > "
+                             f"{sum(two_link.LINK_LENGTHS)} m)")
+        if not (np.isfinite(self.gamma) and self.gamma >= 0):
+            raise ValueError(f"gamma must be >= 0 and finite, got {self.gamma}")
+        if not isinstance(self.planner, MPPIConfig):
+            raise ValueError(f"planner must be an MPPIConfig, got {type(self.planner).__name__}")
+        if self.prior_dims is not None:
+            object.__setattr__(self, "prior_dims", tuple(int(d) for d in self.prior_dims))
+
+    @classmethod
+    def quick(cls, **kw) -> "TwoLinkSetup":
+        """16 episodes (the tuning size) on the full-size data and model: ~2 min on 2 shared cores."""
+        return cls(**{"episodes": 16, **kw})
+
+    def replace(self, **kw) -> "TwoLinkSetup":
+        return replace(self, **kw)
+
+
+def lesion(setup: TwoLinkSetup) -> Circle:
+    """The end-effector disc (m) left out of the training data, round the hazard."""
+    return Circle(two_link.HAZARD.center, setup.lesion_radius)
+
+
+def crossing_pairs(setup: TwoLinkSetup, key) -> tuple[np.ndarray, np.ndarray]:
+    """Start and goal states (E, 4) at rest whose end-effectors' straight line crosses the hazard's centre.
+
+    The end-effectors are at c + r(cos φ, sin φ) and c − r(cos φ, sin φ), c the hazard's centre and r the
+    `pair_radius` (m), φ uniform in [π/4, 3π/4] and, every other episode, that plus π (so that starts lie
+    on either side and the arm has to pass on either side); joint angles by inverse kinematics, elbow +1.
+    """
+    c = np.asarray(two_link.HAZARD.center)
+    phi = np.asarray(jax.random.uniform(key, (setup.episodes,), minval=0.25 * np.pi, maxval=0.75 * np.pi))
+    phi = phi + np.pi * (np.arange(setup.episodes) % 2)
+    d = setup.pair_radius * np.stack([np.cos(phi), np.sin(phi)], -1)
+    q_start = np.asarray(two_link.inverse_kinematics(c + d))
+    q_goal = np.asarray(two_link.inverse_kinematics(c - d))
+    zeros = np.zeros_like(q_start)
+    return (np.concatenate([q_start, zeros], -1).astype(np.float32),
+            np.concatenate([q_goal, zeros], -1).astype(np.float32))
+
+
+def collect_data(setup: TwoLinkSetup, key, world=None):
+    """`setup.n_data` random transitions of the arm, none with the end-effector in the lesion: a `Dataset`."""
+    world = two_link.two_link_world() if world is None else world
+    return collect(world, key, setup.n_data, sampler=two_link.sample_states, lesions=[lesion(setup)],
+                   lesion_features=two_link.end_effector)
+
+
+def fit_model(setup: TwoLinkSetup, key, progress: bool = False):
+    """Lesioned data and the E-MDN fitted to them: (world, data, model, params, history).
+
+    The model is `EMDN(4, 2, prior_dims=setup.prior_dims)`, every other argument its default; history is
+    `train.emdn.fit`'s (its "seconds" the fit's wall time).
+    """
+    from dynamics.emdn import EMDN
+    from train.emdn import FitConfig, fit
+
+    world = two_link.two_link_world()
+    k_data, k_fit = jax.random.split(key)
+    data = collect_data(setup, k_data, world)
+    model = EMDN(world.state_dim, world.action_dim) if setup.prior_dims is None else \
+        EMDN(world.state_dim, world.action_dim, prior_dims=setup.prior_dims)
+    params, history = fit(model, data, k_fit, FitConfig(max_epochs=setup.fit_epochs, progress=progress))
+    return world, data, model, params, history
+
+
+def lesion_contrast(model_fn, setup: TwoLinkSetup, key, n: int = 4096) -> dict:
+    """The model's epistemic σ (rad) inside the lesion and outside it, and their ratio.
+
+    σ = √(Σ epistemic variance of the predicted q1, q2) (the task's σ), averaged over n random states
+    (`sims.two_link.sample_states`) and torques, split by whether the end-effector is in the lesion.
+    Returns {"inside", "outside", "ratio", "n_inside", "n_outside"}.
+    """
+    kx, ku = jax.random.split(key)
+    x = two_link.sample_states(kx, n)
+    u = jax.random.uniform(ku, (n, 2), minval=-3.0, maxval=3.0)
+    sigma = np.sqrt(np.asarray(model_fn(x, u).epistemic)[:, :2].sum(-1))
+    inside = np.asarray(lesion(setup).contains(two_link.end_effector(x)))
+    out = {"inside": float(sigma[inside].mean()), "outside": float(sigma[~inside].mean())}
+    out["ratio"] = out["inside"] / out["outside"]
+    out.update(n_inside=int(inside.sum()), n_outside=int((~inside).sum()))
+    return out
+
+
+def one_step_error(model_fn, world, setup: TwoLinkSetup, key, n: int = 1000) -> dict:
+    """How well the model's mean predicts one step (0.1 s) of the arm, on n held-out lesion-free transitions.
+
+    Returns {"tip_error_m": mean ‖p(x̂') − p(x')‖ of the end-effector (m), "tip_travel_m": mean ‖p(x') − p(x)‖
+    over the same steps (m), "test_transitions": n}.
+    """
+    test = collect(world, key, n, sampler=two_link.sample_states, lesions=[lesion(setup)],
+                   lesion_features=two_link.end_effector)
+    tip = two_link.end_effector
+    pred = model_fn(test.x, test.u).mean
+    return {"tip_error_m": float(jnp.mean(jnp.linalg.norm(tip(pred) - tip(test.x_next), axis=-1))),
+            "tip_travel_m": float(jnp.mean(jnp.linalg.norm(tip(test.x_next) - tip(test.x), axis=-1))),
+            "test_transitions": int(n)}
+
+
+def run_arm(setup: TwoLinkSetup, world, model_fn, starts, goals, key, gamma: float, planner: MPPI | None = None):
+    """Closed-loop episodes of MPPI on `model_fn` with uncertainty weight `gamma`, the world being the
+    reality: an `mppi.runner.EpisodeResult`. Pass `planner` to reuse one (and its compiled episodes)."""
+    task = two_link_task(gamma=float(gamma))
+    planner = MPPI(model_fn, task, setup.planner) if planner is None else planner
+    cost = planner.task.default_params()._replace(gamma=jnp.asarray(gamma, jnp.float32))
+    return run_episodes(world.step, planner, starts, goals, key, setup.max_steps, cost=cost, measure_planning=False)
+
+
+def _stats(label: str, gamma: float, res) -> dict:
+    detail = {"success": np.asarray(res.success).tolist(), "failed": np.asarray(res.failed).tolist(),
+              "steps": np.asarray(res.steps).tolist()}
+    return {"label": label, "gamma": float(gamma)} | with_intervals(summarize(res)) | {"episodes_detail": detail}
+
+
+def h1(setup: TwoLinkSetup = TwoLinkSetup(), out: str | Path | None = None, key=None) -> dict:
+    """H1 on the two-link arm: MPPI with γ = `setup.gamma` against γ = 0 on pairs across the hazard.
+
+    Returns a JSON-able dict: "setup", "model" (E-MDN arguments, data size, fit epochs and seconds), "task",
+    "arms" ({"averse", "no_uncertainty_cost"[, "physics_no_uncertainty_cost"]}: each with success_rate,
+    failure_rate (the hazard), timeout_rate, their *_ci95 Wilson intervals, steps_success_mean (steps to
+    goal, 0.1 s each), the per-episode outcomes), "hazard_reduction" (γ = 0's hazard rate minus γ > 0's),
+    "lesion_contrast" (`lesion_contrast`), "one_step" (`one_step_error`), "wall_s". Given `out`, also
+    writes `out/two_link_h1.json`.
+    """
+    t0 = time.perf_counter()
+    key = jax.random.key(setup.seed) if key is None else key
+    k_model, k_pairs, k_ep, k_eval = (jax.random.fold_in(key, i) for i in range(4))
+    world, data, model, params, history = fit_model(setup, k_model)
+    f = model.bind(params)
+    starts, goals = crossing_pairs(setup, k_pairs)
+    task = two_link_task(gamma=setup.gamma)
+    planner = MPPI(f, task, setup.planner)  # both arms: one compiled batch, γ is traced
+    arms = {"averse": _stats(f"MPPI on the E-MDN, γ = {setup.gamma:g}", setup.gamma,
+                             run_arm(setup, world, f, starts, goals, k_ep, setup.gamma, planner)),
+            "no_uncertainty_cost": _stats("MPPI on the E-MDN, γ = 0", 0.0,
+                                          run_arm(setup, world, f, starts, goals, k_ep, 0.0, planner))}
+    if setup.physics_arm:
+        arms["physics_no_uncertainty_cost"] = _stats(
+            "MPPI on the true physics, γ = 0", 0.0,
+            run_arm(setup, world, world.forward_model(), starts, goals, k_ep, 0.0))
+    from train.provenance import provenance
+
+    result = {
+        "format": RESULT_FORMAT, "version": RESULT_VERSION, "experiment": "two-link h1", "setup": asdict(setup),
+        "provenance": provenance(setup.seed),
+        "model": {"kind": "emdn", "config": model.config_dict(), "n_data": int(data.x.shape[0]),
+                  "fit_s": float(history["seconds"]), "epochs": int(history["epochs"])},
+        "task": {k: getattr(task, k) for k in ("w_tip", "w_vel", "r", "w_terminal", "reach_tol", "uncertainty",
+                                               "uncertainty_dims")},
+        "arms": arms,
+        "hazard_reduction": arms["no_uncertainty_cost"]["failure_rate"] - arms["averse"]["failure_rate"],
+        "lesion_contrast": lesion_contrast(f, setup, k_eval),
+        "one_step": one_step_error(f, world, setup, jax.random.fold_in(k_eval, 1)),
+    }
+    result["wall_s"] = time.perf_counter() - t0
+    if out is not None:
+        from train.data import write_json
+
+        write_json(Path(out) / RESULT_FILE, result)
+    return result
