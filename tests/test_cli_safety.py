@@ -165,6 +165,11 @@ def test_every_command_checks_its_outputs_before_the_work(tmp_path, capsys, no_w
         folder = tmp_path / f"out_{argv[0]}"
         (folder / sub).mkdir(parents=True)
         cases.append(([*argv, "--out", str(folder)], "is an existing folder"))
+    # the resolved config written beside the results (train.config.config_path) is an output too
+    (tmp_path / "c.config.toml").mkdir()
+    cases.append((["collect", "--out", str(tmp_path / "c.npz")], "c.config.toml is an existing folder"))
+    (tmp_path / "out_push2" / "config.toml").mkdir(parents=True)
+    cases.append((["push", "--out", str(tmp_path / "out_push2")], "config.toml is an existing folder"))
     for argv, message in cases:
         _fails_fast(argv, capsys, message)
 

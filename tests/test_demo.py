@@ -87,3 +87,14 @@ def test_report_shows_the_episode_videos(report):
 def test_existing_folder_needs_force(report, capsys):
     assert main(["demo", "--quick", "--out", str(report)]) == 2
     assert "--force" in capsys.readouterr().err
+
+
+def test_the_manifest_lists_every_file_of_the_report(report):
+    """Every file the demo wrote went through the atomic writer inside the folder's manifest, so that
+    `--force` may replace all of it (train.data.check_output_dir names any file it did not write)."""
+    from train.data import MANIFEST_NAME, check_output_dir, read_manifest
+
+    listed = read_manifest(report)
+    files = sorted(p.relative_to(report).as_posix() for p in report.rglob("*") if p.is_file())
+    assert files == sorted(listed + [MANIFEST_NAME])
+    check_output_dir(report, force=True, fresh=True)  # nothing foreign: --force would go ahead

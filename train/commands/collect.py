@@ -45,11 +45,13 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    from train.config import config_path
     from train.data import check_output_file
 
     check_output_file(args.out)
+    check_output_file(config_path(args.out, folder=False), others=(args.out,))
     if args.plot:
-        check_output_file(args.plot, others=(args.out,))
+        check_output_file(args.plot, others=(args.out, config_path(args.out, folder=False)))
 
     import jax
 

@@ -31,9 +31,11 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    from train.config import config_path
     from train.data import check_output_file
 
     check_output_file(args.out, others=(args.model, args.data))
+    check_output_file(config_path(args.out, folder=False), others=(args.out, args.model, args.data))
     if args.grid < 1:
         raise ValueError(f"grid must be >= 1, got {args.grid}")
 

@@ -68,7 +68,7 @@ def run(args) -> int:
     from train.data import check_output_dir
 
     names = ["h1", "h2", "h3"] if args.experiment == "all" else [args.experiment]
-    check_output_dir(args.out, files=tuple(f"{n}.{ext}" for n in names for ext in ("json", "png")))
+    check_output_dir(args.out, files=(*(f"{n}.{ext}" for n in names for ext in ("json", "png")), "config.toml"))
 
     from train import logs
     from train.config import config_path, write_config

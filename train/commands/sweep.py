@@ -86,7 +86,7 @@ def run(args) -> int:
             raise ValueError(f"--steps must be >= 1, got {args.steps}")
     from train.data import check_output_dir
 
-    check_output_dir(args.out, files=("sweep.csv", "sweep.json", "sweep.png"))
+    check_output_dir(args.out, files=("sweep.csv", "sweep.json", "sweep.png", "config.toml"))
     metric = args.metric or ("success_rate" if push else "rms_mean")
 
     import itertools

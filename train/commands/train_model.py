@@ -15,11 +15,17 @@ class TrainRun:
     data: str | None = field(default=None, metadata={"help": "dataset file from `fmplan collect` (.npz); required"})
     seed: int = 0
     angle_dims: tuple[int, ...] = field(default=(2,), metadata={"help": "state entries that are angles (the pose's θ)"})
+    encoding: str = field(default="auto", metadata={
+        "help": "the E-MDN's encoding: push (sims.push.PushEncoding: the push's world direction and offset in, the "
+                "change along and across the push out; the box from the dataset's world), state (the raw state and "
+                "action in, the world-frame change out), auto (push for a dataset of `fmplan collect`, else state)"})
     progress: bool = field(default=True, metadata={"help": "progress bar of the fit"})
 
     def __post_init__(self):
         if self.model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
+        if self.encoding not in ENCODINGS:
+            raise ValueError(f"encoding must be one of {ENCODINGS}, got {self.encoding!r}")
 
 
 @dataclass(frozen=True)
@@ -37,9 +43,23 @@ class GPFit:
 
 
 MODELS = ("emdn", "gp")
+ENCODINGS = ("auto", "push", "state")
 # the E-MDN of `fmplan train` unless flags say otherwise: 3 components, the spline prior
 EMDN_DEFAULTS = dict(components=3, prior_basis="spline")
 PUSH_DIMS = dict(state_dim=3, action_dim=1, angle_dims=(2,))  # --help's; the data's dims at run time
+
+
+def _encoding(name: str, data_meta, dx: int, du: int):
+    """The E-MDN's encoding for `--encoding name` on a dataset of dims (dx, du) and header meta: None (the
+    default StateCoding) or the push world's `PushEncoding` (box size from the world config `fmplan collect` saves)."""
+    world = data_meta.get("config") if isinstance(data_meta, dict) else None
+    if name == "state" or (name == "auto" and not (isinstance(world, dict) and (dx, du) == (3, 1))):
+        return None
+    if (dx, du) != (3, 1):
+        raise ValueError(f"--encoding push needs push data (state 3, action 1), the dataset has {dx}, {du}")
+    from sims.push import PushConfig, PushEncoding
+
+    return PushEncoding.for_world(PushConfig.from_json(world) if isinstance(world, dict) else None)
 
 
 def schema():
@@ -58,7 +78,7 @@ def schema():
         Part("emdn", EMDN(**PUSH_DIMS, **EMDN_DEFAULTS), skip=("state_dim", "action_dim", "angle_dims", "encoding")),
         Part("fit", FitConfig(), skip=("progress",)),
         Part("gp", GPFit(), title="--gp.* (the GP's fit: train.gp.fit_dynamics)"),
-    ], aliases=aliases, choices={"model": MODELS, "emdn.prior_basis": ("auto",) + tuple(PRIOR_BASES)})
+    ], aliases=aliases, choices={"model": MODELS, "encoding": ENCODINGS, "emdn.prior_basis": ("auto",) + tuple(PRIOR_BASES)})
 
 
 def add_arguments(p) -> None:
@@ -67,9 +87,11 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    from train.config import config_path
     from train.data import check_output_file
 
     check_output_file(args.out, others=(args.data,))
+    check_output_file(config_path(args.out, folder=False), others=(args.out, args.data))
 
     import dataclasses
     import time
@@ -101,7 +123,7 @@ def run(args) -> int:
         from train.emdn import fit
 
         # built on the data's dims from the given values (prior_basis "auto" resolves on these dims)
-        model = EMDN(dx, du, angle_dims=opts.angle_dims,
+        model = EMDN(dx, du, angle_dims=opts.angle_dims, encoding=_encoding(opts.encoding, data_meta, dx, du),
                      **{**EMDN_DEFAULTS, **{k[len("emdn."):]: v for k, v in values.items() if k.startswith("emdn.")}})
         with logs.stage(f"fit the E-MDN ({model.members} members, {fit_config.max_epochs} epochs at most) on "
                         f"{len(ds.x)} transitions", "train.commands") as info:
