@@ -63,13 +63,14 @@ def mlp_ensemble(key, members: int = MEMBERS, hidden: int = HIDDEN):
 
 
 def emdn_model(key):
-    """fmplan's E-MDN with fresh weights, normalised and prior-conditioned on 2500 random pushes."""
+    """The push experiments' E-MDN (`push_emdn`: the push encoding) with fresh weights, normalised and
+    prior-conditioned on 2500 random pushes."""
     import jax
     import jax.numpy as jnp
 
-    from dynamics.emdn import EMDN
+    from train.experiments.push_scenario import push_emdn
 
-    model = EMDN(3, 1, angle_dims=(2,))
+    model = push_emdn()
     k1, k2, k3 = jax.random.split(key, 3)
     x = jax.random.uniform(k2, (2500, 3), jnp.float32) * jnp.array([10.0, 10.0, 6.28]) - jnp.array([0, 0, 3.14])
     u = jax.random.uniform(k3, (2500, 1), jnp.float32)

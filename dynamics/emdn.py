@@ -4,8 +4,13 @@ Thesis Section 3.2.1 (Arruda et al.): each of M members is an MDN (Bishop) whose
 mixture weights (softmax), means and diagonal standard deviations (bounded exp) of eq. 3.2; the
 ensemble is the uniform mixture of eq. 3.3, summarised by μ* (eq. 3.4) and σ*² (eq. 3.5).
 
-Encoding (see `dynamics.encoding`): the input is (x, u) with every angle as (cos, sin), normalised by the
-training data's mean/std; the output is the normalised state *change* Δ, angle changes wrapped.
+Encoding (see `dynamics.encoding`): by default (`StateCoding`) the input is (x, u) with every angle as
+(cos, sin), normalised by the training data's mean/std, and the output is the normalised state *change* Δ,
+angle changes wrapped. An `Encoding` passed as `encoding` replaces both: its own features, and an output
+frame δ = Rᵀ(x, u) Δ (R orthogonal). Each member's mixture is then over δ; in the world frame its component k
+is N(R μ_k, R diag(σ_k²) Rᵀ), whose mixture gives the member's mean and the diagonal of its covariance, and
+eqs. 3.4–3.5 combine the members' world-frame moments, so the epistemic part is the spread of the members'
+world-frame means.
 
 Where-data-is-missing uncertainty: a *randomized prior function* (Osband et al. 2018) over the prior
 dims p of the state (default: every non-angle entry, e.g. the push world's position). Member m's
@@ -61,12 +66,12 @@ from jax import Array
 
 from dynamics import layers
 from dynamics.compile import cached
-from dynamics.encoding import Normaliser, StateCoding
+from dynamics.encoding import Encoding, Normaliser, StateCoding, encoding_from_dict, encoding_to_dict
 from dynamics.protocol import ForwardModel, Prediction, check_finite, check_last_dim
 
 
 class MemberOutput(NamedTuple):
-    """Raw mixture parameters of the members in normalised output units.
+    """Raw mixture parameters of the members in normalised output units (of the encoding's output frame).
 
     logits: (M, ..., K)   unnormalised log mixture weights
     mu:     (M, ..., K, dy) component means
@@ -171,6 +176,9 @@ class EMDN:
         near the data where the networks' own disagreement already measures data noise.
       prior_dims: the P state entries the basis sees (default: all non-angle entries, e.g. the position).
       min_std, max_std: bounds of a component's σ in normalised output units (log σ is squashed).
+      encoding: None (default: `StateCoding(state_dim, action_dim, angle_dims)`) or an `Encoding` of the
+        same dims (e.g. the push world's `sims.push.PushEncoding`), or its `encoding_to_dict` form; with
+        angle_dims left at (), the encoding's are taken.
     """
 
     state_dim: int
@@ -191,8 +199,22 @@ class EMDN:
     prior_dims: tuple[int, ...] | None = None
     min_std: float = 1e-3
     max_std: float = 10.0
+    encoding: Encoding | None = None
 
     def __post_init__(self):
+        if isinstance(self.encoding, dict):
+            object.__setattr__(self, "encoding", encoding_from_dict(self.encoding))
+        enc = self.encoding
+        if enc is not None:
+            if not isinstance(enc, Encoding):
+                raise ValueError(f"encoding must be a dynamics.encoding.Encoding or None, got {type(enc).__name__}")
+            if (enc.state_dim, enc.action_dim) != (self.state_dim, self.action_dim):
+                raise ValueError(f"encoding is for state_dim {enc.state_dim}, action_dim {enc.action_dim}; "
+                                 f"the model has {self.state_dim}, {self.action_dim}")
+            if tuple(self.angle_dims) == ():
+                object.__setattr__(self, "angle_dims", tuple(enc.angle_dims))
+            if tuple(int(a) for a in self.angle_dims) != tuple(enc.angle_dims):
+                raise ValueError(f"angle_dims {tuple(self.angle_dims)} differ from the encoding's {tuple(enc.angle_dims)}")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         object.__setattr__(self, "angle_dims", tuple(int(a) for a in self.angle_dims))
         if self.members < 1:
@@ -219,7 +241,7 @@ class EMDN:
             raise ValueError(f"prior_lengthscale must be > 0, got {self.prior_lengthscale}")
         if not 0 < self.min_std < self.max_std:
             raise ValueError(f"need 0 < min_std < max_std, got {self.min_std}, {self.max_std}")
-        coding = StateCoding(self.state_dim, self.action_dim, self.angle_dims)  # validates dims
+        coding = self.coding  # validates dims
         dims = coding.plain_dims if self.prior_dims is None else tuple(int(d) for d in self.prior_dims)
         for d in dims:
             if d not in coding.plain_dims:
@@ -236,7 +258,10 @@ class EMDN:
 
     # ----------------------------------------------------------------------------------- structure
     @property
-    def coding(self) -> StateCoding:
+    def coding(self) -> Encoding:
+        """The encoding in use: `encoding`, or the default `StateCoding(state_dim, action_dim, angle_dims)`."""
+        if self.encoding is not None:
+            return self.encoding
         return StateCoding(self.state_dim, self.action_dim, self.angle_dims)
 
     @property
@@ -245,9 +270,8 @@ class EMDN:
 
     @property
     def _prior_idx(self) -> tuple[int, ...]:
-        """Positions of the prior dims inside the feature vector (plain dims come first, in order)."""
-        plain = self.coding.plain_dims
-        return tuple(plain.index(d) for d in self.prior_dims)
+        """Positions of the prior dims inside the feature vector (`Encoding.feature_index`)."""
+        return self.coding.feature_index(self.prior_dims)
 
     @property
     def basis_size(self) -> int:
@@ -261,8 +285,10 @@ class EMDN:
         return 0
 
     def config_dict(self) -> dict:
-        """JSON-able constructor arguments (round-trips through `EMDN(**d)`)."""
-        d = dataclasses.asdict(self)
+        """JSON-able constructor arguments (round-trips through `EMDN(**d)`); the encoding as
+        `encoding_to_dict` writes it (None for the default)."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["encoding"] = None if self.encoding is None else encoding_to_dict(self.encoding)
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
 
     # ---------------------------------------------------------------------------------- parameters
@@ -300,11 +326,13 @@ class EMDN:
     def with_normalisation(self, params: dict, x: Array, u: Array, x_next: Array) -> dict:
         """Params with "norm" set from data x: (n, dx), u: (n, du), x_next: (n, dx).
 
-        The spline grid spans the data's position range, with one node spacing to spare each side; the
-        RBF box ("grid_lo", "grid_step" = its lower corner and side lengths) is the data's position range.
+        Inputs: the features' mean and std; outputs: those of the local targets δ = to_local(x, u, Δ). The
+        spline grid spans the data's position range, with one node spacing to spare each side; the RBF box
+        ("grid_lo", "grid_step" = its lower corner and side lengths) is the data's position range.
         """
-        fin = Normaliser.fit(self.coding.features(x, u))
-        fout = Normaliser.fit(self.coding.delta(x, x_next))
+        c = self.coding
+        fin = Normaliser.fit(c.features(x, u))
+        fout = Normaliser.fit(c.to_local(x, u, c.delta(x, x_next)))
         pos = jnp.asarray(x, jnp.float32)[:, list(self.prior_dims)]
         lo, hi = jnp.min(pos, axis=0), jnp.max(pos, axis=0)
         if self.prior_basis == "rbf":
@@ -437,10 +465,16 @@ class EMDN:
         n = params["norm"]
         return (self.coding.features(x, u) - n["in_mean"]) / n["in_std"]
 
-    def encode_target(self, params: dict, x: Array, x_next: Array) -> Array:
-        """Normalised target (..., dx): the wrapped change x_next − x, standardised."""
-        n = params["norm"]
-        return (self.coding.delta(x, x_next) - n["out_mean"]) / n["out_std"]
+    def encode_target(self, params: dict, x: Array, x_next: Array, u: Array | None = None) -> Array:
+        """Normalised target (..., dx): the wrapped change x_next − x in the output frame, standardised.
+
+        u: (..., du) the actions, needed with an `encoding` (its output frame depends on them); the default
+        coding's frame is the world's and ignores u.
+        """
+        n, c = params["norm"], self.coding
+        if u is None and self.encoding is not None:
+            raise ValueError("encode_target needs the actions u with an encoding (its output frame depends on them)")
+        return (c.to_local(x, u, c.delta(x, x_next)) - n["out_mean"]) / n["out_std"]
 
     def _trunk(self, net: dict, h: Array) -> tuple[Array, Array, Array]:
         """ONE member's network alone: logits (..., K), mu (..., K, dx), sigma (..., K, dx)."""
@@ -498,9 +532,18 @@ class EMDN:
 
     def _moments_impl(self, params, x, u):
         out = self.outputs(params, self.encode(params, x, u))
-        mean, var = mixture_moments(*out)
         n = params["norm"]
-        return mean * n["out_std"] + n["out_mean"], var * n["out_std"] ** 2
+        if self.encoding is None:  # the world frame: the moments in normalised units, then scaled
+            mean, var = mixture_moments(*out)
+            return mean * n["out_std"] + n["out_mean"], var * n["out_std"] ** 2
+        if self.components == 1:  # one Gaussian per member: rotate its moments
+            return self.coding.from_local(x, u, out.mu[..., 0, :] * n["out_std"] + n["out_mean"],
+                                          (out.sigma[..., 0, :] * n["out_std"]) ** 2)
+        # each component to the world frame first (its covariance is diagonal only in the local frame), then
+        # the mixture's moments there: exact diagonal of the world-frame mixture covariance
+        mu = out.mu * n["out_std"] + n["out_mean"]
+        mu, var = self.coding.from_local(x[..., None, :], u[..., None, :], mu, (out.sigma * n["out_std"]) ** 2)
+        return mixture_moments(out.logits, mu, jnp.sqrt(var))
 
     def _predict_impl(self, params, x, u):
         mean_m, var_m = self._moments_impl(params, x, u)
@@ -525,20 +568,23 @@ class EMDN:
         mu, sigma = pick(mu), pick(sigma)
         z = mu + sigma * jax.random.normal(k_e, mu.shape, mu.dtype)
         n = params["norm"]
-        delta = z * n["out_std"] + n["out_mean"]
+        local = z * n["out_std"] + n["out_mean"]
+        delta = self.coding.from_local(x, u, local, jnp.zeros_like(local))[0]
         return self.coding.compose(jnp.broadcast_to(x, delta.shape), delta)
 
     def _log_prob_impl(self, params, x, u, x_next):
         out = self.outputs(params, self.encode(params, x, u))
-        y = self.encode_target(params, x, x_next)
+        y = self.encode_target(params, x, x_next, u)
         lp_m = -mixture_nll(out.logits, out.mu, out.sigma, y)  # (M, ...)
         lp = jax.nn.logsumexp(lp_m, axis=0) - math.log(self.members)
         return lp - jnp.sum(jnp.log(params["norm"]["out_std"]))
 
     def member_moments(self, params: dict, x: Array, u: Array) -> tuple[Array, Array]:
-        """Each member's mixture mean and variance of the state change, in state units.
+        """Each member's mixture mean and variance of the state change, in state units, world frame.
 
-        x: (..., dx), u: (..., du) -> (mean_m, var_m), each (M, ..., dx) (Δ, not the next state).
+        x: (..., dx), u: (..., du) -> (mean_m, var_m), each (M, ..., dx) (Δ, not the next state):
+        the mixture of the components N(R μ_k, R diag(σ_k²) Rᵀ) for the encoding's output frame R (identity by
+        default): mean_m = Σ_k π_k R μ_k, var_m = Σ_k π_k (diag(R diag(σ_k²) Rᵀ) + (R μ_k − mean_m)²).
         """
         x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
         self._check(x, u)
@@ -575,7 +621,8 @@ class EMDN:
 
     def log_prob(self, params: dict, x: Array, u: Array, x_next: Array) -> Array:
         """Log density of x_next under the ensemble mixture (eq. 3.3) -> (...), in the units of the
-        state change (angle changes wrapped); x, x_next: (..., dx), u: (..., du)."""
+        state change (angle changes wrapped); x, x_next: (..., dx), u: (..., du). Evaluated in the
+        encoding's output frame, equal to the world frame's density since the frame is a rotation."""
         x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
         x_next = jnp.asarray(x_next, jnp.float32)
         self._check(x, u)

@@ -4,12 +4,19 @@ Learned models see a state-action pair `(x, u)` as a feature vector in which eve
 its (cos, sin), and they predict the *change* of the state `Δ = x_next − x`, with angle changes wrapped
 to (−π, π]. `StateCoding` holds which state dimensions are angles; `Normaliser` holds the per-feature
 mean and standard deviation taken from the training data, stored with a model's parameters.
+
+`Encoding` is the protocol an E-MDN accepts in place of `StateCoding` (`EMDN(..., encoding=...)`): its own
+features of (x, u), and a *local frame* of the output, δ = to_local(x, u, Δ), in which the outcome is
+simpler to learn (the push world's `sims.push.PushEncoding`: the change along and across the push). The
+model predicts δ and maps its moments back with `from_local`. `StateCoding` is the identity frame.
+An encoding serialises as {"name", "config"} (`encoding_to_dict`); `register_encoding` makes a name
+loadable (`encoding_from_dict`), which a module defining an encoding does when it is imported.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Any, ClassVar, NamedTuple, Protocol, runtime_checkable
 
 import jax.numpy as jnp
 from jax import Array
@@ -30,6 +37,8 @@ class StateCoding:
                 change is wrapped. The push world's pose (x, y, θ) uses `angle_dims=(2,)`.
     Feature layout: the non-angle state entries (in order), then (cos, sin) of each angle, then u.
     """
+
+    name: ClassVar[str] = "state"
 
     state_dim: int
     action_dim: int
@@ -85,8 +94,102 @@ class StateCoding:
             out = out.at[..., idx].set(wrap_angle(out[..., idx]))
         return out
 
+    def feature_index(self, dims: tuple[int, ...]) -> tuple[int, ...]:
+        """Feature entries that hold the (raw) state entries `dims`: the plain dims come first, in order."""
+        plain = self.plain_dims
+        for d in dims:
+            if d not in plain:
+                raise ValueError(f"state entry {d} is not a plain feature of this coding (plain: {plain})")
+        return tuple(plain.index(d) for d in dims)
+
+    def to_local(self, x: Array, u: Array, delta: Array) -> Array:
+        """The change in the model's output frame: here the world frame itself, δ = Δ (..., dx)."""
+        return jnp.asarray(delta)
+
+    def from_local(self, x: Array, u: Array, local: Array, var: Array) -> tuple[Array, Array]:
+        """Mean and diagonal variance of Δ from those of δ (..., dx): here unchanged."""
+        return jnp.asarray(local), jnp.asarray(var)
+
     def to_dict(self) -> dict:
         return dataclasses.asdict(self) | {"angle_dims": list(self.angle_dims)}
+
+
+@runtime_checkable
+class Encoding(Protocol):
+    """How a learned model encodes (x, u) and in which frame it predicts the state change.
+
+    Attributes: `name` (class-level, the registry key), `state_dim` dx, `action_dim` du, `angle_dims`,
+    `plain_dims` (the non-angle state entries), `feature_dim` F. Methods, all broadcasting over leading axes:
+
+      features(x (..., dx), u (..., du)) -> (..., F)
+      feature_index(dims) -> the feature entries holding the raw state entries `dims` (the E-MDN's prior
+          reads the position from them)
+      delta(x, x_next) -> Δ (..., dx), angle changes wrapped;  compose(x, Δ) -> x + Δ, angles wrapped
+      to_local(x, u, Δ) -> δ = Rᵀ Δ (..., dx), the change in the output frame of (x, u)
+      from_local(x, u, δ, v) -> (R δ, diag(R diag(v) Rᵀ)): mean and diagonal variance in the world frame;
+          δ and v may carry extra leading axes (members) that broadcast against x and u
+      to_dict() -> JSON-able constructor arguments (`type(enc)(**to_dict())` rebuilds it)
+
+    R must be orthogonal for each (x, u), so densities in the two frames are equal (unit Jacobian): the
+    E-MDN's `log_prob` is evaluated in the local frame. `StateCoding` is the identity frame (R = I).
+    """
+
+    name: ClassVar[str]
+    state_dim: int
+    action_dim: int
+    angle_dims: tuple[int, ...]
+
+    @property
+    def plain_dims(self) -> tuple[int, ...]: ...
+
+    @property
+    def feature_dim(self) -> int: ...
+
+    def features(self, x: Array, u: Array) -> Array: ...
+
+    def feature_index(self, dims: tuple[int, ...]) -> tuple[int, ...]: ...
+
+    def delta(self, x: Array, x_next: Array) -> Array: ...
+
+    def compose(self, x: Array, delta: Array) -> Array: ...
+
+    def to_local(self, x: Array, u: Array, delta: Array) -> Array: ...
+
+    def from_local(self, x: Array, u: Array, local: Array, var: Array) -> tuple[Array, Array]: ...
+
+    def to_dict(self) -> dict: ...
+
+
+_ENCODINGS: dict[str, type] = {"state": StateCoding}
+
+
+def register_encoding(cls: type) -> type:
+    """Make encodings of class `cls` loadable under `cls.name` (`encoding_from_dict`); usable as a decorator."""
+    name = getattr(cls, "name", None)
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"an encoding class needs a non-empty class attribute `name`, got {name!r}")
+    known = _ENCODINGS.get(name)
+    if known is not None and known is not cls and known.__qualname__ != cls.__qualname__:
+        raise ValueError(f"encoding name {name!r} is already taken by {known.__module__}.{known.__qualname__}")
+    _ENCODINGS[name] = cls
+    return cls
+
+
+def encoding_to_dict(encoding: Encoding) -> dict[str, Any]:
+    """{"name": the registry key, "config": its constructor arguments}, JSON-able."""
+    return {"name": type(encoding).name, "config": encoding.to_dict()}
+
+
+def encoding_from_dict(d: dict[str, Any]) -> Encoding:
+    """The encoding that `encoding_to_dict` wrote (its module must have been imported to register it)."""
+    if not isinstance(d, dict) or not isinstance(d.get("name"), str) or not isinstance(d.get("config", {}), dict):
+        raise ValueError(f"an encoding is given as {{'name': str, 'config': dict}}, got {d!r}")
+    cls = _ENCODINGS.get(d["name"])
+    if cls is None:
+        raise ValueError(f"unknown encoding {d['name']!r} (registered: {sorted(_ENCODINGS)}); import the module "
+                         "that defines it")
+    config = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.get("config", {}).items()}
+    return cls(**config)
 
 
 class Normaliser(NamedTuple):

@@ -12,7 +12,7 @@ with _contextlib.redirect_stdout(_io.StringIO()):  # MJX's optional Warp backend
 
 from dynamics._version import __version__
 from sims.mjx_world import MJXWorld
-from sims.push import Circle, Patch, PushConfig, PushWorld, Rect
+from sims.push import Circle, Patch, PushConfig, PushEncoding, PushWorld, Rect
 from sims.two_link import two_link_world
 
-__all__ = ["__version__", "Circle", "MJXWorld", "Patch", "PushConfig", "PushWorld", "Rect", "two_link_world"]
+__all__ = ["__version__", "Circle", "MJXWorld", "Patch", "PushConfig", "PushEncoding", "PushWorld", "Rect", "two_link_world"]

@@ -30,6 +30,10 @@ the friction limit, travel is very sensitive to mu: a slippery patch of mu = 0.4
 
 Holes: a region the box must not enter. Once the box's centre is inside a hole during a push, the box
 falls in: it stops there, and `in_hole` of the returned pose is true.
+
+Learning it: `PushEncoding` is the encoding a learned model of this world uses (`EMDN(3, 1,
+encoding=PushEncoding())`): the push's world direction and its offset along the side in, the change along
+and across the push out; `push_geometry` is the action's geometry that the world and the encoding share.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import NamedTuple, Sequence, Union
+from typing import ClassVar, NamedTuple, Sequence, Union
 
 import jax
 import jax.numpy as jnp
@@ -47,7 +51,7 @@ from jax import Array
 from mujoco import mjx
 
 from dynamics.data import Dataset  # what `collect` returns; sims.push.Dataset stays an alias
-from dynamics.encoding import wrap_angle
+from dynamics.encoding import StateCoding, register_encoding, wrap_angle
 from dynamics.protocol import ForwardModel, Prediction, broadcast_single, check_finite, check_last_dim
 
 GRAVITY = 9.81
@@ -332,8 +336,6 @@ class PushWorld:
         self.model = mjx.put_model(self.mj_model)
         self._data0 = mjx.make_data(self.model)
         lx, ly = (s / 2 for s in config.box_size)
-        self._half = (lx, ly)
-        self._perimeter = 4 * (lx + ly)
         self._torsion_radius = _mean_patch_radius(lx, ly)
 
     # -- geometry of the action ------------------------------------------------------------------
@@ -343,20 +345,10 @@ class PushWorld:
 
         The perimeter is walked counter-clockwise from the corner (-lx, -ly): side 0 (y = -ly, pushed
         towards +y), side 1 (x = +lx, towards -x), side 2 (y = +ly, towards -y), side 3 (x = -lx,
-        towards +x). u: (..., 1) or (...,) -> point (..., 2), direction (..., 2).
+        towards +x). u: (..., 1) or (...,) -> point (..., 2), direction (..., 2). (`push_geometry`.)
         """
-        lx, ly = self._half
-        u = jnp.clip(jnp.asarray(u, jnp.float32), 0.0, 1.0)
-        u = u[..., 0] if u.ndim and u.shape[-1] == 1 else u
-        s = u * self._perimeter
-        l0, l1 = 2 * lx, 2 * ly
-        b1, b2, b3 = l0, l0 + l1, 2 * l0 + l1
-        s = jnp.mod(s, self._perimeter)  # u = 1 is the same corner as u = 0
-        px = jnp.where(s < b1, -lx + s, jnp.where(s < b2, lx, jnp.where(s < b3, lx - (s - b2), -lx)))
-        py = jnp.where(s < b1, -ly, jnp.where(s < b2, -ly + (s - b1), jnp.where(s < b3, ly, ly - (s - b3))))
-        dx = jnp.where(s < b1, 0.0, jnp.where(s < b2, -1.0, jnp.where(s < b3, 0.0, 1.0)))
-        dy = jnp.where(s < b1, 1.0, jnp.where(s < b2, 0.0, jnp.where(s < b3, -1.0, 0.0)))
-        return jnp.stack([px, py], -1), jnp.stack([dx, dy], -1)
+        g = push_geometry(u, self.config.box_size)
+        return g.point, g.direction
 
     # -- friction and holes ----------------------------------------------------------------------
 
@@ -459,6 +451,163 @@ class PushWorld:
             return Prediction(mean, zeros, zeros)
 
         return model
+
+
+class PushGeometry(NamedTuple):
+    """Where and which way an action pushes, in the box frame (`push_geometry`).
+
+    point: (..., 2) contact point (m).  direction: (..., 2) unit push direction, into the box.
+    side: (...,) int32 side 0-3.  offset: (...,) signed distance (m) of the point from its side's middle,
+    positive counter-clockwise along the perimeter, so a push at offset > 0 turns the box counter-clockwise.
+    """
+
+    point: Array
+    direction: Array
+    side: Array
+    offset: Array
+
+
+def push_geometry(u: Array, box_size: tuple[float, float]) -> PushGeometry:
+    """The contact point, push direction, side and offset of actions u in [0, 1] (clipped) on a box of
+    footprint `box_size` (m); u: (..., 1) or (...,). The perimeter is walked counter-clockwise from the
+    corner (-lx, -ly): s = u · 4(lx + ly) mod the perimeter, side k covers [b_k, b_k+1) with
+    b = (0, 2lx, 2lx + 2ly, 4lx + 2ly), and offset = s − b_k − (length of side k) / 2."""
+    lx, ly = (float(v) / 2 for v in box_size)
+    perimeter = 4 * (lx + ly)
+    u = jnp.clip(jnp.asarray(u, jnp.float32), 0.0, 1.0)
+    u = u[..., 0] if u.ndim and u.shape[-1] == 1 else u
+    l0, l1 = 2 * lx, 2 * ly
+    b1, b2, b3 = l0, l0 + l1, 2 * l0 + l1
+    s = jnp.mod(u * perimeter, perimeter)  # u = 1 is the same corner as u = 0
+    px = jnp.where(s < b1, -lx + s, jnp.where(s < b2, lx, jnp.where(s < b3, lx - (s - b2), -lx)))
+    py = jnp.where(s < b1, -ly, jnp.where(s < b2, -ly + (s - b1), jnp.where(s < b3, ly, ly - (s - b3))))
+    dx = jnp.where(s < b1, 0.0, jnp.where(s < b2, -1.0, jnp.where(s < b3, 0.0, 1.0)))
+    dy = jnp.where(s < b1, 1.0, jnp.where(s < b2, 0.0, jnp.where(s < b3, -1.0, 0.0)))
+    side = jnp.where(s < b1, 0, jnp.where(s < b2, 1, jnp.where(s < b3, 2, 3))).astype(jnp.int32)
+    offset = jnp.where(s < b1, s - lx, jnp.where(s < b2, s - b1 - ly, jnp.where(s < b3, s - b2 - lx, s - b3 - ly)))
+    return PushGeometry(jnp.stack([px, py], -1), jnp.stack([dx, dy], -1), side, offset)
+
+
+@register_encoding
+@dataclass(frozen=True)
+class PushEncoding:
+    """The push action as a push: E-MDN features and output frame of the push world (`dynamics.encoding.Encoding`).
+
+    A push moves the box along its direction ψ = θ + φ_side (φ_side the pushed side's inward normal in the
+    box frame) by a travel, and turns it, that depend on where along the side it pushes; on the default
+    table the change is exactly along ψ (across it: 1.7 µm spread, float rounding). So the model sees
+
+        features = (x, y, cos ψ, sin ψ, offset[, depth]),   δ = (R(ψ)ᵀ Δxy, Δθ),
+
+    offset (m) the signed contact point along the side (`push_geometry`), depth (m) the distance from the
+    centre to the pushed side (only for a box that is not square), and it predicts δ: (travel along ψ,
+    slip across ψ, turn). `from_local` rotates its moments back: mean R(ψ) δxy, variance diag(R diag(v) Rᵀ).
+    With `heading` false, cos ψ and sin ψ are left out (the outcome on a uniform table does not depend on
+    them; with friction patches the push's world direction decides where the box slides).
+
+    The E-MDN standardises each output by its own std, the across-ψ one too (1.7e-6 m on the default table):
+    it then states σ ≈ 2 µm across the push, the data's own spread, and that output adds ≈ −12 nats to its
+    held-out NLL (see the comment below).
+
+    box_size: the box footprint (m), as in `PushConfig` (`PushEncoding.for_world`).  heading: see above.
+    """
+
+    # Measured (benchmarks/push_accuracy.py; benchmarks/RESULTS.md, "Push accuracy"): flooring the across-ψ
+    # output's scale at 1e-3, 1e-2 or 1e-1 of the along-ψ std, or sharing one in-plane scale, puts its σ on
+    # the E-MDN's lower bound, whose stiff NLL gradient (residual / σ²) then drives the shared layers: held-out
+    # position error 0.043, 0.006-0.25 (3 fit keys), 0.023 and 0.155 m, against 0.0046-0.0058 m unfloored.
+
+    name: ClassVar[str] = "push"
+    state_dim: ClassVar[int] = 3
+    action_dim: ClassVar[int] = 1
+    angle_dims: ClassVar[tuple[int, ...]] = (2,)
+    plain_dims: ClassVar[tuple[int, ...]] = (0, 1)
+
+    box_size: tuple[float, float] = PushConfig.box_size
+    heading: bool = True
+
+    def __post_init__(self):
+        object.__setattr__(self, "box_size", _pair("PushEncoding box_size", self.box_size))
+        if min(self.box_size) <= 0:
+            raise ValueError(f"PushEncoding box_size must be > 0, got {self.box_size}")
+        if not isinstance(self.heading, bool):
+            raise ValueError(f"PushEncoding heading must be a bool, got {self.heading!r}")
+
+    @classmethod
+    def for_world(cls, config: PushConfig | None = None, **kw) -> "PushEncoding":
+        """The encoding of pushes in the world `config` (default `PushConfig()`)."""
+        return cls((config or PushConfig()).box_size, **kw)
+
+    @property
+    def _square(self) -> bool:
+        return self.box_size[0] == self.box_size[1]
+
+    @property
+    def feature_dim(self) -> int:
+        return 3 + 2 * self.heading + (not self._square)
+
+    def _push(self, x: Array, u: Array) -> tuple[Array, Array, Array]:
+        """cos ψ, sin ψ (...) of the push direction in the world, and the push geometry, over broadcast leads."""
+        g = push_geometry(u, self.box_size)
+        theta = jnp.asarray(x, jnp.float32)[..., 2]
+        c, s = jnp.cos(theta), jnp.sin(theta)
+        dx, dy = g.direction[..., 0], g.direction[..., 1]
+        return c * dx - s * dy, s * dx + c * dy, g
+
+    def features(self, x: Array, u: Array) -> Array:
+        """x: (..., 3) pose, u: (..., 1) -> (..., feature_dim) = (x, y, [cos ψ, sin ψ,] offset[, depth])."""
+        x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
+        lead = jnp.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        x, u = jnp.broadcast_to(x, lead + (3,)), jnp.broadcast_to(u, lead + (1,))
+        cos_psi, sin_psi, g = self._push(x, u)
+        parts = [x[..., 0], x[..., 1]]
+        if self.heading:
+            parts += [cos_psi, sin_psi]
+        parts.append(g.offset)
+        if not self._square:
+            half = jnp.asarray([self.box_size[1], self.box_size[0]] * 2, jnp.float32) / 2
+            parts.append(half[g.side])
+        return jnp.stack(parts, -1)
+
+    def feature_index(self, dims: tuple[int, ...]) -> tuple[int, ...]:
+        """Feature entries of the raw state entries `dims` (x -> 0, y -> 1)."""
+        for d in dims:
+            if d not in (0, 1):
+                raise ValueError(f"state entry {d} is not a plain feature of the push encoding (plain: (0, 1))")
+        return tuple(int(d) for d in dims)
+
+    def delta(self, x: Array, x_next: Array) -> Array:
+        """Δ = x_next − x (..., 3), Δθ wrapped to (−π, π]."""
+        return _POSE_CODING.delta(x, x_next)
+
+    def compose(self, x: Array, delta: Array) -> Array:
+        """x + Δ (..., 3), θ wrapped to (−π, π]."""
+        return _POSE_CODING.compose(x, delta)
+
+    def to_local(self, x: Array, u: Array, delta: Array) -> Array:
+        """δ = (R(ψ)ᵀ Δxy, Δθ) (..., 3): the change along and across the push, and the turn."""
+        c, s, _ = self._push(x, u)
+        delta = jnp.asarray(delta, jnp.float32)
+        a = c * delta[..., 0] + s * delta[..., 1]
+        b = -s * delta[..., 0] + c * delta[..., 1]
+        return jnp.stack([a, b, delta[..., 2]], -1)
+
+    def from_local(self, x: Array, u: Array, local: Array, var: Array) -> tuple[Array, Array]:
+        """World-frame mean R(ψ) δ and variance diag(R diag(v) Rᵀ) (..., 3); local, var may have extra
+        leading (member) axes."""
+        c, s, _ = self._push(x, u)
+        local, var = jnp.asarray(local), jnp.asarray(var)
+        mean = jnp.stack([c * local[..., 0] - s * local[..., 1], s * local[..., 0] + c * local[..., 1],
+                          local[..., 2]], -1)
+        c2, s2 = c * c, s * s
+        var = jnp.stack([c2 * var[..., 0] + s2 * var[..., 1], s2 * var[..., 0] + c2 * var[..., 1], var[..., 2]], -1)
+        return mean, var
+
+    def to_dict(self) -> dict:
+        return {"box_size": list(self.box_size), "heading": self.heading}
+
+
+_POSE_CODING = StateCoding(3, 1, (2,))
 
 
 def _rotation(theta: Array) -> Array:

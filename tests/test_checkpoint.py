@@ -49,6 +49,20 @@ def test_emdn_round_trip_gives_identical_predictions(tmp_path, emdn):
     assert [f for f in os.listdir(tmp_path) if f != "m.ckpt"] == []  # no temp file left behind
 
 
+def test_emdn_with_the_push_encoding_round_trips(tmp_path, emdn):
+    from sims.push import PushEncoding
+
+    _, _, x, u = emdn
+    model = EMDN(3, 1, members=2, hidden=(8,), prior_nodes=6, encoding=PushEncoding((0.4, 0.2), heading=False))
+    p = model.init(jax.random.PRNGKey(0))
+    p = model.with_normalisation(p, x, u, x + 0.1)
+    path = save_model(tmp_path / "p.ckpt", model, p)
+    assert read_header(path)["config"]["encoding"] == {"name": "push", "config": {"box_size": [0.4, 0.2], "heading": False}}
+    model2, p2 = load_model(path, kind="emdn")
+    assert model2 == model
+    np.testing.assert_array_equal(model.predict(p, x, u).mean, model2.predict(p2, x, u).mean)
+
+
 def test_gp_round_trip_gives_identical_predictions(tmp_path, gp):
     model, state = gp
     path = save_model(tmp_path / "g.ckpt", model, state)

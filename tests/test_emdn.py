@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -51,6 +52,16 @@ def prepared(model, ds, seed=0):
 def small():
     """A 3-member, 2-component model with data normalisation and a conditioned prior (untrained nets)."""
     model = EMDN(3, 1, members=3, components=2, hidden=(16,), angle_dims=(2,), prior_nodes=8)
+    ds = toy_push(200)
+    return model, prepared(model, ds), ds
+
+
+@pytest.fixture(scope="module")
+def small_push():
+    """`small` with the push world's encoding (push-frame output)."""
+    from sims.push import PushEncoding
+
+    model = EMDN(3, 1, members=3, components=2, hidden=(16,), prior_nodes=8, encoding=PushEncoding())
     ds = toy_push(200)
     return model, prepared(model, ds), ds
 
@@ -158,8 +169,9 @@ def test_predict_broadcasts_leading_axes_and_matches_items(small):
     np.testing.assert_allclose(fm(x, u).mean, pred.mean, rtol=1e-5, atol=1e-5)
 
 
-def test_sample_moments_match_prediction(small):
-    model, p, ds = small
+@pytest.mark.parametrize("fixture", ["small", "small_push"])
+def test_sample_moments_match_prediction(fixture, request):
+    model, p, ds = request.getfixturevalue(fixture)
     x, u = jnp.asarray([4.0, 6.0, 0.3]), jnp.asarray([0.3])
     n = 40000
     xs = model.sample(p, jax.random.PRNGKey(5), jnp.broadcast_to(x, (n, 3)), jnp.broadcast_to(u, (n, 1)))
@@ -186,6 +198,94 @@ def test_angle_change_is_wrapped_in_encoding():
     f = c.features(jnp.array([1.0, 2.0, math.pi / 2]), jnp.array([0.5]))
     np.testing.assert_allclose(f, [1.0, 2.0, 0.0, 1.0, 0.5], atol=1e-6)
     assert float(wrap_angle(jnp.array(-math.pi))) == pytest.approx(math.pi)
+
+
+# ------------------------------------------------------------------------------------- encodings
+def _rotations(model, x, u):
+    """cos ψ, sin ψ of the push encoding's frame, read from its raw features."""
+    f = np.asarray(model.coding.features(x, u), np.float64)
+    return f[:, 2], f[:, 3]
+
+
+@pytest.mark.parametrize("components", [2, 1])
+def test_predict_with_an_encoding_combines_the_members_world_frame_moments(small_push, components):
+    """Per member the world-frame mixture of its components N(R μ_k, R diag(σ_k²) Rᵀ): its mean and the diagonal
+    of its covariance; then eqs. 3.4-3.5 over the members (K = 1 takes a shorter path)."""
+    model, p, ds = small_push
+    if components == 1:
+        model = dataclasses.replace(model, components=1)
+        p = prepared(model, ds)
+    x, u = ds.x[:7], ds.u[:7]
+    out = model.outputs(p, model.encode(p, x, u))
+    logits, mu, sigma = (np.asarray(a, np.float64) for a in out)
+    s, c = np.asarray(p["norm"]["out_std"]), np.asarray(p["norm"]["out_mean"])
+    pi = np.exp(logits) / np.exp(logits).sum(-1, keepdims=True)
+    loc, sd = mu * s + c, sigma * s  # (M, B, K, 3) each component, local frame
+    cs, sn = (a[:, None] for a in _rotations(model, x, u))  # (B, 1)
+    mu_w = np.stack([cs * loc[..., 0] - sn * loc[..., 1], sn * loc[..., 0] + cs * loc[..., 1], loc[..., 2]], -1)
+    var_w = np.stack([cs**2 * sd[..., 0] ** 2 + sn**2 * sd[..., 1] ** 2, sn**2 * sd[..., 0] ** 2 + cs**2 * sd[..., 1] ** 2,
+                      sd[..., 2] ** 2], -1)  # diag(R diag(σ²) Rᵀ) of each component
+    mean_m = np.einsum("mbk,mbkd->mbd", pi, mu_w)
+    var_m = np.einsum("mbk,mbkd->mbd", pi, var_w + mu_w**2) - mean_m**2
+    got_mean_m, got_var_m = model.member_moments(p, x, u)
+    np.testing.assert_allclose(got_mean_m, mean_m, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(got_var_m, var_m, rtol=1e-3, atol=1e-6)
+    pred = model.predict(p, x, u)
+    expect = x + mean_m.mean(0)
+    expect[:, 2] = np.angle(np.exp(1j * expect[:, 2]))
+    np.testing.assert_allclose(pred.mean, expect, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(pred.epistemic, mean_m.var(0), rtol=1e-3, atol=1e-7)
+    np.testing.assert_allclose(pred.var, var_m.mean(0) + mean_m.var(0), rtol=1e-3, atol=1e-6)
+
+
+def test_log_prob_with_an_encoding_is_the_world_frame_mixture_density(small_push):
+    """log p(x') = log Σ_mk π_mk/M N(Δ; R μ_mk, R diag(σ_mk²) Rᵀ): a rotation changes no density."""
+    model, p, ds = small_push
+    x, u, xn = ds.x[:5], ds.u[:5], ds.x_next[:5]
+    out = model.outputs(p, model.encode(p, x, u))
+    logits, mu, sigma = (np.asarray(a, np.float64) for a in out)
+    s, c = np.asarray(p["norm"]["out_std"], np.float64), np.asarray(p["norm"]["out_mean"], np.float64)
+    mu, sd = mu * s + c, sigma * s
+    delta = np.asarray(model.coding.delta(x, xn), np.float64)
+    cs, sn = _rotations(model, x, u)
+    expect = []
+    for b in range(len(x)):
+        R = np.eye(3)
+        R[:2, :2] = [[cs[b], -sn[b]], [sn[b], cs[b]]]
+        terms = []
+        for m in range(model.members):
+            logpi = logits[m, b] - np.log(np.exp(logits[m, b]).sum())
+            for k in range(model.components):
+                cov = R @ np.diag(sd[m, b, k] ** 2) @ R.T
+                terms.append(logpi[k] + stats.multivariate_normal.logpdf(delta[b], R @ mu[m, b, k], cov))
+        expect.append(np.logaddexp.reduce(terms) - np.log(model.members))
+    np.testing.assert_allclose(model.log_prob(p, x, u, xn), expect, rtol=1e-4, atol=1e-3)
+
+
+def test_encoding_is_validated_and_round_trips_by_name():
+    from dynamics.encoding import encoding_from_dict, encoding_to_dict
+    from sims.push import PushEncoding
+
+    enc = PushEncoding((0.4, 0.2), heading=False)
+    model = EMDN(3, 1, encoding=enc)
+    assert model.angle_dims == (2,) and model.prior_dims == (0, 1) and model.prior_basis == "spline"
+    assert model.config_dict()["encoding"] == {"name": "push", "config": {"box_size": [0.4, 0.2], "heading": False}}
+    assert EMDN(**model.config_dict()) == model
+    assert EMDN(3, 1, angle_dims=(2,)).config_dict()["encoding"] is None
+    assert encoding_from_dict(encoding_to_dict(StateCoding(4, 2, (1,)))) == StateCoding(4, 2, (1,))
+    with pytest.raises(ValueError, match="encoding is for state_dim 3, action_dim 1"):
+        EMDN(4, 1, encoding=enc)
+    with pytest.raises(ValueError, match="differ from the encoding's"):
+        EMDN(3, 1, angle_dims=(1,), encoding=enc)
+    with pytest.raises(ValueError, match="must be a dynamics.encoding.Encoding"):
+        EMDN(3, 1, encoding=object())
+    with pytest.raises(ValueError, match="unknown encoding 'nope'"):
+        EMDN(3, 1, encoding={"name": "nope", "config": {}})
+    model = EMDN(3, 1, members=2, hidden=(4,), prior_nodes=6, encoding=enc)
+    ds = toy_push(30)
+    p = prepared(model, ds)
+    with pytest.raises(ValueError, match="needs the actions u"):
+        model.encode_target(p, ds.x, ds.x_next)
 
 
 # ------------------------------------------------------------------------------ randomized prior
@@ -362,17 +462,28 @@ def test_bad_input_is_refused_with_clear_errors(small):
 @pytest.fixture(scope="module")
 def thesis():
     """2500 random pushes of the MJX push world around one lesion (radius 1.5 m at (5, 5)), plus 500
-    held-out pushes of the same distribution; the E-MDN trained once for the tests below."""
+    held-out pushes of the same distribution; the push experiments' E-MDN (`train_emdn`: the push
+    encoding, at most 400 epochs) trained once for the tests below."""
     from sims.push import Circle, PushConfig, PushWorld, collect
+    from train.experiments.push_scenario import PushSetup, train_emdn
 
     lesion = Circle((5.0, 5.0), 1.5)
     ds = collect(PushWorld(PushConfig()), jax.random.PRNGKey(0), 3000, lesions=(lesion,))
     train = Data(*(np.asarray(a)[:2500] for a in ds))
     test = Data(*(np.asarray(a)[2500:] for a in ds))
-    model = EMDN(3, 1, members=5, components=3, angle_dims=(2,))
-    cfg = FitConfig(learning_rate=1e-2, batch_size=250, max_epochs=400, progress=False)  # enough for both claims
-    params, history = fit(model, train, jax.random.PRNGKey(1), cfg)
+    model, params, history = train_emdn(train, PushSetup(progress=False), jax.random.PRNGKey(1))
     return model, params, history, train, test, lesion
+
+
+def test_thesis_setting_predicts_held_out_pushes_within_2_cm(thesis):
+    """Held-out end-position error of the push experiments' E-MDN. Measured on this data: 0.0043 m (fit keys
+    1, 2, 3: 0.0043-0.0058 m); benchmarks/RESULTS.md, "Push accuracy": 0.005 m on 2500 pushes without a
+    lesion, where the GP makes 0.056 m and the E-MDN without the push encoding 0.35 m. The bound, 0.02 m,
+    leaves a margin of 3.5x over the worst fit and stays under the GP's error."""
+    model, params, _, _, test, _ = thesis
+    pred = model.predict(params, test.x, test.u)
+    err = float(np.mean(np.linalg.norm(np.asarray(pred.mean)[:, :2] - test.x_next[:, :2], axis=-1)))
+    assert err < 0.02, err
 
 
 def test_thesis_setting_beats_a_constant_gaussian_on_held_out_pushes(thesis):

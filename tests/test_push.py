@@ -12,12 +12,14 @@ from sims.push import (
     Circle,
     Patch,
     PushConfig,
+    PushEncoding,
     PushWorld,
     Rect,
     _sample_starts,
     batched_step,
     collect,
     parse_region,
+    push_geometry,
 )
 
 BATCH = 8  # every push of the default world goes through one compiled batch of this size
@@ -239,3 +241,67 @@ def test_unrolled_simulation_gives_the_same_pushes(world, step):
     np.testing.assert_allclose(jax.jit(jax.vmap(unrolled.step))(x, u), step(x, u), atol=1e-5)
     with pytest.raises(ValueError, match="unroll must be an int >= 1"):
         PushWorld(PushConfig(), unroll=0)
+
+
+# ------------------------------------------------------------------------------------ push encoding
+def test_push_geometry_walks_the_perimeter_and_gives_the_worlds_push_point(world):
+    u = jnp.array([[0.0], [0.125], [0.2], [0.3], [0.625], [0.8], [0.999], [1.0]])
+    g = push_geometry(u, (0.3, 0.3))
+    np.testing.assert_array_equal(g.side, [0, 0, 0, 1, 2, 3, 3, 0])
+    np.testing.assert_allclose(g.offset, [-0.15, 0.0, 0.09, -0.09, 0.0, -0.09, 0.1488, -0.15], atol=1e-5)
+    point, direction = world.push_point(u)
+    np.testing.assert_array_equal(point, g.point)
+    np.testing.assert_array_equal(direction, g.direction)
+    # the offset is the contact point's coordinate along the counter-clockwise walk (direction rotated −90°)
+    tangent = jnp.stack([g.direction[:, 1], -g.direction[:, 0]], -1)
+    np.testing.assert_allclose(jnp.sum(g.point * tangent, -1), g.offset, atol=1e-6)
+    # a 0.4 x 0.2 box: sides of 0.4, 0.2, 0.4, 0.2 m
+    g = push_geometry(jnp.array([0.1, 0.4, 0.6]), (0.4, 0.2))
+    np.testing.assert_array_equal(g.side, [0, 1, 2])
+    np.testing.assert_allclose(g.offset, [-0.08, -0.02, -0.08], atol=1e-6)
+
+
+def test_push_encoding_frame_is_the_push_the_world_makes(step):
+    """On MJX pushes: the change is along ψ = θ + φ_side (across it < 1e-4 of the travel), a push at a
+    positive offset turns the box counter-clockwise, and from_local inverts to_local with var = diag(R v Rᵀ)."""
+    enc = PushEncoding()
+    x = jnp.array([[5.0, 5.0, 0.7], [3.0, 6.0, -2.0], [6.0, 4.0, 2.5], [4.0, 4.0, 1.0]] * 2)
+    u = jnp.array([[0.05], [0.2], [0.3], [0.45], [0.55], [0.7], [0.8], [0.95]])
+    xn = step(x, u)
+    local = np.asarray(enc.to_local(x, u, enc.delta(x, xn)))
+    assert np.all(local[:, 0] > 0.1)
+    assert np.all(np.abs(local[:, 1]) < 1e-4 * local[:, 0])
+    g = push_geometry(u, PushConfig().box_size)
+    np.testing.assert_array_equal(np.sign(local[:, 2]), np.sign(np.asarray(g.offset)))
+    f = np.asarray(enc.features(x, u))
+    assert f.shape == (8, enc.feature_dim) == (8, 5)
+    c, s = np.cos(np.asarray(x[:, 2])), np.sin(np.asarray(x[:, 2]))
+    d = np.asarray(g.direction)
+    np.testing.assert_allclose(f[:, :2], x[:, :2])
+    np.testing.assert_allclose(f[:, 2:4], np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]], -1), atol=1e-6)
+    np.testing.assert_allclose(f[:, 4], g.offset)
+    v = np.random.default_rng(0).uniform(0.1, 1.0, (8, 3)).astype(np.float32)
+    mean, var = enc.from_local(x, u, local, v)
+    np.testing.assert_allclose(mean, enc.delta(x, xn), atol=1e-5)
+    for i in range(8):
+        R = np.array([[f[i, 2], -f[i, 3]], [f[i, 3], f[i, 2]]])
+        np.testing.assert_allclose(var[i, :2], np.diag(R @ np.diag(v[i, :2]) @ R.T), rtol=1e-5)
+        assert var[i, 2] == pytest.approx(v[i, 2])
+    # extra leading (member) axes broadcast against x and u
+    mean_m, _ = enc.from_local(x, u, np.stack([local, 2 * local]), np.stack([v, v]))
+    np.testing.assert_allclose(mean_m[1], 2 * np.asarray(mean), atol=1e-5)
+
+
+def test_push_encoding_options_and_validation():
+    assert PushEncoding(heading=False).features(jnp.zeros(3), jnp.array([0.125])).shape == (3,)
+    oblong = PushEncoding((0.4, 0.2))
+    f = oblong.features(jnp.zeros((2, 3)), jnp.array([[0.1], [0.4]]))
+    np.testing.assert_allclose(f[:, -1], [0.1, 0.2])  # depth of the pushed side: ly, then lx
+    assert PushEncoding.for_world(PushConfig(box_size=(0.4, 0.2))) == oblong
+    assert PushEncoding(**PushEncoding((0.4, 0.2), heading=False).to_dict()) == PushEncoding((0.4, 0.2), False)
+    with pytest.raises(ValueError, match="box_size must be > 0"):
+        PushEncoding((0.0, 0.3))
+    with pytest.raises(ValueError, match="heading must be a bool"):
+        PushEncoding(heading=1)
+    with pytest.raises(ValueError, match="not a plain feature"):
+        PushEncoding().feature_index((2,))

@@ -81,7 +81,13 @@ def test_cli_train_and_heatmap_end_to_end(tmp_path, capsys):
     assert main(["train", "--data", str(data), "--out", str(ck), "--members", "2", "--components", "1",
                  "--hidden", "8", "--epochs", "3", "--prior-nodes", "6", "--no-progress"]) == 0
     model, params = load_model(ck, kind="emdn")
-    assert model.members == 2 and model.angle_dims == (2,)
+    assert model.members == 2 and model.angle_dims == (2,) and model.encoding is None  # no world in the header
+    pk = tmp_path / "p.ckpt"
+    assert main(["train", "--data", str(data), "--out", str(pk), "--members", "2", "--components", "1", "--hidden", "8",
+                 "--epochs", "2", "--prior-nodes", "6", "--encoding", "push", "--no-progress"]) == 0
+    from sims.push import PushEncoding
+
+    assert load_model(pk, kind="emdn")[0].encoding == PushEncoding()
     png = tmp_path / "map.png"
     assert main(["heatmap", "--model", str(ck), "--out", str(png), "--data", str(data), "--grid", "8"]) == 0
     out = capsys.readouterr().out

@@ -22,6 +22,9 @@ MAGIC = b"FMPLAN-MODEL\n"
 MODEL_FORMAT = "fmplan.model"
 MODEL_VERSION = 1
 KINDS = ("emdn", "gp")
+ENCODING_MODULES = {"push": "sims.push"}
+"""The module that defines (and registers) each of fmplan's E-MDN encodings beyond the default, imported
+when a checkpoint names it (`dynamics.encoding.encoding_from_dict`)."""
 
 
 def _payload(kind: str, model, params) -> dict:
@@ -137,9 +140,17 @@ def load_model(path: str | os.PathLike, kind: str | None = None):
         raise ValueError(f"{path}: checkpoint payload is not readable: {err}") from None
     config = header.get("config", {})
     if found == "emdn":
+        import importlib
+
         from dynamics.emdn import EMDN
 
-        model = EMDN(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in config.items()})
+        encoding = config.get("encoding")
+        if isinstance(encoding, dict) and encoding.get("name") in ENCODING_MODULES:
+            importlib.import_module(ENCODING_MODULES[encoding["name"]])
+        try:
+            model = EMDN(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in config.items()})
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{path}: checkpoint's E-MDN config is not valid: {err}") from None
         template = model.init(jax.random.PRNGKey(0))
         _check_tree(path, template, arrays)
         params = serialization.from_state_dict(template, arrays)

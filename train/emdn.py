@@ -176,8 +176,8 @@ def _build(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: bool
         params = model.init(k_init)
         params = model.with_normalisation(params, x_tr, u_tr, xn_tr)
         params = model.condition_prior(params, x_tr, k_prior)
-        encoded = (model.encode(params, x_tr, u_tr), model.encode_target(params, x_tr, xn_tr),
-                   model.encode(params, x_va, u_va), model.encode_target(params, x_va, xn_va))
+        encoded = (model.encode(params, x_tr, u_tr), model.encode_target(params, x_tr, xn_tr, u_tr),
+                   model.encode(params, x_va, u_va), model.encode_target(params, x_va, xn_va, u_va))
         return params, encoded
 
     def run_epochs(carry: _Carry, keys, indices, data):

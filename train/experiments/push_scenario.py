@@ -166,12 +166,20 @@ def collect_data(world, setup: PushSetup, key, lesions=()):
     return collect(world, key, setup.n_data, lesions=lesions)
 
 
-def train_emdn(ds, setup: PushSetup, key):
-    """An E-MDN (5 × (64, 64), spline prior) fitted to `ds`; returns (model, params, history)."""
+def push_emdn(world: PushConfig | None = None) -> "EMDN":
+    """The push experiments' E-MDN: 5 × (64, 64), spline prior over the position, the push encoding
+    (`sims.push.PushEncoding`: the push's world direction and offset in, the change along/across it out)."""
     from dynamics.emdn import EMDN
+    from sims.push import PushEncoding
+
+    return EMDN(3, 1, angle_dims=(2,), encoding=PushEncoding.for_world(world))
+
+
+def train_emdn(ds, setup: PushSetup, key):
+    """`push_emdn` for the setup's world, fitted to `ds` (`fit_epochs` at most); returns (model, params, history)."""
     from train.emdn import FitConfig, fit
 
-    model = EMDN(3, 1, angle_dims=(2,))
+    model = push_emdn(setup.world)
     params, history = fit(model, ds, key, FitConfig(max_epochs=setup.fit_epochs, progress=setup.progress))
     return model, params, history
 
