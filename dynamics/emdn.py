@@ -335,10 +335,14 @@ class EMDN:
         fout = Normaliser.fit(c.to_local(x, u, c.delta(x, x_next)))
         pos = jnp.asarray(x, jnp.float32)[:, list(self.prior_dims)]
         lo, hi = jnp.min(pos, axis=0), jnp.max(pos, axis=0)
+        # a prior dim the data do not spread over gets a box of side 1 (its units), as Normaliser.fit keeps a
+        # flat column: a box of side 1e-6 would put every other position outside it
+        flat = hi - lo <= 1e-6 * jnp.maximum(1.0, jnp.abs(lo))
+        span, lo = jnp.where(flat, 1.0, hi - lo), jnp.where(flat, lo - 0.5, lo)  # centred on the data
         if self.prior_basis == "rbf":
-            grid_lo, step = lo, jnp.maximum(hi - lo, 1e-6)
+            grid_lo, step = lo, jnp.maximum(span, 1e-6)
         else:
-            step = jnp.maximum((hi - lo) / (self.prior_nodes - 3), 1e-6)
+            step = jnp.maximum(span / (self.prior_nodes - 3), 1e-6)
             grid_lo = lo - step
         norm = {
             "in_mean": fin.mean,
@@ -367,8 +371,10 @@ class EMDN:
         nodes = jnp.clip(nodes, 0, n - 1)
         w, flat = w1[..., 0, :], nodes[..., 0, :]
         for d in range(1, pos.shape[-1]):  # tensor product over the P dims (static, small)
-            w = (w[..., :, None] * w1[..., d, None, :]).reshape(w.shape[:-1] + (-1,))
-            flat = (flat[..., :, None] * n + nodes[..., d, None, :]).reshape(flat.shape[:-1] + (-1,))
+            # explicit sizes, not -1: a batch of no queries (0, ...) has no size to infer from
+            w = (w[..., :, None] * w1[..., d, None, :]).reshape(w.shape[:-1] + (w.shape[-1] * w1.shape[-1],))
+            flat = (flat[..., :, None] * n + nodes[..., d, None, :]).reshape(
+                flat.shape[:-1] + (flat.shape[-1] * nodes.shape[-1],))
         w = w * jax.lax.rsqrt(jnp.sum(w**2, axis=-1, keepdims=True) + 1e-12)
         return w, flat
 
@@ -520,6 +526,16 @@ class EMDN:
         return MemberOutput(logits, mu, sigma)
 
     # ------------------------------------------------------------------------------------- public
+    def _check_params(self, params) -> None:
+        """Refuse params of another ensemble: each "net" leaf's leading axis is the member count M."""
+        try:
+            leaves = jax.tree_util.tree_leaves(params["net"])
+        except (TypeError, KeyError, IndexError):
+            raise ValueError("params must be an E-MDN parameter dict with a 'net' entry (from init or fit)") from None
+        sizes = {jnp.shape(a)[0] if jnp.ndim(a) else None for a in leaves}
+        if sizes != {self.members}:
+            raise ValueError(f"params hold {sorted(sizes, key=str)} member(s) but the model has members={self.members}")
+
     def _check(self, x, u):
         check_last_dim("x", x, self.state_dim)
         check_last_dim("u", u, self.action_dim)
@@ -588,6 +604,7 @@ class EMDN:
         """
         x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
         self._check(x, u)
+        self._check_params(params)
         return _jit_method(self, "_moments_impl", params, x, u)
 
     def predict(self, params: dict, x: Array, u: Array) -> Prediction:
@@ -599,6 +616,7 @@ class EMDN:
         """
         x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
         self._check(x, u)
+        self._check_params(params)
         return _jit_method(self, "_predict_impl", params, x, u)
 
     def bind(self, params: dict) -> ForwardModel:
@@ -617,6 +635,7 @@ class EMDN:
         """
         x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
         self._check(x, u)
+        self._check_params(params)
         return _jit_method(self, "_sample_impl", params, key, x, u, member)
 
     def log_prob(self, params: dict, x: Array, u: Array, x_next: Array) -> Array:
@@ -626,6 +645,7 @@ class EMDN:
         x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
         x_next = jnp.asarray(x_next, jnp.float32)
         self._check(x, u)
+        self._check_params(params)
         check_last_dim("x_next", x_next, self.state_dim)
         check_finite("x_next", x_next)
         return _jit_method(self, "_log_prob_impl", params, x, u, x_next)

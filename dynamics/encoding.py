@@ -200,9 +200,17 @@ class Normaliser(NamedTuple):
 
     @staticmethod
     def fit(v: Array, min_std: float = 1e-6) -> "Normaliser":
-        """Mean and standard deviation of data v: (n, d) over its first axis (std floored at min_std)."""
+        """Mean and standard deviation of data v: (n, d) over its first axis; jit-able.
+
+        A column that does not vary (std <= min_std · max(1, |mean|): one point, identical points, a constant
+        feature) keeps its own units (std 1) rather than being divided by a floor: a model's variances are
+        scaled back by std², so a floor of 1e-6 would make it claim σ ≈ 1e-6 of that output everywhere, and
+        a feature constant in the data would count a change of 1e-6 as far from every datum.
+        """
         v = jnp.asarray(v, jnp.float32)
-        return Normaliser(jnp.mean(v, axis=0), jnp.maximum(jnp.std(v, axis=0), min_std))
+        mean, std = jnp.mean(v, axis=0), jnp.std(v, axis=0)
+        flat = std <= min_std * jnp.maximum(1.0, jnp.abs(mean))
+        return Normaliser(mean, jnp.where(flat, 1.0, std))
 
     @staticmethod
     def identity(d: int) -> "Normaliser":

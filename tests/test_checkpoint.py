@@ -120,3 +120,79 @@ def test_emdn_checkpoint_of_another_architecture_is_refused(tmp_path, emdn):
     path.write_bytes(MAGIC + struct.pack("<Q", len(head)) + head + data[off + 8 + n :])
     with pytest.raises(ValueError, match="has shape"):
         load_model(path)
+
+
+def _rewrite(path, out, edit_header=None, arrays=None):
+    """A copy of checkpoint `path` at `out` with its header edited and/or its payload replaced, with a
+    valid checksum (what a hand-edited or foreign-written file looks like)."""
+    import hashlib
+    import json
+    import struct
+
+    from flax import serialization
+
+    data = path.read_bytes()
+    off = len(MAGIC)
+    (n,) = struct.unpack("<Q", data[off : off + 8])
+    header = json.loads(data[off + 8 : off + 8 + n])
+    body = data[off + 8 + n :] if arrays is None else serialization.msgpack_serialize(arrays)
+    header.update(payload_bytes=len(body), payload_sha256=hashlib.sha256(body).hexdigest())
+    if edit_header is not None:
+        edit_header(header)
+    head = json.dumps(header).encode()
+    out.write_bytes(MAGIC + struct.pack("<Q", len(head)) + head + body)
+    return out
+
+
+def test_non_finite_parameters_are_refused_at_save_and_at_load_and_meta_nan_is_null(tmp_path, emdn, gp):
+    from flax import serialization
+
+    model, p, _, _ = emdn
+    bad = {**p, "norm": {**p["norm"], "out_std": p["norm"]["out_std"].at[0].set(jnp.nan)}}
+    with pytest.raises(ValueError, match="parameter norm/out_std holds NaN or inf"):
+        save_model(tmp_path / "bad.ckpt", model, bad)
+    assert not (tmp_path / "bad.ckpt").exists()
+    gmodel, gstate = gp
+    with pytest.raises(ValueError, match="parameter hyper/noise_var holds NaN or inf"):
+        save_model(tmp_path / "badgp.ckpt", gmodel, gstate.replace(hyper=gstate.hyper._replace(noise_var=jnp.full(3, jnp.inf))))
+    # a file with NaN parameters written by other means
+    path = save_model(tmp_path / "m.ckpt", model, p, meta={"best_val_nll": float("nan"), "n": 3})
+    arrays = jax.tree_util.tree_map(np.asarray, serialization.to_state_dict(bad))
+    with pytest.raises(ValueError, match="parameter norm/out_std holds NaN or inf"):
+        load_model(_rewrite(path, tmp_path / "nan.ckpt", arrays=arrays))
+    # the header is strict JSON: NaN in meta is null
+    head = read_header(path)
+    assert head["meta"] == {"best_val_nll": None, "n": 3}
+    assert b"NaN" not in path.read_bytes()[: 4096]
+
+
+@pytest.mark.parametrize("which, edit, message", [
+    ("emdn", lambda h: h["config"].update(foo=1), r"unknown key\(s\) \['foo'\] for EMDN"),
+    ("emdn", lambda h: h["config"].update(members="2"), "config key 'members' must be an integer, got '2'"),
+    ("emdn", lambda h: h["config"].update(hidden=8), "config key 'hidden' must be a list of integers"),
+    ("emdn", lambda h: h["config"].update(prior_scale=True), "config key 'prior_scale' must be a number"),
+    ("emdn", lambda h: h["config"].update(prior_dims="xy"), "config key 'prior_dims' must be a list of integers or null"),
+    ("emdn", lambda h: h["config"].pop("state_dim"), r"lacks required key\(s\) \['state_dim'\] for EMDN"),
+    ("emdn", lambda h: h["config"].update(members=3), r"config says members=3 but its parameters hold \[2\] member"),
+    ("emdn", lambda h: h["config"].update(members=0), "E-MDN config is not valid: members must be >= 1"),
+    ("emdn", lambda h: h.update(config=[1, 2]), "header's 'config' must be an object, got list"),
+    ("emdn", lambda h: h.pop("config"), "header lacks 'config'"),
+    ("emdn", lambda h: h.update(meta=5), "header's 'meta' must be an object, got int"),
+    ("gp", lambda h: h["config"].pop("state_dim"), r"lacks required key\(s\) \['state_dim'\] for GP"),
+    ("gp", lambda h: h["config"].update(state_dim="3"), "config key 'state_dim' must be an integer"),
+    ("gp", lambda h: h["config"].update(angle_dims=[7]), "GP config is not valid"),
+    ("gp", lambda h: h["config"].update(foo=1), r"unknown key\(s\) \['foo'\] for GP"),
+    ("gp", lambda h: h["config"].update(state_dim=4), "GP state has inputs"),
+])
+def test_edited_headers_with_a_valid_checksum_are_refused_naming_the_key(tmp_path, emdn, gp, which, edit, message):
+    model, params = (emdn[0], emdn[1]) if which == "emdn" else gp
+    path = save_model(tmp_path / "m.ckpt", model, params)
+    with pytest.raises(ValueError, match=message):
+        load_model(_rewrite(path, tmp_path / "edited.ckpt", edit_header=edit))
+
+
+def test_a_model_of_another_member_count_refuses_the_parameters(emdn):
+    model, p, x, u = emdn
+    other = EMDN(3, 1, members=3, components=2, hidden=(8,), angle_dims=(2,), prior_nodes=6)
+    with pytest.raises(ValueError, match=r"params hold \[2\] member\(s\) but the model has members=3"):
+        other.predict(p, x[:2], u[:2])

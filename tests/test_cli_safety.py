@@ -313,3 +313,41 @@ def test_igmm_empty_batches_and_a_batch_where_one_point_is_meant():
     assert p.mean.shape == (0, 1)
     with pytest.raises(ValueError, match=r"x must have shape \(3,\) \(one point; vmap for more\)"):
         igmm.log_density(state, jnp.zeros((0, 3)))
+
+
+def test_emdn_refuses_too_few_distinct_rows_and_bad_fit_configs_and_keeps_flat_columns_honest():
+    from dynamics.data import Dataset
+    from dynamics.emdn import EMDN
+    from dynamics.encoding import Normaliser
+    from train.emdn import FitConfig, fit
+
+    for field, value, message in (("max_epochs", float("inf"), "max_epochs must be >= 1 and an integer, got inf"),
+                                  ("max_epochs", 10.0, "max_epochs must be >= 1 and an integer"),
+                                  ("batch_size", 2.5, "batch_size must be >= 1 and an integer"),
+                                  ("patience", True, "patience must be >= 1 and an integer"),
+                                  ("learning_rate", float("nan"), "learning_rate must be a finite number"),
+                                  ("min_delta", float("nan"), "min_delta must be a finite number"),
+                                  ("min_delta", -1.0, "min_delta must be >= 0"),
+                                  ("val_fraction", float("inf"), "val_fraction must be a finite number"),
+                                  ("bootstrap", "yes", "bootstrap must be True or False")):
+        with pytest.raises(ValueError, match=message):
+            FitConfig(**{field: value})
+    model = EMDN(2, 1, members=2, components=1, hidden=(4,), prior_nodes=5)
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 1, (6, 2)).astype(np.float32)
+    u = rng.uniform(0, 1, (6, 1)).astype(np.float32)
+    for rows in ([0], [0, 0, 0, 0]):
+        ds = Dataset(jnp.asarray(x[rows]), jnp.asarray(u[rows]), jnp.asarray(x[rows] + 0.1))
+        with pytest.raises(ValueError, match="at least 2 distinct"):
+            fit(model, ds, jax.random.key(0), FitConfig(max_epochs=1, progress=False))
+    # a column that does not vary keeps its units (std 1), not a 1e-6 floor that would claim σ ≈ 1e-6
+    norm = Normaliser.fit(jnp.asarray([[1.0, 5.0, 0.0], [2.0, 5.0, 0.0], [3.0, 5.0, 0.0]]))
+    np.testing.assert_allclose(np.asarray(norm.std), [np.std([1.0, 2.0, 3.0]), 1.0, 1.0], rtol=1e-6)
+    xn = x + np.c_[rng.normal(0, 0.1, (6, 1)), np.zeros((6, 1))].astype(np.float32)  # Δ of entry 1 always 0
+    p = model.with_normalisation(model.init(jax.random.key(0)), x, u, xn)
+    assert float(p["norm"]["out_std"][1]) == 1.0
+    pred = model.predict(p, jnp.asarray(x[:2]), jnp.asarray(u[:2]))
+    assert np.all(np.sqrt(np.asarray(pred.var[:, 1])) >= 0.9 * model.min_std)
+    # empty batches
+    pred = model.predict(p, jnp.zeros((0, 2)), jnp.zeros((0, 1)))
+    assert pred.mean.shape == pred.var.shape == pred.epistemic.shape == (0, 2)

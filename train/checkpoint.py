@@ -2,9 +2,12 @@
 
 Layout: the magic line `FMPLAN-MODEL\\n`, an 8-byte little-endian header length, a UTF-8 JSON header
 ({"format", "version", "kind", "config", "meta", "payload_sha256", "payload_bytes"}), then the
-parameters as a `flax.serialization` msgpack payload (arrays only: never pickle). `load_model`
-refuses a file without the magic line, of another format, a newer version, a damaged payload (hash)
-or, when `kind` is given, another kind of model, each with a message saying so.
+parameters as a `flax.serialization` msgpack payload (arrays only: never pickle). The header is strict
+JSON (a NaN in `meta` is written as null). `save_model` refuses parameters holding NaN or inf. `load_model`
+refuses a file without the magic line, of another format, a newer version, a damaged payload (hash),
+when `kind` is given another kind of model, a header whose config has unknown, missing or wrongly typed
+keys (named), parameters of another shape or member count than the config's, and non-finite parameters,
+each with a ValueError saying so.
 """
 
 from __future__ import annotations
@@ -65,9 +68,12 @@ def save_model(path: str | os.PathLike, model, params, meta: dict[str, Any] | No
 
     from train.data import atomic_write_bytes
 
+    from train.data import to_json
+
     kind = _kind_of(model)
     arrays = _payload(kind, model, params)
     arrays = _to_numpy(arrays)
+    _check_finite_arrays(arrays, f"cannot save {path}")
     payload = serialization.msgpack_serialize(arrays)
     header = {
         "format": MODEL_FORMAT,
@@ -78,7 +84,7 @@ def save_model(path: str | os.PathLike, model, params, meta: dict[str, Any] | No
         "payload_bytes": len(payload),
         "payload_sha256": hashlib.sha256(payload).hexdigest(),
     }
-    head = json.dumps(header, sort_keys=True).encode("utf-8")
+    head = to_json(header).encode("utf-8")  # strict: NaN/inf in meta become null
     return atomic_write_bytes(path, MAGIC + struct.pack("<Q", len(head)) + head + payload)
 
 
@@ -112,6 +118,12 @@ def _read(path, payload: bool = True):
         raise ValueError(f"{path}: checkpoint version {version!r} is not supported (this fmplan reads <= {MODEL_VERSION})")
     if header.get("kind") not in KINDS:
         raise ValueError(f"{path}: unknown model kind {header.get('kind')!r} (known: {', '.join(KINDS)})")
+    for key, types_, what in (("config", dict, "an object"), ("meta", dict, "an object"),
+                              ("payload_bytes", int, "an integer"), ("payload_sha256", str, "a string")):
+        if key in header and not isinstance(header[key], types_):
+            raise ValueError(f"{path}: checkpoint header's {key!r} must be {what}, got {type(header[key]).__name__}")
+    if not isinstance(header.get("config"), dict):
+        raise ValueError(f"{path}: checkpoint header lacks 'config'")
     body = data[off + n_head :]
     if payload:
         if len(body) != header.get("payload_bytes") or hashlib.sha256(body).hexdigest() != header.get("payload_sha256"):
@@ -138,12 +150,14 @@ def load_model(path: str | os.PathLike, kind: str | None = None):
         arrays = serialization.msgpack_restore(body)
     except Exception as err:  # msgpack raises several types on bad bytes
         raise ValueError(f"{path}: checkpoint payload is not readable: {err}") from None
-    config = header.get("config", {})
+    config = header["config"]
+    _check_finite_arrays(arrays, str(path))
     if found == "emdn":
         import importlib
 
         from dynamics.emdn import EMDN
 
+        _check_config(path, EMDN, config)
         encoding = config.get("encoding")
         if isinstance(encoding, dict) and encoding.get("name") in ENCODING_MODULES:
             importlib.import_module(ENCODING_MODULES[encoding["name"]])
@@ -151,6 +165,11 @@ def load_model(path: str | os.PathLike, kind: str | None = None):
             model = EMDN(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in config.items()})
         except (TypeError, ValueError) as err:
             raise ValueError(f"{path}: checkpoint's E-MDN config is not valid: {err}") from None
+        net = arrays.get("net") if isinstance(arrays, dict) else None
+        held = {np.shape(a)[0] if np.ndim(a) else None for a in jax.tree_util.tree_leaves(net)} if net else set()
+        if held and held != {model.members}:
+            raise ValueError(f"{path}: checkpoint config says members={model.members} but its parameters hold "
+                             f"{sorted(held, key=str)} member(s)")
         template = model.init(jax.random.PRNGKey(0))
         _check_tree(path, template, arrays)
         params = serialization.from_state_dict(template, arrays)
@@ -160,7 +179,11 @@ def load_model(path: str | os.PathLike, kind: str | None = None):
     from dynamics.encoding import Normaliser
     from dynamics.gp import GP, Hyper, from_normalised
 
-    model = GP(config["state_dim"], config["action_dim"], tuple(config.get("angle_dims", ())))
+    _check_config(path, GP, config)
+    try:
+        model = GP(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in config.items()})
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{path}: checkpoint's GP config is not valid: {err}") from None
     try:
         h = arrays["hyper"]
         state = from_normalised(
@@ -173,7 +196,60 @@ def load_model(path: str | os.PathLike, kind: str | None = None):
         )
     except (KeyError, TypeError) as err:
         raise ValueError(f"{path}: GP checkpoint lacks {err}") from None
-    return model, model.attach(state)
+    except ValueError as err:
+        raise ValueError(f"{path}: GP checkpoint's arrays do not fit together: {err}") from None
+    try:
+        return model, model.attach(state)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
+
+
+def _check_finite_arrays(tree, where: str, prefix: str = "") -> None:
+    """Refuse NaN or inf in any floating array of a nested dict (the payload), naming the first one."""
+    if isinstance(tree, dict):
+        for k, v in tree.items():
+            _check_finite_arrays(v, where, f"{prefix}/{k}" if prefix else str(k))
+        return
+    a = np.asarray(tree)
+    if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
+        raise ValueError(f"{where}: parameter {prefix} holds NaN or inf ({int(np.sum(~np.isfinite(a)))} of {a.size} "
+                         "entries); a model with non-finite parameters predicts NaN")
+
+
+def _check_config(path, cls, config: dict) -> None:
+    """A checkpoint header's config against the dataclass `cls` (EMDN or GP) it rebuilds: every key known,
+    every required one present, each value of its field's type; a ValueError names the key otherwise."""
+    import dataclasses
+
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(config) - set(fields))
+    if unknown:
+        raise ValueError(f"{path}: checkpoint config has unknown key(s) {unknown} for {cls.__name__} "
+                         f"(known: {', '.join(fields)})")
+    missing = [n for n, f in fields.items() if n not in config
+               and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    if missing:
+        raise ValueError(f"{path}: checkpoint config lacks required key(s) {missing} for {cls.__name__}")
+
+    def number(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    def integer(v):
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    checks = {"int": (integer, "an integer"), "float": (number, "a number"), "bool": (lambda v: isinstance(v, bool), "true or false"),
+              "str": (lambda v: isinstance(v, str), "a string"),
+              "tuple[int, ...]": (lambda v: isinstance(v, list) and all(integer(e) for e in v), "a list of integers")}
+    for name, v in config.items():
+        kinds = [t.strip() for t in str(fields[name].type).split("|")]
+        if v is None and "None" in kinds:
+            continue
+        known = [checks[k] for k in kinds if k in checks]
+        if "Encoding" in kinds:
+            known.append((lambda v: isinstance(v, dict), "an encoding object"))
+        if known and not any(ok(v) for ok, _ in known):
+            want = " or ".join([w for _, w in known] + (["null"] if "None" in kinds else []))
+            raise ValueError(f"{path}: checkpoint config key {name!r} must be {want}, got {v!r}")
 
 
 def _to_numpy(tree):

@@ -57,14 +57,21 @@ class FitConfig:
     progress: bool = True
 
     def __post_init__(self):
+        for name in ("batch_size", "max_epochs", "patience"):  # counts: integers (not inf, 2.5 or True)
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"{name} must be >= 1 and an integer, got {v!r}")
+        for name in ("learning_rate", "min_delta", "val_fraction", "adversarial_eps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+                raise ValueError(f"{name} must be a finite number, got {v!r}")
+        for name in ("bootstrap", "adversarial"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if not self.learning_rate > 0:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
-        if self.batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
-        if self.max_epochs < 1:
-            raise ValueError(f"max_epochs must be >= 1, got {self.max_epochs}")
-        if self.patience < 1:
-            raise ValueError(f"patience must be >= 1, got {self.patience}")
+        if self.min_delta < 0:
+            raise ValueError(f"min_delta must be >= 0, got {self.min_delta}")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
         if self.adversarial_eps < 0:
@@ -229,9 +236,16 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tu
     normalisation); history has per-epoch lists "train_nll" and "val_nll" (mean over members, nats per
     sample in the units of the state change), "val_nll_members" (epochs × M), "best_epoch" (M,),
     "epochs", "seconds" and "n_train"/"n_val". Same key, same data → same result.
+
+    Fewer than 2 distinct (x, u) rows is refused (ValueError); a column that does not vary keeps its own
+    units in the normalisation (`dynamics.encoding.Normaliser.fit`), so the model's σ stays honest there.
     """
     x, u, x_next = check_dataset(dataset, model.state_dim, model.action_dim)
     n = x.shape[0]
+    distinct = len(np.unique(np.concatenate([x, u], axis=1), axis=0))
+    if distinct < 2:
+        raise ValueError(f"an E-MDN needs at least 2 distinct (x, u) rows to fit, got {n} row(s) with {distinct} "
+                         "distinct: its normalisation and uncertainty would mean nothing")
     n_val = int(round(config.val_fraction * n)) if config.val_fraction > 0 else 0
     n_val = min(max(n_val, 1), n - 1) if config.val_fraction > 0 else 0
     n_tr = n - n_val

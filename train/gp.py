@@ -4,7 +4,7 @@ Every optimiser step factorises one N × N kernel matrix per output: O(N³) time
 with N = min(n, max_points). At N = 500 a step takes ~0.1 s on a 2-core CPU, at N = 2500 (the
 thesis's data set) ~100× that; hence the subsample. Inputs and outputs are standardised first, and
 the hyperparameters start at ℓ = 1, s² = 1, σ_n² = 0.1 in those units (a column that does not vary in the
-data is left in its own units: `honest_normaliser`).
+data is left in its own units: `dynamics.encoding.Normaliser.fit`).
 """
 
 from __future__ import annotations
@@ -27,17 +27,6 @@ def _check_int(name: str, v, low: int) -> None:
         raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
 
 
-def honest_normaliser(v: np.ndarray) -> Normaliser:
-    """`Normaliser.fit(v)` (v: (n, d)) with a column that does not vary (std <= 1e-6·max(1, |mean|)) left in
-    raw units (std 1) instead of divided by the floor 1e-6: the GP's variances are scaled back by std², so
-    that floor would make it claim σ ≈ 1e-6 of that output everywhere (and an input that is constant in the
-    data would count a change of 1e-6 as far from every datum)."""
-    norm = Normaliser.fit(v)
-    std = np.std(np.asarray(v, np.float64), axis=0)
-    flat = std <= 1e-6 * np.maximum(1.0, np.abs(np.asarray(norm.mean, np.float64)))
-    return Normaliser(norm.mean, jnp.where(jnp.asarray(flat), 1.0, norm.std).astype(jnp.float32))
-
-
 def fit(
     x: Array,
     y: Array,
@@ -58,8 +47,8 @@ def fit(
     (per step, nats per point, summed over outputs), "points", "seconds".
 
     Degenerate data: fewer than 2 distinct input rows is refused (ValueError); a column that does not vary
-    is not normalised (`honest_normaliser`), so a constant output keeps a noise σ >= sqrt(min_noise) in
-    its own units rather than 1e-6 of them. steps, max_points: integers (steps >= 0, max_points >= 2);
+    is not normalised (`dynamics.encoding.Normaliser.fit`), so a constant output keeps a noise
+    σ >= sqrt(min_noise) in its own units rather than 1e-6 of them. steps, max_points: integers (steps >= 0, max_points >= 2);
     learning_rate, min_noise > 0 and jitter >= 0, finite.
     """
     x, y = np.asarray(x, np.float32), np.asarray(y, np.float32)
@@ -85,7 +74,7 @@ def fit(
     if distinct < 2:
         raise ValueError(f"a GP needs at least 2 distinct input points to fit its hyperparameters, got {n} "
                          f"point(s) with {distinct} distinct input(s)")
-    in_norm, out_norm = honest_normaliser(x), honest_normaliser(y)
+    in_norm, out_norm = Normaliser.fit(x), Normaliser.fit(y)
     z, t = in_norm.apply(jnp.asarray(x)), out_norm.apply(jnp.asarray(y))
     log_min_noise = float(np.log(min_noise))
 
