@@ -31,11 +31,12 @@ def no_work(monkeypatch, tmp_path_factory):
     monkeypatch.setattr("train.commands.bench.benchmarks_dir", lambda: bench)
     import sims.push
     import train.checkpoint
+    import train.experiments.two_link as tl
     import train.experiments.impedance as ie
     import train.experiments.push as pe
     import train.sweep as sw
 
-    for obj, name in ((sims.push, "collect"), (pe, "run_experiments"), (pe, "lesion_model"), (ie, "run_experiment"),
+    for obj, name in ((sims.push, "collect"), (tl, "h1"), (pe, "run_experiments"), (pe, "lesion_model"), (ie, "run_experiment"),
                       (sw, "run_sweep"), (sw, "push_target"), (sw, "impedance_target"), (tdata, "load_dataset"),
                       (train.checkpoint, "load_model"), (train.checkpoint, "read_header")):
         monkeypatch.setattr(obj, name, _boom)
@@ -158,9 +159,10 @@ def test_every_command_checks_its_outputs_before_the_work(tmp_path, capsys, no_w
         (["sweep", "impedance", "--param", "k_free=100,200", "--out", str(f)], "is an existing file"),
         (["bench", "--out", str(d)], "is an existing folder"),
         (["demo", "--out", str(f)], "is an existing file"),
+        (["two-link", "--out", str(f)], "is an existing file"),
     ]
     # a file the command writes inside its folder is an existing folder there
-    for sub, argv in (("h1.json", ["push"]), ("impedance_spring.json", ["impedance", "--task", "spring"]),
+    for sub, argv in (("h1.json", ["push"]), ("config.toml", ["two-link"]), ("impedance_spring.json", ["impedance", "--task", "spring"]),
                       ("sweep.csv", ["sweep", "push", "--param", "gamma=0,1"])):
         folder = tmp_path / f"out_{argv[0]}"
         (folder / sub).mkdir(parents=True)

@@ -42,7 +42,7 @@ def run(args) -> int:
     from train.data import check_output_dir
     from train.experiments.two_link import RESULT_FILE
 
-    check_output_dir(args.out, files=(RESULT_FILE,))
+    check_output_dir(args.out, files=(RESULT_FILE, "config.toml"))
 
     from train.experiments.two_link import TwoLinkSetup, h1
 
