@@ -190,7 +190,8 @@ def train_gp(ds, setup: PushSetup, key):
     from train.gp import fit_dynamics
 
     model = GP(3, 1, angle_dims=(2,))
-    state, history = fit_dynamics(model, ds, key, steps=setup.gp_steps, max_points=setup.gp_points)
+    state, history = fit_dynamics(model, ds, key, steps=setup.gp_steps, max_points=setup.gp_points,
+                                  progress=setup.progress)
     return as_forward_model(state), history
 
 
