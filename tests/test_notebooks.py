@@ -58,10 +58,15 @@ def test_notebook_runs_top_to_bottom(path, tmp_path, monkeypatch):
     work = tmp_path / "work"
     work.mkdir()
     nb = nbformat.read(path, as_version=4)
-    client = nbclient.NotebookClient(nb, km=_kernel_manager(tmp_path), timeout=CELL_TIMEOUT_S,
+    km = _kernel_manager(tmp_path)
+    client = nbclient.NotebookClient(nb, km=km, timeout=CELL_TIMEOUT_S,
                                      resources={"metadata": {"path": str(work)}})
     t0 = time.perf_counter()
-    client.execute()  # raises CellExecutionError (with the cell's traceback) on any error
+    try:
+        client.execute()  # raises CellExecutionError (with the cell's traceback) on any error
+    finally:  # nbclient leaves a kernel it did not create running (it kept ~10 % of a core each until exit)
+        if km.has_kernel:
+            km.shutdown_kernel(now=True)
     elapsed = time.perf_counter() - t0
     last_code = [c for c in nb.cells if c.cell_type == "code"][-1]
     text = "".join(o.get("text", "") for o in last_code.outputs if o.get("output_type") == "stream")
