@@ -21,7 +21,7 @@ class PushRun:
 
 def schema():
     from train.config import Part, Schema
-    from train.experiments.push_scenario import PushSetup
+    from train.experiments.push_scenario import REALITIES, PushSetup
     from train.tasks import PUSH_PRESETS, push_preset
 
     return Schema("push", [
@@ -30,7 +30,8 @@ def schema():
         Part("planner", push_preset("tuned").config,
              title="planner (mppi.MPPIConfig; defaults: the tuned preset's, --preset thesis changes them; H2 plans "
                    "with sigma_at=input, H3 with its early stop: patience 2, tol 0.01, atol 0.1, iterations 10)"),
-    ], choices={"experiment": EXPERIMENT_CHOICES, "preset": PUSH_PRESETS, "planner.sigma_at": ("predicted", "input")})
+    ], choices={"experiment": EXPERIMENT_CHOICES, "preset": PUSH_PRESETS, "planner.sigma_at": ("predicted", "input"),
+                "reality": REALITIES})
 
 
 def add_arguments(p) -> None:

@@ -34,9 +34,9 @@ from mppi.mppi import MPPIConfig
 from mppi.runner import summarize
 from sims.push import PushWorld, collect
 from train.experiments.push_plots import contrast_episode, heat_grid, plot_episodes
-from train.experiments.push_scenario import (LesionModel, PushSetup, collect_data, crossing_pairs, h1_world,
-                                             lesion_model, lesion_region, make_planner, path_sigma_fn, random_pairs,
-                                             run_batch, train_emdn, train_gp)
+from train.experiments.push_scenario import (LesionModel, PushSetup, collect_data, crossing_pairs, fit_friction,
+                                             h1_world, h2_reality, lesion_model, lesion_region, make_planner,
+                                             path_sigma_fn, random_pairs, run_batch, train_emdn, train_gp)
 from train.logs import stage
 from train.stats import with_intervals
 
@@ -226,18 +226,40 @@ def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
 
 # ------------------------------------------------------------------------------------------------- H2
 def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) -> dict:
-    """H2: physics model with the default table friction vs GP and E-MDN trained on reality's pushes."""
+    """H2: mis-specified physics vs GP and E-MDN trained on reality's pushes (`setup.reality`).
+
+    "simplified": reality is the simplified world with `h2_friction`, the physics model the same world with
+    the default friction. "contact": reality is `sims.push_contact.PushContactWorld` (a pusher body, MuJoCo
+    contacts), and there are two physics models, the simplified world with the default friction and with its
+    friction fitted (bisection) to the mean travel of reality's training pushes.
+    """
     import jax
 
     key = jax.random.key(setup.seed) if key is None else key
     folder = Path(out) if out is not None else None
-    reality = PushWorld(replace(setup.world, friction=setup.h2_friction))
+    reality = h2_reality(setup)
+    contact = setup.reality == "contact"
     # the physics model: the setup's configuration (other friction); settle 0.4 s instead of 1 s (the box
     # is at rest after < 0.3 s, see sims.push), which cuts its cost per prediction by 30 % and changes nothing
-    physics = PushWorld(replace(setup.world, settle_time=0.4)).forward_model()
+    physics_cfg = replace(setup.world, settle_time=0.4)
+    physics = PushWorld(physics_cfg).forward_model()
     k_data, k_emdn, k_gp, k_pairs, k_ep = (jax.random.fold_in(key, i) for i in (11, 12, 13, 14, 15))
-    with stage(f"H2: collect {setup.n_data} pushes of reality (friction {setup.h2_friction:g})", _log):
+    label = "contact world" if contact else f"friction {setup.h2_friction:g}"
+    with stage(f"H2: collect {setup.n_data} pushes of reality ({label})", _log):
         ds = collect_data(reality, setup, k_data)
+    models = {f"physics (friction {setup.world.friction:g})" if contact else "physics (mis-specified friction)": physics}
+    extra = {}
+    if contact:
+        travel = float(np.linalg.norm(np.asarray(ds.x_next[:, :2] - ds.x[:, :2]), axis=-1).mean())
+        with stage("H2: fit the physics model's friction to reality's mean travel", _log) as info:
+            n = min(512, setup.n_data)
+            mu, fitted_travel = fit_friction(physics_cfg, ds.x[:n], ds.u[:n], travel)
+            info["friction"] = f"{mu:.4f}"
+        models[f"physics (friction fitted: {mu:.3f})"] = PushWorld(replace(physics_cfg, friction=mu)).forward_model()
+        extra = {"reality": "contact", "reality_mean_travel_train_m": travel, "fitted_friction": mu,
+                 "fitted_mean_travel_m": fitted_travel,
+                 "contact_world": {"pusher_friction": reality.pusher_friction, "pusher_mass": reality.pusher_mass,
+                                   "timestep": reality.timestep}}
     t0 = time.perf_counter()
     with stage(f"H2: fit the E-MDN ({setup.fit_epochs} epochs at most)", _log) as info:
         emdn, params, hist = train_emdn(ds, setup, k_emdn)
@@ -248,14 +270,16 @@ def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) 
         gp, gp_hist = train_gp(ds, setup, k_gp)
     gp_s = time.perf_counter() - t0
     # γ = 0: no lesion here; H2 is about how well each model predicts reality. The same planner for all
-    # three; for the physics model (zero variance) its R sampled rollouts would all be the same rollout,
+    # models; for a physics model (zero variance) its R sampled rollouts would all be the same rollout,
     # so it runs with R = 1, which gives identical costs at 1/R of the cost (~130 MJX steps a prediction).
-    cfg, task = setup.planner(sigma_at="input"), setup.task(reality, gamma=0.0)
+    # The task needs the table and the holes only: the simplified world of reality's configuration.
+    cfg, task = setup.planner(sigma_at="input"), setup.task(PushWorld(reality.config), gamma=0.0)
     starts, goals = random_pairs(setup, k_pairs)
-    models = {"physics (mis-specified friction)": physics, "GP (reality data)": gp, "E-MDN (reality data)": emdn.bind(params)}
+    physics_fns = list(models.values())
+    models |= {"GP (reality data)": gp, "E-MDN (reality data)": emdn.bind(params)}
     results, rows = {}, []
     for name, fn in _arms("H2", models, setup):
-        planner = make_planner(fn, task, replace(cfg, rollouts=1) if fn is physics else cfg)
+        planner = make_planner(fn, task, replace(cfg, rollouts=1) if fn in physics_fns else cfg)
         with _arm("H2", name, setup, setup.h2_episodes) as info:
             res = run_batch(reality, planner, setup, starts, goals, k_ep)
             info["success"] = f"{float(np.mean(np.asarray(res.success))):.0%}"
@@ -265,9 +289,9 @@ def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) 
     errors = one_step_errors(models, test)
     result = _header("h2", setup, cfg, task)
     result.update(
-        reality_friction=setup.h2_friction, physics_model_friction=setup.world.friction,
+        reality_friction=reality.config.friction, physics_model_friction=setup.world.friction,
         one_step_error_m=errors, fit_s={"emdn": emdn_s, "gp": gp_s}, gp_points=setup.gp_points,
-        arms={name: s for name, s in rows},
+        arms={name: s for name, s in rows}, **extra,
     )
     if folder is not None:
         grid = heat_grid(emdn.bind(params), reality.config.table_size)

@@ -18,6 +18,8 @@ import numpy as np
 from sims.push import Circle, PushConfig, PushWorld
 from train.tasks import PUSH_PRESETS, planner_config, push_task
 
+REALITIES = ("simplified", "contact")  # H2's reality: sims.push.PushWorld or sims.push_contact.PushContactWorld
+
 
 @dataclass(frozen=True)
 class PushSetup:
@@ -30,7 +32,10 @@ class PushSetup:
     subsample and optimiser steps. h2_friction: reality's table friction in H2 (the physics model keeps
     `PushConfig().friction`); h2_min_distance: H2 start–goal distance at least this; h2_episodes: H2's
     pairs (fewer: the physics model simulates ~130 MJX steps per prediction); h3_latency_episodes: H3
-    episodes also timed one at a time (0: skip). preset/gamma:
+    episodes also timed one at a time (0: skip). reality: H2's reality, "simplified" (`sims.push.PushWorld`
+    with `h2_friction`) or "contact" (`sims.push_contact.PushContactWorld`: a pusher body and MuJoCo contacts,
+    table friction `sims.push_contact.CONTACT_FRICTION`; its physics models are then the simplified world with
+    the default friction and with its friction fitted to reality's mean travel). preset/gamma:
     planner preset and its γ (None: the preset's). waypoints/waypoint_tol: Algorithm 2's path;
     path_margin (m): the σ map that Algorithm 2 optimises over is blurred by a Gaussian of this std, the
     follower's tracking error (a push moves the box 0.16-1 m), so the path keeps off the lesion's edge.
@@ -52,6 +57,7 @@ class PushSetup:
     h2_min_distance: float = 3.0
     h2_episodes: int = 16
     h3_latency_episodes: int = 4
+    reality: str = "simplified"
     preset: str = "tuned"
     gamma: float | None = None
     waypoints: int = 24
@@ -83,6 +89,8 @@ class PushSetup:
         if not (r < self.pair_radius and 0.3 <= cx - self.pair_radius and cx + self.pair_radius <= w - 0.3
                 and 0.3 <= cy - self.pair_radius and cy + self.pair_radius <= d - 0.3):
             raise ValueError(f"pair_radius {self.pair_radius} must exceed the lesion radius and keep pairs on the table")
+        if self.reality not in REALITIES:
+            raise ValueError(f"reality must be one of {REALITIES}, got {self.reality!r}")
         if self.preset not in PUSH_PRESETS:
             raise ValueError(f"preset must be one of {PUSH_PRESETS}, got {self.preset!r}")
         if self.gamma is not None and not (self.gamma >= 0 and math.isfinite(self.gamma)):
@@ -164,6 +172,38 @@ def collect_data(world, setup: PushSetup, key, lesions=()):
     from sims.push import collect
 
     return collect(world, key, setup.n_data, lesions=lesions)
+
+
+def h2_reality(setup: PushSetup):
+    """H2's reality: the simplified world with `h2_friction`, or the contact world (`setup.reality`)."""
+    if setup.reality == "contact":
+        from sims.push_contact import CONTACT_FRICTION, PushContactWorld
+
+        return PushContactWorld(replace(setup.world, friction=CONTACT_FRICTION))
+    return PushWorld(replace(setup.world, friction=setup.h2_friction))
+
+
+def mean_travel(world, x, u) -> float:
+    """Mean distance (m) the box's centre moves in `world`'s pushes from x (n, 3) with u (n, 1)."""
+    from sims.push import batched_step
+
+    xn = np.asarray(batched_step(world)(x, u))
+    return float(np.linalg.norm(xn[:, :2] - np.asarray(x)[:, :2], axis=-1).mean())
+
+
+def fit_friction(config: PushConfig, x, u, travel: float, bounds=(0.2, 0.8), iters: int = 8) -> tuple[float, float]:
+    """The simplified world's table friction whose mean travel over the pushes (x (n, 3), u (n, 1)) is
+    `travel` (m), by bisection in `bounds` (travel falls as friction rises); returns (friction, its travel).
+    Each probe compiles a world (friction is a compile-time constant of `PushWorld`)."""
+    lo, hi = bounds
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        if mean_travel(PushWorld(replace(config, friction=mid)), x, u) > travel:
+            lo = mid
+        else:
+            hi = mid
+    mu = 0.5 * (lo + hi)
+    return mu, mean_travel(PushWorld(replace(config, friction=mu)), x, u)
 
 
 def push_emdn(world: PushConfig | None = None) -> "EMDN":
