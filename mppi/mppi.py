@@ -36,10 +36,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
 
-from dynamics.protocol import Prediction, as_prediction, check_finite, check_last_dim, is_concrete
+from dynamics.protocol import check_finite, check_last_dim, is_concrete
+from mppi import core
 from mppi.task import Task
 
-_BIG = 1e30  # cost given to a rollout whose cost is NaN/inf, so it gets zero weight
+_BIG = core.BIG_COST  # cost given to a rollout whose cost is NaN/inf, so it gets zero weight
 
 
 @dataclasses.dataclass(frozen=True)
@@ -260,9 +261,8 @@ class MPPI:
         self.sample_fn = sample_fn
         du = task.action_dim
         config.std(du)  # refuses a noise_std of the wrong size
-        self._u_min = jnp.asarray(task.u_min if task.u_min is not None else (-jnp.inf,) * du, jnp.float32)
-        self._u_max = jnp.asarray(task.u_max if task.u_max is not None else (jnp.inf,) * du, jnp.float32)
-        self._u_init = jnp.asarray(task.u_init, jnp.float32)
+        self._bounds = core.task_bounds(task)
+        self._u_min, self._u_max, self._u_init = self._bounds.lo, self._bounds.hi, self._bounds.init
         self._sample_sharding = None
         if config.shard_samples and len(jax.local_devices()) > 1:
             from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -279,6 +279,12 @@ class MPPI:
     def default_params(self) -> MPPIParams:
         """`MPPIParams` with the config's defaults."""
         return self.config.params(self.task.action_dim)
+
+    def check_params(self, params: MPPIParams) -> None:
+        """`check_params` (the `mppi.core.Planner` protocol)."""
+        if not isinstance(params, MPPIParams):
+            raise ValueError(f"params must be MPPIParams, got {type(params).__name__}")
+        check_params(params)
 
     def default_cost(self, goal: Array | None = None) -> Any:
         """The task's cost parameters with their defaults (and `goal` (dx,) if given)."""
@@ -318,67 +324,14 @@ class MPPI:
         return x
 
     # --------------------------------------------------------------------------------------- rollouts
-    def _predict(self, x: Array, u: Array) -> Prediction:
-        return jax.vmap(lambda xi, ui: as_prediction(self.model(xi, ui)))(x, u)
-
-    def _sigma(self, pred: Prediction) -> Array:
-        return self.task.sigma(pred)
-
     def rollout_costs(self, x0: Array, v: Array, cost: Any, key: Array, risk: float | Array = 0.0) -> Array:
         """Cost S (eq. 3.6) of each control sequence. x0: (dx,); v: (N, T, du); cost: the task's cost
-        parameters -> (N,).
-
-        Deterministic (mean propagation) unless `config.rollouts > 1` or a `sample_fn` is set; then R
-        sampled rollouts per sequence, costed by mean + risk·std over them. `key` drives the sampling; the
-        r-th rollout of every sequence uses the same draws (common random numbers).
-        """
+        parameters -> (N,). `mppi.core.rollout_costs` with this planner's model, task and config:
+        deterministic (mean propagation) unless `config.rollouts > 1` or a `sample_fn` is set; then R
+        sampled rollouts per sequence (common random numbers), costed by mean + risk·std over them."""
         cfg = self.config
-        n, T, du = v.shape
-        R = cfg.rollouts
-        sampling = self.sample_fn is not None or R > 1
-        if not sampling:
-            R = 1
-        dx = self.task.state_dim
-        x = jnp.broadcast_to(x0, (n * R, dx))
-        vt = jnp.repeat(v, R, axis=0) if R > 1 else v  # (n*R, T, du)
-        vt = jnp.swapaxes(vt, 0, 1)  # (T, n*R, du)
-        lookahead = cfg.sigma_at == "predicted"
-        if lookahead:  # one more model call, at x_T, for the uncertainty there (its action: the last one)
-            vt = jnp.concatenate([vt, vt[-1:]], axis=0)
-        steps = vt.shape[0]
-        keys = jax.random.split(key, steps)
-
-        def body(x, inp):
-            u_t, k_t = inp
-            if self.sample_fn is not None:
-                ks = jax.random.split(k_t, R)[jnp.arange(n * R) % R]  # rollout r: the same key for every sequence
-                out = jax.vmap(self.sample_fn)(ks, x, u_t)
-                if isinstance(out, Prediction):
-                    x_next, sigma = out.mean, self._sigma(out)
-                else:
-                    x_next, sigma = jnp.asarray(out), self._sigma(self._predict(x, u_t))
-            else:
-                pred = self._predict(x, u_t)
-                sigma = self._sigma(pred)
-                x_next = pred.mean
-                if sampling:  # rollout r: the same standard-normal draw for every sequence
-                    eps = jnp.tile(jax.random.normal(k_t, (R, dx), x_next.dtype), (n, 1))
-                    x_next = x_next + jnp.sqrt(jnp.maximum(pred.var, 0.0)) * eps
-            return x_next, (x_next, sigma)
-
-        _, (xs, sig) = lax.scan(body, x, (vt, keys), unroll=min(cfg.unroll, steps))
-        # xs[j] = x_{j+1}; sig[j] = σ of the model at x_j
-        sig = sig[1:] if lookahead else sig  # σ at x_{j+1} (the predicted state) or at x_j (the input)
-        xs, vt = xs[:T], vt[:T]
-        run = jax.vmap(jax.vmap(self.task.running_cost, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, None))
-        S = jnp.sum(run(xs, vt, sig, cost), axis=0)
-        xT = xs[-1]
-        S = S + jax.vmap(self.task.terminal_cost, in_axes=(0, None))(xT, cost)
-        S = jnp.nan_to_num(S.astype(jnp.float32), nan=_BIG, posinf=_BIG, neginf=-_BIG)
-        if R > 1:
-            S = S.reshape(n, R)
-            S = jnp.mean(S, axis=1) + risk * jnp.std(S, axis=1)
-        return S
+        return core.rollout_costs(self.model, self.task, x0, v, cost, key, rollouts=cfg.rollouts, risk=risk,
+                                  sigma_at=cfg.sigma_at, unroll=cfg.unroll, sample_fn=self.sample_fn)
 
     def trajectory_cost_pure(self, x0: Array, controls: Array, cost: Any, key: Array) -> Array:
         """Cost (eq. 3.6) of one control sequence (T, du) from x0 (dx,) under the task's cost parameters:
@@ -402,13 +355,7 @@ class MPPI:
 
     def predict_trajectory(self, x0: Array, controls: Array) -> tuple[Array, Array]:
         """Mean-propagated states (T + 1, dx) and σ (T,) of one sequence (T', du) from x0 (dx,)."""
-        def body(x, u):
-            pred = as_prediction(self.model(x, u))
-            return pred.mean, (pred.mean, self._sigma(pred))
-
-        x0 = jnp.asarray(x0, jnp.float32)
-        _, (xs, sig) = lax.scan(body, x0, jnp.asarray(controls, jnp.float32))
-        return jnp.concatenate([x0[None], xs], 0), sig
+        return core.predict_trajectory(self.model, self.task, x0, controls)
 
     # --------------------------------------------------------------------------------------- decision
     def _iteration(self, x0, u, lam, k_noise, k_roll, cost, params):
@@ -436,9 +383,7 @@ class MPPI:
 
     def wrap(self, u: Array) -> Array:
         """Map actions onto [u_min, u_max) periodically (for the task's `periodic_actions`). (..., du) -> (..., du)."""
-        period = self._u_max - self._u_min
-        w = self._u_min + jnp.mod(u - self._u_min, period)
-        return jnp.where(w >= self._u_max, self._u_min, w)  # float rounding of a tiny negative offset
+        return core.wrap(u, self._bounds)
 
     def step_pure(self, state: MPPIState, x: Array, params: MPPIParams) -> tuple[Array, MPPIState, MPPIInfo]:
         """One decision from pose x (dx,): (u (du,), new state, info). Pure; jit/vmap/grad-able (grad only
@@ -487,7 +432,7 @@ class MPPI:
         ok = params_valid(params)
         action = jnp.where(ok, u[0], jnp.nan)
         best, mean = jnp.where(ok, best, jnp.nan), jnp.where(ok, mean, jnp.nan)
-        shifted = jnp.concatenate([u[1:], self._u_init[None]], axis=0)
+        shifted = core.shift(u, self._u_init)
         new_state = MPPIState(u=shifted, key=next_key, temperature=lam, cost=state.cost)
         info = MPPIInfo(best_cost=best, mean_cost=mean, iterations=iters, temperature=lam,
                         best_history=bh, temperature_history=lh, controls=u)

@@ -5,8 +5,10 @@ the "reality" (e.g. `sims.PushWorld.step` or `sims.MJXWorld.step`, pure and vmap
 resulting state back, for up to `max_steps` steps (`lax.scan`); episodes are `vmap`ped. An episode ends
 (and its state freezes) when the planner's task says the goal is reached (`task.reached(x, goal)`:
 success) or the state has failed (`task.failed(x)`, e.g. the box in a hole, or a non-finite state from
-the world: failure; so is a non-finite action, which `MPPI.step_pure` returns for traced parameters that
-`mppi.mppi.check_params` would refuse, e.g. λ ≤ 0 in a sweep). In Algorithm-2 mode (an `uncertainty_fn` and
+the world: failure; so is a non-finite action, which a planner's `step_pure` returns for traced parameters that
+its `check_params` would refuse, e.g. λ ≤ 0 in a sweep). Any planner of the family (`mppi.core.Planner`: MPPI,
+CEM, iCEM, predictive sampling, SMPPI) plans the episodes and follows Algorithm 2's waypoints. In Algorithm-2
+mode (an `uncertainty_fn` and
 a `PathConfig` given) each episode first optimises a low-uncertainty path over the task's position
 (`task.position_dims`, within `task.position_bounds` unless the path config has bounds of its own), then the planner follows its
 waypoints with the task's uncertainty cost off (`task.without_uncertainty`): its goal is the current
@@ -31,7 +33,7 @@ from jax import Array, lax
 
 from dynamics.compile import cached
 from dynamics.protocol import check_finite
-from mppi.mppi import MPPI, MPPIParams, check_params
+from mppi.core import Planner, check_planner
 from mppi.path import PathConfig, check_in_bounds, optimize_path_pure
 
 
@@ -104,7 +106,7 @@ def _steps(max_steps, max_pushes) -> int:
 
 def make_episode(
     world_step: Callable,
-    planner: MPPI,
+    planner: Planner,
     max_steps: int | None = None,
     *,
     uncertainty_fn: Callable | None = None,
@@ -114,14 +116,13 @@ def make_episode(
 ) -> Callable:
     """The pure single-episode function `episode(start (dx,), goal (dx,), key, params, cost, replay=None)`.
 
-    world_step(x (dx,), u (du,)) -> x' (dx,). params: `MPPIParams`; cost: the task's cost parameters
-    (their goal is set from `goal`). Algorithm-2 mode when both uncertainty_fn (positions (..., 2) -> σ
+    world_step(x (dx,), u (du,)) -> x' (dx,). params: the planner's traced parameters (e.g. `MPPIParams`);
+    cost: the task's cost parameters (their goal is set from `goal`). Algorithm-2 mode when both uncertainty_fn (positions (..., 2) -> σ
     (...)) and path_config are given. `replay` (M + 1, dx): take the next states from there instead of the
     world (used to time planning alone). Randomness: key → (planner key, path key) by `jax.random.split`.
     `max_pushes` is an alias of `max_steps`.
     """
-    if not isinstance(planner, MPPI):
-        raise ValueError(f"planner must be an MPPI, got {type(planner).__name__}")
+    check_planner(planner)
     if not callable(world_step):
         raise ValueError(f"world_step must be callable, got {type(world_step).__name__}")
     if (uncertainty_fn is None) != (path_config is None):
@@ -140,7 +141,7 @@ def make_episode(
     def ended(x):
         return jnp.asarray(task.failed(x), bool) | ~jnp.all(jnp.isfinite(x))
 
-    def episode(start, goal, key, params: MPPIParams, cost: Any, replay=None):
+    def episode(start, goal, key, params: Any, cost: Any, replay=None):
         start = jnp.asarray(start, jnp.float32)
         goal = jnp.asarray(goal, jnp.float32)
         k_plan, k_path = jax.random.split(key)
@@ -192,7 +193,7 @@ def make_episode(
     return episode
 
 
-def make_episode_batch(world_step: Callable, planner: MPPI, max_steps: int | None = None, **kwargs) -> Callable:
+def make_episode_batch(world_step: Callable, planner: Planner, max_steps: int | None = None, **kwargs) -> Callable:
     """`batch(starts (E, dx), goals (E, dx), keys (E,), params, cost, replay=None (E, M + 1, dx)) -> EpisodeBatch`:
     `make_episode` vmapped over episodes (params and cost shared). Pure: jit it, or vmap it over a
     parameter axis (a sweep)."""
@@ -206,7 +207,7 @@ def make_episode_batch(world_step: Callable, planner: MPPI, max_steps: int | Non
     return batch
 
 
-def _run_timed(planner: MPPI, key: tuple, build: Callable, args: tuple) -> tuple[object, float, float]:
+def _run_timed(planner: Planner, key: tuple, build: Callable, args: tuple) -> tuple[object, float, float]:
     """Compile `build()` for these argument shapes (once; kept in the compile cache under the planner) and
     run it; returns (out, compile_s, run_s)."""
     sig = key + tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves(args))
@@ -218,7 +219,7 @@ def _run_timed(planner: MPPI, key: tuple, build: Callable, args: tuple) -> tuple
     return out, compile_s, time.perf_counter() - t0
 
 
-def check_states(name: str, v: Array, planner: MPPI) -> None:
+def check_states(name: str, v: Array, planner: Planner) -> None:
     """Refuse (E, dx) start or goal states that are empty, non-finite or outside the task's position bounds."""
     task = planner.task
     dx = task.state_dim
@@ -235,13 +236,13 @@ def check_states(name: str, v: Array, planner: MPPI) -> None:
 
 def run_episodes(
     world_step: Callable,
-    planner: MPPI,
+    planner: Planner,
     starts: Array,
     goals: Array,
     key: Array,
     max_steps: int | None = None,
     *,
-    params: MPPIParams | None = None,
+    params: Any = None,
     cost: Any = None,
     uncertainty_fn: Callable | None = None,
     path_config: PathConfig | None = None,
@@ -251,16 +252,15 @@ def run_episodes(
 ) -> EpisodeResult:
     """Run E closed-loop episodes in one compiled call and time them.
 
-    world_step(x (dx,), u (du,)) -> x' (dx,) pure and vmappable (the reality); planner: an `MPPI` on its
-    task and model; starts, goals: (E, dx) states; key: PRNG key, split into one key per episode
+    world_step(x (dx,), u (du,)) -> x' (dx,) pure and vmappable (the reality); planner: any `mppi.core.Planner`
+    on its task and model; starts, goals: (E, dx) states; key: PRNG key, split into one key per episode
     (`jax.random.split(key, E)`, so episode e equals `make_episode(...)(starts[e], goals[e], keys[e],
-    params, cost)` run alone); max_steps M (alias max_pushes). params: `MPPIParams` (default the
-    planner's); cost: the task's cost parameters (default the task's; the goal is each episode's).
+    params, cost)` run alone); max_steps M (alias max_pushes). params: the planner's traced parameters
+    (default the planner's); cost: the task's cost parameters (default the task's; the goal is each episode's).
     uncertainty_fn + path_config: Algorithm-2 mode (see module doc). Starts and goals must lie within the
     task's position bounds. measure_planning: also time the decisions alone (see `EpisodeResult`).
     """
-    if not isinstance(planner, MPPI):
-        raise ValueError(f"planner must be an MPPI, got {type(planner).__name__}")
+    check_planner(planner)
     M = _steps(max_steps, max_pushes)
     starts = jnp.asarray(starts, jnp.float32)
     goals = jnp.asarray(goals, jnp.float32)
@@ -269,7 +269,7 @@ def run_episodes(
     if starts.shape != goals.shape:
         raise ValueError(f"starts and goals must have the same shape, got {starts.shape} and {goals.shape}")
     params = planner.default_params() if params is None else params
-    check_params(params)
+    planner.check_params(params)
     cost = planner.default_cost() if cost is None else cost
     # plain numbers in the pytrees (cost._replace(gamma=0.0)) as arrays of their dtype (not weak), so that they
     # have shapes for the compile cache's signature and reuse the executable compiled for arrays

@@ -1,0 +1,177 @@
+"""What every sampling planner shares: rollouts and costs through the task, action bounds, the planner protocol.
+
+A sampling planner (MPPI, CEM, iCEM, predictive sampling, SMPPI) repeats one loop: draw control sequences
+(`mppi.sampling` for the noise, `mppi.controls` for knots), roll them out through the forward model and
+cost them through the task (`rollout_costs`, the one place where the model meets the sample batch), and
+update a distribution over sequences (the planner's own rule, one file each). Between decisions the plan
+is shifted by one step (warm start). The pieces here are pure functions of arrays and static settings, so
+every planner built on them jits, vmaps and differentiates.
+
+`Planner` is the protocol that the episode runner (`mppi.runner`) and Algorithm 2's waypoint follower
+read: `task`, `config.horizon`, `default_params()`, `default_cost()`, `check_params(params)`,
+`init(key, params=, cost=)` and `step_pure(state, x, params) -> (u, state, info)`, the state a NamedTuple
+with a `cost` field and the info one with `best_cost` and `iterations`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple, Protocol, runtime_checkable
+
+import jax
+import jax.numpy as jnp
+from jax import Array, lax
+
+from dynamics.protocol import Prediction, as_prediction
+from mppi.task import Task
+
+BIG_COST = 1e30  # cost given to a rollout whose cost is NaN/inf, so that it gets no weight and is no elite
+SIGMA_AT = ("predicted", "input")
+
+
+class Bounds(NamedTuple):
+    """A task's actions as arrays: lo, hi (du,) (±inf where unbounded), init (du,) the neutral action,
+    periodic: the actions are points of a circle of period hi − lo (static)."""
+
+    lo: Array
+    hi: Array
+    init: Array
+    periodic: bool
+
+
+def task_bounds(task: Task) -> Bounds:
+    """The `Bounds` of a task (float32)."""
+    du = task.action_dim
+    lo = jnp.asarray(task.u_min if task.u_min is not None else (-jnp.inf,) * du, jnp.float32)
+    hi = jnp.asarray(task.u_max if task.u_max is not None else (jnp.inf,) * du, jnp.float32)
+    return Bounds(lo, hi, jnp.asarray(task.u_init, jnp.float32), bool(task.periodic_actions))
+
+
+def wrap(u: Array, b: Bounds) -> Array:
+    """Map actions onto [lo, hi) periodically. (..., du) -> (..., du)."""
+    period = b.hi - b.lo
+    w = b.lo + jnp.mod(u - b.lo, period)
+    return jnp.where(w >= b.hi, b.lo, w)  # float rounding of a tiny negative offset
+
+
+def project(u: Array, b: Bounds) -> Array:
+    """Actions made admissible: wrapped round for periodic actions, else clipped to [lo, hi]. (..., du)."""
+    return wrap(u, b) if b.periodic else jnp.clip(u, b.lo, b.hi)
+
+
+def shift(u: Array, fill: Array) -> Array:
+    """The warm start: u (T, du) advanced by one step, its last row `fill` (du,). -> (T, du)."""
+    return jnp.concatenate([u[1:], fill[None]], axis=0)
+
+
+def rollout_costs(model: Callable, task: Task, x0: Array, v: Array, cost: Any, key: Array, *, rollouts: int = 1,
+                  risk: float | Array = 0.0, sigma_at: str = "predicted", unroll: int = 1,
+                  sample_fn: Callable | None = None) -> Array:
+    """Cost S (eq. 3.6) of each control sequence: THE one place where the model is called over the sample batch.
+
+    Every planner's samples reach the model here, a `lax.scan` over the T steps of one vmapped model call
+    over all N·R rollouts (a batched-model protocol belongs in `_predict`, the one call site).
+
+    Args:
+      model: x (dx,), u (du,) -> `Prediction` or a plain next state (dx,) (σ = 0 then).
+      task: the costs (`running_cost`, `terminal_cost`) and σ (`task.sigma`).
+      x0: (dx,) start; v: (N, T, du) admissible control sequences; cost: the task's cost parameters.
+      key: drives trajectory sampling; the r-th rollout of every sequence uses the same draws (common
+        random numbers).
+      rollouts: R; with R > 1 or a `sample_fn`, R sampled rollouts per sequence (x' ~ N(mean, var) of the
+        model's `Prediction`, or sample_fn(key, x, u)), costed by mean + risk·std over the R.
+      sigma_at: "predicted" (σ at x_{j+1}, one more model call at x_T) or "input" (σ at x_j).
+      unroll: scan unroll (speed only).
+
+    .. math:: S = φ(x_T) + Σ_{j<T} r(x_{j+1}, u_j, σ_{j+1}),  S_risk = mean_R(S) + risk·std_R(S)
+
+    Returns (N,) float32; NaN/inf costs become ±1e30 (no weight, never an elite).
+    """
+    n, T, du = v.shape
+    R = rollouts
+    sampling = sample_fn is not None or R > 1
+    if not sampling:
+        R = 1
+    dx = task.state_dim
+    x = jnp.broadcast_to(x0, (n * R, dx))
+    vt = jnp.repeat(v, R, axis=0) if R > 1 else v  # (n*R, T, du)
+    vt = jnp.swapaxes(vt, 0, 1)  # (T, n*R, du)
+    lookahead = sigma_at == "predicted"
+    if lookahead:  # one more model call, at x_T, for the uncertainty there (its action: the last one)
+        vt = jnp.concatenate([vt, vt[-1:]], axis=0)
+    steps = vt.shape[0]
+    keys = jax.random.split(key, steps)
+
+    def body(x, inp):
+        u_t, k_t = inp
+        if sample_fn is not None:
+            ks = jax.random.split(k_t, R)[jnp.arange(n * R) % R]  # rollout r: the same key for every sequence
+            out = jax.vmap(sample_fn)(ks, x, u_t)
+            if isinstance(out, Prediction):
+                x_next, sigma = out.mean, task.sigma(out)
+            else:
+                x_next, sigma = jnp.asarray(out), task.sigma(_predict(model, x, u_t))
+        else:
+            pred = _predict(model, x, u_t)
+            sigma = task.sigma(pred)
+            x_next = pred.mean
+            if sampling:  # rollout r: the same standard-normal draw for every sequence
+                eps = jnp.tile(jax.random.normal(k_t, (R, dx), x_next.dtype), (n, 1))
+                x_next = x_next + jnp.sqrt(jnp.maximum(pred.var, 0.0)) * eps
+        return x_next, (x_next, sigma)
+
+    _, (xs, sig) = lax.scan(body, x, (vt, keys), unroll=min(unroll, steps))
+    # xs[j] = x_{j+1}; sig[j] = σ of the model at x_j
+    sig = sig[1:] if lookahead else sig  # σ at x_{j+1} (the predicted state) or at x_j (the input)
+    xs, vt = xs[:T], vt[:T]
+    run = jax.vmap(jax.vmap(task.running_cost, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, None))
+    S = jnp.sum(run(xs, vt, sig, cost), axis=0)
+    S = S + jax.vmap(task.terminal_cost, in_axes=(0, None))(xs[-1], cost)
+    S = jnp.nan_to_num(S.astype(jnp.float32), nan=BIG_COST, posinf=BIG_COST, neginf=-BIG_COST)
+    if R > 1:
+        S = S.reshape(n, R)
+        S = jnp.mean(S, axis=1) + risk * jnp.std(S, axis=1)
+    return S
+
+
+def _predict(model: Callable, x: Array, u: Array) -> Prediction:
+    """The model over a batch of (x (B, dx), u (B, du)): one vmapped call -> `Prediction` (B, dx)."""
+    return jax.vmap(lambda xi, ui: as_prediction(model(xi, ui)))(x, u)
+
+
+def predict_trajectory(model: Callable, task: Task, x0: Array, controls: Array) -> tuple[Array, Array]:
+    """Mean-propagated states (T + 1, dx) and σ (T,) of one sequence (T, du) from x0 (dx,)."""
+    def body(x, u):
+        pred = as_prediction(model(x, u))
+        return pred.mean, (pred.mean, task.sigma(pred))
+
+    x0 = jnp.asarray(x0, jnp.float32)
+    _, (xs, sig) = lax.scan(body, x0, jnp.asarray(controls, jnp.float32))
+    return jnp.concatenate([x0[None], xs], 0), sig
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """What `mppi.runner` and Algorithm 2's follower need of a planner (MPPI, CEM, iCEM, PS, SMPPI)."""
+
+    task: Task
+    config: Any
+
+    def default_params(self) -> Any: ...
+
+    def default_cost(self, goal: Array | None = None) -> Any: ...
+
+    def check_params(self, params: Any) -> None: ...
+
+    def init(self, key: Array, u_nominal: Array | None = None, goal: Array | None = None,
+             params: Any = None, cost: Any = None) -> Any: ...
+
+    def step_pure(self, state: Any, x: Array, params: Any) -> tuple[Array, Any, Any]: ...
+
+
+def check_planner(planner: Any) -> None:
+    """Refuse what is not a `Planner` (ValueError naming what is missing)."""
+    missing = [n for n in ("task", "config", "default_params", "default_cost", "check_params", "init", "step_pure")
+               if not hasattr(planner, n)]
+    if missing or not isinstance(planner.task, Task):
+        raise ValueError(f"planner must be an mppi planner (MPPI, CEM, ICEM, PredictiveSampling, SMPPI), got "
+                         f"{type(planner).__name__}" + (f" (no {', '.join(missing)})" if missing else ""))

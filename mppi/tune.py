@@ -1,0 +1,244 @@
+"""Autotuning: choose a planner's traced parameters for a task by a vmapped search over episodes.
+
+The objective is `episodes_objective(...)`: for one set of values of named parameters (the planner's
+traced params fields, e.g. MPPI's temperature or CEM's smoothing, and the task's cost fields, e.g. γ),
+a batch of closed-loop episodes (`mppi.runner.make_episode_batch`) and their score
+
+.. math:: \\text{score} = \\text{success} − \\text{failure} − 0.1 · \\overline{\\text{steps}} / M
+
+(rates over the episodes; mean steps applied over all episodes, M the step cap: among equal rates, the
+faster wins). It is pure, so a whole population of parameter sets is one vmapped, compiled call (the
+`sweep` argument: `train.sweep.run_sweep` from the CLI, which shards it over devices; `vmapped` here).
+
+`tune(objective, space, key, method=...)` searches `space` {name: (low, high)}:
+- "random": `budget` uniform draws; "grid": the product of `grid` values per parameter;
+- "cmaes": CMA-ES (evosax's `CMA_ES`) on the unit cube mapped to the box, `generations` × `population`
+  evaluations, each generation one vmapped call.
+The best row of the search is then scored on a held-out objective (other start/goal pairs, other keys),
+beside the planner's defaults there, so the tuned figure is not the tuning figure.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import time
+from typing import Any, Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mppi.core import check_planner
+from mppi.runner import make_episode_batch
+
+METHODS = ("random", "grid", "cmaes")
+
+
+def episodes_objective(world_step: Callable, planner, starts, goals, key, max_steps: int, names, **episode_kw) -> Callable:
+    """`fn(values {name: ()}, key_unused) -> {score, success_rate, failure_rate, steps_mean}` over E episodes.
+
+    world_step, planner, max_steps, episode_kw: as `mppi.runner.make_episode_batch`; starts, goals: (E, dx);
+    key: split into the episodes' keys (the same for every parameter set: common random numbers); names:
+    the tunable names, each a field of the planner's params or of the task's cost parameters (a value is
+    broadcast to the field's shape). Pure and vmappable over `values`."""
+    check_planner(planner)
+    params0, cost0 = planner.default_params(), planner.default_cost()
+    where = {}
+    for name in names:
+        if name in params0._fields:
+            where[name] = "params"
+        elif name in getattr(cost0, "_fields", ()):
+            where[name] = "cost"
+        else:
+            raise ValueError(f"unknown parameter {name!r}: not a field of {type(params0).__name__} "
+                             f"{params0._fields} nor of the task's {type(cost0).__name__} {getattr(cost0, '_fields', ())}")
+    batch = make_episode_batch(world_step, planner, max_steps, **episode_kw)
+    starts, goals = jnp.asarray(starts, jnp.float32), jnp.asarray(goals, jnp.float32)
+    keys = jax.random.split(key, starts.shape[0])
+
+    def fn(values: Mapping[str, Any], key_unused=None) -> dict:
+        trees = {"params": params0, "cost": cost0}
+        for name, v in values.items():
+            old = getattr(trees[where[name]], name)
+            new = jnp.broadcast_to(jnp.asarray(v, jnp.float32), jnp.shape(old)).astype(jnp.float32)
+            trees[where[name]] = trees[where[name]]._replace(**{name: new})
+        res = batch(starts, goals, keys, trees["params"], trees["cost"])
+        succ, fail = jnp.mean(res.success.astype(jnp.float32)), jnp.mean(res.failed.astype(jnp.float32))
+        steps = jnp.mean(res.steps.astype(jnp.float32))
+        return {"score": succ - fail - 0.1 * steps / max_steps, "success_rate": succ, "failure_rate": fail,
+                "steps_mean": steps}
+
+    return fn
+
+
+def check_space(planner, space: Mapping[str, tuple[float, float]]) -> None:
+    """Refuse a search space that the planner would refuse: each name a field of its params (both ends of the
+    range then pass `planner.check_params`) or a non-negative cost weight of its task (not the goal)."""
+    space = _check_space(space)
+    params, cost = planner.default_params(), planner.default_cost()
+    for name, (lo, hi) in space.items():
+        if name in params._fields:
+            for v in (lo, hi):
+                old = getattr(params, name)
+                try:
+                    planner.check_params(params._replace(**{name: jnp.full(jnp.shape(old), v, jnp.float32)}))
+                except ValueError as err:
+                    raise ValueError(f"space[{name!r}] = ({lo:g}, {hi:g}): {err}") from None
+        elif name in getattr(cost, "_fields", ()) and name != "goal":
+            if lo < 0:
+                raise ValueError(f"space[{name!r}]: a cost weight must be >= 0, got low {lo:g}")
+        else:
+            raise ValueError(f"unknown parameter {name!r}: not a field of {type(params).__name__} {params._fields} "
+                             f"nor a cost weight of {type(cost).__name__} {getattr(cost, '_fields', ())}")
+
+
+def vmapped(fn: Callable, table: Mapping[str, np.ndarray], key) -> tuple[dict, dict]:
+    """Evaluate fn(values, key) for every row of table {name: (P,)} in one compiled call on one device:
+    ({metric: (P,)}, {"compile_s", "run_s"}). (`train.sweep.run_sweep` is the same, sharded over devices.)"""
+    args = {k: jnp.asarray(v, jnp.float32) for k, v in table.items()}
+    t0 = time.perf_counter()
+    exe = jax.jit(jax.vmap(fn, in_axes=(0, None))).lower(args, key).compile()
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(exe(args, key))
+    return {k: np.asarray(v) for k, v in out.items()}, {"compile_s": t1 - t0, "run_s": time.perf_counter() - t1}
+
+
+@dataclasses.dataclass
+class TuneResult:
+    """What `tune` found. best: {name: value}; best_score: its tuning score; held_out: metrics of best on the
+    held-out objective; default_held_out: the defaults' there (None without defaults); evaluations: parameter
+    sets tried; history: one row per evaluation ({names..., metrics...}); wall_s: the whole search (s)."""
+
+    method: str
+    best: dict
+    best_score: float
+    held_out: dict | None
+    default_held_out: dict | None
+    evaluations: int
+    history: list
+    wall_s: float
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _check_space(space: Mapping[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
+    if not space:
+        raise ValueError("the search space needs at least one parameter")
+    out = {}
+    for name, bounds in space.items():
+        try:
+            lo, hi = (float(b) for b in bounds)
+        except (TypeError, ValueError):
+            raise ValueError(f"space[{name!r}] must be (low, high), got {bounds!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise ValueError(f"space[{name!r}] must be finite with low < high, got ({lo}, {hi})")
+        out[name] = (lo, hi)
+    return out
+
+
+def _rows(table: Mapping[str, np.ndarray], metrics: Mapping[str, np.ndarray]) -> list[dict]:
+    P = len(next(iter(table.values())))
+    return [{**{k: float(v[i]) for k, v in table.items()}, **{k: float(v[i]) for k, v in metrics.items()}}
+            for i in range(P)]
+
+
+def tune(objective: Callable, space: Mapping[str, tuple[float, float]], key, *, method: str = "random",
+         budget: int = 32, grid: int = 4, generations: int = 4, population: int = 8,
+         held_out: Callable | None = None, defaults: Mapping[str, float] | None = None,
+         sweep: Callable = vmapped, seed: int = 0) -> TuneResult:
+    """Search `space` {name: (low, high)} for the values with the highest `objective` score.
+
+    objective: fn(values {name: ()}, key) -> {"score": (), ...} (e.g. `episodes_objective`), pure and
+    vmappable; key: passed to every evaluation. method: "random" (budget draws, numpy seed `seed`), "grid"
+    (`grid` values per parameter, low to high) or "cmaes" (generations × population, evosax's CMA-ES;
+    key also seeds it). held_out: the same kind of function on other episodes, to score the best (and the
+    `defaults` {name: value}) on. sweep: fn(objective, table, key) -> (metrics, timing), e.g.
+    `train.sweep.run_sweep`. Returns a `TuneResult`.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    for name, v, lo in (("budget", budget, 1), ("grid", grid, 1), ("generations", generations, 1), ("population", population, 4)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise ValueError(f"{name} must be an int >= {lo}, got {v!r}")
+    space = _check_space(space)
+    names = list(space)
+    lo = np.asarray([space[n][0] for n in names], np.float32)
+    hi = np.asarray([space[n][1] for n in names], np.float32)
+    t0 = time.perf_counter()
+    history: list[dict] = []
+    if method in ("random", "grid"):
+        if method == "random":
+            rng = np.random.default_rng(seed)
+            table = {n: rng.uniform(space[n][0], space[n][1], budget).astype(np.float32) for n in names}
+        else:
+            axes = [np.linspace(space[n][0], space[n][1], grid) for n in names]
+            rows = np.asarray(list(itertools.product(*axes)), np.float32)
+            table = {n: rows[:, i] for i, n in enumerate(names)}
+        metrics, _ = sweep(objective, table, key)
+        history = _rows(table, metrics)
+    else:
+        from evosax.algorithms import CMA_ES
+
+        es = CMA_ES(population_size=population, solution=jnp.zeros(len(names)))
+        es_params = es.default_params.replace(std_init=0.3)
+        k_es = jax.random.fold_in(key, 12345)
+        state = es.init(k_es, jnp.full(len(names), 0.5), es_params)
+        for g in range(generations):
+            k_ask, k_tell = jax.random.split(jax.random.fold_in(k_es, g))
+            z, state = es.ask(k_ask, state, es_params)
+            unit = np.clip(np.asarray(z), 0.0, 1.0)
+            table = {n: (lo[i] + unit[:, i] * (hi[i] - lo[i])).astype(np.float32) for i, n in enumerate(names)}
+            metrics, _ = sweep(objective, table, key)
+            score = np.nan_to_num(metrics["score"], nan=-np.inf)
+            penalty = np.sum((np.asarray(z) - unit) ** 2, axis=1)  # pull samples back into the cube
+            state, _ = es.tell(k_tell, z, jnp.asarray(-score + penalty, jnp.float32), state, es_params)
+            history += [{**r, "generation": g} for r in _rows(table, metrics)]
+    scores = np.asarray([r["score"] for r in history])
+    best_row = history[int(np.nanargmax(np.where(np.isfinite(scores), scores, -np.inf)))]
+    best = {n: best_row[n] for n in names}
+    held, default_held = None, None
+    if held_out is not None:
+        rows = [best] + ([dict(defaults)] if defaults else [])
+        table = {n: np.asarray([r[n] for r in rows], np.float32) for n in names}
+        m, _ = sweep(held_out, table, key)
+        held = {k: float(v[0]) for k, v in m.items()}
+        default_held = {k: float(v[1]) for k, v in m.items()} if defaults else None
+    return TuneResult(method=method, best=best, best_score=float(best_row["score"]), held_out=held,
+                      default_held_out=default_held, evaluations=len(history), history=history,
+                      wall_s=time.perf_counter() - t0)
+
+
+# ------------------------------------------------------------------------------------------------
+# The family by name, at equal compute
+# ------------------------------------------------------------------------------------------------
+def planner_classes() -> dict:
+    """{name: planner class} of the family: mppi, cem, icem, ps (predictive sampling), smppi."""
+    from mppi.cem import CEM
+    from mppi.icem import ICEM
+    from mppi.mppi import MPPI
+    from mppi.predictive_sampling import PredictiveSampling
+    from mppi.smppi import SMPPI
+
+    return {"mppi": MPPI, "cem": CEM, "icem": ICEM, "ps": PredictiveSampling, "smppi": SMPPI}
+
+
+def make_planner(name: str, model: Callable, task, base, **overrides):
+    """Planner `name` on model and task with the shapes of `base` (an `mppi.MPPIConfig`): the same samples K,
+    rollouts R, horizon T, iterations P, σ placement and risk — the same K·R·(T + 1)·P model calls per
+    decision — and base's noise std (and for SMPPI its temperature λ₀). overrides: fields of that planner's
+    config (e.g. knots, elite_fraction, beta)."""
+    classes = planner_classes()
+    if name not in classes:
+        raise ValueError(f"planner must be one of {tuple(classes)}, got {name!r}")
+    cls = classes[name]
+    if name == "mppi":
+        return cls(model, task, dataclasses.replace(base, **overrides))
+    common = dict(samples=base.samples, horizon=base.horizon, iterations=base.iterations, rollouts=base.rollouts,
+                  risk=base.risk, sigma_at=base.sigma_at, unroll=base.unroll, include_nominal=base.include_nominal,
+                  noise_std=base.std(task.action_dim))
+    if name == "smppi":
+        common["temperature"] = base.temperature
+    return cls(model, task, cls.Config(**{**common, **overrides}))
