@@ -10,12 +10,17 @@ training distribution ("ratio"; "ratio_core": at states in the ball of half the 
 6-D holds 1/64 of the lesion's volume — most of a 6-D ball lies near its surface; "ratio_deep": at states
 deeper in the lesion than the data's mean nearest-neighbour distance). `--push` adds the push world (2500 MJX pushes around a circle r = 1.5 m at (5, 5),
 `EMDN(3, 1, components=3, angle_dims=(2,))`, the README's `train.report.lesion_contrast` on a 50 × 50 map).
+`--two-link` adds the two-link arm of `train.experiments.two_link` (its 4000 lesioned transitions and fit for
+each seed, `EMDN(4, 2, prior_basis=...)`, 300 epochs; `two_link.lesion_contrast` and the held-out one-step
+end-effector error `two_link.one_step_error`, as its H1 result reports them).
 
     python benchmarks/emdn_lesion.py [--quick] [--dims 3 4 6] [--bases auto spline2 fourier none]
-                                     [--centres 1024] [--widths 0.35] [--seeds 2] [--push] [--out results.json]
+                                     [--centres 1024] [--widths 0.35] [--seeds 2] [--push] [--two-link]
+                                     [--out results.json]
 
-Basis names: "auto" (the default: spline for ≤ 2 prior dims, rbf beyond), "rbf", "spline" (all prior dims,
-`--spline-nodes` per dim), "spline2" (the spline over the first two dims only), "fourier", "none".
+Basis names: "auto" (the default: spline for ≤ 2 prior dims, additive beyond), "rbf", "additive" (rbf plus a
+spline over the pair of dims whose data leave a hole), "spline" (all prior dims, `--spline-nodes` per dim),
+"spline2" (the spline over the first two dims only), "fourier", "none".
 """
 
 from __future__ import annotations
@@ -100,7 +105,7 @@ def _model(d: int, basis: str, centres: int, width: float, spline_nodes: int, hi
         return EMDN(d, 1, prior_basis="spline", prior_dims=(0, 1), **kw)
     if basis == "spline":
         return EMDN(d, 1, prior_basis="spline", prior_nodes=spline_nodes, **kw)
-    if basis in ("auto", "rbf"):
+    if basis in ("auto", "rbf", "additive"):
         return EMDN(d, 1, prior_basis=basis, rbf_centres=centres, rbf_width=width, **kw)
     return EMDN(d, 1, prior_basis=basis, **kw)
 
@@ -131,8 +136,38 @@ def _push(args, config, rows):
             print(benchtools.table(rows[-1:], COLUMNS).splitlines()[-1], flush=True)
 
 
+def _two_link(args, rows):
+    import jax
+
+    from dynamics.emdn import EMDN
+    from train.emdn import FitConfig, fit
+    from train.experiments import two_link as tl
+
+    setup = tl.TwoLinkSetup(n_data=300 if args.quick else 4000, fit_epochs=3 if args.quick else 300)
+    for seed in range(args.seeds):
+        key = jax.random.key(seed)  # as two_link.h1 splits its key: the same data, fit key and scores
+        k_data, k_fit = jax.random.split(jax.random.fold_in(key, 0))
+        k_eval = jax.random.fold_in(key, 3)
+        world = tl.two_link.two_link_world()
+        data = tl.collect_data(setup, k_data, world)
+        for basis in args.bases:
+            model = EMDN(4, 2, prior_basis="spline", prior_dims=(0, 1)) if basis == "spline2" else \
+                EMDN(4, 2, prior_basis=basis)
+            t0 = time.perf_counter()
+            params, hist = fit(model, data, k_fit, FitConfig(max_epochs=setup.fit_epochs, progress=False))
+            fit_s = time.perf_counter() - t0
+            f = jax.jit(model.bind(params))
+            c = tl.lesion_contrast(f, setup, k_eval)
+            err = tl.one_step_error(f, world, setup, jax.random.fold_in(k_eval, 1))
+            rows.append({"system": "two-link", "basis": f"{basis} ({model.prior_basis})", "seed": seed,
+                         "n": setup.n_data, "epochs": hist["epochs"], "fit_s": fit_s, "val_nll": min(hist["val_nll"]),
+                         "inside": c["inside"], "outside": c["outside"], "ratio": c["ratio"],
+                         "tip_error_mm": 1e3 * err["tip_error_m"]})
+            print(benchtools.table(rows[-1:], COLUMNS).splitlines()[-1], flush=True)
+
+
 COLUMNS = ["system", "basis", "seed", "n", "epochs", "fit_s", "val_nll", "inside", "outside", "ratio", "ratio_core",
-           "ratio_deep"]
+           "ratio_deep", "tip_error_mm"]
 
 
 def main(argv=None) -> int:
@@ -147,6 +182,7 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=1)
     p.add_argument("--lesion-fraction", type=float, default=0.1)
     p.add_argument("--push", action="store_true", help="also the push world (spline default vs the rbf variants)")
+    p.add_argument("--two-link", action="store_true", help="also the two-link arm (each --bases entry, --seeds seeds)")
     args = p.parse_args(argv)
 
     import jax
@@ -190,6 +226,8 @@ def main(argv=None) -> int:
                     print(benchtools.table(rows[-1:], COLUMNS).splitlines()[-1], flush=True)
     if args.push:
         _push(args, config, rows)
+    if args.two_link:
+        _two_link(args, rows)
     print(benchtools.table(rows, COLUMNS))
     summary = {}
     for r in rows:

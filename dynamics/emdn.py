@@ -25,11 +25,16 @@ Bayesian linear model g = bᵀw, w ~ N(0, I), observed as 0 with noise variance 
 ≈ 0 near the data and keeps its unit prior spread where there are none, and the members' means disagree
 by ≈ β output stds inside a lesion. `condition_prior` solves L in closed form, once, before training.
 
-Bases (`prior_basis`, default "auto": "spline" for at most `MAX_SPLINE_DIMS` prior dims, "rbf" beyond):
+Bases (`prior_basis`, default "auto": "spline" for at most `MAX_SPLINE_DIMS` prior dims, "additive" beyond):
 "spline" — tensor cubic B-splines on a grid of `prior_nodes` per dim spanning the training positions
 (prior_nodes^P nodes: the push world's 25² = 625); "rbf" — `rbf_centres` Gaussian bumps on a scrambled
 Halton set over the data's box, of width ℓ = rbf_width · J^(−1/P) box sides (`EMDN._rbf_basis`), whose
-size does not grow with P; "fourier" — `fourier_features` random Fourier features of lengthscale
+size does not grow with P; "additive" — the rbf basis plus a 2-D spline of prior_nodes² nodes over the pair
+of prior dims in whose projection the data leave the largest hole (`hole_pair`, chosen when the
+normalisation is set; the spline is off where no pair has a hole of `HOLE_FRACTION` of its cells), so
+g = g_rbf + g_pair: the rbf sees a lesion that is round in all P dims, the pair spline one that is narrow in
+two dims and spans the others (the two-link arm's disc of end-effector positions: a tube in the joint angles
+at every velocity, which J < n bumps over all P dims cannot resolve); "fourier" — `fourier_features` random Fourier features of lengthscale
 `prior_lengthscale` (a global basis); "none" — the plain ensemble of the thesis. The local bases keep a
 lesion's functions untouched by the data around it.
 
@@ -50,11 +55,15 @@ a pure function of (params, x, u). nnx would need split/merge around every vmap 
 # - On 3-, 4-, 6-D synthetic systems (2500 transitions, a ball lesion of 10 % of the volume) a spline over
 #   two of the dims gives 1.2, 0.94, 0.82 (the lesion's projection has data), the plain ensemble 1.07,
 #   0.96, 0.83; see RESULTS.md for the rbf figures that set rbf_centres and rbf_width.
+# - Two-link arm (4-D state, a lesion that is a tube in (q1, q2)): rbf 1.2, a spline over every pair of dims
+#   added to the rbf 1.2 (16 nodes a dim) and 2.0 (25 nodes: J = 4774 > n, the prior no longer vanishes
+#   between the data: 12 mm one-step error); the data's hole pair (additive) 12.4, as a spline over (q1, q2).
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import math
 from typing import NamedTuple
 
@@ -107,11 +116,64 @@ def _jit_method(model: "EMDN", name: str, *args):
     return cached(model, name, lambda: jax.jit(getattr(model, name)))(*args)
 
 
-PRIOR_BASES = ("spline", "rbf", "fourier", "none")
+PRIOR_BASES = ("spline", "rbf", "additive", "fourier", "none")
 """The explicit choices of `EMDN.prior_basis`; the default "auto" picks one of them (see `EMDN`)."""
 
 MAX_SPLINE_DIMS = 2
 """Most prior dims for which "auto" picks the tensor spline (25^P nodes; 25^3 is too many for the J × J solve)."""
+
+
+AUTO_BASIS = "additive"
+"""What "auto" picks beyond `MAX_SPLINE_DIMS` prior dims."""
+
+HOLE_FRACTION = 0.01
+"""The additive basis's pair spline is on where the data leave at least this share of a pair's cells empty
+(beyond the share a uniform spread would leave by chance)."""
+
+
+def hole_pair(z: Array, cells: int) -> tuple[Array, Array]:
+    """The pair of dims in whose 2-D projection the data leave the largest hole.
+
+    Args:
+      z: (n, P) positions in their box [0, 1]^P, P >= 2.
+      cells: cells per dim of the grid the projections are counted on; fewer where the data are too few for
+        ~8 points a cell (g = clip(floor(√(n / 8)), 2, cells)).
+
+    Returns:
+      (pair (2,) int32, hole ()): the pair (i, j) with the largest excess empty share, and that share,
+      hole = (empty cells / g²) − exp(−n / g²) (the second term: the share a uniform spread of n points leaves
+      empty by chance).
+    """
+    n, P = z.shape
+    g = int(min(cells, max(2, math.isqrt(n // 8))))
+    c = jnp.clip(jnp.floor(z * g).astype(jnp.int32), 0, g - 1)
+    pairs = list(itertools.combinations(range(P), 2))
+    empty = jnp.stack([jnp.mean(jnp.zeros((g * g,), jnp.int32).at[c[:, i] * g + c[:, j]].add(1) == 0)
+                       for i, j in pairs])
+    best = jnp.argmax(empty)
+    return jnp.asarray(pairs, jnp.int32)[best], empty[best] - math.exp(-n / g**2)
+
+
+def _tensor_spline(t: Array, n: int) -> tuple[Array, Array]:
+    """Tensor cubic B-spline weights at grid coordinates t: (..., P) (node i at t = i) of an n^P grid.
+
+    Returns (w (..., 4^P), node (..., 4^P)): the non-zero weights, divided by their root sum of squares (a
+    prior Σ_j w_j W_j, W ~ N(0, 1), has unit variance on the grid; off it the weights fall to zero), and their
+    flat node indices.
+    """
+    i = jnp.floor(t)
+    f = t - i
+    w1 = jnp.stack([(1 - f) ** 3, 3 * f**3 - 6 * f**2 + 4, -3 * f**3 + 3 * f**2 + 3 * f + 1, f**3], -1) / 6.0
+    nodes = i[..., None].astype(jnp.int32) + jnp.arange(-1, 3)  # (..., P, 4)
+    w1 = jnp.where((nodes >= 0) & (nodes < n), w1, 0.0)
+    nodes = jnp.clip(nodes, 0, n - 1)
+    w, flat = w1[..., 0, :], nodes[..., 0, :]
+    for d in range(1, t.shape[-1]):  # tensor product over the P dims (static, small)
+        # explicit sizes, not -1: a batch of no queries (0, ...) has no size to infer from
+        w = (w[..., :, None] * w1[..., d, None, :]).reshape(w.shape[:-1] + (w.shape[-1] * w1.shape[-1],))
+        flat = (flat[..., :, None] * n + nodes[..., d, None, :]).reshape(
+            flat.shape[:-1] + (flat.shape[-1] * nodes.shape[-1],))
+    return w * jax.lax.rsqrt(jnp.sum(w**2, axis=-1, keepdims=True) + 1e-12), flat
 
 
 @functools.lru_cache(maxsize=16)
@@ -162,10 +224,10 @@ class EMDN:
       members: M >= 1.  components: K >= 1 per member.  hidden: tanh layer widths.
       angle_dims: state entries that are angles (push world: (2,)).
       prior_basis: basis b(p) of the head + randomized prior over the prior dims (module docstring):
-        "auto" (default; resolved on construction: "spline" for at most 2 prior dims, else "rbf"),
-        "spline", "rbf", "fourier" or "none" (the plain ensemble).
+        "auto" (default; resolved on construction: "spline" for at most 2 prior dims, else "additive"),
+        "spline", "rbf", "additive", "fourier" or "none" (the plain ensemble).
       prior_scale: β, scale of the randomized prior function in output-std units (0: no prior).
-      prior_nodes: spline nodes per prior dim (J = prior_nodes^P, at most 8192).
+      prior_nodes: spline nodes per prior dim (J = prior_nodes^P, at most 8192; "additive": its pair spline's).
       rbf_centres: J, number of RBF centres (a scrambled Halton set over the data's box).
       rbf_width: RBF width ℓ in units of the box side per centre, J^(−1/P) (ℓ = rbf_width · J^(−1/P)).
       fourier_features: J of the Fourier basis.  prior_lengthscale: its lengthscale, state units.
@@ -247,10 +309,12 @@ class EMDN:
             if d not in coding.plain_dims:
                 raise ValueError(f"prior_dims must be non-angle state entries {coding.plain_dims}, got {d}")
         if self.prior_basis == "auto":  # the spline where its P-D grid is small, local RBFs beyond
-            basis = "none" if not dims else "spline" if len(dims) <= MAX_SPLINE_DIMS else "rbf"
+            basis = "none" if not dims else "spline" if len(dims) <= MAX_SPLINE_DIMS else AUTO_BASIS
             object.__setattr__(self, "prior_basis", basis)
         if self.prior_basis != "none" and not dims:
             raise ValueError(f"prior_basis {self.prior_basis!r} needs at least one non-angle state entry")
+        if self.prior_basis == "additive" and len(dims) < 2:
+            raise ValueError(f"prior_basis 'additive' needs at least two prior dims (its spline is over a pair), got {dims}")
         if self.prior_basis == "spline" and self.prior_nodes ** len(dims) > 8192:
             raise ValueError(f"prior_nodes ** {len(dims)} = {self.prior_nodes ** len(dims)} spline nodes is too many "
                              "(at most 8192: the prior is conditioned by a J x J solve); lower prior_nodes")
@@ -280,6 +344,8 @@ class EMDN:
             return self.prior_nodes ** len(self.prior_dims)
         if self.prior_basis == "rbf":
             return self.rbf_centres
+        if self.prior_basis == "additive":
+            return self.rbf_centres + self.prior_nodes**2
         if self.prior_basis == "fourier":
             return self.fourier_features
         return 0
@@ -299,7 +365,7 @@ class EMDN:
         Returns {"net": the trainable MLPs, leading axis M on every leaf; "fixed": unless prior_basis is
         "none", {"prior": W (M, J, dx) ~ N(0, 1), "table": W + L (M, J, dx)} and for "fourier" also
         "omega": (M, P, J), "phase": (M, J); "norm": {"in_mean", "in_std": (F,), "out_mean",
-        "out_std": (dx,), "grid_lo", "grid_step": (P,)}}.
+        "out_std": (dx,), "grid_lo", "grid_step": (P,); "additive" also "pair": (2,) int32, "pair_weight": ()}}.
         """
         M, J, P, dy = self.members, self.basis_size, len(self.prior_dims), self.state_dim
         k_net, k_om, k_ph, k_pr = jax.random.split(key, 4)
@@ -321,6 +387,8 @@ class EMDN:
             "grid_lo": jnp.zeros((P,), jnp.float32),
             "grid_step": jnp.ones((P,), jnp.float32),
         }
+        if self.prior_basis == "additive":
+            norm |= {"pair": jnp.arange(2, dtype=jnp.int32), "pair_weight": jnp.zeros((), jnp.float32)}
         return {"net": net, "fixed": fixed, "norm": norm}
 
     def with_normalisation(self, params: dict, x: Array, u: Array, x_next: Array) -> dict:
@@ -328,7 +396,9 @@ class EMDN:
 
         Inputs: the features' mean and std; outputs: those of the local targets δ = to_local(x, u, Δ). The
         spline grid spans the data's position range, with one node spacing to spare each side; the RBF box
-        ("grid_lo", "grid_step" = its lower corner and side lengths) is the data's position range.
+        ("grid_lo", "grid_step" = its lower corner and side lengths) is the data's position range; the
+        additive basis's pair is `hole_pair`'s on prior_nodes − 3 cells a dim, its weight 1 where the hole
+        holds at least `HOLE_FRACTION` of the cells, else 0.
         """
         c = self.coding
         fin = Normaliser.fit(c.features(x, u))
@@ -339,7 +409,7 @@ class EMDN:
         # flat column: a box of side 1e-6 would put every other position outside it
         flat = hi - lo <= 1e-6 * jnp.maximum(1.0, jnp.abs(lo))
         span, lo = jnp.where(flat, 1.0, hi - lo), jnp.where(flat, lo - 0.5, lo)  # centred on the data
-        if self.prior_basis == "rbf":
+        if self.prior_basis in ("rbf", "additive"):
             grid_lo, step = lo, jnp.maximum(span, 1e-6)
         else:
             step = jnp.maximum(span / (self.prior_nodes - 3), 1e-6)
@@ -352,6 +422,9 @@ class EMDN:
             "grid_lo": grid_lo,
             "grid_step": step,
         }
+        if self.prior_basis == "additive":
+            pair, hole = hole_pair((pos - grid_lo) / step, self.prior_nodes - 3)
+            norm |= {"pair": pair, "pair_weight": (hole >= HOLE_FRACTION).astype(jnp.float32)}
         return {**params, "norm": norm}
 
     # ------------------------------------------------------------------------- normalised internals
@@ -361,22 +434,29 @@ class EMDN:
         Weights are divided by their root sum of squares, so a prior Σ_j w_j W_j with W ~ N(0, 1) has
         unit variance everywhere on the grid; outside the grid the weights fall to zero.
         """
-        n = self.prior_nodes
-        t = (pos - norm["grid_lo"]) / norm["grid_step"]
-        i = jnp.floor(t)
-        f = t - i
-        w1 = jnp.stack([(1 - f) ** 3, 3 * f**3 - 6 * f**2 + 4, -3 * f**3 + 3 * f**2 + 3 * f + 1, f**3], -1) / 6.0
-        nodes = i[..., None].astype(jnp.int32) + jnp.arange(-1, 3)  # (..., P, 4)
-        w1 = jnp.where((nodes >= 0) & (nodes < n), w1, 0.0)
-        nodes = jnp.clip(nodes, 0, n - 1)
-        w, flat = w1[..., 0, :], nodes[..., 0, :]
-        for d in range(1, pos.shape[-1]):  # tensor product over the P dims (static, small)
-            # explicit sizes, not -1: a batch of no queries (0, ...) has no size to infer from
-            w = (w[..., :, None] * w1[..., d, None, :]).reshape(w.shape[:-1] + (w.shape[-1] * w1.shape[-1],))
-            flat = (flat[..., :, None] * n + nodes[..., d, None, :]).reshape(
-                flat.shape[:-1] + (flat.shape[-1] * nodes.shape[-1],))
-        w = w * jax.lax.rsqrt(jnp.sum(w**2, axis=-1, keepdims=True) + 1e-12)
-        return w, flat
+        return _tensor_spline((pos - norm["grid_lo"]) / norm["grid_step"], self.prior_nodes)
+
+    def _pair_basis(self, pos: Array, norm: dict) -> tuple[Array, Array]:
+        """The additive basis's pair spline at raw positions pos: (..., P) -> (w (..., 16), node (..., 16)).
+
+        The 2-D cubic B-spline of `prior_nodes`² nodes over the prior dims norm["pair"] (chosen from the data by
+        `hole_pair`), its grid spanning the data's box with one node spacing to spare each side, its weights of
+        unit root sum of squares (as `_spline_basis`'s) times norm["pair_weight"] (1, or 0 where the data left no
+        hole in any pair); its nodes are numbered from rbf_centres on.
+        """
+        n, pair = self.prior_nodes, norm["pair"]
+        t = (jnp.take(pos, pair, -1) - norm["grid_lo"][pair]) / norm["grid_step"][pair] * (n - 3) + 1.0
+        w, node = _tensor_spline(t, n)
+        return w * norm["pair_weight"], node + self.rbf_centres
+
+    def _dense_basis(self, pos: Array, norm: dict) -> Array:
+        """All J basis functions at raw positions pos: (n, P) -> (n, J) ("rbf" and "additive"; conditioning)."""
+        b = self._rbf_basis(pos, norm)
+        if self.prior_basis == "additive":
+            w, node = self._pair_basis(pos, norm)
+            rows = jnp.arange(pos.shape[0])[:, None]
+            b = jnp.zeros((pos.shape[0], self.basis_size), jnp.float32).at[rows, node].add(w).at[:, : self.rbf_centres].set(b)
+        return b
 
     def _rbf_basis(self, pos: Array, norm: dict) -> Array:
         """Normalised Gaussian RBF features at raw positions pos: (..., P) -> w (..., J).
@@ -403,8 +483,8 @@ class EMDN:
         Spline: the S = 4^P non-zero weights and their node indices; RBF and Fourier: all S = J features,
         node None.
         """
-        if self.prior_basis == "rbf":
-            return self._rbf_basis(pos, norm), None
+        if self.prior_basis in ("rbf", "additive"):
+            return self._dense_basis(pos.reshape(-1, pos.shape[-1]), norm).reshape(pos.shape[:-1] + (-1,)), None
         if self.prior_basis == "fourier":
             phi = jnp.cos(pos @ fixed["omega"] + fixed["phase"]) * math.sqrt(2.0 / self.fourier_features)
             return phi, None
@@ -418,6 +498,10 @@ class EMDN:
     def prior_term(self, fixed: dict, norm: dict, pos: Array) -> Array:
         """ONE member's conditioned prior g_m(p) = b(p)ᵀ(W_m + L_m) at raw positions pos: (..., P) -> (..., dx),
         in normalised output units (before the factor β)."""
+        if self.prior_basis == "additive":  # the RBF's dense part plus the pair splines' gathered nodes
+            w, node = self._pair_basis(pos, norm)
+            return (self._rbf_basis(pos, norm) @ fixed["table"][: self.rbf_centres]
+                    + jnp.sum(w[..., None] * fixed["table"][node], axis=-2))
         w, node = self._basis(fixed, norm, pos)
         if node is None:
             return w @ fixed["table"]
@@ -439,8 +523,8 @@ class EMDN:
         eps = math.sqrt(lam) * jax.random.normal(key, (self.members, x.shape[0], self.state_dim), jnp.float32)
         eps = eps if self.prior_perturb else jnp.zeros_like(eps)
 
-        if self.prior_basis == "rbf":  # one basis for all members: one Gram matrix, one factorisation
-            B = self._rbf_basis(pos, norm)  # (n, J)
+        if self.prior_basis in ("rbf", "additive"):  # one basis for all members: one Gram matrix, one factorisation
+            B = self._dense_basis(pos, norm)  # (n, J)
             chol = jnp.linalg.cholesky(B.T @ B + lam * jnp.eye(J, dtype=jnp.float32))
             W = params["fixed"]["prior"]  # (M, J, dx)
             rhs = jnp.einsum("nj,mnd->mjd", B, jnp.einsum("nj,mjd->mnd", B, W) + eps)
@@ -520,6 +604,10 @@ class EMDN:
                 g = jnp.einsum("...s,...smd->m...d", w, table[node])
             elif self.prior_basis == "rbf":
                 g = jnp.einsum("...j,mjd->m...d", self._rbf_basis(pos, norm), fixed["table"])
+            elif self.prior_basis == "additive":
+                g = jnp.einsum("...j,mjd->m...d", self._rbf_basis(pos, norm), fixed["table"][:, : self.rbf_centres])
+                w, node = self._pair_basis(pos, norm)
+                g = g + jnp.einsum("...s,...smd->m...d", w, jnp.moveaxis(fixed["table"], 0, 1)[node])
             else:
                 g = jax.vmap(self.prior_term, in_axes=(0, None, None))(fixed, norm, pos)
             mu = mu + self.prior_scale * g[..., None, :]

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from dynamics.emdn import EMDN, ensemble_moments, mixture_moments, mixture_nll
+from dynamics.emdn import HOLE_FRACTION, EMDN, ensemble_moments, hole_pair, mixture_moments, mixture_nll
 from dynamics.encoding import StateCoding, wrap_angle
 from train.emdn import FitConfig, adversarial_inputs, fit, member_losses, training_loss
 
@@ -106,9 +106,10 @@ def test_predict_is_eq_3_5_of_the_members_raw_outputs(small):
     np.testing.assert_allclose(pred.epistemic, mean_m.var(0), rtol=1e-3, atol=1e-7)
 
 
-@pytest.mark.parametrize("basis", ["spline", "rbf", "fourier"])
+@pytest.mark.parametrize("basis", ["spline", "rbf", "fourier", "additive"])
 def test_fused_member_evaluation_equals_the_per_member_training_path(basis):
-    model = EMDN(3, 1, members=3, components=2, hidden=(8,), angle_dims=(2,), prior_basis=basis,
+    angles = () if basis == "additive" else (2,)  # additive: a pair of prior dims, (x, y) and θ here
+    model = EMDN(3, 1, members=3, components=2, hidden=(8,), angle_dims=angles, prior_basis=basis,
                  prior_nodes=8, rbf_centres=32, fourier_features=16)
     ds = toy_push(100, seed=4)
     p = prepared(model, ds)
@@ -316,7 +317,7 @@ def test_conditioned_prior_vanishes_at_data_and_keeps_its_spread_in_a_gap():
 
 
 def test_rbf_prior_conditioning_is_the_ridge_solution_and_has_unit_variance():
-    model = EMDN(4, 1, members=2, hidden=(4,), rbf_centres=64, prior_perturb=True)
+    model = EMDN(4, 1, members=2, hidden=(4,), prior_basis="rbf", rbf_centres=64, prior_perturb=True)
     rng = np.random.default_rng(0)
     x = rng.uniform(-1, 1, (150, 4)).astype(np.float32)
     ds = Data(x, rng.uniform(-1, 1, (150, 1)).astype(np.float32), x + 0.1)
@@ -335,14 +336,57 @@ def test_rbf_prior_conditioning_is_the_ridge_solution_and_has_unit_variance():
         np.testing.assert_allclose(B @ table, B @ (W + L), atol=1e-3)  # the prior at the data
 
 
-def test_default_prior_basis_is_the_spline_on_a_2d_position_and_rbf_beyond():
+def _tube_data(n, seed=0):
+    """n states uniform in [−1, 1]^4 less a tube |(x1, x3) − (0.2, −0.3)| < 0.35 (all x0, x2), u ∈ [−1, 1]."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, (3 * n, 4))
+    x = x[np.hypot(x[:, 1] - 0.2, x[:, 3] + 0.3) > 0.35][:n].astype(np.float32)
+    return Data(x, rng.uniform(-1, 1, (n, 1)).astype(np.float32), x + 0.1)
+
+
+def test_hole_pair_finds_the_pair_of_dims_that_a_tube_lesion_empties():
+    x = _tube_data(3000).x
+    z = (x - x.min(0)) / (x.max(0) - x.min(0))
+    pair, hole = hole_pair(jnp.asarray(z), 22)
+    assert tuple(np.asarray(pair)) == (1, 3)
+    # the tube's cross-section: π 0.35² / 2² ≈ 9.6 % of the (x1, x3) square, less its boundary cells
+    assert 0.05 < float(hole) < 0.1
+    full = np.random.default_rng(1).uniform(0, 1, (3000, 4)).astype(np.float32)  # no hole: chance level
+    assert abs(float(hole_pair(jnp.asarray(full), 22)[1])) < 2e-3 < HOLE_FRACTION
+
+
+def test_additive_prior_is_the_ridge_solution_and_its_pair_spline_keeps_the_tube_uncertain():
+    model = EMDN(4, 1, members=2, hidden=(4,), rbf_centres=64, prior_basis="additive")  # 25² pair nodes
+    ds = _tube_data(1500)
+    p = prepared(model, ds)
+    assert tuple(np.asarray(p["norm"]["pair"])) == (1, 3) and float(p["norm"]["pair_weight"]) == 1.0
+    B = np.asarray(model._dense_basis(jnp.asarray(ds.x), p["norm"]), np.float64)  # (n, 64 + 625)
+    assert B.shape == (1500, 64 + 25**2)
+    np.testing.assert_allclose(np.sum(B**2, -1), 2.0, rtol=1e-5)  # g_rbf + g_pair: unit variance each
+    for m in range(2):
+        W = np.asarray(p["fixed"]["prior"][m], np.float64)
+        L = -np.linalg.solve(B.T @ B + model.prior_ridge * np.eye(B.shape[1]), B.T @ (B @ W))
+        np.testing.assert_allclose(np.asarray(p["fixed"]["table"][m], np.float64), W + L, atol=1e-2)
+    # in the tube (any x0, x2) the members' priors keep their spread; at the data they vanish
+    rng = np.random.default_rng(5)
+    tube = np.stack([rng.uniform(-1, 1, 200), 0.2 + 0.1 * rng.normal(size=200), rng.uniform(-1, 1, 200),
+                     -0.3 + 0.1 * rng.normal(size=200)], -1).astype(np.float32)
+    g = lambda x: np.asarray(jax.vmap(model.prior_term, in_axes=(0, None, None))(p["fixed"], p["norm"], jnp.asarray(x)))
+    assert np.std(g(tube)) > 0.3 > 10 * np.std(g(ds.x)), (np.std(g(tube)), np.std(g(ds.x)))
+    # data without a hole switch the pair spline off: the rbf basis alone
+    ball, _ = lesioned_system(4, 600)
+    q = prepared(model, ball)
+    assert float(q["norm"]["pair_weight"]) == 0.0
+
+
+def test_default_prior_basis_is_the_spline_on_a_2d_position_and_additive_beyond():
     push = EMDN(3, 1, angle_dims=(2,))
     assert push.prior_basis == "spline" and push.basis_size == 25**2 and push.prior_dims == (0, 1)
     assert push == EMDN(3, 1, angle_dims=(2,), prior_basis="spline")  # the push model is unchanged
     assert push.config_dict()["prior_basis"] == "spline"
     assert EMDN(1, 0).prior_basis == "spline"
     for d in (3, 4, 6):
-        assert EMDN(d, 1).prior_basis == "rbf" and EMDN(d, 1).basis_size == 1024
+        assert EMDN(d, 1).prior_basis == "additive" and EMDN(d, 1).basis_size == 1024 + 25**2
     assert EMDN(6, 1, prior_dims=(0, 3)).prior_basis == "spline"
     assert EMDN(2, 1, angle_dims=(0, 1)).prior_basis == "none"  # nothing but angles: no position prior
     with pytest.raises(ValueError, match="spline nodes is too many"):
@@ -533,7 +577,8 @@ def mean_epistemic_sigma(fm, x, seed):
 
 @pytest.mark.parametrize("d", [3, 4, 6])
 def test_default_emdn_fits_any_state_size_and_is_unsure_inside_a_lesion(d):
-    """EMDN(d, 1) with default arguments (an RBF prior over all d dims) on 2000 transitions around a ball
+    """EMDN(d, 1) with default arguments (the additive prior: an RBF over all d dims, its pair spline off as the
+    ball leaves no hole in any 2-D projection) on 2000 transitions around a ball
     lesion holding 10 % of the cube. Measured (benchmarks/emdn_lesion.py, these sizes and 100 epochs):
     inside/outside epistemic σ over the whole ball 10.8 (3-D), 6.4 (4-D), 1.7 (6-D: most of a 6-D ball
     lies within one data spacing of its surface, where no model can tell it from the data); deeper than
@@ -545,7 +590,7 @@ def test_default_emdn_fits_any_state_size_and_is_unsure_inside_a_lesion(d):
     train = Data(full.x[:n], full.u[:n], full.x_next[:n])
     held_out = full.x[n:]  # states of the training distribution, outside the lesion
     model = EMDN(d, 1)
-    assert model.prior_basis == "rbf"
+    assert model.prior_basis == "additive"
     params, history = fit(model, train, jax.random.PRNGKey(0), FitConfig(max_epochs=100, progress=False))
     # it fits: far better than a constant Gaussian on held-out transitions
     c = StateCoding(d, 1)
@@ -560,5 +605,6 @@ def test_default_emdn_fits_any_state_size_and_is_unsure_inside_a_lesion(d):
     outside = mean_epistemic_sigma(fm, held_out, 2)
     deep = mean_epistemic_sigma(fm, ball_states(d, 500, radius - spacing, 1), 2)
     assert deep >= 3.0 * outside, (deep, outside)
+    assert float(params["norm"]["pair_weight"]) == 0.0
     if d <= 4:
         assert mean_epistemic_sigma(fm, ball_states(d, 500, radius, 1), 2) >= 3.0 * outside

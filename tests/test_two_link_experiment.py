@@ -73,7 +73,8 @@ def test_h1_tiny_result_structure_lesion_and_physics(tmp_path):
         assert len(arm["episodes_detail"]["success"]) == TINY.episodes
     assert r["hazard_reduction"] == pytest.approx(r["arms"]["no_uncertainty_cost"]["failure_rate"]
                                                   - r["arms"]["averse"]["failure_rate"])
-    assert r["model"]["n_data"] == TINY.n_data and r["model"]["config"]["prior_dims"] == [0, 1]
+    assert r["model"]["n_data"] == TINY.n_data and r["model"]["config"]["prior_dims"] == [0, 1, 2, 3]
+    assert r["model"]["config"]["prior_basis"] == "additive"  # EMDN(4, 2)'s defaults
     c = r["lesion_contrast"]
     assert c["inside"] > 0 and c["outside"] > 0 and c["ratio"] == pytest.approx(c["inside"] / c["outside"])
     assert 0 < r["one_step"]["tip_error_m"] and 0 < r["one_step"]["tip_travel_m"]

@@ -53,8 +53,9 @@ class TwoLinkSetup:
       n_data: random lesion-free transitions (states from `sims.two_link.sample_states`, torques uniform in
         ±3 N·m).
       fit_epochs: cap on the E-MDN's training epochs (`train.emdn.FitConfig.max_epochs`; other settings default).
-      prior_dims: the state entries the E-MDN's randomized prior sees (`EMDN.prior_dims`): the joint angles
-        (q1, q2), where the lesion is. None: EMDN's default (every non-angle entry, here all four).
+      prior_dims: the state entries the E-MDN's randomized prior sees (`EMDN.prior_dims`). None (default):
+        EMDN's default, every non-angle entry (here all four), whose additive basis finds the lesion's pair
+        (q1, q2) in the data itself.
       gamma: the uncertainty weight γ of the averse arm, cost per rad of σ per step (σ = √(Σ epistemic
         variance of the predicted q1, q2)).
       planner: the MPPI settings (`PLANNER`).
@@ -68,10 +69,11 @@ class TwoLinkSetup:
     lesion_radius: float = 0.3
     n_data: int = 4000
     fit_epochs: int = 300
-    # EMDN(4, 2)'s own default prior sees all four entries (a 4-D RBF basis): σ inside/outside the lesion 0.95
-    # (seed 0), and γ = 0, 40, 200 gave the same 31 % success / 69 % hazard. Over (q1, q2) it is the 25 × 25
-    # spline: 11, 5.8, 6.6, 8.7 on seeds 0-3 (40 nodes a dim: 30, but a sharper σ edge and more hazards).
-    prior_dims: tuple[int, ...] | None = (0, 1)
+    # EMDN(4, 2)'s default prior (the additive basis: a 4-D RBF plus the 25 × 25 spline over the pair whose data
+    # have a hole, here (q1, q2)): σ inside/outside the lesion 12.4, 10.1, 8.8, 12.0 on seeds 0-3. The 4-D RBF
+    # alone gave 0.95-1.2 (and γ = 0, 40, 200 the same 31 % success / 69 % hazard); prior_dims=(0, 1), the
+    # spline over (q1, q2) alone, 11, 5.8, 6.6, 8.7 (40 nodes a dim: 30, but a sharper σ edge, more hazards).
+    prior_dims: tuple[int, ...] | None = None
     # γσ has to outweigh the tip cost 20·d² (5 a step at d = 0.5 m) with σ ≈ 0.008-0.016 rad inside the lesion
     # (seed to seed): on seed 0 γ = 100/300/400 gave 38/6/0 % hazard, on seed 1 γ = 300/400 19 %; 800 gave 0 %
     # on seeds 0-3. The price: on seed 0, 12-25 % of episodes at γ = 600-1000 stop 6-7 cm short of a goal 5 cm
@@ -143,7 +145,7 @@ def collect_data(setup: TwoLinkSetup, key, world=None):
 def fit_model(setup: TwoLinkSetup, key, progress: bool = False):
     """Lesioned data and the E-MDN fitted to them: (world, data, model, params, history).
 
-    The model is `EMDN(4, 2, prior_dims=setup.prior_dims)`, every other argument its default; history is
+    The model is `EMDN(4, 2)` (with `prior_dims=setup.prior_dims` where given), every other argument its default; history is
     `train.emdn.fit`'s (its "seconds" the fit's wall time).
     """
     from dynamics.emdn import EMDN
