@@ -13,7 +13,7 @@ from scipy import stats
 
 from dynamics.emdn import HOLE_FRACTION, EMDN, ensemble_moments, hole_pair, mixture_moments, mixture_nll
 from dynamics.encoding import StateCoding, wrap_angle
-from train.emdn import FitConfig, adversarial_inputs, fit, member_losses, training_loss
+from train.emdn import FINAL_LR_FRACTION, FitConfig, adversarial_inputs, fit, member_losses, optimizer, training_loss
 
 
 class Data:
@@ -438,6 +438,26 @@ def test_fit_history_and_determinism_on_tiny_data():
     assert np.all(np.isfinite(h1["train_nll"])) and h1["train_nll"][-1] < h1["train_nll"][0]
     for a, b in zip(jax.tree_util.tree_leaves(p1), jax.tree_util.tree_leaves(p2)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_cosine_schedule_steps_adam_by_the_cosine_decayed_rate():
+    """Under a constant gradient Adam's bias-corrected step is exactly −lr_t, so the updates read the schedule:
+    lr_t = lr (α + (1 − α) (1 + cos(π t / T)) / 2), T = max_epochs × steps per epoch, α = FINAL_LR_FRACTION."""
+    config = FitConfig(learning_rate=0.1, max_epochs=4, schedule="cosine")
+    opt, steps, T = optimizer(config, 5), 30, 4 * 5
+    params = jnp.zeros(())
+    state = opt.init(params)
+    got = []
+    for _ in range(steps):
+        u, state = opt.update(jnp.ones(()), state, params)
+        got.append(float(u))
+    t = np.minimum(np.arange(steps), T)
+    want = -0.1 * (FINAL_LR_FRACTION + (1 - FINAL_LR_FRACTION) * 0.5 * (1 + np.cos(np.pi * t / T)))
+    np.testing.assert_allclose(got, want, rtol=1e-4)
+    constant = optimizer(FitConfig(learning_rate=0.1), 5)
+    np.testing.assert_allclose(float(constant.update(jnp.ones(()), constant.init(params), params)[0]), -0.1, rtol=1e-5)
+    with pytest.raises(ValueError, match="schedule must be one of"):
+        FitConfig(schedule="linear")
 
 
 def test_a_second_fit_of_the_same_shapes_compiles_nothing():

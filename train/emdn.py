@@ -32,6 +32,20 @@ from dynamics.emdn import EMDN
 from dynamics.protocol import check_finite
 
 
+SCHEDULES = ("constant", "cosine")
+"""`FitConfig.schedule`: Adam's step size constant, or cosine-decayed to `FINAL_LR_FRACTION` of it over max_epochs."""
+
+FINAL_LR_FRACTION = 0.01
+
+
+def optimizer(config: "FitConfig", steps_per_epoch: int) -> optax.GradientTransformation:
+    """Adam at `config.learning_rate`, constant or (schedule "cosine") decayed over max_epochs × steps_per_epoch steps."""
+    if config.schedule == "cosine":
+        lr = optax.cosine_decay_schedule(config.learning_rate, config.max_epochs * steps_per_epoch, FINAL_LR_FRACTION)
+        return optax.adam(lr)
+    return optax.adam(config.learning_rate)
+
+
 @dataclasses.dataclass(frozen=True)
 class FitConfig:
     """Training settings. Defaults early-stop the thesis setting (2500 pushes, M = 5) after ~750 epochs.
@@ -42,7 +56,8 @@ class FitConfig:
     when every member has stalled.  val_fraction: share of the data held out for validation
     (0: no early stopping, run max_epochs).  bootstrap: each member trains on its own resample with
     replacement.  adversarial: add the adversarial-example loss, step adversarial_eps × feature range.
-    progress: show a tqdm bar.
+    schedule: "constant" (Adam at learning_rate) or "cosine" (decayed to `FINAL_LR_FRACTION` of it over
+    max_epochs; `optimizer`).  progress: show a tqdm bar.
     """
 
     learning_rate: float = 1e-2
@@ -54,6 +69,7 @@ class FitConfig:
     bootstrap: bool = False
     adversarial: bool = False
     adversarial_eps: float = 0.01
+    schedule: str = "constant"
     progress: bool = True
 
     def __post_init__(self):
@@ -68,6 +84,8 @@ class FitConfig:
         for name in ("bootstrap", "adversarial"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
         if not self.learning_rate > 0:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
         if self.min_delta < 0:
@@ -176,7 +194,7 @@ def _compiled(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: b
 
 def _build(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: bool):
     M = model.members
-    opt = optax.adam(config.learning_rate)
+    opt = optimizer(config, steps)
 
     @jax.jit
     def prepare(k_init, k_prior, x_tr, u_tr, xn_tr, x_va, u_va, xn_va):  # one call, not dozens of eager ops
@@ -272,7 +290,7 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tu
     data = (h_tr, y_tr, h_va, y_va, pools, adv_step, params["fixed"], norm)
 
     net = params["net"]
-    carry = _Carry(net, optax.adam(config.learning_rate).init(net), net, jnp.full((M,), jnp.inf), jnp.zeros((M,), jnp.int32))
+    carry = _Carry(net, optimizer(config, steps).init(net), net, jnp.full((M,), jnp.inf), jnp.zeros((M,), jnp.int32))
     history = {"train_nll": [], "val_nll": [], "val_nll_members": [], "n_train": n_tr, "n_val": n_val}
     best_epoch = np.zeros(M, int)
     from tqdm.auto import tqdm
