@@ -96,10 +96,14 @@ def check_space(planner, space: Mapping[str, tuple[float, float]]) -> None:
 
 def vmapped(fn: Callable, table: Mapping[str, np.ndarray], key) -> tuple[dict, dict]:
     """Evaluate fn(values, key) for every row of table {name: (P,)} in one compiled call on one device:
-    ({metric: (P,)}, {"compile_s", "run_s"}). (`train.sweep.run_sweep` is the same, sharded over devices.)"""
+    ({metric: (P,)}, {"compile_s", "run_s"}); compiled once per fn and table shape (`dynamics.compile`), so
+    CMA-ES generations reuse it. (`train.sweep.run_sweep` is the same, sharded over devices, compiled per call.)"""
+    from dynamics.compile import cached
+
     args = {k: jnp.asarray(v, jnp.float32) for k, v in table.items()}
+    sig = ("tune", tuple(sorted((k, v.shape) for k, v in args.items())), str(jax.eval_shape(lambda: key)))
     t0 = time.perf_counter()
-    exe = jax.jit(jax.vmap(fn, in_axes=(0, None))).lower(args, key).compile()
+    exe = cached(fn, sig, lambda: jax.jit(jax.vmap(fn, in_axes=(0, None))).lower(args, key).compile())
     t1 = time.perf_counter()
     out = jax.block_until_ready(exe(args, key))
     return {k: np.asarray(v) for k, v in out.items()}, {"compile_s": t1 - t0, "run_s": time.perf_counter() - t1}

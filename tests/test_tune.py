@@ -112,3 +112,20 @@ def test_bad_methods_and_sizes_are_refused():
         tune(bowl, SPACE, jax.random.key(0), method="cmaes", population=2)
     with pytest.raises(ValueError, match="planner must be one of"):
         make_planner("ilqr", integrator, TASK, MPPIConfig())
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--param", "noise_std=1"], "expected name=lo:hi"),
+    (["--episodes", "0"], "--episodes must be an int >= 1"),
+    (["--population", "2"], "--population must be >= 4"),
+])
+def test_fmplan_tune_refuses_bad_settings_before_the_work(tmp_path, capsys, monkeypatch, argv, message):
+    import train.commands.tune as cmd
+    from train.cli import main
+
+    def boom(*a, **k):
+        raise AssertionError("the work started")
+
+    monkeypatch.setattr(cmd, "build_system", boom)
+    assert main(["tune", *argv, "--out", str(tmp_path / "o")]) == 2
+    assert message in capsys.readouterr().err

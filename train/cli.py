@@ -17,6 +17,7 @@ COMMANDS: dict[str, str] = {
     "train": "train.commands.train_model",
     "heatmap": "train.commands.heatmap",
     "sweep": "train.commands.sweep",
+    "tune": "train.commands.tune",
     "bench": "train.commands.bench",
     "push": "train.commands.push",
     "two-link": "train.commands.two_link",
