@@ -35,7 +35,7 @@ ARMS = {  # system -> [(label, planner, config overrides, samples multiplier)]
 }
 
 
-QUICK_ARMS = {"push": ("mppi", "icem"), "two-link": ("cem 4 cubic knots", "smppi")}  # --quick: a smoke test
+QUICK_ARMS = {"push": ("icem",), "two-link": ("cem 4 cubic knots",)}  # --quick: a smoke test (one arm each)
 
 
 def run_arm(system, label, name, overrides, mult, key) -> dict:
