@@ -46,6 +46,7 @@ from dynamics import igmm
 from dynamics.protocol import check_finite, check_last_dim, is_concrete
 from sims import ee as ee_mod
 from sims import features, filters
+from sims import sensor as sensor_mod
 
 STIFFNESS_MODES = ("adaptive", "free", "max")
 DAMPING_RULES = ("critical", "thesis")
@@ -115,6 +116,8 @@ class ImpedanceConfig:
     integral_limit: bound on the force integral's contribution, N (anti wind-up).
     filter_cutoff_hz, filter_order: causal Butterworth on the measured force (at the control rate).
     sensor_noise:   std of white noise added to the measured force, N.
+    sensor:         a wrist F/T sensor's errors on top (`sims.sensor.FTSensorConfig`: noise, bias drift,
+                    quantisation, delay), or None (the force plus `sensor_noise` only).
     igmm:           `dynamics.igmm.IGMMConfig` (dim 9, or 12 with efferent); None: `default_igmm_config`.
     """
 
@@ -138,6 +141,7 @@ class ImpedanceConfig:
     filter_cutoff_hz: float = 40.0
     filter_order: int = 3
     sensor_noise: float = 0.2
+    sensor: sensor_mod.FTSensorConfig | None = None
     igmm: igmm.IGMMConfig | None = None
 
     def __post_init__(self):
@@ -170,6 +174,8 @@ class ImpedanceConfig:
         for name in ("force_kp", "force_ki", "force_damping", "integral_limit", "sensor_noise"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.sensor is not None and not isinstance(self.sensor, sensor_mod.FTSensorConfig):
+            raise ValueError(f"sensor must be a sims.sensor.FTSensorConfig or None, got {self.sensor!r}")
         if not self.filter_cutoff_hz > 0:
             raise ValueError(f"filter_cutoff_hz must be > 0, got {self.filter_cutoff_hz}")
         if self.igmm is None:
@@ -507,12 +513,15 @@ def make_trial(
         check_finite("start_offset", start_offset)
 
         def step(carry, _):
-            d, cs, env, f_meas, acc = carry
+            d, cs, env, f_meas, acc, sens = carry
             t = cs.step.astype(jnp.float32) * dt
             d, s = ee_mod.sense(plant, d)
             x_ref, xdot_ref = task.reference(t)
-            noise = config.sensor_noise * jax.random.normal(jax.random.fold_in(key, cs.step), (3,))
+            k_step = jax.random.fold_in(key, cs.step)
+            noise = config.sensor_noise * jax.random.normal(k_step, (3,))
             f_raw = f_meas + noise
+            if config.sensor is not None:  # the wrist sensor's reading of it (sims.sensor)
+                f_raw, sens = sensor_mod.sensor_step(config.sensor, sens, f_raw, jax.random.fold_in(k_step, 1), dt)
             u, cs2, info = controller_step(
                 cs, s.x, s.xdot, jnp.diagonal(s.lam), f_raw, x_ref, xdot_ref, params, config, dt
             )
@@ -529,7 +538,7 @@ def make_trial(
                 jnp.maximum(acc.f_max, _safe_sqrt(jnp.sum(f_meas**2))),
             )
             rec = TrialLog(t, s.x, x_ref, info.force, f_raw, info.force_pred, info.stiffness * motion, info.command)
-            return (d, cs2, env, f_next, acc), rec
+            return (d, cs2, env, f_next, acc, sens), rec
 
         body = jax.checkpoint(step) if remat else step
         qpos = start_qpos + offset_map @ jnp.asarray(start_offset, jnp.float32)
@@ -537,14 +546,15 @@ def make_trial(
         cs = init_controller(config, dt, model_state)
         z3 = jnp.zeros(3, jnp.float32)
         acc = _Acc(z3, z3, z3, z3, jnp.zeros((), jnp.float32))
-        carry = (d, cs, task.env_init(), z3, acc)
+        sens = None if config.sensor is None else sensor_mod.sensor_init(config.sensor, jax.random.fold_in(key, 1 << 30))
+        carry = (d, cs, task.env_init(), z3, acc, sens)
         if record_every:
             inner = lambda c: jax.lax.scan(body, c, None, length=record_every)
             carry, log = jax.lax.scan(lambda c, _: _last(inner(c)), carry, None, length=steps // record_every)
         else:
             carry, _ = jax.lax.scan(lambda c, x: (body(c, x)[0], None), carry, None, length=steps)
             log = None
-        _, cs, _, _, acc = carry
+        _, cs, _, _, acc, _ = carry
         n = float(steps)
         n_f = max(n - 1.0, 1.0)
         n_comp = igmm.num_components(cs.model) if cs.model is not None else jnp.zeros((), jnp.int32)

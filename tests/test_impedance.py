@@ -222,6 +222,25 @@ def test_batched_trials_equal_single_trials_in_chunks_or_one_by_one(free_task):
         imp.batch_trials(trial)(cfg.params(), keys, offs.at[0, 0].set(jnp.nan))
 
 
+def test_wrist_sensor_reads_the_force_one_step_late_and_quantised(spring_task):
+    """With `sensor` set, the controller reads r_t = Q(f_{t-1}) (noise and drift off): the force of the
+    trial without the sensor, one step late, on the 1/16 N grid (constant stiffness: the same motion)."""
+    from sims.sensor import MINI45_RESOLUTION as q, FTSensorConfig
+
+    base = dict(stiffness="free", use_model=False, learn=False, sensor_noise=0.0)
+    logs = []
+    for sensor in (None, FTSensorConfig(noise_std=0.0, bias_walk=0.0, delay=1, resolution=q)):
+        cfg = imp.ImpedanceConfig(**base, sensor=sensor)
+        trial = jax.jit(imp.make_trial(spring_task, cfg, 200, record_every=1))
+        logs.append(trial(cfg.params(), jax.random.PRNGKey(0), jnp.array([0.01, -0.01, 0.0]))[1])
+    exact, sensed = (np.asarray(log.force_raw) for log in logs)
+    assert np.abs(exact).max() > 1.0  # the spring pulls
+    np.testing.assert_allclose(np.asarray(logs[1].x), np.asarray(logs[0].x), atol=1e-6)
+    np.testing.assert_allclose(sensed[1:], q * np.round(exact[:-1] / q), atol=1e-5)
+    with pytest.raises(ValueError, match="FTSensorConfig"):
+        imp.ImpedanceConfig(sensor=0.5)
+
+
 def test_experiment_summary_and_files_round_trip(tmp_path):
     """Tables and orderings from synthetic per-trial metrics; the JSON is refused when foreign."""
     from train.experiments import impedance as ex

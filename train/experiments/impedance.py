@@ -69,6 +69,8 @@ class ExperimentConfig:
     pretrain_steps: polishing: steps of the epicycle run that learns the first model (None: steps).
     k_free, k_max:  low and high stiffness, N/m. slope, centre: logistic of the stiffness law (1/N, N).
     sensor_noise:   force-sensor noise std, N. capacity: IGMM component slots.
+    ft_sensor:      read the force through a wrist F/T sensor model (`sims.sensor.FTSensorConfig()`: ATI
+                    Mini45 resolution and noise, bias drift, one-sample delay) on top of sensor_noise.
     """
 
     task: str = "spring"
@@ -87,6 +89,7 @@ class ExperimentConfig:
     centre: float = 2.0
     sensor_noise: float = 0.5
     capacity: int = 8
+    ft_sensor: bool = True
 
     def __post_init__(self):
         if self.task not in TASK_NAMES:
@@ -142,6 +145,7 @@ def make_task(name: str, ee: str = "cartesian", surface: int = 1, trajectory: st
 def controller_config(exp: ExperimentConfig, task, kind: str, efferent: bool = False, learn: bool = True):
     """ImpedanceConfig for `kind` "nomodel" (constant stiffness = params.k_free) or "model" (adaptive)."""
     from sims import impedance as imp
+    from sims.sensor import FTSensorConfig
 
     common = dict(
         force_axes=task.force_axes,
@@ -151,6 +155,7 @@ def controller_config(exp: ExperimentConfig, task, kind: str, efferent: bool = F
         slope=exp.slope,
         centre=exp.centre,
         sensor_noise=exp.sensor_noise,
+        sensor=FTSensorConfig() if exp.ft_sensor else None,
         efferent=efferent,
         igmm=imp.default_igmm_config(efferent=efferent, capacity=exp.capacity),
     )
