@@ -13,9 +13,15 @@ compiles once per shape.
 
 Scale-out: with several devices, the P axis is sharded over all of them (`jax.sharding.Mesh` +
 `NamedSharding`; P padded to a multiple of the device count); the numbers equal the one-device run.
-Beyond one host, start every process with `jax.distributed.initialize()` (coordinator address,
-process count and id from your cluster's environment); `jax.devices()` then lists every host's
-devices, and the same mesh code shards the P axis over all of them.
+Across processes (several hosts, or several processes of one host), every process runs the same
+program after `join_cluster` (`jax.distributed.initialize`; on CPUs with gloo collectives):
+`jax.devices()` then lists every process's devices, the same mesh shards the P axis over all of them,
+and every process gets all the rows back (`process_allgather`). `fmplan sweep --processes N` starts N
+processes on this host (`launch_local`); on several hosts run, on host i of N,
+
+    fmplan sweep push ... --coordinator HOST0:PORT --num-processes N --process-id i
+
+with HOST0 the address of process 0's host (which writes the outputs; the others write nothing).
 
 Specs (CLI `--param`):
     name=lo:hi:n   n values evenly spaced from lo to hi (lo < hi, n >= 1; lo:hi:1 is lo)
@@ -128,33 +134,118 @@ def run_sweep(
 ) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """Evaluate `fn(params: {name: ()}, key) -> {metric: ()}` for every row of `table` in one compiled call.
 
-    table: {name: (P,)}; returns ({metric: (P,)}, timing {"compile_s", "run_s", "devices"}). With more
-    than one device (default: all of `jax.devices()`), the P axis is sharded over them.
+    table: {name: (P,)}; returns ({metric: (P,)}, timing {"compile_s", "run_s", "devices", "processes",
+    "configs"}). With more than one device (default: all of `jax.devices()`), the P axis is sharded over
+    them. In a multi-process run (`join_cluster`, devices None) every process evaluates its block of the
+    rows on its own devices and all the rows are gathered onto every process; each process must have as
+    many devices as the others.
     """
     import jax
     import jax.numpy as jnp
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     P = table_size(table)
-    devices = list(jax.devices() if devices is None else devices)
+    processes, rank = (jax.process_count(), jax.process_index()) if devices is None else (1, 0)
+    devices = list(jax.devices() if devices is None else devices)  # this process's own under join_cluster
     n_dev = len(devices)
-    pad = (-P) % n_dev
-    args = {k: jnp.asarray(np.concatenate([v, np.repeat(v[-1:], pad)]), jnp.float32) for k, v in table.items()}
+    per = -(-P // (processes * n_dev)) * n_dev  # rows per process: a multiple of its devices
+    pad = per * processes - P
+    host = {k: np.concatenate([v, np.repeat(v[-1:], pad)]).astype(np.float32)[rank * per:(rank + 1) * per]
+            for k, v in table.items()}
+    args = {k: jnp.asarray(v) for k, v in host.items()}
     batched = jax.jit(jax.vmap(fn, in_axes=(0, None)))
     if n_dev > 1:
-        mesh = Mesh(np.asarray(devices), ("config",))
-        args = jax.device_put(args, NamedSharding(mesh, PartitionSpec("config")))
+        args = jax.device_put(args, NamedSharding(Mesh(np.asarray(devices), ("config",)), PartitionSpec("config")))
     from train.logs import stage
 
     t0 = time.perf_counter()
-    with stage(f"sweep: compile {P} configurations in one call", _log):
+    with stage(f"sweep: compile {per} of {P} configurations in one call", _log):
         compiled = batched.lower(args, key).compile()
     t1 = time.perf_counter()
-    with stage(f"sweep: run {P} configurations on {n_dev} device(s)", _log):
-        out = jax.block_until_ready(compiled(args, key))
+    with stage(f"sweep: run {per} configurations on {n_dev} device(s) (process {rank} of {processes})", _log):
+        out = {k: np.asarray(v) for k, v in jax.block_until_ready(compiled(args, key)).items()}
     t2 = time.perf_counter()
-    metrics = {k: np.asarray(v)[:P] for k, v in out.items()}
-    return metrics, {"compile_s": t1 - t0, "run_s": t2 - t1, "devices": n_dev, "configs": P}
+    if processes > 1:
+        out = _gather_rows(out)
+    metrics = {k: v[:P] for k, v in out.items()}
+    return metrics, {"compile_s": t1 - t0, "run_s": t2 - t1, "devices": n_dev * processes, "processes": processes,
+                     "configs": P}
+
+
+# jax.devices of a multi-process run. MJX (3.17) puts every model and data on jax.devices()[0], which in a
+# process other than 0 is another process's device: after `join_cluster`, `jax.devices` lists this process's
+# own devices (as in a one-process run), and only `_gather_rows` sees them all.
+_ALL_DEVICES: Callable | None = None
+
+
+def _gather_rows(out: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Concatenate every process's block of rows, in process order, onto every process (a gloo all-gather
+    on CPUs). out: {metric: (per,)} -> {metric: (per * processes,)}."""
+    import jax
+    from jax.experimental import multihost_utils
+
+    local = jax.devices
+    jax.devices = _ALL_DEVICES
+    try:
+        return {k: np.asarray(v) for k, v in multihost_utils.process_allgather(out, tiled=True).items()}
+    finally:
+        jax.devices = local
+
+
+def join_cluster(coordinator: str, num_processes: int, process_id: int, timeout_s: int = 120) -> None:
+    """Make this process `process_id` of `num_processes` of one JAX program (`jax.distributed.initialize`).
+
+    coordinator: "host:port" of process 0 (which listens there). Call it before JAX's first computation;
+    on CPUs the processes exchange data over gloo. Afterwards `run_sweep` splits its rows over the
+    processes and gathers them; everything else in this process sees only its own devices (see
+    `_ALL_DEVICES`). Raises ValueError on a bad address or id.
+    """
+    global _ALL_DEVICES
+    host, sep, port = coordinator.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"coordinator must be host:port, got {coordinator!r}")
+    if isinstance(num_processes, bool) or not isinstance(num_processes, int) or num_processes < 1:
+        raise ValueError(f"num_processes must be an int >= 1, got {num_processes!r}")
+    if isinstance(process_id, bool) or not isinstance(process_id, int) or not 0 <= process_id < num_processes:
+        raise ValueError(f"process_id must be an int in [0, {num_processes}), got {process_id!r}")
+    import jax
+
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator, num_processes, process_id, initialization_timeout=timeout_s)
+    if _ALL_DEVICES is None:
+        _ALL_DEVICES = jax.devices
+        jax.devices = lambda backend=None: jax.local_devices(backend=backend)
+    _log.info("sweep: process %d of %d (coordinator %s), %d of %d device(s) here", process_id, num_processes,
+              coordinator, jax.local_device_count(), len(_ALL_DEVICES()))
+
+
+def free_port() -> int:
+    """A TCP port on this host that was free a moment ago (for a local coordinator)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def launch_local(argv: Sequence[str], processes: int, port: int | None = None) -> tuple[str, list]:
+    """Start processes 1 .. processes-1 of a `processes`-process `fmplan` run on this host.
+
+    argv: the fmplan arguments (`["sweep", "push", ...]`, without the cluster flags); each child runs
+    `python -m train.cli ARGV --coordinator 127.0.0.1:PORT --num-processes N --process-id i`. Returns the
+    coordinator address (for this process, id 0, to `join_cluster` with) and the child `Popen`s (the
+    caller waits for them).
+    """
+    import subprocess
+    import sys
+
+    if isinstance(processes, bool) or not isinstance(processes, int) or processes < 2:
+        raise ValueError(f"processes must be an int >= 2 to launch, got {processes!r}")
+    coordinator = f"127.0.0.1:{port or free_port()}"
+    children = [subprocess.Popen([sys.executable, "-m", "train.cli", *argv, "--coordinator", coordinator,
+                                  "--num-processes", str(processes), "--process-id", str(i)])
+                for i in range(1, processes)]
+    return coordinator, children
 
 
 def rows(table: Mapping[str, np.ndarray], metrics: Mapping[str, np.ndarray]) -> list[dict[str, float]]:

@@ -49,9 +49,71 @@ def add_arguments(p) -> None:
                    help="what to sweep (or `target` in --config)")
     schema().add_arguments(p)
     p.add_argument("--out", default="sweep-out", help="folder for sweep.csv, sweep.json, sweep.png")
+    g = p.add_argument_group("processes", "one sweep over several processes (train/sweep.py: jax.distributed)")
+    g.add_argument("--processes", type=int, default=1, help="start this many processes on this host (CPU: one "
+                   "device each, gloo collectives) and shard the configurations over all of them")
+    g.add_argument("--coordinator", default=None, help="host:port of process 0, for a run over several hosts "
+                   "(each host: the same command with --num-processes and its --process-id)")
+    g.add_argument("--num-processes", type=int, default=None, help="processes in all (with --coordinator)")
+    g.add_argument("--process-id", type=int, default=None, help="this process's id, 0 .. N-1 (with --coordinator; "
+                   "process 0 writes the outputs)")
+
+
+def _without_processes(argv: list[str]) -> list[str]:
+    """argv without `--processes N` / `--processes=N` (the children of a local launch get cluster flags)."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--processes":
+            skip = True
+        elif not a.startswith("--processes="):
+            out.append(a)
+    return out
 
 
 def run(args) -> int:
+    """Join or launch the processes of the run (before JAX's first computation), run the sweep, wait for them."""
+    from train.sweep import join_cluster, launch_local
+
+    cluster = (args.coordinator, args.num_processes, args.process_id)
+    if args.processes < 1:
+        raise ValueError(f"--processes must be >= 1, got {args.processes}")
+    if args.processes > 1 and any(v is not None for v in cluster):
+        raise ValueError("give either --processes (this host) or --coordinator/--num-processes/--process-id")
+    if any(v is not None for v in cluster) and any(v is None for v in cluster):
+        raise ValueError("a run over several hosts needs all of --coordinator, --num-processes and --process-id")
+    children = []
+    if args.processes > 1:
+        from train.provenance import command_line
+
+        coordinator, children = launch_local(_without_processes(command_line()[1:]), args.processes)
+        cluster = (coordinator, args.processes, 0)
+    try:
+        if cluster[0] is not None:
+            join_cluster(*cluster)
+        rc = _run(args, writes=cluster[2] in (None, 0))
+        if cluster[0] is not None:  # every process leaves together (a barrier), before this one waits for its children
+            import jax
+
+            jax.distributed.shutdown()
+    except BaseException:
+        for c in children:  # this process failed: the others would wait for it
+            c.kill()
+        raise
+    for c in children:  # they end with the sweep; one that hangs is stopped
+        try:
+            c.wait(timeout=120)
+        except Exception:
+            c.kill()
+            c.wait()
+    failed = [c.returncode for c in children if c.returncode != 0]
+    if failed:
+        raise ValueError(f"{len(failed)} of the {len(children)} other processes failed (exit {failed})")
+    return rc
+
+
+def _run(args, writes: bool = True) -> int:
     from train.sweep import (IMPEDANCE_PARAMS, IMPEDANCE_SHAPES, PUSH_PARAMS, PUSH_SHAPES, check_table, check_values,
                              grid_table, impedance_defaults, impedance_target, parse_param, push_setup, push_target,
                              random_table, rows, run_sweep, write_outputs)
@@ -116,6 +178,8 @@ def run(args) -> int:
                   timing["configs"], timing["run_s"], timing["compile_s"], timing["devices"])
     meta = {**target.meta, "params": [s.name for s in specs], "shapes": [s.name for s in shapes],
             "timings": timings, "random": args.random, "seed": args.seed}
+    if not writes:  # another process of a multi-process run: process 0 writes the outputs
+        return 0
     paths = write_outputs(args.out, all_rows, meta, [s.name for s in specs], metric)
     paths["config"] = write_config(config_path(args.out, folder=True), schema(), [config])
     print(f"sweep -> {paths['csv']}, {paths['json']}, {paths['png']}; config -> {paths['config']}")
