@@ -11,31 +11,12 @@ overhead (on a GPU: the device-to-host copy of the loop condition) by the factor
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
 
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-
-def body_kernels(hlo: str) -> int:
-    """Kernels in the largest while-loop body of compiled HLO text."""
-    comps, name, lines = {}, None, []
-    for line in hlo.splitlines():
-        m = re.match(r"^(?:ENTRY )?%?([\w.\-]+) .*\{$", line.strip())
-        if m and not line.startswith(" "):
-            name, lines = m.group(1), []
-            continue
-        if line.strip() == "}" and name is not None:
-            comps[name] = lines
-            name = None
-            continue
-        if name is not None:
-            lines.append(line)
-    bodies = re.findall(r"body=%?([\w.\-]+)", hlo)
-    ops = ("fusion(", "custom-call(", "copy(", "dynamic-update-slice(", "dynamic-slice(", "dot(", "call(")
-    counts = [sum(any(o in l for o in ops) for l in comps.get(b, [])) for b in bodies]
-    return max(counts) if counts else 0
+from train.benchtools import body_kernels  # noqa: E402
 
 
 def main(argv=None) -> int:

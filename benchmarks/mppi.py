@@ -11,8 +11,14 @@ Cost: the thesis's eq. 3.11/3.12 with γ > 0 (`mppi.QuadraticTask` on the push p
 fixed iterations (the scan path) plus the shift; "ms/iteration" is one decision's time divided by its
 iterations; "1-iteration step" is a decision of one iteration (the fixed cost of a decision included).
 GFLOP/s counts the ensemble's matmuls only (2·MACs·K·(T + 1) per iteration: T steps and the σ lookahead).
+`--unroll` unrolls the horizon scan (each value a row); "kernels/step" is the number of kernels XLA runs per
+horizon step of the compiled decision (`train.benchtools.body_kernels` of the horizon loop over the
+unroll; on a GPU every kernel is a launch). `--closed-loop` adds, per row, a closed-loop decision: one
+jitted call of a 1-iteration decision and the push world's step on its action (the plan executed), and the
+same through the public `planner.step` (validation included) followed by `world.step`.
 
-    python benchmarks/mppi.py [--quick] [--model mlp emdn] [--samples 256 1024 ...] [--out results.json]
+    python benchmarks/mppi.py [--quick] [--model mlp emdn] [--samples 256 1024 ...] [--unroll 1 20]
+                              [--closed-loop] [--out results.json]
 """
 
 from __future__ import annotations
@@ -86,7 +92,35 @@ def flops_per_iteration(K: int, T: int, members: int = MEMBERS, hidden: int = HI
     return 2.0 * macs * K * (T + 1)
 
 
-def bench_one(model_name: str, K: int, T: int, iterations: int, repeats: int) -> dict:
+def closed_loop(planner, state, x0, repeats: int) -> dict:
+    """ms of one closed-loop decision: the plan and the push world's step on its action, as one jitted
+    call ("fused") and through the public `planner.step` + a jitted `world.step` ("public")."""
+    import jax
+
+    from sims.push import PushConfig, PushWorld
+
+    world = PushWorld(PushConfig())
+    params = planner.default_params()
+
+    @jax.jit
+    def decide(state, x):
+        u, state, _ = planner.step_pure(state, x, params)
+        return world.step(x, u), state
+
+    wstep = jax.jit(world.step)
+    fused = benchtools.timed(lambda: benchtools.block(decide(state, x0)), repeats=repeats)
+
+    def public():
+        u, _, _ = planner.step(state, x0)
+        return benchtools.block(wstep(x0, u))
+
+    pub = benchtools.timed(public, repeats=repeats)
+    return {"closed_loop_fused_ms": 1e3 * fused["median_s"], "closed_loop_fused_ms_min": 1e3 * fused["min_s"],
+            "closed_loop_public_ms": 1e3 * pub["median_s"], "closed_loop_public_ms_min": 1e3 * pub["min_s"]}
+
+
+def bench_one(model_name: str, K: int, T: int, iterations: int, repeats: int, unroll: int = 1,
+              with_closed_loop: bool = False) -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -96,18 +130,23 @@ def bench_one(model_name: str, K: int, T: int, iterations: int, repeats: int) ->
     model = mlp_ensemble(jax.random.key(0)) if model_name == "mlp" else emdn_model(jax.random.key(0))
     goal = jnp.array([6.5, 0.5, 0.0], jnp.float32)
     x0 = jnp.array([2.0, 5.0, 0.3], jnp.float32)
-    row = {"model": model_name, "K": K, "T": T, "P": iterations}
+    row = {"model": model_name, "K": K, "T": T, "P": iterations, "unroll": unroll}
     # the push pose (x, y, θ) and action u ∈ [0, 1] (clipped), σ the epistemic σ of the whole pose
     task = QuadraticTask(state_dim=3, action_dim=1, u_min=(0.0,), u_max=(1.0,), u_init=(0.5,), angle_dims=(2,),
                          q=(1.0, 1.0, 0.1), r=(0.17,), gamma=115.0)
     for label, P in (("step1", 1), ("decision", iterations)):
-        cfg = MPPIConfig(samples=K, horizon=T, iterations=P, temperature=1.0, adapt=0.1, noise_std=0.2)
+        cfg = MPPIConfig(samples=K, horizon=T, iterations=P, temperature=1.0, adapt=0.1, noise_std=0.2,
+                         unroll=unroll)
         planner = MPPI(model, task, cfg)
         state = planner.init(jax.random.key(1), goal=goal)
         params = planner.default_params()
         t0 = time.perf_counter()
         exe = jax.jit(planner.step_pure).lower(state, x0, params).compile()
         compile_s = time.perf_counter() - t0
+        if label == "step1":
+            row["kernels_per_step"] = benchtools.body_kernels(exe.as_text()) / unroll if unroll < T else float("nan")
+            if with_closed_loop:
+                row |= closed_loop(planner, state, x0, repeats)
         t = benchtools.timed(lambda: benchtools.block(exe(state, x0, params)), repeats=repeats)
         row[f"{label}_ms"] = 1e3 * t["median_s"]
         row[f"{label}_ms_min"] = 1e3 * t["min_s"]
@@ -125,6 +164,8 @@ def main(argv=None) -> int:
     p.add_argument("--samples", nargs="+", type=int, default=None, help="K values (default 256 1024 4096 16384)")
     p.add_argument("--horizon", type=int, default=20)
     p.add_argument("--iterations", type=int, default=5, help="iterations per decision")
+    p.add_argument("--unroll", nargs="+", type=int, default=[1], help="horizon scan unroll factors (a row each)")
+    p.add_argument("--closed-loop", action="store_true", help="also time a closed-loop decision (plan + world step)")
     p.set_defaults(repeats=10)
     args = p.parse_args(argv)
     if args.quick:
@@ -134,12 +175,18 @@ def main(argv=None) -> int:
     rows = []
     for name in args.model:
         for K in Ks:
-            rows.append(bench_one(name, K, T, P, repeats if K < 16384 else max(3, repeats // 3)))
-            r = rows[-1]
-            print(f"{name:5s} K={K:6d}: {r['ms_per_iteration']:8.2f} ms/iteration (min {r['ms_per_iteration_min']:.2f}), "
-                  f"{r['decision_ms']:8.1f} ms/decision of {P}, 1-iteration step {r['step1_ms']:.2f} ms", flush=True)
-    print(benchtools.table(rows, ["model", "K", "T", "P", "ms_per_iteration", "ms_per_iteration_min", "decision_ms",
-                                  "step1_ms", "gflops"]))
+            for unroll in args.unroll:
+                rows.append(bench_one(name, K, T, P, repeats if K < 16384 else max(3, repeats // 3), min(unroll, T),
+                                      args.closed_loop))
+                r = rows[-1]
+                print(f"{name:5s} K={K:6d} unroll={unroll}: {r['ms_per_iteration']:8.3f} ms/iteration (min "
+                      f"{r['ms_per_iteration_min']:.3f}), {r['decision_ms']:8.2f} ms/decision of {P}, 1-iteration step "
+                      f"{r['step1_ms']:.3f} ms", flush=True)
+    cols = ["model", "K", "T", "P", "unroll", "ms_per_iteration", "ms_per_iteration_min", "decision_ms", "step1_ms",
+            "kernels_per_step", "gflops"]
+    if args.closed_loop:
+        cols += ["closed_loop_fused_ms", "closed_loop_public_ms"]
+    print(benchtools.table(rows, cols))
     path = benchtools.write("mppi", args.out, {"rows": rows, "notes": __doc__})
     print(f"wrote {path}")
     return 0

@@ -10,7 +10,10 @@ float rounding: closed-loop push episodes amplify rounding (a different reductio
 batched products) into the occasional different episode, so rates can differ by a few episodes; the
 per-metric largest differences are printed and stored.
 
-    python benchmarks/sweep.py [--quick] [--values 21] [--episodes 64] [--target push|impedance] [--out PATH]
+`--batched-only` skips the one-by-one runs (e.g. on a GPU lease, where only the batched time is wanted).
+
+    python benchmarks/sweep.py [--quick] [--values 21] [--episodes 64] [--target push|impedance] [--batched-only]
+                               [--out PATH]
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ def main(argv=None) -> int:
     p.add_argument("--values", type=int, default=None, help="configurations P (default 21; --quick 3)")
     p.add_argument("--episodes", type=int, default=None, help="episodes or trials per configuration (default 64)")
     p.add_argument("--target", choices=("push", "impedance"), default="push")
+    p.add_argument("--batched-only", action="store_true", help="skip the one-by-one runs")
     args = p.parse_args(argv)
 
     import jax
@@ -51,6 +55,18 @@ def main(argv=None) -> int:
     table = {name: values}
 
     metrics, timing = sweep.run_sweep(target.fn, table, target.key)
+    batched_row = {"way": f"batched: one call of {P} configurations", "compile_s": timing["compile_s"],
+                   "run_s": timing["run_s"], "total_s": timing["compile_s"] + timing["run_s"]}
+    if args.batched_only:
+        print(_common.table([batched_row], ["way", "compile_s", "run_s", "total_s"]))
+        print(f"{args.target}: {P} values of {name} x {E} episodes on {timing['devices']} device(s); setup "
+              f"(data + model) {setup_s:.1f} s")
+        path = _common.write("sweep", args.out, {
+            "rows": [batched_row], "target": args.target, "param": name, "values": values.tolist(), "episodes": E,
+            "setup_s": setup_s, "metrics": {k: np.asarray(v).tolist() for k, v in metrics.items()},
+            "meta": target.meta, "quick": args.quick})
+        print(f"-> {path}")
+        return 0
 
     one = jax.jit(target.fn)
     t0 = time.perf_counter()
@@ -64,8 +80,7 @@ def main(argv=None) -> int:
     diff = max(diffs.values())
 
     rows = [
-        {"way": f"batched: one call of {P} configurations", "compile_s": timing["compile_s"],
-         "run_s": timing["run_s"], "total_s": timing["compile_s"] + timing["run_s"]},
+        batched_row,
         {"way": f"one by one: {P} calls, one compile", "compile_s": one_compile_s, "run_s": loop_s,
          "total_s": one_compile_s + loop_s},
     ]

@@ -11,6 +11,7 @@ import argparse
 import datetime as _dt
 import os
 import platform
+import re
 import statistics
 import time
 from importlib import metadata
@@ -102,3 +103,23 @@ def write(name: str, out: str | None, payload: dict) -> Path:
 
     return write_json(path, {"benchmark": name, "machine": machine(), "provenance": provenance(payload.get("seed")),
                              **payload})
+
+
+def body_kernels(hlo: str) -> int:
+    """Kernels in the largest while-loop body of compiled HLO text."""
+    comps, name, lines = {}, None, []
+    for line in hlo.splitlines():
+        m = re.match(r"^(?:ENTRY )?%?([\w.\-]+) .*\{$", line.strip())
+        if m and not line.startswith(" "):
+            name, lines = m.group(1), []
+            continue
+        if line.strip() == "}" and name is not None:
+            comps[name] = lines
+            name = None
+            continue
+        if name is not None:
+            lines.append(line)
+    bodies = re.findall(r"body=%?([\w.\-]+)", hlo)
+    ops = ("fusion(", "custom-call(", "copy(", "dynamic-update-slice(", "dynamic-slice(", "dot(", "call(")
+    counts = [sum(any(o in l for o in ops) for l in comps.get(b, [])) for b in bodies]
+    return max(counts) if counts else 0
