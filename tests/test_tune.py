@@ -118,6 +118,7 @@ def test_bad_methods_and_sizes_are_refused():
     (["--param", "noise_std=1"], "expected name=lo:hi"),
     (["--episodes", "0"], "--episodes must be an int >= 1"),
     (["--population", "2"], "--population must be >= 4"),
+    (["--out", "FILE"], "is an existing file"),
 ])
 def test_fmplan_tune_refuses_bad_settings_before_the_work(tmp_path, capsys, monkeypatch, argv, message):
     import train.commands.tune as cmd
@@ -127,5 +128,7 @@ def test_fmplan_tune_refuses_bad_settings_before_the_work(tmp_path, capsys, monk
         raise AssertionError("the work started")
 
     monkeypatch.setattr(cmd, "build_system", boom)
-    assert main(["tune", *argv, "--out", str(tmp_path / "o")]) == 2
+    (tmp_path / "FILE").write_text("x")
+    argv = [str(tmp_path / "FILE") if a == "FILE" else a for a in argv]
+    assert main(["tune", *argv] + ([] if "--out" in argv else ["--out", str(tmp_path / "o")])) == 2
     assert message in capsys.readouterr().err
