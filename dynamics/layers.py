@@ -43,3 +43,79 @@ def matmul(x: Array, w: Array) -> Array:
     if w.shape[0] <= SMALL_FANIN:
         return _small(x, w)
     return x @ w
+
+
+def _small_dot(lhs: Array, rhs: Array, dimension_numbers) -> Array:
+    """`lax.dot_general` (batch, lhs-free, rhs-free output layout) as a sum of broadcast multiply-adds over the
+    contracted entries; for a contraction of at most `SMALL_FANIN` entries."""
+    import math
+
+    (lc, rc), (lb, rb) = dimension_numbers
+    lf = [d for d in range(lhs.ndim) if d not in lc and d not in lb]
+    rf = [d for d in range(rhs.ndim) if d not in rc and d not in rb]
+    batch = [lhs.shape[d] for d in lb]
+    lfs, rfs = [lhs.shape[d] for d in lf], [rhs.shape[d] for d in rf]
+    c = math.prod(lhs.shape[d] for d in lc)
+    a = lax.transpose(lhs, (*lb, *lf, *lc)).reshape(*batch, math.prod(lfs), c)
+    b = lax.transpose(rhs, (*rb, *rc, *rf)).reshape(*batch, c, math.prod(rfs))
+    out = a[..., :, 0, None] * b[..., None, 0, :]
+    for i in range(1, c):
+        out = out + a[..., :, i, None] * b[..., None, i, :]
+    return out.reshape(*batch, *lfs, *rfs)
+
+
+def small_dots(fn):
+    """`fn` with every float product of at most `SMALL_FANIN` contracted entries done as multiply-adds.
+
+    The rewrite that a hand-laid first layer does (above), applied to any traceable function, e.g. a user's
+    per-sample model after `jax.vmap`: the function is traced to a jaxpr and re-evaluated with such
+    `dot_general`s replaced (also inside nested `jit`s; other primitives bound as they are). Same values up to
+    float rounding order; differentiable and jittable like `fn`.
+    """
+    import jax
+    from jax.extend import core as jcore
+
+    def run(jaxpr, consts, *args):
+        env = {}
+
+        def read(v):
+            return v.val if isinstance(v, jcore.Literal) else env[v]
+
+        for v, x in zip(jaxpr.constvars, consts):
+            env[v] = x
+        for v, x in zip(jaxpr.invars, args):
+            env[v] = x
+        for eqn in jaxpr.eqns:
+            ins = [read(v) for v in eqn.invars]
+            name = eqn.primitive.name
+            if name == "dot_general" and _is_small(eqn):
+                outs = [_small_dot(*ins, eqn.params["dimension_numbers"]).astype(eqn.outvars[0].aval.dtype)]
+            elif name in ("jit", "pjit") and "jaxpr" in eqn.params:
+                inner = eqn.params["jaxpr"]
+                outs = run(inner.jaxpr, inner.consts, *ins)
+            else:
+                with eqn.ctx.manager:
+                    outs = eqn.primitive.bind(*ins, **eqn.primitive.get_bind_params(eqn.params))
+                outs = outs if eqn.primitive.multiple_results else [outs]
+            for v, x in zip(eqn.outvars, outs):
+                env[v] = x
+        return [read(v) for v in jaxpr.outvars]
+
+    def wrapped(*args):
+        closed, shape = jax.make_jaxpr(fn, return_shape=True)(*args)
+        flat = jax.tree_util.tree_leaves(args)
+        out = run(closed.jaxpr, closed.consts, *flat)
+        return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shape), out)
+
+    return wrapped
+
+
+def _is_small(eqn) -> bool:
+    import math
+
+    import jax.numpy as jnp
+
+    (lc, _), _ = eqn.params["dimension_numbers"]
+    lhs = eqn.invars[0].aval
+    return (jnp.issubdtype(lhs.dtype, jnp.floating) and len(lc) > 0
+            and math.prod(lhs.shape[d] for d in lc) <= SMALL_FANIN)

@@ -71,3 +71,43 @@ def broadcast_single(fn: Callable, x: Array, u: Array, x_dim: int, u_dim: int):
     uf = jnp.broadcast_to(u, lead + (u_dim,)).reshape(-1, u_dim)
     out = jax.vmap(fn)(xf, uf)
     return jax.tree_util.tree_map(lambda a: a.reshape(lead + a.shape[1:]), out)
+
+
+class Batched(NamedTuple):
+    """A forward model that takes a whole batch: fn(x (B, dx), u (B, du)) -> `Prediction` of (B, dx) arrays
+    or next states (B, dx) (pytorch_mppi's form). Make one with `batched(fn)`; call it like `fn`."""
+
+    fn: Callable
+
+    def __call__(self, x: Array, u: Array):
+        return self.fn(x, u)
+
+
+def batched(fn: Callable) -> Batched:
+    """Mark `fn` as batched: planners call it once on all their samples instead of vmapping it per sample."""
+    if not callable(fn):
+        raise ValueError(f"batched needs a callable model, got {type(fn).__name__}")
+    return fn if isinstance(fn, Batched) else Batched(fn)
+
+
+def predict_batch(model: Callable, x: Array, u: Array) -> Prediction:
+    """A model over a batch, as planners call it: x (B, dx), u (B, du) -> `Prediction` (B, dx).
+
+    A `batched` model is called once on the batch; any other is a per-item model `model(x (dx,), u (du,))`,
+    vmapped over the B items. Either way its products over a handful of inputs (a first layer's fan-in, at
+    most `dynamics.layers.SMALL_FANIN`) are done as multiply-adds (`dynamics.layers.small_dots`), which
+    XLA:CPU runs faster than its generic dot; the values are the same up to float rounding order.
+    """
+    import jax
+
+    from dynamics.layers import small_dots
+
+    if isinstance(model, Batched):
+        fn = lambda x, u: as_prediction(model.fn(x, u))  # noqa: E731
+    else:
+        fn = jax.vmap(lambda xi, ui: as_prediction(model(xi, ui)))
+    out = small_dots(fn)(x, u)
+    if out.mean.shape != x.shape:
+        raise ValueError(f"the model must return next states of shape {x.shape} for a batch x of that shape, "
+                         f"got {out.mean.shape}")
+    return out

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array, lax
 
-from dynamics.protocol import Prediction, as_prediction
+from dynamics.protocol import Prediction, as_prediction, predict_batch
 from mppi.task import Task
 
 BIG_COST = 1e30  # cost given to a rollout whose cost is NaN/inf, so that it gets no weight and is no elite
@@ -68,11 +68,12 @@ def rollout_costs(model: Callable, task: Task, x0: Array, v: Array, cost: Any, k
                   sample_fn: Callable | None = None) -> Array:
     """Cost S (eq. 3.6) of each control sequence: THE one place where the model is called over the sample batch.
 
-    Every planner's samples reach the model here, a `lax.scan` over the T steps of one vmapped model call
-    over all N·R rollouts (a batched-model protocol belongs in `_predict`, the one call site).
+    Every planner's samples reach the model here, a `lax.scan` over the T steps of one model call over all
+    N·R rollouts (`_predict`: vmapped per item, or once on the batch for a `dynamics.protocol.batched` model).
 
     Args:
-      model: x (dx,), u (du,) -> `Prediction` or a plain next state (dx,) (σ = 0 then).
+      model: x (dx,), u (du,) -> `Prediction` or a plain next state (dx,) (σ = 0 then); or `batched(fn)` with
+        fn(x (B, dx), u (B, du)) -> the same of (B, dx).
       task: the costs (`running_cost`, `terminal_cost`) and σ (`task.sigma`).
       x0: (dx,) start; v: (N, T, du) admissible control sequences; cost: the task's cost parameters.
       key: drives trajectory sampling; the r-th rollout of every sequence uses the same draws (common
@@ -134,8 +135,9 @@ def rollout_costs(model: Callable, task: Task, x0: Array, v: Array, cost: Any, k
 
 
 def _predict(model: Callable, x: Array, u: Array) -> Prediction:
-    """The model over a batch of (x (B, dx), u (B, du)): one vmapped call -> `Prediction` (B, dx)."""
-    return jax.vmap(lambda xi, ui: as_prediction(model(xi, ui)))(x, u)
+    """The model over a batch of (x (B, dx), u (B, du)) -> `Prediction` (B, dx): one call of a
+    `dynamics.protocol.batched` model, else one vmapped call of a per-item model (`predict_batch`)."""
+    return predict_batch(model, x, u)
 
 
 def predict_trajectory(model: Callable, task: Task, x0: Array, controls: Array) -> tuple[Array, Array]:
