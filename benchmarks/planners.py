@@ -38,7 +38,7 @@ ARMS = {  # system -> [(label, planner, config overrides, samples multiplier)]
 QUICK_ARMS = {"push": ("icem",), "two-link": ("cem 4 cubic knots",)}  # --quick: a smoke test (one arm each)
 
 
-def run_arm(system, label, name, overrides, mult, key) -> dict:
+def run_arm(system, label, name, overrides, mult, key, timing: bool = True) -> dict:
     import dataclasses
 
     from mppi import run_episodes, summarize
@@ -48,7 +48,7 @@ def run_arm(system, label, name, overrides, mult, key) -> dict:
     base = dataclasses.replace(system.base, samples=system.base.samples * mult)
     planner = make_planner(name, system.model, system.task, base, **overrides)
     res = run_episodes(system.world_step, planner, system.starts, system.goals, key, system.max_steps,
-                       measure_planning=True)
+                       measure_planning=timing)
     s = with_intervals(summarize(res))
     bound = system.lower_bound(system.starts, system.goals)
     succ = np.asarray(res.success)
@@ -85,6 +85,7 @@ def main(argv=None) -> int:
     p.add_argument("--systems", nargs="+", default=["push", "two-link"], choices=["push", "two-link"])
     p.add_argument("--arms", nargs="+", default=None, help="only these arm labels")
     p.add_argument("--tune", action="store_true", help="also the CMA-ES tuner on the push task")
+    p.add_argument("--no-timing", action="store_true", help="skip the planning-time replay (halves an arm's time)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
 
@@ -109,9 +110,11 @@ def main(argv=None) -> int:
             if (args.arms and label not in args.arms) or (args.quick and label not in QUICK_ARMS[sys_name]):
                 continue
             t1 = time.perf_counter()
-            row = run_arm(system, label, name, overrides, mult, key)
+            row = run_arm(system, label, name, overrides, mult, key, timing=not args.no_timing)
             row["arm_wall_s"] = time.perf_counter() - t1
             rows.append(row)
+            payload["systems"][sys_name] = {"meta": system.meta, "setup_s": setup_s, "arms": rows}
+            _common.write("planners", args.out, payload)  # after every arm: a cut-off run keeps what it measured
             print(f"{sys_name} {label}: success {row['success_rate']:.3f} hazard {row['failure_rate']:.3f} steps "
                   f"{row['steps_success_mean']:.1f} (bound {row['lower_bound_success_mean']:.1f}) "
                   f"{row['planning_ms_per_decision']:.2f} ms/decision ({row['arm_wall_s']:.0f} s)", flush=True)
