@@ -4,6 +4,9 @@ Problems:
   push      the thesis's push task: a 5-member ensemble of (64, 64) tanh MLPs, fitted here to 2500 pushes
             of the MJX push world (the same weights in both planners), cost γ·σ + eᵀQe + uᵀRu with σ the
             members' disagreement; the episode runs in the MJX push world.
+  user      the push task with the same ensemble written as a user writes a per-sample model: `model(x, u)`
+            on one item, `einsum` over the members, no `dynamics.layers` (fmplan vmaps it over the samples;
+            pytorch_mppi runs its batched twin, the push problem's torch dynamics).
   pendulum  pytorch_mppi's own pendulum swing-up (known dynamics, dt = 0.05, |u| ≤ 2) from hanging down.
 
 fmplan runs twice: as is, and with `shard_samples` (the K samples split over the host's CPU devices,
@@ -121,6 +124,24 @@ def jax_push_model(weights):
     return model
 
 
+def jax_user_model(weights):
+    """The ensemble as a user writes it: one item, einsum over the members (no hand-laid layers)."""
+    import jax.numpy as jnp
+
+    from dynamics.protocol import Prediction
+
+    w = {k: jnp.asarray(v) for k, v in weights.items()}
+
+    def model(x, u):  # x (3,), u (1,) -> Prediction of the next state (3,), σ² the members' variance
+        f = push_features(jnp, x, u)
+        h = jnp.tanh(jnp.einsum("i,mij->mj", f, w["w1"]) + w["b1"])
+        h = jnp.tanh(jnp.einsum("mi,mij->mj", h, w["w2"]) + w["b2"])
+        d = jnp.einsum("mi,mij->mj", h, w["w3"]) + w["b3"]  # (M, 3)
+        return Prediction(x + jnp.mean(d, 0), jnp.var(d, 0), jnp.var(d, 0))
+
+    return model
+
+
 def torch_push_dynamics(weights, torch, device="cpu"):
     """pytorch_mppi dynamics on the augmented state (x, y, θ, σ): σ of the last prediction rides along so
     that the running cost can read it (pytorch_mppi's cost sees only states and actions)."""
@@ -166,12 +187,13 @@ def fmplan_planner(problem: str, K: int, T: int, weights=None, shard: bool = Fal
     # pytorch_mppi, whose cost reads the σ that the dynamics appended to the new state (and T model calls)
     common = dict(samples=K, horizon=T, iterations=1, adapt=0.0, temperature=1.0, patience=0, include_nominal=False,
                   sigma_at="input", shard_samples=shard, unroll=unroll)
-    if problem == "push":
+    if problem in ("push", "user"):
         # running γ·σ + eᵀQe + uᵀRu, terminal eᵀQe, e = x − goal with θ wrapped; σ = sqrt(Σ epistemic var);
         # u clipped to [0, 1] (not periodic: pytorch_mppi clips); the goal is set by `planner.init(goal=...)`
         task = QuadraticTask(state_dim=3, action_dim=1, u_min=(0.0,), u_max=(1.0,), u_init=(0.5,), angle_dims=(2,),
                              q=Q, r=R, gamma=GAMMA, uncertainty="epistemic")
-        return MPPI(jax_push_model(weights), task, MPPIConfig(noise_std=0.3, **common))
+        model = jax_push_model(weights) if problem == "push" else jax_user_model(weights)
+        return MPPI(model, task, MPPIConfig(noise_std=0.3, **common))
     cfg = MPPIConfig(noise_std=1.0, **common)
     return MPPI(lambda x, u: pendulum_step(jnp, x, u), lambda x, u, s: pendulum_cost(jnp, x), None, cfg,
                 state_dim=2, action_dim=1, u_min=(-2.0,), u_max=(2.0,), u_init=(0.0,))
@@ -183,7 +205,7 @@ def torch_planner(problem: str, K: int, T: int, weights=None, device: str = "cpu
 
     common = dict(num_samples=K, horizon=T, lambda_=1.0, device=device, sample_null_action=False)
     t = lambda v: torch.tensor(v, device=device)  # noqa: E731
-    if problem == "push":
+    if problem in ("push", "user"):
         goal = t(PUSH_GOAL)
         q, r = t(Q), t(R)
 
@@ -210,12 +232,13 @@ def run_fmplan(problem, planner, steps, world_step, seed: int = 0):
     import jax
     import jax.numpy as jnp
 
-    if problem == "push":
+    push = problem in ("push", "user")
+    if push:
         x = jnp.asarray(PUSH_START, jnp.float32)
         goal = np.asarray(PUSH_GOAL)
     else:
         x = jnp.asarray([math.pi, 0.0], jnp.float32)
-    state = planner.init(jax.random.PRNGKey(seed), goal=PUSH_GOAL if problem == "push" else None)
+    state = planner.init(jax.random.PRNGKey(seed), goal=PUSH_GOAL if push else None)
     u, _, _ = planner.step(state, x)  # compile
     jax.block_until_ready(u)
     times, cost = [], 0.0
@@ -226,7 +249,7 @@ def run_fmplan(problem, planner, steps, world_step, seed: int = 0):
         times.append(time.perf_counter() - t0)
         x = world_step(x, u)
         xn = np.asarray(x)
-        cost += float(((xn[:2] - goal[:2]) ** 2).sum() if problem == "push" else pendulum_cost(np, xn))
+        cost += float(((xn[:2] - goal[:2]) ** 2).sum() if push else pendulum_cost(np, xn))
     return times, cost
 
 
@@ -234,8 +257,8 @@ def run_torch(problem, planner, steps, world_step, device: str = "cpu", seed: in
     import torch
 
     torch.manual_seed(seed)
-
-    if problem == "push":
+    push = problem in ("push", "user")
+    if push:
         x = np.asarray(PUSH_START, np.float32)
         goal = np.asarray(PUSH_GOAL)
         state = lambda x: torch.tensor([*x, 0.0], device=device)  # noqa: E731
@@ -252,7 +275,7 @@ def run_torch(problem, planner, steps, world_step, device: str = "cpu", seed: in
             torch.cuda.synchronize()
         times.append(time.perf_counter() - t0)
         x = np.asarray(world_step(x, u.cpu().numpy().astype(np.float32)))
-        cost += float(((x[:2] - goal[:2]) ** 2).sum() if problem == "push" else pendulum_cost(np, x))
+        cost += float(((x[:2] - goal[:2]) ** 2).sum() if push else pendulum_cost(np, x))
     return times, cost
 
 
@@ -286,13 +309,14 @@ def main(argv=None) -> int:
     p.add_argument("--samples", type=int, nargs="*", default=None)
     p.add_argument("--horizon", type=int, default=20)
     p.add_argument("--episodes", type=int, default=None, help="episodes per planner and K (default 3; --quick 1)")
-    p.add_argument("--problems", nargs="*", default=["push", "pendulum"])
+    p.add_argument("--problems", nargs="*", default=["push", "user", "pendulum"], choices=("push", "user", "pendulum"))
     p.add_argument("--no-torch", action="store_true", help="fmplan only (e.g. where torch is absent)")
     p.add_argument("--torch-device", default="cpu", help="torch device for pytorch_mppi (cpu or cuda)")
     p.add_argument("--host-devices", type=int, default=os.cpu_count() or 1,
-                   help="CPU devices for fmplan's sharded run (XLA_FLAGS; only before JAX is first imported)")
+                   help="CPU devices for fmplan's sharded run (XLA_FLAGS; only before JAX's first computation)")
     args = p.parse_args(argv)
-    if "jax" not in sys.modules and args.host_devices > 1 and "device_count" not in os.environ.get("XLA_FLAGS", ""):
+    # XLA reads XLA_FLAGS when its CPU backend starts (the first computation), not when jax is imported
+    if args.host_devices > 1 and "device_count" not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
                                    f" --xla_force_host_platform_device_count={args.host_devices}").strip()
 
@@ -311,6 +335,7 @@ def main(argv=None) -> int:
     Ks = args.samples or ([64, 256] if args.quick else [256, 1024, 4096, 16384])
     T = 5 if args.quick else args.horizon
     steps = {"push": 3 if args.quick else 12, "pendulum": 5 if args.quick else 60}
+    steps["user"] = steps["push"]
     rate = matmul_rate()
     weights = fit_push_ensemble(256 if args.quick else 2500, 50 if args.quick else 1500)
 
@@ -319,7 +344,7 @@ def main(argv=None) -> int:
     world = PushWorld(PushConfig())
     push_step = jax.jit(world.step)
     pend_step = jax.jit(lambda x, u: pendulum_step(jnp, x, u))
-    world_steps = {"push": push_step, "pendulum": pend_step}
+    world_steps = {"push": push_step, "user": push_step, "pendulum": pend_step}
     rows = []
     E = args.episodes or (1 if args.quick else 3)
 
@@ -340,7 +365,7 @@ def main(argv=None) -> int:
     for problem in args.problems:
         for K in Ks:
             planner = fmplan_planner(problem, K, T, weights)
-            x0 = jnp.asarray(PUSH_START if problem == "push" else (math.pi, 0.0), jnp.float32)
+            x0 = jnp.asarray(PUSH_START if problem in ("push", "user") else (math.pi, 0.0), jnp.float32)
             flops = iteration_flops(fmplan_planner(problem, K, T, weights, unroll=T), x0)
             row = {"problem": problem, "K": K, "T": T, "episodes": E, "flops_per_iter": flops}
             row |= figures("fmplan", *episodes(problem, run_fmplan, planner, world_steps[problem]))
