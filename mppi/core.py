@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array, lax
 
-from dynamics.protocol import Prediction, as_prediction, predict_batch
+from dynamics.protocol import Prediction, as_prediction, check_finite, predict_batch
 from mppi.task import Task
 
 BIG_COST = 1e30  # cost given to a rollout whose cost is NaN/inf, so that it gets no weight and is no elite
@@ -61,6 +61,19 @@ def project(u: Array, b: Bounds) -> Array:
 def shift(u: Array, fill: Array) -> Array:
     """The warm start: u (T, du) advanced by one step, its last row `fill` (du,). -> (T, du)."""
     return jnp.concatenate([u[1:], fill[None]], axis=0)
+
+
+def resolve_cost(task: Task, cost: Any = None, goal: Array | None = None) -> Any:
+    """A planner's starting cost pytree: `cost` (default: the task's `default_params()`) with `goal`
+    ((state_dim,), finite) set through `task.with_goal`, if given."""
+    cost = task.default_params() if cost is None else cost
+    if goal is None:
+        return cost
+    goal = jnp.asarray(goal, jnp.float32)
+    if goal.shape != (task.state_dim,):
+        raise ValueError(f"goal must have shape ({task.state_dim},), got {goal.shape}")
+    check_finite("goal", goal)
+    return task.with_goal(cost, goal)
 
 
 def rollout_costs(model: Callable, task: Task, x0: Array, v: Array, cost: Any, key: Array, *, rollouts: int = 1,

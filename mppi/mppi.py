@@ -305,13 +305,7 @@ class MPPI:
                 raise ValueError(f"u_nominal must have shape ({cfg.horizon}, {task.action_dim}), got {u.shape}")
             check_finite("u_nominal", u)
         u = self.wrap(u) if task.periodic_actions else jnp.clip(u, self._u_min, self._u_max)
-        cost = task.default_params() if cost is None else cost
-        if goal is not None:
-            goal = jnp.asarray(goal, jnp.float32)
-            if goal.shape != (task.state_dim,):
-                raise ValueError(f"goal must have shape ({task.state_dim},), got {goal.shape}")
-            check_finite("goal", goal)
-            cost = task.with_goal(cost, goal)
+        cost = core.resolve_cost(task, cost, goal)
         params = self.default_params() if params is None else params
         check_params(params)
         return MPPIState(u=u, key=key, temperature=jnp.asarray(params.temperature, jnp.float32), cost=cost)

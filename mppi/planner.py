@@ -267,13 +267,7 @@ class SamplingPlanner:
                 raise ValueError(f"u_nominal must have shape ({N}, {task.action_dim}) (knots × actions), got {mean.shape}")
             check_finite("u_nominal", mean)
         mean = self.recentre(mean) if self.bounds.periodic else jnp.clip(mean, self.bounds.lo, self.bounds.hi)
-        cost = task.default_params() if cost is None else cost
-        if goal is not None:
-            goal = jnp.asarray(goal, jnp.float32)
-            if goal.shape != (task.state_dim,):
-                raise ValueError(f"goal must have shape ({task.state_dim},), got {goal.shape}")
-            check_finite("goal", goal)
-            cost = task.with_goal(cost, goal)
+        cost = core.resolve_cost(task, cost, goal)
         params = self.default_params() if params is None else params
         self.check_params(params)
         return PlannerState(mean=mean, key=key, cost=cost, extra=self.initial_extra(mean, params))

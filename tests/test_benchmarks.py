@@ -1,9 +1,13 @@
-"""Benchmarks run in CI as a smoke test at tiny sizes: each prints its table and writes its JSON.
+"""Benchmarks in CI: every script loads and parses its flags; a few cheap ones run end to end at tiny sizes
+(each prints its table and writes its JSON). FMPLAN_BENCH_SMOKE=all runs every benchmark end to end
+(about 7 min of compiles on 2 cores, which the 15-minute suite cannot hold).
 
 Speed is never asserted here; the figures that matter are in benchmarks/RESULTS.md.
 """
 
+import importlib.util
 import json
+import os
 
 import pytest
 
@@ -11,13 +15,33 @@ from train.cli import main
 from train.commands.bench import available
 
 NAMES = sorted(available())
+CHEAP = ["igmm", "emdn_lesion", "push_world"]  # end to end in CI: about 40 s together
+SMOKE = NAMES if os.environ.get("FMPLAN_BENCH_SMOKE") == "all" else [n for n in CHEAP if n in NAMES]
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(f"fmplan_bench_test_{name}", available()[name])
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_benchmark_loads_and_parses_its_flags(name, capsys):
+    """The script imports, has main(argv) and an argparse CLI with --quick and --out (what `fmplan bench` passes)."""
+    mod = _load(name)
+    with pytest.raises(SystemExit) as e:
+        mod.main(["--help"])
+    assert e.value.code == 0
+    usage = capsys.readouterr().out
+    assert "--quick" in usage and "--out" in usage, usage
 
 
 def test_every_benchmark_is_listed():
     assert {"push_world", "physics", "mppi", "mppi_vs_torch", "train_emdn", "igmm", "impedance"} <= set(NAMES)
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", SMOKE)
 def test_benchmark_smoke(name, tmp_path):
     out = tmp_path / "bench.json"
     assert main(["bench", name, "--quick", "--out", str(out)]) == 0
@@ -28,11 +52,7 @@ def test_benchmark_smoke(name, tmp_path):
 
 def test_mppi_vs_torch_runs_fmplan_side_without_the_peer(tmp_path):
     out = tmp_path / "b.json"
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("b", available()["mppi_vs_torch"])
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _load("mppi_vs_torch")
     assert mod.main(["--quick", "--no-torch", "--problems", "pendulum", "--samples", "32", "--out", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
     assert rows and rows[0]["fmplan_ms"] > 0 and "torch_ms" not in rows[0]
