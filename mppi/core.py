@@ -82,7 +82,7 @@ def rollout_costs(model: Callable, task: Task, x0: Array, v: Array, cost: Any, k
     """Cost S (eq. 3.6) of each control sequence: THE one place where the model is called over the sample batch.
 
     Every planner's samples reach the model here, a `lax.scan` over the T steps of one model call over all
-    N·R rollouts (`_predict`: vmapped per item, or once on the batch for a `dynamics.protocol.batched` model).
+    N·R rollouts (`dynamics.protocol.predict_batch`: vmapped per item, or once on the batch for a `dynamics.protocol.batched` model).
 
     Args:
       model: x (dx,), u (du,) -> `Prediction` or a plain next state (dx,) (σ = 0 then); or `batched(fn)` with
@@ -123,9 +123,9 @@ def rollout_costs(model: Callable, task: Task, x0: Array, v: Array, cost: Any, k
             if isinstance(out, Prediction):
                 x_next, sigma = out.mean, task.sigma(out)
             else:
-                x_next, sigma = jnp.asarray(out), task.sigma(_predict(model, x, u_t))
+                x_next, sigma = jnp.asarray(out), task.sigma(predict_batch(model, x, u_t))
         else:
-            pred = _predict(model, x, u_t)
+            pred = predict_batch(model, x, u_t)
             sigma = task.sigma(pred)
             x_next = pred.mean
             if sampling:  # rollout r: the same standard-normal draw for every sequence
@@ -145,12 +145,6 @@ def rollout_costs(model: Callable, task: Task, x0: Array, v: Array, cost: Any, k
         S = S.reshape(n, R)
         S = jnp.mean(S, axis=1) + risk * jnp.std(S, axis=1)
     return S
-
-
-def _predict(model: Callable, x: Array, u: Array) -> Prediction:
-    """The model over a batch of (x (B, dx), u (B, du)) -> `Prediction` (B, dx): one call of a
-    `dynamics.protocol.batched` model, else one vmapped call of a per-item model (`predict_batch`)."""
-    return predict_batch(model, x, u)
 
 
 def predict_trajectory(model: Callable, task: Task, x0: Array, controls: Array) -> tuple[Array, Array]:
