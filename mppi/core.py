@@ -82,7 +82,8 @@ def rollout_costs(model: Callable, task: Task, x0: Array, v: Array, cost: Any, k
     """Cost S (eq. 3.6) of each control sequence: THE one place where the model is called over the sample batch.
 
     Every planner's samples reach the model here, a `lax.scan` over the T steps of one model call over all
-    N·R rollouts (`dynamics.protocol.predict_batch`: vmapped per item, or once on the batch for a `dynamics.protocol.batched` model).
+    N·R rollouts (`dynamics.protocol.predict_batch`: vmapped per item, or once on the batch for a
+    `dynamics.protocol.batched` model).
 
     Args:
       model: x (dx,), u (du,) -> `Prediction` or a plain next state (dx,) (σ = 0 then); or `batched(fn)` with
