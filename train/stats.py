@@ -1,4 +1,4 @@
-"""Statistics of episode batches for reports: rates with Wilson score intervals."""
+"""Statistics of episode batches for reports: rates with Wilson score intervals, means with bootstrap intervals."""
 
 from __future__ import annotations
 
@@ -30,3 +30,21 @@ def with_intervals(summary: dict) -> dict:
     for rate in ("success", "failure", "timeout"):
         out[f"{rate}_ci95"] = wilson_interval(int(round(summary[f"{rate}_rate"] * n)), n)
     return out
+
+
+def bootstrap_mean_interval(values, resamples: int = 10_000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap interval (lo, hi) of the mean of `values` (n,): `resamples` resamples of size n
+    with replacement (numpy generator `seed`); (NaN, NaN) when there are no values."""
+    import numpy as np
+
+    v = np.asarray(values, float).ravel()
+    if v.size == 0:
+        return (float("nan"), float("nan"))
+    if not np.all(np.isfinite(v)):
+        raise ValueError("values must be finite")
+    if not (isinstance(resamples, int) and resamples > 0 and 0 < level < 1):
+        raise ValueError(f"resamples must be an int > 0 and level in (0, 1), got {resamples!r}, {level!r}")
+    rng = np.random.default_rng(seed)
+    means = v[rng.integers(0, v.size, (resamples, v.size))].mean(1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return (float(lo), float(hi))
