@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array, lax
 
-from dynamics.protocol import Prediction, as_prediction, check_finite, predict_batch
+from dynamics.protocol import Prediction, check_finite, predict_batch
 from mppi.task import Task
 
 BIG_COST = 1e30  # cost given to a rollout whose cost is NaN/inf, so that it gets no weight and is no elite
@@ -149,9 +149,12 @@ def rollout_costs(model: Callable, task: Task, x0: Array, v: Array, cost: Any, k
 
 
 def predict_trajectory(model: Callable, task: Task, x0: Array, controls: Array) -> tuple[Array, Array]:
-    """Mean-propagated states (T + 1, dx) and σ (T,) of one sequence (T, du) from x0 (dx,)."""
+    """Mean-propagated states (T + 1, dx) and σ (T,) of one sequence (T, du) from x0 (dx,).
+
+    The model is called as the planners call it (`dynamics.protocol.predict_batch`), on a batch of one, so a
+    `dynamics.protocol.batched` model works here too."""
     def body(x, u):
-        pred = as_prediction(model(x, u))
+        pred = jax.tree.map(lambda a: a[0], predict_batch(model, x[None], u[None]))
         return pred.mean, (pred.mean, task.sigma(pred))
 
     x0 = jnp.asarray(x0, jnp.float32)

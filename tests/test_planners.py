@@ -272,3 +272,19 @@ def test_bad_params_are_refused_and_traced_ones_fail_visibly(cem):
     assert np.all(np.isnan(np.asarray(u)))
     with pytest.raises(ValueError, match="planner must be"):
         run_episodes(integrator, object(), jnp.zeros((1, 2)), jnp.ones((1, 2)), jax.random.key(0), 3)
+
+
+def test_predict_trajectory_calls_a_batched_model_on_a_batch():
+    """A `batched` model takes (B, dx), (B, du): predict_trajectory calls it on a batch of one (it indexed a
+    single state's columns before), and its states are the integrator's running sums."""
+    from dynamics.protocol import batched
+
+    def columns(x, u):  # x (B, 2): x[:, 0] fails on one state (2,)
+        assert x.ndim == 2, x.shape
+        return jnp.stack([x[:, 0] + u[:, 0], x[:, 1] + u[:, 1]], axis=1)
+
+    planner = MPPI(batched(columns), reach_task(), MPPIConfig(samples=4, horizon=T))
+    u = np.asarray(jax.random.normal(jax.random.key(13), (T, 2)))
+    xs, sig = planner.predict_trajectory(X0, u)
+    np.testing.assert_allclose(np.asarray(xs), np.concatenate([X0[None], X0 + np.cumsum(u, axis=0)]), atol=1e-6)
+    assert sig.shape == (T,) and np.all(np.asarray(sig) <= 1e-6)  # a plain next state: σ is the 1e-12 variance floor
