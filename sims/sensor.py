@@ -11,13 +11,15 @@ sensor starts at), b a bias that drifts as a random walk of β N/√s from b_0 ~
 sensor tared at the start of the trial).
 
 Figures (`FTSensorConfig()`): ATI Industrial Automation's Mini45 with the SI-145-5 calibration, a common
-wrist sensor: ranges Fx, Fy ±145 N, Fz ±290 N, resolution 1/16 N on the force axes as ATI's datasheet
-lists it (ati-ia.com, "Mini45 F/T sensor", specifications, metric). ATI states the resolution as the
-smallest change the sensor resolves with its typical noise, so the white noise here has σ = q = 1/16 N.
-The datasheet gives no drift rate; β = 0.02 N/√s (0.14 N over a 50 s trial, ≈ 0.1 % of the range) is our
-assumption for a strain-gauge sensor warming in use, not a datasheet figure. Delay: one sample (the
-reading arrives with the next control cycle). Note: the figures above were written from the datasheet as
-we recall it; the session that wrote this module could not open ATI's page to check them.
+wrist sensor: ranges Fx, Fy ±145 N, Fz ±290 N, resolution 1/16 N on the force axes (ATI, "Mini45 F/T
+sensor", ati-ia.com/products/ft/ft_models.aspx?id=Mini45, "Ranges and Resolutions"; these figures were
+checked against several independent public quotations of that page, which this project could not open
+itself). ATI defines that resolution as what is left after dropping four counts of noise, so it is not a
+noise standard deviation; we take σ = q = 1/16 N, the same scale as the 0.1 N (1 s standard deviation)
+signal noise that Robotiq's FT 300 manual lists for its wrist sensor. Neither datasheet gives a drift
+rate; β = 0.02 N/√s (0.14 N over a 50 s trial, ≈ 0.1 % of the range) is our assumption for a
+strain-gauge sensor warming in use, not a datasheet figure. Delay: one sample (the reading arrives with
+the next control cycle).
 
 Pure JAX: `sensor_init` / `sensor_step` take and return a `SensorState`; one step is one control step,
 for one trial (vmap for more); the same key gives the same reading.
