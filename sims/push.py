@@ -311,7 +311,56 @@ class PushResult(NamedTuple):
     fell: Array  # () bool, the box entered a hole during the push
 
 
-class PushWorld:
+class PushWorldBase:
+    """What a push world is apart from how it simulates the push: the action's geometry (`push_point`), the
+    holes (`in_hole`), `step` and the zero-variance forward model, over the subclass's `config` (`PushConfig`)
+    and `push(x, u) -> PushResult`. `PushWorld` and `sims.push_contact.PushContactWorld` are the two."""
+
+    config: PushConfig
+
+    def push_point(self, u: Array) -> tuple[Array, Array]:
+        """Map u in [0, 1] (clipped) to a contact point and a unit push direction, both in the box frame.
+
+        The perimeter is walked counter-clockwise from the corner (-lx, -ly): side 0 (y = -ly, pushed
+        towards +y), side 1 (x = +lx, towards -x), side 2 (y = +ly, towards -y), side 3 (x = -lx,
+        towards +x). u: (..., 1) or (...,) -> point (..., 2), direction (..., 2). (`push_geometry`.)
+        """
+        g = push_geometry(u, self.config.box_size)
+        return g.point, g.direction
+
+    def in_hole(self, x: Array) -> Array:
+        """x: (..., 3) or (..., 2) -> (...,) bool: the box's centre is inside a hole."""
+        return any_contains(self.config.holes, jnp.asarray(x)[..., :2])
+
+    def push(self, x: Array, u: Array) -> PushResult:
+        raise NotImplementedError
+
+    def step(self, x: Array, u: Array) -> Array:
+        """The pose at rest after one push: x (3,), u (1,) in [0, 1] (values outside are clipped) -> (3,).
+
+        The pose is read after `push_duration + settle_time` s. Pure; jit and vmap it.
+        """
+        return self.push(x, u).pose
+
+    def forward_model(self) -> ForwardModel:
+        """This world as a zero-variance forward model (the thesis's physics-engine baseline).
+
+        Build it from a deliberately different `PushConfig` (e.g. other friction) to play a
+        mis-specified simulator. Broadcasts over leading axes of x (..., 3) and u (..., 1).
+        """
+
+        def model(x: Array, u: Array) -> Prediction:
+            x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
+            check_last_dim("x", x, 3)
+            check_last_dim("u", u, 1)
+            mean = broadcast_single(self.step, x, u, 3, 1)
+            zeros = jnp.zeros_like(mean)
+            return Prediction(mean, zeros, zeros)
+
+        return model
+
+
+class PushWorld(PushWorldBase):
     """The push world. `step`, `push`, `trajectory`, `in_hole` are pure and jit/vmap-able.
 
     >>> world = PushWorld(PushConfig())
@@ -338,19 +387,7 @@ class PushWorld:
         lx, ly = (s / 2 for s in config.box_size)
         self._torsion_radius = _mean_patch_radius(lx, ly)
 
-    # -- geometry of the action ------------------------------------------------------------------
-
-    def push_point(self, u: Array) -> tuple[Array, Array]:
-        """Map u in [0, 1] (clipped) to a contact point and a unit push direction, both in the box frame.
-
-        The perimeter is walked counter-clockwise from the corner (-lx, -ly): side 0 (y = -ly, pushed
-        towards +y), side 1 (x = +lx, towards -x), side 2 (y = +ly, towards -y), side 3 (x = -lx,
-        towards +x). u: (..., 1) or (...,) -> point (..., 2), direction (..., 2). (`push_geometry`.)
-        """
-        g = push_geometry(u, self.config.box_size)
-        return g.point, g.direction
-
-    # -- friction and holes ----------------------------------------------------------------------
+    # -- friction ----------------------------------------------------------------------------------
 
     def friction_at(self, xy: Array) -> Array:
         """(..., 2) -> (...,) Coulomb coefficient under the given positions."""
@@ -358,10 +395,6 @@ class PushWorld:
         for patch in self.config.regions:
             mu = jnp.where(patch.region.contains(xy), patch.friction, mu)
         return mu
-
-    def in_hole(self, x: Array) -> Array:
-        """x: (..., 3) or (..., 2) -> (...,) bool: the box's centre is inside a hole."""
-        return any_contains(self.config.holes, jnp.asarray(x)[..., :2])
 
     def _friction(self, qpos: Array, qvel: Array, f_ext: Array) -> Array:
         """Velocity-level dry friction of the table on the box as a generalised force (3,).
@@ -426,31 +459,10 @@ class PushWorld:
         qpos, fell, _ = self._simulate(x, u)
         return PushResult(wrap_pose(qpos), fell)
 
-    def step(self, x: Array, u: Array) -> Array:
-        """The pose at rest after one push: x (3,), u (1,) in [0, 1] (values outside are clipped) -> (3,).
-
-        The pose is read after `push_duration + settle_time` s. Pure; jit and vmap it.
-        """
-        return self.push(x, u).pose
-
     def trajectory(self, x: Array, u: Array) -> Array:
         """The pose at every simulation step of one push and its settling: (push_steps + settle_steps, 3)."""
         x, u = _check_item(x, u)
         return self._simulate(x, u)[2]
-
-    def forward_model(self) -> ForwardModel:
-        """This world as a zero-variance forward model (the thesis's physics-engine baseline).
-
-        Build it from a deliberately different `PushConfig` (e.g. other friction) to play a
-        mis-specified simulator. Broadcasts over leading axes of x (..., 3) and u (..., 1).
-        """
-
-        def model(x: Array, u: Array) -> Prediction:
-            mean = broadcast_single(self.step, jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32), 3, 1)
-            zeros = jnp.zeros_like(mean)
-            return Prediction(mean, zeros, zeros)
-
-        return model
 
 
 class PushGeometry(NamedTuple):

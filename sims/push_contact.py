@@ -9,8 +9,8 @@ free body on the table plane. After the push the pusher is withdrawn and the box
 Slip of the pusher along the side, the box turning about the contact, loss of contact at a corner, the
 pusher's own mass and the table's pressure on the box's corners are then part of the outcome.
 
-Same interface as `PushWorld` -- `PushConfig`, state x = (x, y, θ), action u in [0, 1], holes,
-`step`/`push`/`in_hole`/`forward_model`/`push_point` -- so `sims.push.collect` and the push experiments
+Same interface as `PushWorld` (both are `sims.push.PushWorldBase`s) -- `PushConfig`, state x = (x, y, θ),
+action u in [0, 1], holes, `step`/`push`/`in_hole`/`forward_model`/`push_point` -- so `sims.push.collect` and the push experiments
 run on it unchanged. Friction patches (`PushConfig.regions`) are refused: MuJoCo's friction belongs to a
 geom pair, not to a place.
 
@@ -28,7 +28,6 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -37,8 +36,7 @@ import numpy as np
 from jax import Array
 from mujoco import mjx
 
-from dynamics.protocol import ForwardModel, Prediction, broadcast_single, check_finite, check_last_dim
-from sims.push import PushConfig, PushResult, _check_item, any_contains, push_geometry, wrap_pose
+from sims.push import PushConfig, PushResult, PushWorldBase, _check_item, wrap_pose
 
 ASSET = Path(__file__).parent / "assets" / "push_contact.xml"
 PUSHER_RADIUS = 0.02  # m, the sphere's radius in the MJCF
@@ -78,7 +76,7 @@ def contact_model(config: PushConfig, timestep: float = 0.005, pusher_friction: 
     return spec.compile()
 
 
-class PushContactWorld:
+class PushContactWorld(PushWorldBase):
     """The push world with a pusher body and MuJoCo contacts. `step`, `push`, `in_hole` are pure and
     jit/vmap-able (`backend` "native": a host callback into `mujoco.rollout`; "mjx": an MJX scan).
 
@@ -120,17 +118,7 @@ class PushContactWorld:
         self.z_rest = self._rest_height()
         self._model = None  # the mjx.Model, made on first use (put_model costs ~0.1 s)
 
-    # -- geometry, holes -----------------------------------------------------------------------------
-
-    def push_point(self, u: Array) -> tuple[Array, Array]:
-        """u in [0, 1] -> contact point (..., 2) and unit push direction (..., 2) in the box frame, as
-        `PushWorld.push_point` (`sims.push.push_geometry`)."""
-        g = push_geometry(u, self.config.box_size)
-        return g.point, g.direction
-
-    def in_hole(self, x: Array) -> Array:
-        """x: (..., 3) or (..., 2) -> (...,) bool: the box's centre is inside a hole."""
-        return any_contains(self.config.holes, jnp.asarray(x)[..., :2])
+    # -- friction ------------------------------------------------------------------------------------
 
     def friction_at(self, xy: Array) -> Array:
         """(..., 2) -> (...,) the table's Coulomb coefficient (uniform here)."""
@@ -282,23 +270,6 @@ class PushContactWorld:
         """One push from rest. x: (3,) pose, u: (1,) action (clipped to [0, 1]) -> `PushResult`; vmap for batches."""
         x, u = _check_item(x, u)
         return self._push(x, u)
-
-    def step(self, x: Array, u: Array) -> Array:
-        """The pose at rest (3,) after one push from x (3,) with u (1,); pure, jit and vmap it."""
-        return self.push(x, u).pose
-
-    def forward_model(self) -> ForwardModel:
-        """This world as a zero-variance forward model; broadcasts over leading axes of x (..., 3), u (..., 1)."""
-
-        def model(x: Array, u: Array) -> Prediction:
-            x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
-            check_last_dim("x", x, 3)
-            check_last_dim("u", u, 1)
-            mean = broadcast_single(self.step, x, u, 3, 1)
-            zeros = jnp.zeros_like(mean)
-            return Prediction(mean, zeros, zeros)
-
-        return model
 
     def replace(self, **changes) -> "PushContactWorld":
         """A world of the same kind with `PushConfig` fields changed."""
