@@ -106,3 +106,46 @@ def test_h1_end_to_end_writes_consistent_json_and_figure(tmp_path):
     assert saved["gamma"] == push_preset().cost["gamma"] > 0 and saved["task"]["gamma"] == saved["gamma"]
     arms = saved["arms"]
     assert result["success_gain"] == pytest.approx(arms["averse"]["success_rate"] - arms["no_uncertainty_cost"]["success_rate"])
+
+
+def test_bootstrap_mean_interval_matches_the_normal_interval_on_a_large_sample():
+    from train.stats import bootstrap_mean_interval
+
+    v = np.random.default_rng(1).normal(10.0, 2.0, 400)
+    half = 1.959964 * v.std(ddof=1) / math.sqrt(v.size)
+    np.testing.assert_allclose(bootstrap_mean_interval(v), (v.mean() - half, v.mean() + half), atol=0.05 * half)
+    assert bootstrap_mean_interval(v, seed=3) == bootstrap_mean_interval(v, seed=3)
+    assert bootstrap_mean_interval([7, 7, 7]) == (7.0, 7.0)
+    assert all(math.isnan(b) for b in bootstrap_mean_interval([]))
+    with pytest.raises(ValueError, match="finite"):
+        bootstrap_mean_interval([1.0, float("nan")])
+
+
+def test_contact_h3_has_both_models_arms_and_iterations_within_the_early_stop():
+    # tiny sizes: 2 of H2's pairs, 3 pushes, barely fitted models; what is checked is the bookkeeping and the
+    # early stop's invariant, from MPPI.step_pure's while_loop: a decision stops when `patience` consecutive
+    # iterations after the first changed the best cost by <= tol·|prev| + atol, or at the cap P, so every
+    # decision (applied or not) runs between min(patience + 1, P) and P iterations
+    from train.tasks import thesis_preset
+
+    setup = X.PushSetup.quick(reality="contact", h2_episodes=2, max_pushes=3, n_data=200, fit_epochs=2, gp_points=30,
+                              gp_steps=5, h3_latency_episodes=0)
+    r = X.h3(setup)
+    stop = r["early_stop"]
+    assert stop == X.h3_contact_early_stop() and stop["patience"] == thesis_preset().config.patience
+    assert r["planner"]["patience"] == stop["patience"] and r["planner"]["iterations"] == stop["iterations"]
+    assert set(r["arms"]) == {f"{m}_algorithm_{a}" for m in ("emdn", "gp") for a in (1, 2)}
+    assert set(r["comparison"]) == {"emdn", "gp"} and r["complete"]
+    P, lo = stop["iterations"], min(stop["patience"] + 1, stop["iterations"])
+    for name, a in r["arms"].items():
+        assert (a["model"], a["algorithm"]) == (name.split("_")[0], int(name[-1]))
+        it, steps = np.array(a["episodes_detail"]["iterations"]), np.array(a["episodes_detail"]["steps"])
+        assert it.shape == (2, 3) and np.all((it >= lo) & (it <= P))
+        applied = it[np.arange(3)[None, :] < steps[:, None]]
+        if applied.size:
+            assert sum(a["iterations_histogram"].values()) == applied.size
+            assert all(a["iterations_histogram"][str(k)] == 0 for k in range(1, lo))
+            assert a["iterations_mean"] == pytest.approx(applied.mean())
+            assert a["capped_rate"] == pytest.approx(np.mean(applied == P))
+        assert math.isnan(a["latency_per_push_s"]) and a["latency_episodes"] == 0
+    assert r["arms"]["gp_algorithm_1"]["label"].startswith("GP, Algorithm 1")

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-HELP = "run the push-planning experiments H1 (uncertainty cost vs none), H2 (physics vs GP vs E-MDN), H3 (Alg. 1 vs 2)"
+HELP = ("run the push-planning experiments H1 (uncertainty cost vs none), H2 (physics vs GP vs E-MDN), H3 (Alg. 1 vs 2; "
+        "--reality contact: in the contact world, E-MDN and GP, on H2's pairs)")
 
 
 EXPERIMENT_CHOICES = ("h1", "h2", "h3", "all")
@@ -29,7 +30,8 @@ def schema():
         Part("", PushSetup(), title="setup (train.experiments.push_scenario.PushSetup; --world.*: sims.push.PushConfig)"),
         Part("planner", push_preset("tuned").config,
              title="planner (mppi.MPPIConfig; defaults: the tuned preset's, --preset thesis changes them; H2 plans "
-                   "with sigma_at=input, H3 with its early stop: patience 2, tol 0.01, atol 0.1, iterations 10)"),
+                   "with sigma_at=input, H3 with its early stop: patience 2, tol 0.01, atol 0.1, iterations 10; "
+                   "with --reality contact patience 3, the thesis preset's)"),
     ], choices={"experiment": EXPERIMENT_CHOICES, "preset": PUSH_PRESETS, "planner.sigma_at": ("predicted", "input"),
                 "reality": REALITIES})
 
@@ -58,24 +60,36 @@ def _line(s: dict) -> str:
 
     text = (f"  {s['label']:36s} success {s['success_rate']:6.1%}  hole {s['failure_rate']:6.1%}  "
             f"pushes to goal {s['steps_success_mean']:5.1f}  iterations/push {s['iterations_per_step']:4.1f}")
-    if math.isfinite(s.get("latency_per_step_s", float("nan"))):
+    if math.isfinite(s.get("latency_per_push_s", float("nan"))):
+        text += f"  planning to converge {1e3 * s['latency_per_push_s']:.1f} ms/push (one episode)"
+    elif math.isfinite(s.get("latency_per_step_s", float("nan"))):
         text += f"  planning {1e3 * s['latency_per_step_s']:.1f} ms/push (one episode)"
     if math.isfinite(s.get("planning_time_per_step_s", float("nan"))):
         text += f", {1e3 * s['planning_time_per_step_s']:.1f} ms/push (batch, amortised)"
     return text
 
 
+def output_files(names, reality: str) -> list[str]:
+    """The files the named experiments write: <name>.json and <name>.png; H3 on the contact reality draws
+    one figure per model (h3_emdn.png, h3_gp.png)."""
+    out = []
+    for n in names:
+        figs = ["h3_emdn.png", "h3_gp.png"] if n == "h3" and reality == "contact" else [f"{n}.png"]
+        out += [f"{n}.json", *figs]
+    return out
+
+
 def run(args) -> int:
     from train.data import check_output_dir
 
+    opts, setup = configure(args)
     names = ["h1", "h2", "h3"] if args.experiment == "all" else [args.experiment]
-    check_output_dir(args.out, files=(*(f"{n}.{ext}" for n in names for ext in ("json", "png")), "config.toml"))
+    check_output_dir(args.out, files=(*output_files(names, setup.reality), "config.toml"))
 
     from train import logs
     from train.config import config_path, write_config
     from train.experiments.push import run_experiments
 
-    opts, setup = configure(args)
     run_setup = setup if logs.bars_enabled() else setup.replace(progress=False)  # -q: no fit bars either
     results = run_experiments(names, run_setup, args.out)
     for name, r in results.items():

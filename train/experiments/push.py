@@ -11,7 +11,9 @@
   model's one-push position error on held-out pushes of reality.
 - **H3** — Algorithm 2 (a low-uncertainty path first, then MPPI with γ = 0 following its waypoints)
   against Algorithm 1 (γ > 0) on the H1 problem: planning time per push, MPPI iterations per push (both
-  with the early stop on), pushes to goal, success and hole rates.
+  with the early stop on), pushes to goal, success and hole rates. With `reality="contact"` (`h3_contact`):
+  the same two algorithms in the contact world, each with H2's E-MDN and GP, on H2's pairs, with the thesis
+  preset's patience: iterations to converge per push (mean, histogram) and time per push.
 
 Each experiment returns a JSON-able dict and, given a folder, writes `<name>.json` and PNGs
 (`train.experiments.push_plots`). All episodes of one setting run in one compiled call
@@ -23,7 +25,6 @@ Each experiment returns a JSON-able dict and, given a folder, writes `<name>.jso
 from __future__ import annotations
 
 import logging
-import time
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -34,9 +35,9 @@ from mppi.mppi import MPPIConfig
 from mppi.runner import summarize
 from sims.push import PushWorld, collect
 from train.experiments.push_plots import contrast_episode, heat_grid, plot_episodes
-from train.experiments.push_scenario import (LesionModel, PushSetup, collect_data, crossing_pairs, fit_friction,
-                                             h1_world, h2_reality, lesion_model, lesion_region, make_planner,
-                                             path_sigma_fn, random_pairs, run_batch, train_emdn, train_gp)
+from train.experiments.push_scenario import (LesionModel, PushSetup, RealityModels, crossing_pairs, fit_friction,
+                                             h1_world, lesion_model, lesion_region, make_planner, path_sigma_fn,
+                                             random_pairs, reality_models, run_batch)
 from train.logs import stage
 from train.stats import with_intervals
 
@@ -150,6 +151,35 @@ def h1(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
 
 
 # ------------------------------------------------------------------------------------------------- H3
+# H3's early stop of a decision. The thesis's Algorithm 1 breaks its iteration loop "if ΔS no change for some
+# iterations together" and gives no count, tolerance or cap; these are fmplan's. The simple-world H3 stops
+# after 2 iterations within 1 % + 0.1 of the previous best cost (cap 10); the contact H3 takes the patience
+# of the thesis preset (`train.tasks.thesis_preset`: 3, itself fmplan's reading of "some iterations").
+H3_EARLY_STOP = dict(patience=2, tol=0.01, atol=0.1, iterations=10)
+
+
+def h3_contact_early_stop() -> dict:
+    """The contact H3's early stop: `H3_EARLY_STOP` with the thesis preset's patience and iteration cap."""
+    from train.tasks import thesis_preset
+
+    thesis = thesis_preset().config
+    return H3_EARLY_STOP | {"patience": thesis.patience, "iterations": thesis.iterations}
+
+
+def _latency_runs(world, planner, setup: PushSetup, starts, goals, k_ep, unc, label: str) -> list:
+    """The first `h3_latency_episodes` pairs run one episode at a time (planning timed by the replay): the
+    thesis's measure of time per push of one box. -> their `EpisodeResult`s."""
+    import jax
+
+    n = min(setup.h3_latency_episodes, len(starts))
+    runs = []
+    with _arm("H3", f"{label}, one episode at a time (latency)", setup, n) if n else nullcontext():
+        for e in range(n):
+            runs.append(run_batch(world, planner, setup, starts[e:e + 1], goals[e:e + 1],
+                                  jax.random.fold_in(k_ep, 100 + e), uncertainty_fn=unc, measure_planning=True))
+    return runs
+
+
 def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, model: LesionModel | None = None,
        *, sigma_range: tuple[float, float] | None = None, runs_out: dict | None = None) -> dict:
     """H3: Algorithm 1 (γ > 0) vs Algorithm 2 + waypoint-following MPPI (γ = 0) on the H1 problem.
@@ -166,11 +196,13 @@ def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
     import jax
 
     key = jax.random.key(setup.seed) if key is None else key
+    if setup.reality == "contact":
+        return h3_contact(setup, out, key)
     folder = Path(out) if out is not None else None
     model = lesion_model(setup, key) if model is None else model
     f = model.forward()
     world = h1_world(setup)
-    cfg, task = setup.planner(patience=2, tol=0.01, atol=0.1, iterations=10), setup.task(world)
+    cfg, task = setup.planner(**H3_EARLY_STOP), setup.task(world)
     planner = make_planner(f, task, cfg)
     starts, goals = crossing_pairs(setup, jax.random.fold_in(key, 2))
     k_ep = jax.random.fold_in(key, 4)
@@ -187,13 +219,8 @@ def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
             info["success"] = f"{float(np.mean(np.asarray(res.success))):.0%}"
         runs[name] = res
         s = _stats(label, res)
-        lat = []
-        n_lat = min(setup.h3_latency_episodes, setup.episodes)
-        with _arm("H3", f"{label}, one episode at a time (latency)", setup, n_lat) if n_lat else nullcontext():
-            for e in range(n_lat):
-                one = run_batch(world, planner, setup, starts[e:e + 1], goals[e:e + 1],
-                                jax.random.fold_in(k_ep, 100 + e), uncertainty_fn=unc, measure_planning=True)
-                lat.append(one.planning_time_s / setup.max_pushes)
+        lat = [one.planning_time_s / setup.max_pushes
+               for one in _latency_runs(world, planner, setup, starts, goals, k_ep, unc, label)]
         s["latency_per_step_s"] = float(np.mean(lat)) if lat else float("nan")
         s["latency_episodes"] = len(lat)
         result["arms"][name] = s
@@ -224,29 +251,145 @@ def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
     return write_result(folder, "h3", result)
 
 
+def convergence(res, iterations: int) -> dict:
+    """How many iterations the decisions of an `EpisodeResult` took under an early stop capped at `iterations`,
+    over the applied pushes (decisions after an episode's end are left out): mean, median, min, max,
+    histogram {"1": n, ..., "P": n}, capped_rate (the share that ran to the cap: converged on the last
+    iteration or not at all), and the 95 % bootstrap interval of the episodes' mean iterations per push."""
+    from train.stats import bootstrap_mean_interval
+
+    it, steps = np.asarray(res.iterations), np.asarray(res.steps)
+    applied = np.arange(it.shape[-1])[None, :] < steps[:, None]
+    done = it[applied]
+    if done.size == 0:
+        return {"iterations_histogram": {}, "capped_rate": float("nan")}
+    counts = np.bincount(done, minlength=iterations + 1)
+    per_episode = [float(it[e, :steps[e]].mean()) for e in range(len(steps)) if steps[e] > 0]
+    return {"iterations_mean": float(done.mean()), "iterations_median": float(np.median(done)),
+            "iterations_min": int(done.min()), "iterations_max": int(done.max()),
+            "iterations_histogram": {str(k): int(counts[k]) for k in range(1, len(counts))},
+            "capped_rate": float(np.mean(done == iterations)),
+            "episode_iterations_mean_ci95": bootstrap_mean_interval(per_episode)}
+
+
+def _latency_stats(runs, iterations_per_push: float) -> dict:
+    """Planning time of one-episode runs: latency_per_step_s (per decision slot, as `h3`), latency_per_iteration_s
+    (planning time / all iterations of the episode's decisions) and latency_per_push_s (that times the arm's
+    mean iterations per applied push: the time to converge on one push), means over the runs."""
+    nan = float("nan")
+    if not runs:
+        return {"latency_per_step_s": nan, "latency_per_iteration_s": nan, "latency_per_push_s": nan,
+                "latency_episodes": 0}
+    per_slot = [r.planning_time_s / np.asarray(r.iterations).shape[-1] for r in runs]
+    per_iter = [r.planning_time_s / max(int(np.asarray(r.iterations).sum()), 1) for r in runs]
+    return {"latency_per_step_s": float(np.mean(per_slot)), "latency_per_iteration_s": float(np.mean(per_iter)),
+            "latency_per_push_s": float(np.mean(per_iter)) * iterations_per_push, "latency_episodes": len(runs),
+            "latency_detail_s": [float(r.planning_time_s) for r in runs]}
+
+
+def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path | None = None, key=None,
+               learned: RealityModels | None = None) -> dict:
+    """H3 on the contact reality: Algorithm 1 (γ > 0) vs Algorithm 2 + waypoint MPPI (γ = 0), each with the
+    E-MDN and with the GP of H2 (trained on `n_data` lesion-free pushes of `sims.push_contact`), on H2's
+    `h2_episodes` start/goal pairs (same keys, so the same pairs and models as `h2` of this setup).
+
+    Every decision stops early (`h3_contact_early_stop`: 3 iterations within 1 % + 0.1 of the previous best
+    cost, cap 10). Per arm (arms "<model>_algorithm_<1|2>", model "emdn" or "gp"): success and pushes to goal
+    (Wilson and bootstrap intervals), `convergence` (iterations per push: mean, histogram, ...) over the
+    batch of all pairs, and planning latency from `h3_latency_episodes` pairs run one at a time
+    (`_latency_stats`; the batch's planning is not replayed). "comparison": per model, Algorithm 1's
+    iterations and latency per push over Algorithm 2's. Figures h3_emdn.png, h3_gp.png (σ of that model).
+    learned: H2's data and models (`reality_models`, made here if not given).
+    """
+    import jax
+
+    from train.stats import bootstrap_mean_interval
+
+    key = jax.random.key(setup.seed) if key is None else key
+    if setup.reality != "contact":
+        raise ValueError(f"h3_contact needs setup.reality == 'contact', got {setup.reality!r}")
+    folder = Path(out) if out is not None else None
+    learned = reality_models(setup, key, log=_log.name) if learned is None else learned
+    reality = learned.reality
+    task_world = PushWorld(reality.config)  # the task needs the table and holes only
+    stop = h3_contact_early_stop()
+    cfg, task = setup.planner(**stop), setup.task(task_world)
+    starts, goals = random_pairs(setup, jax.random.fold_in(key, 14))  # H2's pairs
+    k_ep = jax.random.fold_in(key, 15)
+    result = _header("h3", setup, cfg, task)
+    result.update(reality="contact", contact_world=_contact_world(reality), early_stop=stop, n_data=setup.n_data,
+                  models={"emdn": {"fit_s": learned.fit_s["emdn"], "epochs": learned.emdn_epochs},
+                          "gp": {"fit_s": learned.fit_s["gp"], "points": setup.gp_points}},
+                  arms={}, comparison={}, uncertainty_map_s={}, shown_episode={})
+    names = {"emdn": "E-MDN", "gp": "GP"}
+    figures = []
+    for m, f in _arms("H3", {"emdn": learned.forward(), "gp": learned.gp}, setup):
+        planner = make_planner(f, task, cfg)
+        with stage(f"H3: Algorithm 2's uncertainty map of the {names[m]} (101 x 101 positions)", _log):
+            sigma_map, result["uncertainty_map_s"][m] = path_sigma_fn(f, reality.config.table_size,
+                                                                      smooth=setup.path_margin)
+        arms = {1: (f"{names[m]}, Algorithm 1, γ = {task.gamma:g}", None),
+                2: (f"{names[m]}, Algorithm 2 + waypoint MPPI (γ = 0)", sigma_map)}
+        runs = {}
+        for alg, (label, unc) in arms.items():
+            with _arm("H3", label, setup, setup.h2_episodes) as info:
+                res = run_batch(reality, planner, setup, starts, goals, k_ep, uncertainty_fn=unc)
+                info["success"] = f"{float(np.mean(np.asarray(res.success))):.0%}"
+            runs[alg] = res
+            s = _stats(label, res) | {"model": m, "algorithm": alg}
+            steps = np.asarray(res.steps)[np.asarray(res.success)]
+            s["steps_success_ci95"] = bootstrap_mean_interval(steps)
+            s |= convergence(res, cfg.iterations)
+            s["episodes_detail"]["iterations"] = np.asarray(res.iterations).tolist()
+            s |= _latency_stats(_latency_runs(reality, planner, setup, starts, goals, k_ep, unc, label),
+                                s.get("iterations_mean", float("nan")))
+            result["arms"][f"{m}_algorithm_{alg}"] = s
+            write_result(folder, "h3", result | {"complete": False})  # what is done so far, in case of a stop
+        a1, a2 = (result["arms"][f"{m}_algorithm_{alg}"] for alg in (1, 2))
+        ratio = lambda k: a1.get(k, float("nan")) / a2[k] if a2.get(k, 0) > 0 else float("nan")  # noqa: E731
+        result["comparison"][m] = {"iterations_ratio_alg1_over_alg2": ratio("iterations_mean"),
+                                   "latency_per_push_ratio_alg1_over_alg2": ratio("latency_per_push_s"),
+                                   "latency_per_step_ratio_alg1_over_alg2": ratio("latency_per_step_s")}
+        shown = result["shown_episode"][m] = contrast_episode(runs[2], runs[1])
+        if folder is not None:
+            plot_episodes(folder / f"h3_{m}.png", heat_grid(f, reality.config.table_size),
+                          [(arms[1][0], runs[1]), (arms[2][0], runs[2])], task_world, highlight=shown)
+            figures.append(f"h3_{m}.png")
+    result["timing_note"] = (
+        "latency_*: single episodes run one at a time (the first latency_episodes pairs), planning timed by a "
+        "compiled replay of their decisions without the world, after compilation; latency_per_step_s = planning "
+        "time / decision slots (max_pushes; slots after an episode's end are computed too), "
+        "latency_per_iteration_s = planning time / the iterations of all those decisions, latency_per_push_s = "
+        "latency_per_iteration_s x the arm's iterations_mean (time to converge on one applied push). Algorithm "
+        "2's path optimisation is inside the planning time; its σ map (uncertainty_map_s) is not.")
+    if figures:
+        result["figures"] = figures
+    return write_result(folder, "h3", result | {"complete": True})
+
+
 # ------------------------------------------------------------------------------------------------- H2
-def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) -> dict:
+def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None,
+       learned: RealityModels | None = None) -> dict:
     """H2: mis-specified physics vs GP and E-MDN trained on reality's pushes (`setup.reality`).
 
     "simplified": reality is the simplified world with `h2_friction`, the physics model the same world with
     the default friction. "contact": reality is `sims.push_contact.PushContactWorld` (a pusher body, MuJoCo
     contacts), and there are two physics models, the simplified world with the default friction and with its
-    friction fitted (bisection) to the mean travel of reality's training pushes.
+    friction fitted (bisection) to the mean travel of reality's training pushes. learned: the reality's data
+    and fitted models (`reality_models(setup, key)`, made here if not given).
     """
     import jax
 
     key = jax.random.key(setup.seed) if key is None else key
     folder = Path(out) if out is not None else None
-    reality = h2_reality(setup)
+    learned = reality_models(setup, key, log=_log.name) if learned is None else learned
+    reality, ds = learned.reality, learned.data
     contact = setup.reality == "contact"
     # the physics model: the setup's configuration (other friction); settle 0.4 s instead of 1 s (the box
     # is at rest after < 0.3 s, see sims.push), which cuts its cost per prediction by 30 % and changes nothing
     physics_cfg = replace(setup.world, settle_time=0.4)
     physics = PushWorld(physics_cfg).forward_model()
-    k_data, k_emdn, k_gp, k_pairs, k_ep = (jax.random.fold_in(key, i) for i in (11, 12, 13, 14, 15))
-    label = "contact world" if contact else f"friction {setup.h2_friction:g}"
-    with stage(f"H2: collect {setup.n_data} pushes of reality ({label})", _log):
-        ds = collect_data(reality, setup, k_data)
+    k_pairs, k_ep = (jax.random.fold_in(key, i) for i in (14, 15))
     models = {f"physics (friction {setup.world.friction:g})" if contact else "physics (mis-specified friction)": physics}
     extra = {}
     if contact:
@@ -257,18 +400,7 @@ def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) 
             info["friction"] = f"{mu:.4f}"
         models[f"physics (friction fitted: {mu:.3f})"] = PushWorld(replace(physics_cfg, friction=mu)).forward_model()
         extra = {"reality": "contact", "reality_mean_travel_train_m": travel, "fitted_friction": mu,
-                 "fitted_mean_travel_m": fitted_travel,
-                 "contact_world": {"pusher_friction": reality.pusher_friction, "pusher_mass": reality.pusher_mass,
-                                   "timestep": reality.timestep}}
-    t0 = time.perf_counter()
-    with stage(f"H2: fit the E-MDN ({setup.fit_epochs} epochs at most)", _log) as info:
-        emdn, params, hist = train_emdn(ds, setup, k_emdn)
-        info["epochs"] = hist.get("epochs")
-    emdn_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    with stage(f"H2: fit the GP ({setup.gp_points} points, {setup.gp_steps} steps)", _log):
-        gp, gp_hist = train_gp(ds, setup, k_gp)
-    gp_s = time.perf_counter() - t0
+                 "fitted_mean_travel_m": fitted_travel, "contact_world": _contact_world(reality)}
     # γ = 0: no lesion here; H2 is about how well each model predicts reality. The same planner for all
     # models; for a physics model (zero variance) its R sampled rollouts would all be the same rollout,
     # so it runs with R = 1, which gives identical costs at 1/R of the cost (~130 MJX steps a prediction).
@@ -276,7 +408,7 @@ def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) 
     cfg, task = setup.planner(sigma_at="input"), setup.task(PushWorld(reality.config), gamma=0.0)
     starts, goals = random_pairs(setup, k_pairs)
     physics_fns = list(models.values())
-    models |= {"GP (reality data)": gp, "E-MDN (reality data)": emdn.bind(params)}
+    models |= {"GP (reality data)": learned.gp, "E-MDN (reality data)": learned.forward()}
     results, rows = {}, []
     for name, fn in _arms("H2", models, setup):
         planner = make_planner(fn, task, replace(cfg, rollouts=1) if fn in physics_fns else cfg)
@@ -290,14 +422,19 @@ def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) 
     result = _header("h2", setup, cfg, task)
     result.update(
         reality_friction=reality.config.friction, physics_model_friction=setup.world.friction,
-        one_step_error_m=errors, fit_s={"emdn": emdn_s, "gp": gp_s}, gp_points=setup.gp_points,
+        one_step_error_m=errors, fit_s=dict(learned.fit_s), gp_points=setup.gp_points,
         arms={name: s for name, s in rows}, **extra,
     )
     if folder is not None:
-        grid = heat_grid(emdn.bind(params), reality.config.table_size)
+        grid = heat_grid(learned.forward(), reality.config.table_size)
         plot_episodes(folder / "h2.png", grid, list(results.items()), reality)
         result["figures"] = ["h2.png"]
     return write_result(folder, "h2", result)
+
+
+def _contact_world(reality) -> dict:
+    return {"pusher_friction": reality.pusher_friction, "pusher_mass": reality.pusher_mass,
+            "timestep": reality.timestep}
 
 
 def one_step_errors(models: dict, test) -> dict:
@@ -316,7 +453,8 @@ def one_step_errors(models: dict, test) -> dict:
 
 # ------------------------------------------------------------------------------------------------- run
 def run_experiments(names, setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) -> dict:
-    """Run the named experiments (subset of "h1", "h2", "h3"), sharing the lesion E-MDN of H1 and H3."""
+    """Run the named experiments (subset of "h1", "h2", "h3"), sharing the lesion E-MDN of H1 and H3 and, with
+    `setup.reality == "contact"`, H2's data and models with H3 (`h3_contact`)."""
     import jax
 
     names = list(names)
@@ -325,10 +463,14 @@ def run_experiments(names, setup: PushSetup = PushSetup(), out: str | Path | Non
         raise ValueError(f"experiments must be among {EXPERIMENTS}, got {names}")
     key = jax.random.key(setup.seed) if key is None else key
     results = {}
-    model = lesion_model(setup, key) if {"h1", "h3"} & set(names) else None
+    contact_h3 = setup.reality == "contact" and "h3" in names
+    lesioned = {"h1"} | (set() if contact_h3 else {"h3"})
+    model = lesion_model(setup, key) if lesioned & set(names) else None
+    learned = reality_models(setup, key, log=_log.name) if contact_h3 and "h2" in names else None
     for name in names:
-        fn = {"h1": h1, "h2": h2, "h3": h3}[name]
-        kw = {"model": model} if name != "h2" else {}
         with stage(f"experiment {name.upper()}", _log):
-            results[name] = fn(setup, out, key, **kw)
+            if name == "h1" or (name == "h3" and not contact_h3):
+                results[name] = (h1 if name == "h1" else h3)(setup, out, key, model=model)
+            else:
+                results[name] = (h2 if name == "h2" else h3_contact)(setup, out, key, learned=learned)
     return results

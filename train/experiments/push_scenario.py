@@ -35,7 +35,8 @@ class PushSetup:
     episodes also timed one at a time (0: skip). reality: H2's reality, "simplified" (`sims.push.PushWorld`
     with `h2_friction`) or "contact" (`sims.push_contact.PushContactWorld`: a pusher body and MuJoCo contacts,
     table friction `sims.push_contact.CONTACT_FRICTION`; its physics models are then the simplified world with
-    the default friction and with its friction fitted to reality's mean travel). preset/gamma:
+    the default friction and with its friction fitted to reality's mean travel); "contact" also moves H3 there
+    (`train.experiments.push.h3_contact`: H2's models and pairs). preset/gamma:
     planner preset and its γ (None: the preset's). waypoints/waypoint_tol: Algorithm 2's path;
     path_margin (m): the σ map that Algorithm 2 optimises over is blurred by a Gaussian of this std, the
     follower's tracking error (a push moves the box 0.16-1 m), so the path keeps off the lesion's edge.
@@ -204,6 +205,49 @@ def fit_friction(config: PushConfig, x, u, travel: float, bounds=(0.2, 0.8), ite
             hi = mid
     mu = 0.5 * (lo + hi)
     return mu, mean_travel(PushWorld(replace(config, friction=mu)), x, u)
+
+
+@dataclass
+class RealityModels:
+    """H2's learned models of a reality (reused by the contact H3): `reality`, its `data` (the training
+    pushes), the E-MDN (`emdn`, `emdn_params`, `emdn_epochs`), the GP forward model `gp`, and `fit_s`
+    {"emdn": s, "gp": s}, the wall time of each fit."""
+
+    reality: Any
+    data: Any
+    emdn: Any
+    emdn_params: Any
+    emdn_epochs: int
+    gp: Callable
+    fit_s: dict
+
+    def forward(self):
+        """The E-MDN as a forward model."""
+        return self.emdn.bind(self.emdn_params)
+
+
+def reality_models(setup: PushSetup, key, log: str = "train.experiments") -> RealityModels:
+    """Collect `n_data` lesion-free pushes of `h2_reality(setup)` and fit the E-MDN and the GP to them
+    (keys: `key` folded with 11, 12, 13 for the data, the E-MDN and the GP)."""
+    import jax
+
+    from train.logs import stage
+
+    reality = h2_reality(setup)
+    k_data, k_emdn, k_gp = (jax.random.fold_in(key, i) for i in (11, 12, 13))
+    label = "contact world" if setup.reality == "contact" else f"friction {setup.h2_friction:g}"
+    with stage(f"collect {setup.n_data} pushes of reality ({label})", log):
+        ds = collect_data(reality, setup, k_data)
+    t0 = time.perf_counter()
+    with stage(f"fit the E-MDN ({setup.fit_epochs} epochs at most)", log) as info:
+        emdn, params, hist = train_emdn(ds, setup, k_emdn)
+        info["epochs"] = hist.get("epochs")
+    emdn_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    with stage(f"fit the GP ({setup.gp_points} points, {setup.gp_steps} steps)", log):
+        gp, _ = train_gp(ds, setup, k_gp)
+    gp_s = time.perf_counter() - t0
+    return RealityModels(reality, ds, emdn, params, int(hist.get("epochs", -1)), gp, {"emdn": emdn_s, "gp": gp_s})
 
 
 def push_emdn(world: PushConfig | None = None) -> "EMDN":
