@@ -11,20 +11,25 @@ Cost: the thesis's eq. 3.11/3.12 with γ > 0 (`mppi.QuadraticTask` on the push p
 fixed iterations (the scan path) plus the shift; "ms/iteration" is one decision's time divided by its
 iterations; "1-iteration step" is a decision of one iteration (the fixed cost of a decision included).
 GFLOP/s counts the ensemble's matmuls only (2·MACs·K·(T + 1) per iteration: T steps and the σ lookahead).
-`--unroll` unrolls the horizon scan (each value a row); "kernels/step" is the number of kernels XLA runs per
+`--fused B …` adds rows of the mlp model as a `dynamics.fused.TanhEnsemble` (same weights and Prediction; the
+T + 1 model steps of a rollout one Pallas kernel of B samples per program, `--num-warps` Triton warps), with
+"rollout_ms" (the K rollouts' costs alone), "kernel_ms" (the kernel alone), "cost_rel_err" (‖S_fused − S_xla‖ /
+‖S_xla‖ on random controls) and "kernels_per_iteration" (kernels of the iteration loop's body, the only loop
+left). `--unroll` unrolls the horizon scan (each value a row); "kernels/step" is the number of kernels XLA runs per
 horizon step of the compiled decision (`train.benchtools.body_kernels` of the horizon loop over the
 unroll; on a GPU every kernel is a launch). `--closed-loop` adds, per row, a closed-loop decision: one
 jitted call of a 1-iteration decision and the push world's step on its action (the plan executed), and the
 same through the public `planner.step` (validation included) followed by `world.step`.
 
     python benchmarks/mppi.py [--quick] [--model mlp emdn] [--samples 256 1024 ...] [--unroll 1 20]
-                              [--closed-loop] [--out results.json]
+                              [--closed-loop] [--fused 16 64] [--num-warps 4] [--out results.json]
 """
 
 from __future__ import annotations
 
 import sys
 import time
+import traceback
 from pathlib import Path
 
 # Run as a script, this folder would head sys.path and this file would shadow the mppi package.
@@ -35,13 +40,11 @@ from train import benchtools  # noqa: E402
 MEMBERS, HIDDEN, IN_DIM, OUT_DIM = 5, 64, 4, 6
 
 
-def mlp_ensemble(key, members: int = MEMBERS, hidden: int = HIDDEN):
-    """model(x (..., 3), u (..., 1)) -> Prediction of a random (64, 64) tanh MLP ensemble."""
+def mlp_weights(key, members: int = MEMBERS, hidden: int = HIDDEN):
+    """((W1, b1), (W2, b2), (W3, b3)) of a random (64, 64) tanh MLP ensemble: W (M, n_in, n_out), b (M, n_out)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
-
-    from dynamics.protocol import Prediction
 
     ks = jax.random.split(key, 3)
 
@@ -49,9 +52,25 @@ def mlp_ensemble(key, members: int = MEMBERS, hidden: int = HIDDEN):
         return (jax.random.normal(k, (members, n_in, n_out), jnp.float32) / np.sqrt(n_in),
                 jnp.zeros((members, n_out), jnp.float32))
 
-    W1, b1 = dense(ks[0], IN_DIM, hidden)
-    W2, b2 = dense(ks[1], hidden, hidden)
-    W3, b3 = dense(ks[2], hidden, OUT_DIM)
+    return dense(ks[0], IN_DIM, hidden), dense(ks[1], hidden, hidden), dense(ks[2], hidden, OUT_DIM)
+
+
+def mlp_fused(key, block: int, num_warps: int = 4):
+    """The `mlp_ensemble` model (same weights, same Prediction) as a `dynamics.fused.TanhEnsemble`: its
+    horizon rollout is one Pallas kernel of `block` samples per program."""
+    from dynamics.fused import TanhEnsemble, gaussian_residual_head
+
+    return TanhEnsemble(mlp_weights(key), 3, 1, head=gaussian_residual_head(scale=0.1, var_scale=1e-3),
+                        block=block, num_warps=num_warps)
+
+
+def mlp_ensemble(key, members: int = MEMBERS, hidden: int = HIDDEN):
+    """model(x (..., 3), u (..., 1)) -> Prediction of a random (64, 64) tanh MLP ensemble."""
+    import jax.numpy as jnp
+
+    from dynamics.protocol import Prediction
+
+    (W1, b1), (W2, b2), (W3, b3) = mlp_weights(key, members, hidden)
 
     def model(x, u):
         h = jnp.concatenate([x, u], axis=-1)
@@ -119,21 +138,51 @@ def closed_loop(planner, state, x0, repeats: int) -> dict:
             "closed_loop_public_ms": 1e3 * pub["median_s"], "closed_loop_public_ms_min": 1e3 * pub["min_s"]}
 
 
+def rollout_check(model, task, K: int, T: int, repeats: int) -> dict:
+    """ms of the K rollouts' costs alone (`mppi.core.rollout_costs`, T + 1 model steps) and, for a fused model,
+    of its kernel alone (`rollout_horizon`), with the costs' relative error against the same weights through
+    XLA (`mlp_ensemble`), on fresh random controls."""
+    import jax
+    import jax.numpy as jnp
+
+    from mppi import core
+
+    x0 = jnp.array([2.0, 5.0, 0.3], jnp.float32)
+    cost = core.resolve_cost(task, goal=jnp.array([6.5, 0.5, 0.0], jnp.float32))
+    v = jax.random.uniform(jax.random.key(7), (K, T, 1), jnp.float32)
+    costs = jax.jit(lambda v, m: core.rollout_costs(m, task, x0, v, cost, jax.random.key(0)), static_argnums=1)
+    out = {"rollout_ms": 1e3 * benchtools.timed(lambda: benchtools.block(costs(v, model)), repeats=repeats)["median_s"]}
+    if hasattr(model, "rollout_horizon"):
+        ref = costs(v, mlp_ensemble(jax.random.key(0)))
+        out["cost_rel_err"] = float(jnp.linalg.norm(costs(v, model) - ref) / jnp.linalg.norm(ref))
+        xs = jnp.broadcast_to(x0, (K, 3))
+        vt = jnp.swapaxes(jnp.concatenate([v, v[:, -1:]], 1), 0, 1)  # (T + 1, K, 1), as rollout_costs calls it
+        kern = jax.jit(model.rollout_horizon)
+        out["kernel_ms"] = 1e3 * benchtools.timed(lambda: benchtools.block(kern(xs, vt)), repeats=repeats)["median_s"]
+    return out
+
+
 def bench_one(model_name: str, K: int, T: int, iterations: int, repeats: int, unroll: int = 1,
-              with_closed_loop: bool = False) -> dict:
+              with_closed_loop: bool = False, fused_block: int | None = None, num_warps: int = 4) -> dict:
     import jax
     import jax.numpy as jnp
 
     from mppi.mppi import MPPI, MPPIConfig
     from mppi.task import QuadraticTask
 
-    model = mlp_ensemble(jax.random.key(0)) if model_name == "mlp" else emdn_model(jax.random.key(0))
+    if fused_block is not None:
+        model = mlp_fused(jax.random.key(0), fused_block, num_warps)
+    else:
+        model = mlp_ensemble(jax.random.key(0)) if model_name == "mlp" else emdn_model(jax.random.key(0))
     goal = jnp.array([6.5, 0.5, 0.0], jnp.float32)
     x0 = jnp.array([2.0, 5.0, 0.3], jnp.float32)
-    row = {"model": model_name, "K": K, "T": T, "P": iterations, "unroll": unroll}
+    row = {"model": model_name if fused_block is None else f"mlp-fused/b{fused_block}w{num_warps}", "K": K, "T": T,
+           "P": iterations, "unroll": unroll}
     # the push pose (x, y, θ) and action u ∈ [0, 1] (clipped), σ the epistemic σ of the whole pose
     task = QuadraticTask(state_dim=3, action_dim=1, u_min=(0.0,), u_max=(1.0,), u_init=(0.5,), angle_dims=(2,),
                          q=(1.0, 1.0, 0.1), r=(0.17,), gamma=115.0)
+    if model_name == "mlp":
+        row |= rollout_check(model, task, K, T, repeats)
     for label, P in (("step1", 1), ("decision", iterations)):
         cfg = MPPIConfig(samples=K, horizon=T, iterations=P, temperature=1.0, adapt=0.1, noise_std=0.2,
                          unroll=unroll)
@@ -144,7 +193,10 @@ def bench_one(model_name: str, K: int, T: int, iterations: int, repeats: int, un
         exe = jax.jit(planner.step_pure).lower(state, x0, params).compile()
         compile_s = time.perf_counter() - t0
         if label == "step1":
-            row["kernels_per_step"] = benchtools.body_kernels(exe.as_text()) / unroll if unroll < T else float("nan")
+            row["kernels_per_step"] = (benchtools.body_kernels(exe.as_text()) / unroll
+                                       if unroll < T and fused_block is None else float("nan"))
+        else:  # the iteration loop's body (the only loop when the horizon is fused)
+            row["kernels_per_iteration"] = benchtools.body_kernels(exe.as_text()) if fused_block else float("nan")
             if with_closed_loop:
                 row |= closed_loop(planner, state, x0, repeats)
         t = benchtools.timed(lambda: benchtools.block(exe(state, x0, params)), repeats=repeats)
@@ -154,7 +206,8 @@ def bench_one(model_name: str, K: int, T: int, iterations: int, repeats: int, un
         row[f"{label}_compile_s"] = compile_s
     row["ms_per_iteration"] = row["decision_ms"] / iterations
     row["ms_per_iteration_min"] = row["decision_ms_min"] / iterations
-    row["gflops"] = flops_per_iteration(K, T) / 1e9 / (row["ms_per_iteration"] / 1e3) if model_name == "mlp" else float("nan")
+    mlp = model_name == "mlp"
+    row["gflops"] = flops_per_iteration(K, T) / 1e9 / (row["ms_per_iteration"] / 1e3) if mlp else float("nan")
     return row
 
 
@@ -166,6 +219,10 @@ def main(argv=None) -> int:
     p.add_argument("--iterations", type=int, default=5, help="iterations per decision")
     p.add_argument("--unroll", nargs="+", type=int, default=[1], help="horizon scan unroll factors (a row each)")
     p.add_argument("--closed-loop", action="store_true", help="also time a closed-loop decision (plan + world step)")
+    p.add_argument("--fused", nargs="*", type=int, default=None, metavar="BLOCK",
+                   help="also the mlp model as a dynamics.fused.TanhEnsemble (its horizon one Pallas kernel), a row "
+                        "per block size (default 64)")
+    p.add_argument("--num-warps", nargs="+", type=int, default=[4], help="Triton warps per program of --fused")
     p.set_defaults(repeats=10)
     args = p.parse_args(argv)
     if args.quick:
@@ -182,8 +239,23 @@ def main(argv=None) -> int:
                 print(f"{name:5s} K={K:6d} unroll={unroll}: {r['ms_per_iteration']:8.3f} ms/iteration (min "
                       f"{r['ms_per_iteration_min']:.3f}), {r['decision_ms']:8.2f} ms/decision of {P}, 1-iteration step "
                       f"{r['step1_ms']:.3f} ms", flush=True)
+        if name == "mlp" and args.fused is not None:
+            for K in Ks:
+                for block in args.fused or [64]:
+                    for warps in args.num_warps:
+                        try:
+                            rows.append(bench_one(name, K, T, P, repeats, 1, args.closed_loop, block, warps))
+                        except Exception as e:  # a kernel that does not build here: recorded, the others still run
+                            traceback.print_exc()
+                            rows.append({"model": f"mlp-fused/b{block}w{warps}", "K": K, "T": T, "P": P,
+                                         "error": f"{type(e).__name__}: {e}"[:2000]})
+                            continue
+                        r = rows[-1]
+                        print(f"{r['model']} K={K:6d}: {r['ms_per_iteration']:8.3f} ms/iteration (min "
+                              f"{r['ms_per_iteration_min']:.3f}), kernel {r['kernel_ms']:.3f} ms, costs rel. err "
+                              f"{r['cost_rel_err']:.2e}", flush=True)
     cols = ["model", "K", "T", "P", "unroll", "ms_per_iteration", "ms_per_iteration_min", "decision_ms", "step1_ms",
-            "kernels_per_step", "gflops"]
+            "rollout_ms", "kernel_ms", "cost_rel_err", "kernels_per_step", "kernels_per_iteration", "gflops"]
     if args.closed_loop:
         cols += ["closed_loop_fused_ms", "closed_loop_public_ms"]
     print(benchtools.table(rows, cols))

@@ -97,6 +97,10 @@ def rollout_costs(model: Callable, task: Task, x0: Array, v: Array, cost: Any, k
       sigma_at: "predicted" (σ at x_{j+1}, one more model call at x_T) or "input" (σ at x_j).
       unroll: scan unroll (speed only).
 
+    A model with a method `rollout_horizon(x (B, dx), v (S, B, du)) -> Prediction (S, B, dx)` (its own
+    horizon loop, e.g. `dynamics.fused.TanhEnsemble`: all steps in one kernel) is rolled out by it instead
+    of the scan, unless trajectories are sampled.
+
     .. math:: S = φ(x_T) + Σ_{j<T} r(x_{j+1}, u_j, σ_{j+1}),  S_risk = mean_R(S) + risk·std_R(S)
 
     Returns (N,) float32; NaN/inf costs become ±1e30 (no weight, never an elite).
@@ -134,7 +138,12 @@ def rollout_costs(model: Callable, task: Task, x0: Array, v: Array, cost: Any, k
                 x_next = x_next + jnp.sqrt(jnp.maximum(pred.var, 0.0)) * eps
         return x_next, (x_next, sigma)
 
-    _, (xs, sig) = lax.scan(body, x, (vt, keys), unroll=min(unroll, steps))
+    fused = None if sampling else getattr(model, "rollout_horizon", None)
+    if fused is not None:  # the model's own loop over the steps
+        pred = fused(x, vt)
+        xs, sig = pred.mean, task.sigma(pred)
+    else:
+        _, (xs, sig) = lax.scan(body, x, (vt, keys), unroll=min(unroll, steps))
     # xs[j] = x_{j+1}; sig[j] = σ of the model at x_j
     sig = sig[1:] if lookahead else sig  # σ at x_{j+1} (the predicted state) or at x_j (the input)
     xs, vt = xs[:T], vt[:T]
