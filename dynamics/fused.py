@@ -146,7 +146,7 @@ class TanhEnsemble:
         return self.layers[0][0].shape[0]
 
     # ------------------------------------------------------------------------------ the XLA reference
-    def _columns(self, x: Array, u: Array) -> tuple[tuple, tuple]:
+    def _columns(self, x: Array, u: Array) -> tuple[tuple, tuple, tuple]:
         """Prediction columns of x (..., dx), u (..., du) through XLA: (mean, var, epistemic) of dx columns."""
         f = jnp.stack(self.features(tuple(jnp.moveaxis(x, -1, 0)), tuple(jnp.moveaxis(u, -1, 0))), -1)
         h = jnp.tanh(jnp.einsum("...i,mij->...mj", f, self.layers[0][0]) + self.layers[0][1])  # (..., M, n_1)

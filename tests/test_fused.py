@@ -1,5 +1,7 @@
 """dynamics.fused: the one-kernel horizon rollout of a tanh ensemble against the XLA path (Pallas interpreter)."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -93,6 +95,14 @@ def test_mppi_costs_through_the_fused_rollout_equal_the_xla_path(user):
     costs = [jax.jit(MPPI(m, task, cfg).rollout_costs)(x0, v, cost, jax.random.key(0)) for m in (user, user.per_sample)]
     np.testing.assert_allclose(costs[0], costs[1], rtol=1e-5)
     assert float(jnp.std(costs[1])) > 0.0
+
+
+def test_kernel_lowers_to_triton_for_a_gpu(user):
+    """The kernel's Triton lowering (each op's rule, power-of-two shapes) runs here without a GPU."""
+    gpu = dataclasses.replace(user, interpret=False)
+    lowered = jax.jit(gpu.rollout_horizon).trace(jnp.zeros((37, 3)), jnp.zeros((6, 37, 1)))
+    text = lowered.lower(lowering_platforms=("cuda",)).as_text()
+    assert text.count("custom_call @__gpu$xla.gpu.triton") == 1
 
 
 def test_bad_configurations_are_refused(user):
