@@ -591,27 +591,37 @@ class EMDN:
     def outputs(self, params: dict, h: Array) -> MemberOutput:
         """All members at shared normalised features h: (..., F) -> MemberOutput with leading M.
 
-        One vmapped call of the networks (the member axis fuses into the matrix products); the spline
-        prior's basis is evaluated once and all members' tables are gathered together.
+        One vmapped call of the networks (the member axis fuses into the matrix products), plus `prior_means`.
         """
-        fixed, norm = jax.lax.stop_gradient(params["fixed"]), params["norm"]
         logits, mu, sigma = jax.vmap(self._trunk, in_axes=(0, None))(params["net"], h)
         if self._has_prior:
-            pos = self._position(norm, h)
-            if self.prior_basis == "spline":
-                w, node = self._spline_basis(pos, norm)  # (..., S), shared by the members
-                table = jnp.moveaxis(fixed["table"], 0, 1)  # (J, M, dx)
-                g = jnp.einsum("...s,...smd->m...d", w, table[node])
-            elif self.prior_basis == "rbf":
-                g = jnp.einsum("...j,mjd->m...d", self._rbf_basis(pos, norm), fixed["table"])
-            elif self.prior_basis == "additive":
-                g = jnp.einsum("...j,mjd->m...d", self._rbf_basis(pos, norm), fixed["table"][:, : self.rbf_centres])
-                w, node = self._pair_basis(pos, norm)
-                g = g + jnp.einsum("...s,...smd->m...d", w, jnp.moveaxis(fixed["table"], 0, 1)[node])
-            else:
-                g = jax.vmap(self.prior_term, in_axes=(0, None, None))(fixed, norm, pos)
-            mu = mu + self.prior_scale * g[..., None, :]
+            mu = mu + self.prior_means(params, h)[..., None, :]
         return MemberOutput(logits, mu, sigma)
+
+    def prior_means(self, params: dict, h: Array) -> Array:
+        """Every member's randomized-prior term β g_m at shared normalised features h: (..., F) -> (M, ..., dx),
+        normalised output units (zeros without a prior). A function of the prior dims' positions alone, no
+        trainable parameter in it: `train.emdn.fit` evaluates it once per training point.
+
+        The spline prior's basis is evaluated once and all members' tables are gathered together.
+        """
+        fixed, norm = jax.lax.stop_gradient(params["fixed"]), params["norm"]
+        if not self._has_prior:
+            return jnp.zeros((self.members,) + h.shape[:-1] + (self.state_dim,), jnp.float32)
+        pos = self._position(norm, h)
+        if self.prior_basis == "spline":
+            w, node = self._spline_basis(pos, norm)  # (..., S), shared by the members
+            table = jnp.moveaxis(fixed["table"], 0, 1)  # (J, M, dx)
+            g = jnp.einsum("...s,...smd->m...d", w, table[node])
+        elif self.prior_basis == "rbf":
+            g = jnp.einsum("...j,mjd->m...d", self._rbf_basis(pos, norm), fixed["table"])
+        elif self.prior_basis == "additive":
+            g = jnp.einsum("...j,mjd->m...d", self._rbf_basis(pos, norm), fixed["table"][:, : self.rbf_centres])
+            w, node = self._pair_basis(pos, norm)
+            g = g + jnp.einsum("...s,...smd->m...d", w, jnp.moveaxis(fixed["table"], 0, 1)[node])
+        else:
+            g = jax.vmap(self.prior_term, in_axes=(0, None, None))(fixed, norm, pos)
+        return self.prior_scale * g
 
     # ------------------------------------------------------------------------------------- public
     def _check_params(self, params) -> None:

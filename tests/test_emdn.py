@@ -419,6 +419,31 @@ def test_training_loss_is_the_sum_over_members_of_their_mean_mixture_nll():
     assert float(total2) == pytest.approx(2 * sum(expect), rel=1e-5)
 
 
+def test_beta_nll_and_precomputed_prior_against_their_equations():
+    """β-NLL (K = 1): Σ_d stop_grad(σ_d^2β) · (½ z_d² + log σ_d + ½ log 2π), batch mean; prior terms from
+    `EMDN.prior_means` passed in give the computed loss (the fit's shortcut)."""
+    model = EMDN(2, 1, members=2, hidden=(4,), prior_nodes=6)  # K = 1, the spline prior
+    rng = np.random.default_rng(8)
+    x = rng.uniform(-1, 1, (40, 2)).astype(np.float32)
+    p = prepared(model, Data(x, rng.uniform(-1, 1, (40, 1)).astype(np.float32), x + rng.normal(0, 0.1, x.shape).astype(np.float32)))
+    h = jnp.asarray(rng.normal(size=(2, 3, model.coding.feature_dim)), jnp.float32)
+    y = jnp.asarray(rng.normal(size=(2, 3, 2)), jnp.float32)
+    _, mu, sigma = (np.asarray(a, np.float64)[..., 0, :] for a in
+                    jax.vmap(model.member_apply, in_axes=(0, 0, None, 0))(p["net"], p["fixed"], p["norm"], h))
+    per_dim = 0.5 * ((np.asarray(y) - mu) / sigma) ** 2 + np.log(sigma) + 0.5 * np.log(2 * np.pi)
+    losses = jax.jit(member_losses, static_argnums=(0, 6))  # static: β = 0 is the plain NLL's code path
+    want = np.mean(np.sum(sigma ** (2 * 0.5) * per_dim, -1), -1)  # β = 0.5
+    np.testing.assert_allclose(losses(model, p["net"], p["fixed"], p["norm"], h, y, 0.5), want, rtol=1e-5)
+    plain = losses(model, p["net"], p["fixed"], p["norm"], h, y)
+    np.testing.assert_allclose(plain, np.mean(np.sum(per_dim, -1), -1), rtol=1e-5)  # β = 0: the plain NLL
+    # member m's prior term at its own batch: row m of prior_means at h[m]
+    g = jnp.stack([model.prior_means(p, h[m])[m] for m in range(2)])
+    assert float(jnp.max(jnp.abs(g))) > 1e-3  # the prior is there to be added
+    np.testing.assert_allclose(member_losses(model, p["net"], p["fixed"], p["norm"], h, y, prior=g), plain, rtol=1e-5)
+    with pytest.raises(ValueError, match="beta_nll"):
+        FitConfig(beta_nll=1.5)
+
+
 def test_adversarial_inputs_step_along_the_gradient_sign():
     h = jnp.array([[0.5, -1.0], [2.0, 0.0]])
     step = jnp.array([0.1, 0.2])

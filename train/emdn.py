@@ -9,7 +9,9 @@ parameters so far and its epochs without improvement), at least ~5000 samples pe
 Python runs rarely; the compiled functions are kept per model, config and shapes in `dynamics.compile`.
 
 Loss (`training_loss`): the sum over members of each member's mean Gaussian-mixture negative
-log-likelihood (log-sum-exp) of the normalised state change on its own mini-batch; optionally
+log-likelihood (log-sum-exp) of the normalised state change on its own mini-batch (β-NLL weights with
+`FitConfig.beta_nll`); the members' randomized-prior terms, fixed functions of the inputs, are evaluated once
+per training and validation point before training (`EMDN.prior_means`) and gathered at each step; optionally
 adversarial training (Lakshminarayanan et al. 2017): x' = x + ε·sign(∇ₓ loss), with ε =
 `adversarial_eps` × each input feature's range over the training data, and the loss on both.
 """
@@ -57,7 +59,8 @@ class FitConfig:
     (0: no early stopping, run max_epochs).  bootstrap: each member trains on its own resample with
     replacement.  adversarial: add the adversarial-example loss, step adversarial_eps × feature range.
     schedule: "constant" (Adam at learning_rate) or "cosine" (decayed to `FINAL_LR_FRACTION` of it over
-    max_epochs; `optimizer`).  progress: show a tqdm bar.
+    max_epochs; `optimizer`).  beta_nll: β of β-NLL (Seitzer et al. 2022; 0: the plain NLL), each output's
+    NLL weighted by stop_grad(σ²)^β (`member_losses`).  progress: show a tqdm bar.
     """
 
     learning_rate: float = 1e-2
@@ -70,6 +73,7 @@ class FitConfig:
     adversarial: bool = False
     adversarial_eps: float = 0.01
     schedule: str = "constant"
+    beta_nll: float = 0.0
     progress: bool = True
 
     def __post_init__(self):
@@ -77,7 +81,7 @@ class FitConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name} must be >= 1 and an integer, got {v!r}")
-        for name in ("learning_rate", "min_delta", "val_fraction", "adversarial_eps"):
+        for name in ("learning_rate", "min_delta", "val_fraction", "adversarial_eps", "beta_nll"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
                 raise ValueError(f"{name} must be a finite number, got {v!r}")
@@ -94,6 +98,8 @@ class FitConfig:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
         if self.adversarial_eps < 0:
             raise ValueError(f"adversarial_eps must be >= 0, got {self.adversarial_eps}")
+        if not 0.0 <= self.beta_nll <= 1.0:
+            raise ValueError(f"beta_nll must be in [0, 1], got {self.beta_nll}")
 
 
 class _Carry(NamedTuple):
@@ -113,7 +119,8 @@ def adversarial_inputs(loss_fn, h: Array, step: Array) -> Array:
     return jax.lax.stop_gradient(h + step * jnp.sign(g))
 
 
-def member_losses(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: Array) -> Array:
+def member_losses(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: Array, beta: float = 0.0,
+                  prior: Array | None = None) -> Array:
     """Each member's mean mixture negative log-likelihood on its own mini-batch (normalised units).
 
     Args:
@@ -122,21 +129,46 @@ def member_losses(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: 
       norm: the data normalisation ``params["norm"]`` (no member axis).
       h: (M, B, F) normalised input features, member m's batch in row m (``model.encode``).
       y: (M, B, dx) normalised targets, the standardised state change (``model.encode_target``).
+      beta: β-NLL's β (Seitzer et al. 2022): with K = 1 each output dimension's Gaussian NLL weighted by
+        stop_grad(σ_d^2β); with K > 1 each sample's mixture NLL by stop_grad(mean_d v_d^β), v the member's
+        mixture variance (`dynamics.emdn.mixture_moments`); 0 (default): the plain NLL.
+      prior: None, or (M, B, dx) the members' prior terms β g_m at h (`EMDN.prior_means`), precomputed: the
+        same value as computing them, without evaluating the basis at every step.
 
     Returns:
       (M,) nats per sample, in normalised output units (add Σ log out_std for state-change units):
 
       .. math::
-         L_m = -\frac{1}{B} \sum_b \log \sum_k \pi_{mk}(h_{mb})\, \mathcal{N}(y_{mb} \mid \mu_{mk}(h_{mb}), \operatorname{diag} \sigma_{mk}^2(h_{mb})),
+         L_m = -\frac{1}{B} \sum_b w_{mb} \log \sum_k \pi_{mk}(h_{mb})\, \mathcal{N}(y_{mb} \mid \mu_{mk}(h_{mb}), \operatorname{diag} \sigma_{mk}^2(h_{mb})),
 
       with μ_mk including the member's conditioned randomized prior β g_m (`EMDN.member_apply`).
     """
-    per_member = jax.vmap(lambda n, fx, hh, yy: jnp.mean(model.member_nll(n, fx, norm, hh, yy)))
-    return per_member(net, fixed, h, y)
+    from dynamics.emdn import mixture_moments, mixture_nll
+
+    def one(n, fx, hh, yy, g):
+        if g is None:
+            logits, mu, sigma = model.member_apply(n, fx, norm, hh)
+        else:
+            logits, mu, sigma = model._trunk(n, hh)
+            mu = mu + g[..., None, :]
+        nll = mixture_nll(logits, mu, sigma, yy)  # (B,)
+        if not beta:
+            return jnp.mean(nll)
+        var = mixture_moments(logits, mu, sigma)[1]
+        if model.components == 1:  # a diagonal Gaussian: Seitzer et al.'s per-dimension weights
+            z2 = ((yy - mu[..., 0, :]) / sigma[..., 0, :]) ** 2
+            per_dim = 0.5 * z2 + jnp.log(sigma[..., 0, :]) + 0.5 * math.log(2.0 * math.pi)
+            nll = jnp.sum(jax.lax.stop_gradient(var**beta) * per_dim, axis=-1)
+        else:  # a mixture does not split by dimension: one weight per sample
+            nll = nll * jax.lax.stop_gradient(jnp.mean(var**beta, axis=-1))
+        return jnp.mean(nll)
+
+    return jax.vmap(one)(net, fixed, h, y, prior)
 
 
 def training_loss(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: Array,
-                  adversarial_step: Array | None = None) -> tuple[Array, Array]:
+                  adversarial_step: Array | None = None, beta: float = 0.0,
+                  prior: Array | None = None) -> tuple[Array, Array]:
     """The E-MDN training objective: the sum over members of each member's mean mixture NLL.
 
     Args:
@@ -144,6 +176,8 @@ def training_loss(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: 
       adversarial_step: None, or (F,) the per-feature step ε·range of adversarial training
         (Lakshminarayanan et al. 2017), which adds each member's loss at its fast-gradient-sign inputs
         ``h + step · sign(∇_h Σ_m L_m)`` (`adversarial_inputs`).
+      beta, prior: β-NLL's β and the precomputed prior terms, as in `member_losses` (prior is for the clean
+        inputs only: the adversarial ones get theirs computed).
 
     Returns:
       ``(total, per_member)``: total () = Σ_m L_m (each member's gradient is its own, since the members
@@ -152,11 +186,10 @@ def training_loss(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: 
       .. math::
          \mathcal{L} = \sum_{m=1}^{M} L_m(h_m, y_m) \; [+\, L_m(h_m^{adv}, y_m)].
     """
-    per_member = member_losses(model, net, fixed, norm, h, y)
+    loss = lambda hh, g=None: member_losses(model, net, fixed, norm, hh, y, beta, g)
+    per_member = loss(h, prior)
     if adversarial_step is not None:
-        h_adv = adversarial_inputs(lambda hh: jnp.sum(member_losses(model, net, fixed, norm, hh, y)), h,
-                                   adversarial_step)
-        per_member = per_member + member_losses(model, net, fixed, norm, h_adv, y)
+        per_member = per_member + loss(adversarial_inputs(lambda hh: jnp.sum(loss(hh)), h, adversarial_step))
     return jnp.sum(per_member), per_member
 
 
@@ -187,7 +220,8 @@ def _compiled(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: b
     (so that a second fit of the same shapes — another seed, a test — does not compile again).
 
     Returns (prepare, epochs, per_call): prepare(k_init, k_prior, x_tr, u_tr, xn_tr, x_va, u_va, xn_va)
-    -> (params, (h_tr, y_tr, h_va, y_va)); epochs(carry, keys, indices, data) runs per_call epochs.
+    -> (params, (h_tr, y_tr, h_va, y_va, g_tr, g_va)), g the members' prior terms (M, n, dx);
+    epochs(carry, keys, indices, data) runs per_call epochs.
     """
     return cached(model, ("fit", config, steps, batch, has_val), lambda: _build(model, config, steps, batch, has_val))
 
@@ -201,19 +235,24 @@ def _build(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: bool
         params = model.init(k_init)
         params = model.with_normalisation(params, x_tr, u_tr, xn_tr)
         params = model.condition_prior(params, x_tr, k_prior)
-        encoded = (model.encode(params, x_tr, u_tr), model.encode_target(params, x_tr, xn_tr, u_tr),
-                   model.encode(params, x_va, u_va), model.encode_target(params, x_va, xn_va, u_va))
+        h_tr, h_va = model.encode(params, x_tr, u_tr), model.encode(params, x_va, u_va)
+        # the prior terms are fixed functions of the inputs: evaluated once here, gathered at every step
+        encoded = (h_tr, model.encode_target(params, x_tr, xn_tr, u_tr), h_va,
+                   model.encode_target(params, x_va, xn_va, u_va), model.prior_means(params, h_tr),
+                   model.prior_means(params, h_va))
         return params, encoded
 
     def run_epochs(carry: _Carry, keys, indices, data):
-        h_tr, y_tr, h_va, y_va, pools, adv_step, fixed, norm = data
+        h_tr, y_tr, h_va, y_va, g_tr, g_va, pools, adv_step, fixed, norm = data
 
-        def loss_fn(net, h, y):  # h: (M, B, F), y: (M, B, dx) -> (scalar, (M,))
-            return training_loss(model, net, fixed, norm, h, y, adv_step if config.adversarial else None)
+        def loss_fn(net, h, y, g):  # h: (M, B, F), y, g: (M, B, dx) -> (scalar, (M,))
+            return training_loss(model, net, fixed, norm, h, y, adv_step if config.adversarial else None,
+                                 config.beta_nll, g)
 
         def train_step(carry, idx):  # idx: (M, B) rows of the training split
             net, opt_state = carry
-            (_, per_member), grads = jax.value_and_grad(loss_fn, has_aux=True)(net, h_tr[idx], y_tr[idx])
+            g = jnp.take_along_axis(g_tr, idx[..., None], axis=1)  # (M, B, dx): member m's prior at its rows
+            (_, per_member), grads = jax.value_and_grad(loss_fn, has_aux=True)(net, h_tr[idx], y_tr[idx], g)
             updates, opt_state = opt.update(grads, opt_state, net)
             return (optax.apply_updates(net, updates), opt_state), per_member
 
@@ -223,7 +262,7 @@ def _build(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: bool
             idx = perm[:, : steps * batch].reshape(M, steps, batch).transpose(1, 0, 2)
             (net, opt_state), losses = jax.lax.scan(train_step, (carry.net, carry.opt_state), idx)
             val = member_losses(model, net, fixed, norm, jnp.broadcast_to(h_va, (M,) + h_va.shape),
-                                jnp.broadcast_to(y_va, (M,) + y_va.shape))  # (M,)
+                                jnp.broadcast_to(y_va, (M,) + y_va.shape), prior=g_va)  # (M,)
             better = val < carry.best_val - config.min_delta
             pick = lambda new, old: jnp.where(better.reshape((M,) + (1,) * (new.ndim - 1)), new, old)
             best_net = jax.tree_util.tree_map(pick, net, carry.best_net)
@@ -279,7 +318,8 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tu
     batch = min(config.batch_size, n_tr)
     steps = n_tr // batch
     prepare, epochs, per_call = _compiled(model, dataclasses.replace(config, progress=False), steps, batch, n_val > 0)
-    params, (h_tr, y_tr, h_va, y_va) = prepare(k_init, k_prior, x[tr], u[tr], x_next[tr], x[va], u[va], x_next[va])
+    params, (h_tr, y_tr, h_va, y_va, g_tr, g_va) = prepare(k_init, k_prior, x[tr], u[tr], x_next[tr], x[va], u[va],
+                                                           x_next[va])
     norm = params["norm"]
     nll_offset = float(jnp.sum(jnp.log(norm["out_std"])))  # normalised -> state-change units
     if config.bootstrap:
@@ -287,7 +327,7 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tu
     else:
         pools = jnp.broadcast_to(jnp.arange(n_tr), (M, n_tr))
     adv_step = config.adversarial_eps * (jnp.max(h_tr, axis=0) - jnp.min(h_tr, axis=0))
-    data = (h_tr, y_tr, h_va, y_va, pools, adv_step, params["fixed"], norm)
+    data = (h_tr, y_tr, h_va, y_va, g_tr, g_va, pools, adv_step, params["fixed"], norm)
 
     net = params["net"]
     carry = _Carry(net, optimizer(config, steps).init(net), net, jnp.full((M,), jnp.inf), jnp.zeros((M,), jnp.int32))
