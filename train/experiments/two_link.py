@@ -52,7 +52,7 @@ class TwoLinkSetup:
         (hazard radius 0.15 m < lesion_radius < pair_radius).
       n_data: random lesion-free transitions (states from `sims.two_link.sample_states`, torques uniform in
         ±3 N·m).
-      fit_epochs: cap on the E-MDN's training epochs (`train.emdn.FitConfig.max_epochs`; other settings default).
+      fit_epochs: the E-MDN's training epochs (`fit_config`: a cosine schedule over them, no early stop).
       prior_dims: the state entries the E-MDN's randomized prior sees (`EMDN.prior_dims`). None (default):
         EMDN's default, every non-angle entry (here all four), whose additive basis finds the lesion's pair
         (q1, q2) in the data itself.
@@ -68,7 +68,10 @@ class TwoLinkSetup:
     pair_radius: float = 0.35
     lesion_radius: float = 0.3
     n_data: int = 4000
-    fit_epochs: int = 300
+    # 300 epochs at FitConfig's defaults (lr 1e-2 constant, patience 25) gave a held-out tip error of 0.72-0.83 mm;
+    # `fit_config`'s cosine run to its end with β-NLL 0.5 and batch 100 0.25 mm in 1000 epochs, 0.24 in 2000
+    # (benchmarks/RESULTS.md, the two-link accuracy table; the GP 0.135 mm).
+    fit_epochs: int = 1000
     # EMDN(4, 2)'s default prior (the additive basis: a 4-D RBF plus the 25 × 25 spline over the pair whose data
     # have a hole, here (q1, q2)): σ inside/outside the lesion 12.4, 10.1, 8.8, 12.0 on seeds 0-3. The 4-D RBF
     # alone gave 0.95-1.2 (and γ = 0, 40, 200 the same 31 % success / 69 % hazard); prior_dims=(0, 1), the
@@ -111,6 +114,15 @@ class TwoLinkSetup:
     def replace(self, **kw) -> "TwoLinkSetup":
         return replace(self, **kw)
 
+    def fit_config(self, progress: bool = False):
+        """The E-MDN's `train.emdn.FitConfig`: `fit_epochs` epochs of Adam at 1e-2 cosine-decayed over all of them
+        (patience = fit_epochs: no early stop; each member's best-validation parameters are kept), batches of
+        100, β-NLL with β = 0.5."""
+        from train.emdn import FitConfig
+
+        return FitConfig(max_epochs=self.fit_epochs, patience=self.fit_epochs, schedule="cosine", batch_size=100,
+                         beta_nll=0.5, progress=progress)
+
 
 def lesion(setup: TwoLinkSetup) -> Circle:
     """The end-effector disc (m) left out of the training data, round the hazard."""
@@ -145,18 +157,18 @@ def collect_data(setup: TwoLinkSetup, key, world=None):
 def fit_model(setup: TwoLinkSetup, key, progress: bool = False):
     """Lesioned data and the E-MDN fitted to them: (world, data, model, params, history).
 
-    The model is `EMDN(4, 2)` (with `prior_dims=setup.prior_dims` where given), every other argument its default; history is
-    `train.emdn.fit`'s (its "seconds" the fit's wall time).
+    The model is `EMDN(4, 2)` (with `prior_dims=setup.prior_dims` where given), every other argument its default,
+    fitted with `setup.fit_config()`; history is `train.emdn.fit`'s (its "seconds" the fit's wall time).
     """
     from dynamics.emdn import EMDN
-    from train.emdn import FitConfig, fit
+    from train.emdn import fit
 
     world = two_link.two_link_world()
     k_data, k_fit = jax.random.split(key)
     data = collect_data(setup, k_data, world)
     model = EMDN(world.state_dim, world.action_dim) if setup.prior_dims is None else \
         EMDN(world.state_dim, world.action_dim, prior_dims=setup.prior_dims)
-    params, history = fit(model, data, k_fit, FitConfig(max_epochs=setup.fit_epochs, progress=progress))
+    params, history = fit(model, data, k_fit, setup.fit_config(progress))
     return world, data, model, params, history
 
 
@@ -240,7 +252,8 @@ def h1(setup: TwoLinkSetup = TwoLinkSetup(), out: str | Path | None = None, key=
         "format": RESULT_FORMAT, "version": RESULT_VERSION, "experiment": "two-link h1", "setup": asdict(setup),
         "provenance": provenance(setup.seed),
         "model": {"kind": "emdn", "config": model.config_dict(), "n_data": int(data.x.shape[0]),
-                  "fit_s": float(history["seconds"]), "epochs": int(history["epochs"])},
+                  "fit": asdict(setup.fit_config()), "fit_s": float(history["seconds"]),
+                  "epochs": int(history["epochs"])},
         "task": {k: getattr(task, k) for k in ("w_tip", "w_vel", "r", "w_terminal", "reach_tol", "uncertainty",
                                                "uncertainty_dims")},
         "arms": arms,
