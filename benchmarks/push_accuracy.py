@@ -13,9 +13,17 @@ with `FitConfig(max_epochs=--epochs)` for each `--seeds` key; without heading in
 at H2's mis-specified 0.45.
 
     python benchmarks/push_accuracy.py [--quick] [--n 2500] [--epochs 400] [--seeds 3] [--out results.json]
+    python benchmarks/push_accuracy.py --system two-link [--variants e300 cos1000_beta0.5 experiment ...] [--seeds 1]
 
 `--quick` (the CI smoke): 100 pushes, 3 epochs, hidden (8,), the push E-MDN, nearest neighbours and the true
 physics only.
+
+`--system two-link`: the two-link arm of `train.experiments.two_link` instead, as its H1 fits and scores the
+model (for each seed: its lesioned transitions, fit key, `lesion_contrast` and held-out `one_step_error` tip
+error), for each `--variants` entry of `TWO_LINK_VARIANTS` (an `EMDN(4, 2, ...)` and a `FitConfig`;
+"experiment": the experiment's own, `TwoLinkSetup.fit_config()`), and the GP (500 points, 200 steps) on the
+same data. NLL: the Gaussian of the 4-D `Prediction` of the change, nats. `--quick`: 300 transitions, 3
+epochs, hidden (8,), the experiment's variant only.
 """
 
 from __future__ import annotations
@@ -30,6 +38,21 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 from train import benchtools  # noqa: E402
 
 COLUMNS = ["model", "seed", "pos_err_m", "nll_gaussian", "nll_mixture", "epochs", "fit_s"]
+TWO_LINK_COLUMNS = ["model", "seed", "tip_err_mm", "nll_gaussian", "lesion_ratio", "epochs", "fit_s"]
+
+TWO_LINK_VARIANTS = {  # name: (EMDN(4, 2) arguments, FitConfig arguments); "experiment": TwoLinkSetup.fit_config()
+    "e300": ({}, {"max_epochs": 300}),  # the experiment's fit before: 300 epochs, FitConfig's defaults
+    "none300": ({"prior_basis": "none"}, {"max_epochs": 300}),
+    "beta0.5_300": ({}, {"max_epochs": 300, "beta_nll": 0.5}),
+    "beta1_300": ({}, {"max_epochs": 300, "beta_nll": 1.0}),
+    "w128_300": ({"hidden": (128, 128)}, {"max_epochs": 300}),
+    "depth3_300": ({"hidden": (64, 64, 64)}, {"max_epochs": 300}),
+    "cos300": ({}, {"max_epochs": 300, "schedule": "cosine", "patience": 300}),
+    "cos1000": ({}, {"max_epochs": 1000, "schedule": "cosine", "patience": 1000}),
+    "cos1000_beta0.5": ({}, {"max_epochs": 1000, "schedule": "cosine", "patience": 1000, "beta_nll": 0.5}),
+    "cos2000_beta0.5": ({}, {"max_epochs": 2000, "schedule": "cosine", "patience": 2000, "beta_nll": 0.5}),
+    "experiment": ({}, None),
+}
 
 
 def position_error(mean, test) -> float:
@@ -38,13 +61,14 @@ def position_error(mean, test) -> float:
     return float(np.mean(np.linalg.norm(np.asarray(mean)[:, :2] - np.asarray(test.x_next)[:, :2], axis=-1)))
 
 
-def gaussian_nll(pred, test) -> float:
-    """Mean NLL of the wrapped held-out change under the diagonal Gaussian (mean, var) of a Prediction."""
+def gaussian_nll(pred, test, coding=None) -> float:
+    """Mean NLL of the held-out change under the diagonal Gaussian (mean, var) of a Prediction; the change as
+    `coding.delta` takes it (default: the push world's `StateCoding(3, 1, (2,))`, Δθ wrapped)."""
     import numpy as np
 
     from dynamics.encoding import StateCoding
 
-    c = StateCoding(3, 1, (2,))
+    c = StateCoding(3, 1, (2,)) if coding is None else coding
     m, y = np.asarray(c.delta(test.x, pred.mean)), np.asarray(c.delta(test.x, test.x_next))
     v = np.maximum(np.asarray(pred.var, np.float64), 1e-30)
     return float(np.mean(np.sum(0.5 * (np.log(2 * np.pi * v) + (y - m) ** 2 / v), -1)))
@@ -70,12 +94,86 @@ def knn_error(train, test, features, local: bool, k: int = 10) -> float:
     return position_error(enc.compose(test.x, d), test)
 
 
+def two_link(args) -> int:
+    """The `--system two-link` table: E-MDN variants and the GP on `train.experiments.two_link`'s data."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from dynamics.emdn import EMDN
+    from dynamics.encoding import StateCoding
+    from dynamics.gp import GP, as_forward_model
+    from sims.mjx_world import collect
+    from train.emdn import FitConfig, fit
+    from train.experiments import two_link as tl
+    from train.gp import fit_dynamics
+
+    setup = tl.TwoLinkSetup(n_data=300, fit_epochs=3) if args.quick else tl.TwoLinkSetup()
+    names = ["experiment"] if args.quick else args.variants
+    for name in names:
+        if name not in TWO_LINK_VARIANTS:
+            raise SystemExit(f"unknown --variants entry {name!r}; known: {', '.join(TWO_LINK_VARIANTS)}")
+    rows = []
+    world = tl.two_link.two_link_world()
+    for seed in range(1 if args.quick else args.seeds):
+        key = jax.random.key(seed)  # as two_link.h1 splits its key: the same data, fit key and scores
+        k_data, k_fit = jax.random.split(jax.random.fold_in(key, 0))
+        k_eval = jax.random.fold_in(key, 3)
+        data = tl.collect_data(setup, k_data, world)
+        test = collect(world, jax.random.fold_in(k_eval, 1), 1000, sampler=tl.two_link.sample_states,
+                       lesions=[tl.lesion(setup)], lesion_features=tl.two_link.end_effector)
+
+        tip, coding = tl.two_link.end_effector, StateCoding(4, 2)  # the arm's angles are not wrapped
+
+        def add(name, f, **extra):  # the tip error as `two_link.one_step_error` scores it, on the same transitions
+            pred = f(test.x, test.u)
+            err = float(jnp.mean(jnp.linalg.norm(tip(pred.mean) - tip(test.x_next), axis=-1)))
+            row = {"model": name, "seed": seed, "tip_err_mm": 1e3 * err,
+                   "nll_gaussian": gaussian_nll(pred, test, coding),
+                   "lesion_ratio": tl.lesion_contrast(f, setup, k_eval)["ratio"], **extra}
+            rows.append(row)
+            print(benchtools.table([row], TWO_LINK_COLUMNS).splitlines()[-1], flush=True)
+
+        for name in names:
+            model_kw, fit_kw = TWO_LINK_VARIANTS[name]
+            model = EMDN(4, 2, **model_kw)
+            if args.quick:
+                model = dataclasses.replace(model, hidden=(8,))
+            config = setup.fit_config() if fit_kw is None else FitConfig(**fit_kw, progress=False)
+            t0 = time.perf_counter()
+            params, history = fit(model, data, k_fit, config)
+            fit_s = time.perf_counter() - t0
+            add(f"E-MDN {name}", jax.jit(model.bind(params)), epochs=history["epochs"], fit_s=fit_s,
+                model_args={k: list(v) if isinstance(v, tuple) else v for k, v in model_kw.items()},
+                fit_args=dataclasses.asdict(config))
+        if not args.quick:
+            t0 = time.perf_counter()
+            state, _ = fit_dynamics(GP(4, 2), data, jax.random.PRNGKey(seed), steps=200, max_points=500,
+                                    progress=False)
+            fit_s = time.perf_counter() - t0
+            gp = as_forward_model(state)
+            add("GP (500 points, 200 steps)", lambda x, u: gp(jnp.asarray(x), jnp.asarray(u)), fit_s=fit_s)
+    print(benchtools.table(rows, TWO_LINK_COLUMNS), flush=True)
+    benchtools.write("push_accuracy_two_link", args.out, {"quick": args.quick, "system": "two-link",
+                                                          "n_data": setup.n_data, "rows": rows})
+    return 0
+
+
 def main(argv=None) -> int:
     p = benchtools.parser(__doc__.splitlines()[0])
     p.add_argument("--n", type=int, default=2500, help="training pushes")
     p.add_argument("--epochs", type=int, default=400, help="FitConfig.max_epochs (the push experiments' cap)")
-    p.add_argument("--seeds", type=int, default=3, help="fit keys of the push experiments' E-MDN")
+    p.add_argument("--seeds", type=int, default=None,
+                   help="fit keys of the push experiments' E-MDN (default 3); two-link: data seeds (default 1)")
+    p.add_argument("--system", choices=["push", "two-link"], default="push")
+    p.add_argument("--variants", nargs="+", default=["e300", "experiment"],
+                   help=f"two-link rows: {', '.join(TWO_LINK_VARIANTS)}")
     args = p.parse_args(argv)
+    if args.system == "two-link":
+        args.seeds = 1 if args.seeds is None else args.seeds
+        return two_link(args)
+    args.seeds = 3 if args.seeds is None else args.seeds
 
     import dataclasses
 
