@@ -21,8 +21,8 @@ physics only.
 `--system two-link`: the two-link arm of `train.experiments.two_link` instead, as its H1 fits and scores the
 model (for each seed: its lesioned transitions, fit key, `lesion_contrast` and held-out `one_step_error` tip
 error), for each `--variants` entry of `TWO_LINK_VARIANTS` (an `EMDN(4, 2, ...)` and a `FitConfig`;
-"experiment": the experiment's own, `TwoLinkSetup.fit_config()`), and the GP (500 points, 200 steps) on the
-same data. NLL: the Gaussian of the 4-D `Prediction` of the change, nats. `--quick`: 300 transitions, 3
+"experiment": the experiment's own, `TwoLinkSetup.fit_config()`; "accurate": `two_link.ACCURATE_FIT`), and the
+GP (500 points, 200 steps) on the same data. NLL: the Gaussian of the 4-D `Prediction` of the change, nats. `--quick`: 300 transitions, 3
 epochs, hidden (8,), the experiment's variant only.
 """
 
@@ -51,6 +51,7 @@ TWO_LINK_VARIANTS = {  # name: (EMDN(4, 2) arguments, FitConfig arguments); "exp
     "cos1000": ({}, {"max_epochs": 1000, "schedule": "cosine", "patience": 1000}),
     "cos1000_beta0.5": ({}, {"max_epochs": 1000, "schedule": "cosine", "patience": 1000, "beta_nll": 0.5}),
     "cos2000_beta0.5": ({}, {"max_epochs": 2000, "schedule": "cosine", "patience": 2000, "beta_nll": 0.5}),
+    "accurate": ({}, "ACCURATE_FIT"),  # train.experiments.two_link.ACCURATE_FIT: cos1000_beta0.5 with batch 100
     "experiment": ({}, None),
 }
 
@@ -140,6 +141,7 @@ def two_link(args) -> int:
             model = EMDN(4, 2, **model_kw)
             if args.quick:
                 model = dataclasses.replace(model, hidden=(8,))
+            fit_kw = tl.ACCURATE_FIT if fit_kw == "ACCURATE_FIT" else fit_kw
             config = setup.fit_config() if fit_kw is None else FitConfig(**fit_kw, progress=False)
             t0 = time.perf_counter()
             params, history = fit(model, data, k_fit, config)

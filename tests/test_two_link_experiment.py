@@ -93,12 +93,12 @@ def test_h1_tiny_result_structure_lesion_and_physics(tmp_path):
 
 
 def test_default_emdn_predicts_the_arm_and_is_unsure_in_the_lesion():
-    """`EMDN(4, 2)` with defaults, fitted as `h1` fits it (4000 lesioned transitions, `TwoLinkSetup.fit_config()`:
-    1000 cosine epochs, batch 100, β-NLL 0.5; seed 0): its additive prior finds the lesion's pair (q1, q2) in the
-    data itself. Measured (benchmarks/RESULTS.md, two-link accuracy): σ inside/outside the lesion 29, held-out
-    one-step tip error 0.25 mm (mean tip travel 35 mm; the GP's 0.135 mm; 300 epochs at FitConfig's defaults
-    gave 0.72-0.83 mm). Bounds: ratio >= 2 (issue 13's) and 0.5 mm (twice the measured error).
-    At 1500 transitions and 100 epochs the old fit gave 10.7 mm: the prior's 1649 functions need n >> J."""
+    """`EMDN(4, 2)` with defaults, fitted as `h1` fits it (4000 lesioned transitions, 300 epochs, seed 0): its
+    additive prior finds the lesion's pair (q1, q2) in the data. Measured (benchmarks/RESULTS.md): σ inside/outside
+    the lesion 12.5 (seeds 0-3: 8.8-12.4 before the fit precomputed the prior terms), held-out one-step tip error
+    0.83 mm (0.67-0.76 mm before; mean tip travel 35 mm; the GP's 0.135 mm). Bounds: ratio >= 2 (issue 13's) and
+    1.5 mm. At 1500 transitions and 100 epochs the same defaults gave 10.7 mm: the prior's 1649 functions need
+    n >> J."""
     from dynamics.emdn import EMDN
 
     setup = tl.TwoLinkSetup()
@@ -111,4 +111,4 @@ def test_default_emdn_predicts_the_arm_and_is_unsure_in_the_lesion():
     c = tl.lesion_contrast(f, setup, k_eval)
     assert c["ratio"] >= 2.0, c
     err = tl.one_step_error(f, world, setup, jax.random.fold_in(k_eval, 1))
-    assert err["tip_error_m"] < 0.5e-3, err
+    assert err["tip_error_m"] < 1.5e-3, err

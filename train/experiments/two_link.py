@@ -37,6 +37,10 @@ RESULT_FILE = "two_link_h1.json"
 # The planner, tuned on 16 episodes: horizon 10 (1 s) and 15 gave the same rates at γ = 800 on four seeds (hazard
 # 0/16 each; success 13, 16, 15-16, 16 of 16), so the cheaper 10; 256 samples, noise 1.0 N·m or λ = 10 were no
 # better at γ = 600-1000 (more time-outs).
+ACCURATE_FIT = {"max_epochs": 1000, "patience": 1000, "schedule": "cosine", "batch_size": 100, "beta_nll": 0.5}
+"""`train.emdn.FitConfig` arguments of the most accurate two-link fit measured (issue 18): Adam at 1e-2 cosine-decayed
+over 1000 epochs, no early stop (each member's best-validation parameters kept), batch 100, β-NLL 0.5."""
+
 PLANNER = MPPIConfig(samples=128, horizon=10, iterations=3, noise_std=1.5, temperature=1.0)
 
 
@@ -52,7 +56,7 @@ class TwoLinkSetup:
         (hazard radius 0.15 m < lesion_radius < pair_radius).
       n_data: random lesion-free transitions (states from `sims.two_link.sample_states`, torques uniform in
         ±3 N·m).
-      fit_epochs: the E-MDN's training epochs (`fit_config`: a cosine schedule over them, no early stop).
+      fit_epochs: cap on the E-MDN's training epochs (`fit_config`).
       prior_dims: the state entries the E-MDN's randomized prior sees (`EMDN.prior_dims`). None (default):
         EMDN's default, every non-angle entry (here all four), whose additive basis finds the lesion's pair
         (q1, q2) in the data itself.
@@ -68,10 +72,11 @@ class TwoLinkSetup:
     pair_radius: float = 0.35
     lesion_radius: float = 0.3
     n_data: int = 4000
-    # 300 epochs at FitConfig's defaults (lr 1e-2 constant, patience 25) gave a held-out tip error of 0.72-0.83 mm;
-    # `fit_config`'s cosine run to its end with β-NLL 0.5 and batch 100 0.25 mm in 1000 epochs, 0.24 in 2000
-    # (benchmarks/RESULTS.md, the two-link accuracy table; the GP 0.135 mm).
-    fit_epochs: int = 1000
+    # 300 epochs at FitConfig's defaults gave a held-out tip error of 0.72-0.83 mm. ACCURATE_FIT (1000 cosine
+    # epochs, batch 100, β-NLL 0.5) gives 0.25 mm (the GP 0.135 mm) and σ inside/outside 29 instead of 12, but with
+    # it γ = 800 timed out more (H1, 64 episodes: success 64 % instead of 78 %, hazard 0 % both): γ was tuned on
+    # this fit, so it stays until γ is tuned again (benchmarks/RESULTS.md, the two-link accuracy table).
+    fit_epochs: int = 300
     # EMDN(4, 2)'s default prior (the additive basis: a 4-D RBF plus the 25 × 25 spline over the pair whose data
     # have a hole, here (q1, q2)): σ inside/outside the lesion 12.4, 10.1, 8.8, 12.0 on seeds 0-3. The 4-D RBF
     # alone gave 0.95-1.2 (and γ = 0, 40, 200 the same 31 % success / 69 % hazard); prior_dims=(0, 1), the
@@ -115,13 +120,10 @@ class TwoLinkSetup:
         return replace(self, **kw)
 
     def fit_config(self, progress: bool = False):
-        """The E-MDN's `train.emdn.FitConfig`: `fit_epochs` epochs of Adam at 1e-2 cosine-decayed over all of them
-        (patience = fit_epochs: no early stop; each member's best-validation parameters are kept), batches of
-        100, β-NLL with β = 0.5."""
+        """The E-MDN's `train.emdn.FitConfig`: at most `fit_epochs` epochs, every other setting the default."""
         from train.emdn import FitConfig
 
-        return FitConfig(max_epochs=self.fit_epochs, patience=self.fit_epochs, schedule="cosine", batch_size=100,
-                         beta_nll=0.5, progress=progress)
+        return FitConfig(max_epochs=self.fit_epochs, progress=progress)
 
 
 def lesion(setup: TwoLinkSetup) -> Circle:
