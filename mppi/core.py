@@ -1,6 +1,6 @@
 """What every sampling planner shares: rollouts and costs through the task, action bounds, the planner protocol.
 
-A sampling planner (MPPI, CEM, iCEM, predictive sampling, SMPPI) repeats one loop: draw control sequences
+A sampling planner (MPPI, KMPPI, CEM, iCEM, predictive sampling, SMPPI) repeats one loop: draw control sequences
 (`mppi.sampling` for the noise, `mppi.controls` for knots), roll them out through the forward model and
 cost them through the task (`rollout_costs`, the one place where the model meets the sample batch), and
 update a distribution over sequences (the planner's own rule, one file each). Between decisions the plan
@@ -173,7 +173,7 @@ def predict_trajectory(model: Callable, task: Task, x0: Array, controls: Array) 
 
 @runtime_checkable
 class Planner(Protocol):
-    """What `mppi.runner` and Algorithm 2's follower need of a planner (MPPI, CEM, iCEM, PS, SMPPI)."""
+    """What `mppi.runner` and Algorithm 2's follower need of a planner (MPPI, KMPPI, CEM, iCEM, PS, SMPPI)."""
 
     task: Task
     config: Any
@@ -195,5 +195,5 @@ def check_planner(planner: Any) -> None:
     missing = [n for n in ("task", "config", "default_params", "default_cost", "check_params", "init", "step_pure")
                if not hasattr(planner, n)]
     if missing or not isinstance(planner.task, Task):
-        raise ValueError(f"planner must be an mppi planner (MPPI, CEM, ICEM, PredictiveSampling, SMPPI), got "
+        raise ValueError(f"planner must be an mppi planner (MPPI, KMPPI, CEM, ICEM, PredictiveSampling, SMPPI), got "
                          f"{type(planner).__name__}" + (f" (no {', '.join(missing)})" if missing else ""))

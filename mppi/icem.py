@@ -17,14 +17,15 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
-from mppi.cem import CEMConfig, elite_indices, refit
+from mppi.cem import CEMConfig, elite_indices, elite_weights, refit
 from mppi.planner import PlannerState, SamplingPlanner, std_params
 
 
 @dataclasses.dataclass(frozen=True)
 class ICEMConfig(CEMConfig):
-    """`CEMConfig` and: keep_fraction in [0, 1] of the elites kept into the next population (at least 1 when
-    > 0); beta: default coloured-noise exponent β ≥ 0."""
+    """`CEMConfig` and: keep_fraction in [0, 1] of the elites (at the default elite_fraction; static: it
+    sizes the population's parts) kept into the next population (at least 1 when > 0); beta: default
+    coloured-noise exponent β ≥ 0."""
 
     keep_fraction: float = 0.3
     beta: float = 2.0
@@ -45,11 +46,13 @@ class ICEMConfig(CEMConfig):
 
 
 class ICEMParams(NamedTuple):
-    """Traced iCEM parameters. noise_std: (du,) σ at the start of a decision; smoothing: () α; beta: () β."""
+    """Traced iCEM parameters. noise_std: (du,) σ at the start of a decision; smoothing: () α; beta: () β;
+    elite_fraction: () the fraction of the K samples refitted to (at least 2)."""
 
     noise_std: Array
     smoothing: Array
     beta: Array
+    elite_fraction: Array
 
 
 class ICEM(SamplingPlanner):
@@ -59,12 +62,14 @@ class ICEM(SamplingPlanner):
     Params = ICEMParams
     LIMITS = {"noise_std": (0.0, math.inf, True, True, "the initial sampling std"),
               "smoothing": (0.0, 1.0, False, True, "the smoothing α"),
-              "beta": (0.0, math.inf, False, True, "the coloured-noise exponent β")}
+              "beta": (0.0, math.inf, False, True, "the coloured-noise exponent β"),
+              "elite_fraction": (0.0, 1.0, True, False, "the elite fraction")}
 
     def default_params(self) -> ICEMParams:
         c = self.config
-        return ICEMParams(noise_std=std_params(c, self.task.action_dim), smoothing=jnp.asarray(c.smoothing, jnp.float32),
-                          beta=jnp.asarray(c.beta, jnp.float32))
+        f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+        return ICEMParams(noise_std=std_params(c, self.task.action_dim), smoothing=f(c.smoothing), beta=f(c.beta),
+                          elite_fraction=f(c.elite_fraction))
 
     def initial_extra(self, mean, params):
         return jnp.broadcast_to(mean, (self.config.kept,) + mean.shape)
@@ -83,14 +88,13 @@ class ICEM(SamplingPlanner):
         fresh = self.sample_knots(mean, jnp.sqrt(var), key, beta=params.beta, count=c.samples - c.kept)
         v = jnp.concatenate([fresh, kept], axis=0)  # (K, N, du)
         S = self.costs(x, v, cost, k_roll)
-        idx = elite_indices(S, c.elites)
-        elites = v[idx]
-        mean, var = refit(mean, var, elites, params.smoothing, c.min_std)
+        mean, var = refit(mean, var, v, elite_weights(S, params.elite_fraction), params.smoothing, c.min_std)
+        idx = elite_indices(S, max(c.kept, 1))  # the cheapest first
         i = idx[0]
         better = S[i] < best
         best_knots = jnp.where(better, v[i], best_knots)
         best = jnp.where(better, S[i], best)
-        return (mean, var, elites[:c.kept], best_knots, best), S[i], jnp.mean(S)
+        return (mean, var, v[idx[:c.kept]], best_knots, best), S[i], jnp.mean(S)
 
     def finish(self, carry, state, params):
         mean, _, kept, best_knots, _ = carry

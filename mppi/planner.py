@@ -1,4 +1,4 @@
-"""The sampling-planner skeleton that CEM, iCEM, predictive sampling and SMPPI fill with their update rules.
+"""The sampling-planner skeleton that KMPPI, CEM, iCEM, predictive sampling and SMPPI fill with their update rules.
 
 `SamplingPlanner(model, task, config)` owns what they share: the static `SamplingConfig` (shapes,
 knots and interpolation, rollouts and risk, σ placement), validation at the public entry points, the
@@ -127,7 +127,7 @@ class PlannerInfo(NamedTuple):
 
 
 class SamplingPlanner:
-    """Base of CEM, iCEM, predictive sampling and SMPPI: see the module docstring.
+    """Base of KMPPI, CEM, iCEM, predictive sampling and SMPPI: see the module docstring.
 
     `planner = Planner(model, task, config)`; `state = planner.init(key, goal=None, params=None, cost=None,
     u_nominal=None)`; `u, state, info = planner.step(state, x, params=None)` (validated, jitted) or

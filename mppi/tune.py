@@ -218,22 +218,27 @@ def tune(objective: Callable, space: Mapping[str, tuple[float, float]], key, *, 
 # ------------------------------------------------------------------------------------------------
 # The family by name, at equal compute
 # ------------------------------------------------------------------------------------------------
+KMPPI_KNOTS = 4  # make_planner's "kmppi": this many knots (at most T), natural-cubic, unless overridden
+
+
 def planner_classes() -> dict:
-    """{name: planner class} of the family: mppi, cem, icem, ps (predictive sampling), smppi."""
+    """{name: planner class} of the family (the CLI's --planner): mppi, kmppi, cem, icem, ps (predictive sampling), smppi."""
     from mppi.cem import CEM
     from mppi.icem import ICEM
+    from mppi.kmppi import KMPPI
     from mppi.mppi import MPPI
     from mppi.predictive_sampling import PredictiveSampling
     from mppi.smppi import SMPPI
 
-    return {"mppi": MPPI, "cem": CEM, "icem": ICEM, "ps": PredictiveSampling, "smppi": SMPPI}
+    return {"mppi": MPPI, "kmppi": KMPPI, "cem": CEM, "icem": ICEM, "ps": PredictiveSampling, "smppi": SMPPI}
 
 
 def make_planner(name: str, model: Callable, task, base, **overrides):
     """Planner `name` on model and task with the shapes of `base` (an `mppi.MPPIConfig`): the same samples K,
     rollouts R, horizon T, iterations P, σ placement and risk — the same K·R·(T + 1)·P model calls per
-    decision — and base's noise std (and for SMPPI its temperature λ₀). overrides: fields of that planner's
-    config (e.g. knots, elite_fraction, beta)."""
+    decision — and base's noise std (for SMPPI also its λ₀, for KMPPI its λ₀ and δ; KMPPI's plan is
+    `KMPPI_KNOTS` cubic knots unless overridden). overrides: fields of that planner's config (e.g. knots,
+    elite_fraction, beta)."""
     classes = planner_classes()
     if name not in classes:
         raise ValueError(f"planner must be one of {tuple(classes)}, got {name!r}")
@@ -245,4 +250,7 @@ def make_planner(name: str, model: Callable, task, base, **overrides):
                   noise_std=base.std(task.action_dim))
     if name == "smppi":
         common["temperature"] = base.temperature
+    if name == "kmppi":
+        common.update(temperature=base.temperature, adapt=base.adapt, interpolation="cubic",
+                      knots=min(KMPPI_KNOTS, base.horizon) if base.horizon >= 2 else None)
     return cls(model, task, cls.Config(**{**common, **overrides}))

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import scipy.interpolate
 
-from mppi import (CEM, ICEM, MPPI, SMPPI, CEMConfig, ICEMConfig, MPPIConfig, PredictiveSampling, QuadraticTask,
-                  SamplingConfig, SMPPIConfig, make_episode_batch, run_episodes)
+from mppi import (CEM, ICEM, KMPPI, MPPI, SMPPI, CEMConfig, ICEMConfig, KMPPIConfig, MPPIConfig, PredictiveSampling,
+                  QuadraticTask, SamplingConfig, SMPPIConfig, make_episode_batch, run_episodes)
 from mppi import controls as ctl
 from mppi import core
 from mppi.cem import CEMParams
@@ -64,9 +64,20 @@ def test_cem_mean_converges_to_the_quadratic_minimiser(cem):
 def test_cem_smoothing_slows_the_mean(cem):
     """α = 0.99 keeps 99 % of the old mean per iteration: after 40 iterations from u = 0 it is still short of u*."""
     state = cem.init(jax.random.key(0), goal=GOAL)
-    _, _, info = cem.step(state, X0, CEMParams(noise_std=jnp.ones(2), smoothing=jnp.float32(0.99)))
+    slow = CEMParams(noise_std=jnp.ones(2), smoothing=jnp.float32(0.99), elite_fraction=jnp.float32(0.1))
+    _, _, info = cem.step(state, X0, slow)
     err = np.abs(np.asarray(info.controls) - optimal_sequence(X0, GOAL)).max()
     assert err > 0.2
+
+
+def test_elite_weights_are_one_over_e_on_the_e_cheapest():
+    from mppi.cem import elite_weights
+
+    S = jnp.asarray([5.0, 1.0, 4.0, 2.0, 9.0, 3.0, 8.0, 7.0, 6.0, 0.5])
+    w = np.asarray(elite_weights(S, 0.3))  # E = 3: costs 0.5, 1, 2
+    np.testing.assert_allclose(w, np.where(np.isin(np.arange(10), [9, 1, 3]), 1 / 3, 0.0), rtol=1e-6)
+    assert np.count_nonzero(np.asarray(elite_weights(S, 0.01))) == 2  # at least 2 elites
+    assert np.count_nonzero(np.asarray(jax.jit(elite_weights)(S, jnp.float32(1.0)))) == 10  # traced, all
 
 
 # ------------------------------------------------------------------- predictive sampling keeps the best
@@ -165,6 +176,7 @@ FAMILY = [
     (ICEM, ICEMConfig(samples=16, horizon=6, iterations=3, elite_fraction=0.25, interpolation="cubic", knots=4)),
     (PredictiveSampling, SamplingConfig(samples=16, horizon=6, iterations=3, knots=3, interpolation="zero")),
     (SMPPI, SMPPIConfig(samples=16, horizon=6, iterations=3, smoothness=0.1)),
+    (KMPPI, KMPPIConfig(samples=16, horizon=6, iterations=3, knots=3, interpolation="cubic")),
 ]
 
 
@@ -216,11 +228,12 @@ def test_a_sweep_over_a_planner_knob_equals_separate_runs():
     keys = jax.random.split(jax.random.key(11), 2)
     cost = planner.default_cost()
     alphas = jnp.asarray([0.0, 0.5, 0.8])
-    params = CEMParams(noise_std=jnp.broadcast_to(planner.default_params().noise_std, (3, 2)), smoothing=alphas)
+    params = CEMParams(noise_std=jnp.broadcast_to(planner.default_params().noise_std, (3, 2)), smoothing=alphas,
+                       elite_fraction=jnp.full(3, 0.125))
     swept = jax.jit(jax.vmap(lambda p: batch(starts, goals, keys, p, cost)))(params)
     one = jax.jit(lambda p: batch(starts, goals, keys, p, cost))
     for i in range(3):
-        alone = one(CEMParams(noise_std=params.noise_std[i], smoothing=alphas[i]))
+        alone = one(CEMParams(noise_std=params.noise_std[i], smoothing=alphas[i], elite_fraction=jnp.float32(0.125)))
         np.testing.assert_allclose(np.asarray(swept.states[i]), np.asarray(alone.states), atol=1e-5)
     assert not np.allclose(np.asarray(swept.states[0]), np.asarray(swept.states[2]))  # the knob does something
 
@@ -239,6 +252,37 @@ def test_smoothness_cost_makes_smppi_actions_change_less():
     assert changes[1] < 0.7 * changes[0], changes
 
 
+# ------------------------------------------------------------------- KMPPI
+def test_kmppi_with_every_step_a_knot_is_mppi_for_the_same_key():
+    """N = T zero-order knots are the controls themselves: KMPPI's samples, weights, λ adaptation and warm
+    start are then Algorithm 1's, so three closed-loop decisions give MPPI's actions and plans."""
+    shapes = dict(samples=32, horizon=T, iterations=3, noise_std=0.5, temperature=0.5, adapt=0.2)
+    mppi = MPPI(integrator, reach_task(bounded=True), MPPIConfig(**shapes))  # bounds ±1: samples get clipped
+    kmppi = KMPPI(integrator, reach_task(bounded=True), KMPPIConfig(**shapes, knots=T, interpolation="zero"))
+    sm, sk = mppi.init(jax.random.key(14), goal=GOAL), kmppi.init(jax.random.key(14), goal=GOAL)
+    xm = xk = jnp.asarray(X0)
+    for _ in range(3):
+        um, sm, im = mppi.step(sm, xm)
+        uk, sk, ik = kmppi.step(sk, xk)
+        np.testing.assert_allclose(np.asarray(uk), np.asarray(um), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(ik.controls), np.asarray(im.controls), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(ik.best_history), np.asarray(im.best_history), rtol=1e-5)
+        np.testing.assert_allclose(np.asarray(sk.mean), np.asarray(sm.u), atol=1e-6)
+        xm, xk = integrator(xm, um), integrator(xk, uk)
+    assert float(jnp.abs(im.controls).max()) > 0.1  # a non-trivial plan (0.24 at the third decision), not zeros
+
+
+def test_kmppi_controls_are_the_interpolated_knots():
+    """With N < T zero-order knots every control sequence KMPPI acts on is held constant between knots."""
+    kmppi = KMPPI(integrator, reach_task(bounded=True), KMPPIConfig(samples=32, horizon=6, iterations=2, knots=3,
+                                                                    interpolation="zero"))
+    _, _, info = kmppi.step(kmppi.init(jax.random.key(15), goal=GOAL), X0)
+    u = np.asarray(info.controls)  # knots at t = 0, 2.5, 5: steps 0-2, 3-4, 5
+    np.testing.assert_array_equal(u[0], u[1]), np.testing.assert_array_equal(u[1], u[2])
+    np.testing.assert_array_equal(u[3], u[4])
+    assert not np.array_equal(u[2], u[3])
+
+
 # ------------------------------------------------------------------- bad input
 @pytest.mark.parametrize("make, match", [
     (lambda: CEMConfig(elite_fraction=0.0), "elite_fraction"),
@@ -253,6 +297,7 @@ def test_smoothness_cost_makes_smppi_actions_change_less():
     (lambda: ICEMConfig(samples=8, elite_fraction=1.0, keep_fraction=1.0), "fresh samples"),
     (lambda: SMPPIConfig(knots=3), "knots must be None"),
     (lambda: SMPPIConfig(temperature=0.0), "temperature"),
+    (lambda: KMPPIConfig(adapt=1.5), "adapt"),
     (lambda: CEM(integrator, reach_task(), MPPIConfig()), "CEMConfig"),
     (lambda: CEM(integrator, reach_task(), CEMConfig(noise_std=(0.1, 0.2, 0.3))), "noise_std"),
     (lambda: CEM("model", reach_task()), "model must be callable"),
@@ -265,10 +310,12 @@ def test_bad_configs_are_refused_with_a_message(make, match):
 def test_bad_params_are_refused_and_traced_ones_fail_visibly(cem):
     state = cem.init(jax.random.key(0), goal=GOAL)
     with pytest.raises(ValueError, match="smoothing"):
-        cem.step(state, X0, CEMParams(noise_std=jnp.ones(2), smoothing=jnp.float32(1.0)))
+        cem.step(state, X0, CEMParams(noise_std=jnp.ones(2), smoothing=jnp.float32(1.0),
+                                      elite_fraction=jnp.float32(0.1)))
     with pytest.raises(ValueError, match="params must be CEMParams"):
         cem.step(state, X0, MPPI(integrator, reach_task(), MPPIConfig(samples=4, horizon=T)).default_params())
-    u, _, _ = jax.jit(cem.step_pure)(state, jnp.asarray(X0), CEMParams(noise_std=-jnp.ones(2), smoothing=jnp.float32(0)))
+    u, _, _ = jax.jit(cem.step_pure)(state, jnp.asarray(X0), CEMParams(noise_std=-jnp.ones(2), smoothing=jnp.float32(0),
+                                                                      elite_fraction=jnp.float32(0.1)))
     assert np.all(np.isnan(np.asarray(u)))
     with pytest.raises(ValueError, match="planner must be"):
         run_episodes(integrator, object(), jnp.zeros((1, 2)), jnp.ones((1, 2)), jax.random.key(0), 3)

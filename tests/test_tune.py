@@ -76,6 +76,20 @@ def test_make_planner_keeps_the_presets_shapes(cem):
     np.testing.assert_allclose(np.asarray(cem.default_params().noise_std), [0.3, 0.3])
 
 
+def test_make_planner_gives_kmppi_the_presets_mppi_knobs_on_four_cubic_knots():
+    from mppi import KMPPIConfig
+    from mppi.tune import planner_classes
+    from train.commands.tune import PLANNERS
+
+    assert PLANNERS == tuple(planner_classes())  # one spelling for fmplan tune, fmplan sweep and make_planner
+    k = make_planner("kmppi", integrator, TASK, MPPIConfig(samples=16, horizon=6, iterations=2, noise_std=0.3,
+                                                         temperature=2.0, adapt=0.3))
+    assert isinstance(k.config, KMPPIConfig) and (k.config.knots, k.config.interpolation) == (4, "cubic")
+    p = k.default_params()
+    assert (float(p.temperature), float(p.adapt)) == pytest.approx((2.0, 0.3))
+    assert make_planner("kmppi", integrator, TASK, MPPIConfig(samples=16, horizon=3)).config.knots == 3
+
+
 def test_episode_objective_equals_separate_runs(cem):
     key = jax.random.key(5)
     fn = episodes_objective(integrator, cem, STARTS, GOALS, key, 10, ["smoothing", "gamma"])

@@ -12,7 +12,7 @@ HELP = "tune a planner's traced parameters on H1 (push or two-link): random/grid
 _log = logging.getLogger(__name__)
 
 SYSTEMS = ("push", "two-link")
-PLANNERS = ("mppi", "cem", "icem", "ps", "smppi")
+PLANNERS = ("mppi", "kmppi", "cem", "icem", "ps", "smppi")  # mppi.tune.planner_classes (fmplan sweep's too)
 METHODS = ("random", "grid", "cmaes")
 
 
@@ -21,7 +21,7 @@ class TuneConfig:
     """The search of `fmplan tune` (the planner's shapes are the system's preset: see `mppi.tune.make_planner`)."""
 
     system: str = field(default="push", metadata={"help": "push (H1, the push E-MDN) or two-link (H1 on the arm)"})
-    planner: str = field(default="mppi", metadata={"help": "mppi, cem, icem, ps or smppi"})
+    planner: str = field(default="mppi", metadata={"help": "mppi, kmppi, cem, icem, ps or smppi"})
     method: str = field(default="cmaes", metadata={"help": "random, grid or cmaes"})
     param: tuple[str, ...] = field(default=(), metadata={
         "help": "name=lo:hi, a traced field of the planner's params (e.g. noise_std, temperature, adapt, smoothing, "
@@ -39,6 +39,7 @@ QUICK = {"n_data": 300, "fit_epochs": 20}  # smoke-test sizes of either system's
 
 DEFAULT_SPACE = {  # planner -> {name: (lo, hi)} when no --param is given
     "mppi": {"noise_std": (0.05, 1.0), "temperature": (0.1, 10.0)},
+    "kmppi": {"noise_std": (0.05, 1.0), "temperature": (0.1, 10.0)},
     "cem": {"noise_std": (0.05, 1.0), "smoothing": (0.0, 0.9)},
     "icem": {"noise_std": (0.05, 1.0), "beta": (0.0, 4.0)},
     "ps": {"noise_std": (0.05, 1.0)},
