@@ -1,4 +1,5 @@
-"""Sweeps: one compiled call equals the configurations run one by one, sharding changes nothing, bad specs fail."""
+"""Sweeps: one compiled call equals the configurations run one by one (also for a non-MPPI planner's knobs),
+sharding changes nothing, bad specs fail."""
 
 import json
 import os
@@ -11,7 +12,8 @@ import numpy as np
 import pytest
 
 from train.cli import main
-from train.sweep import PUSH_PARAMS, grid_table, impedance_target, parse_param, random_table, rows, run_sweep
+from train.sweep import (PUSH_PARAMS, episodes_fn, grid_table, impedance_target, parse_param, push_limits, push_params,
+                         random_table, rows, run_sweep)
 
 KNOWN = ["gamma", "temperature"]
 
@@ -58,6 +60,54 @@ def test_push_params_name_fields_of_the_planner_params_or_the_task_cost_params()
         assert field in fields and how in ("set", "scale"), name
     # γ, Q and R are the task's (swept in its cost pytree), λ, δ and the noise the planner's
     assert {n for n, (t, _, _) in PUSH_PARAMS.items() if t == "cost"} == {"gamma", "q_scale", "r_scale"}
+
+
+def test_every_planner_sweeps_each_of_its_traced_params():
+    from mppi.tune import planner_classes
+
+    for name, cls in planner_classes().items():
+        names = push_params(name)
+        fields = cls.Params._fields if name != "mppi" else ("temperature", "adapt", "noise_std")
+        assert {f for t, f, _ in names.values() if t == "planner"} == set(fields), name
+        assert {"gamma", "q_scale", "r_scale"} <= set(names) and set(push_limits(name)) == set(names), name
+    assert "elite_fraction" in push_params("cem") and "beta" in push_params("icem")
+    assert "smoothness" in push_params("smppi") and "temperature" not in push_params("cem")
+
+
+def test_a_sweep_of_cem_knobs_equals_separate_runs():
+    """The push sweep's function (`episodes_fn`) over CEM's α and elite fraction, one compiled call, row by row
+    equal to `mppi.run_episodes` with those params (a tiny integrator problem: the same code path as push)."""
+    import jax.numpy as jnp
+
+    from mppi import MPPIConfig, QuadraticTask, make_episode_batch, run_episodes, summarize
+    from mppi.tune import make_planner
+
+    step = lambda x, u: x + u  # noqa: E731
+    task = QuadraticTask(state_dim=2, action_dim=2, u_min=(-0.5, -0.5), u_max=(0.5, 0.5), q=(1.0, 1.0), r=(0.0, 0.0),
+                         reach_tol=0.1, position_dims=(0, 1), position_bounds=((-5.0, -5.0), (5.0, 5.0)))
+    cem = make_planner("cem", step, task, MPPIConfig(samples=16, horizon=4, iterations=2, noise_std=0.3))
+    starts = jnp.asarray([[0.0, 0.0], [1.0, -1.0], [-1.0, 0.5]])
+    goals = jnp.asarray([[2.0, 1.0], [-1.0, 1.0], [1.0, 2.0]])
+    keys = jax.random.split(jax.random.key(5), 3)
+    known = list(push_params("cem"))
+    table = grid_table([parse_param("smoothing=0,0.7", known), parse_param("elite_fraction=0.125,0.5", known)])
+    fn = episodes_fn(make_episode_batch(step, cem, 10), cem.default_params(), cem.default_cost(), starts, goals, keys,
+                     push_params("cem"))
+    metrics, timing = run_sweep(fn, table, None)
+    assert timing["configs"] == 4
+    steps = []
+    for i, row in enumerate(rows(table, metrics)):
+        p = cem.default_params()._replace(smoothing=jnp.float32(row["smoothing"]),
+                                          elite_fraction=jnp.float32(row["elite_fraction"]))
+        res = run_episodes(step, cem, starts, goals, jax.random.key(5), 10, params=p, measure_planning=False)
+        s = summarize(res)  # run_episodes splits its key into the episodes' keys as above
+        assert row["success_rate"] == pytest.approx(s["success_rate"])
+        assert row["failure_rate"] == pytest.approx(s["failure_rate"])
+        succ = np.asarray(res.success)
+        assert row["steps_success_mean"] == pytest.approx(np.asarray(res.steps)[succ].mean() if succ.any() else 0.0)
+        steps.append(np.asarray(res.states))
+    assert metrics["success_rate"].max() > 0
+    assert not np.allclose(steps[0], steps[3])  # the knobs act
 
 
 @pytest.fixture(scope="module")
@@ -111,6 +161,10 @@ def test_sharded_sweep_equals_unsharded():
         (["push", "--param", "gamma=0:200:21", "--episodes", "0"], "--episodes must be >= 1"),
         (["impedance", "--param", "k_free=100:200:2", "--trials", "0"], "--trials must be >= 1"),
         (["push"], "at least one --param"),
+        (["push", "--planner", "cem", "--param", "temperature=1"], "unknown parameter 'temperature'"),
+        (["push", "--planner", "cem", "--param", "elite_fraction=0:0.5:3"], "elite_fraction (the elite fraction of CEM)"),
+        (["push", "--planner", "smppi", "--param", "smoothness=-1"], "smoothness (the smoothness weight of SMPPI)"),
+        (["impedance", "--planner", "cem", "--param", "k_free=100"], "--planner is the push sweep's"),
     ],
 )
 def test_cli_rejects_bad_sweeps_and_writes_nothing(tmp_path, capsys, argv, message):

@@ -6,8 +6,9 @@ batched inside — for P configurations at once: the swept numbers become arrays
 key, so configurations are compared on the same episodes (common random numbers), and a row of the
 sweep equals the same configuration run alone.
 
-Only numeric parameters that keep array shapes can be vmapped (MPPI's λ, δ, noise; the task's γ, Q/R scales;
-the stiffness law's K_free, K_max, slope, centre; IGMM novelty). Shape-changing parameters (MPPI's
+Only numeric parameters that keep array shapes can be vmapped (MPPI's λ, δ, noise; any planner's traced
+params, e.g. CEM's elite fraction and α, iCEM's β, SMPPI's smoothness weight (`push_params`); the task's γ,
+Q/R scales; the stiffness law's K_free, K_max, slope, centre; IGMM novelty). Shape-changing parameters (MPPI's
 samples K and horizon T, IGMM capacity) are swept by an outer Python loop over `shapes`, which
 compiles once per shape.
 
@@ -315,11 +316,13 @@ def _edges(v: Sequence[float]) -> np.ndarray:
 # ------------------------------------------------------------------------------------------------
 # Targets: what a sweep evaluates
 # ------------------------------------------------------------------------------------------------
-PUSH_PARAMS = {  # sweep name -> (pytree, field, how the value applies): the planner's MPPIParams or the task's CostParams
-    "gamma": ("cost", "gamma", "set"), "temperature": ("planner", "temperature", "set"),
+PUSH_COST_PARAMS = {"gamma": ("cost", "gamma", "set"), "q_scale": ("cost", "q", "scale"), "r_scale": ("cost", "r", "scale")}
+PUSH_ALIASES = {"lambda": "temperature", "delta": "adapt", "noise": "noise_std"}  # sweep name -> params field
+PUSH_PARAMS = {  # sweep name -> (pytree, field, how the value applies): MPPI's MPPIParams or the task's CostParams
+    **PUSH_COST_PARAMS, "temperature": ("planner", "temperature", "set"),
     "lambda": ("planner", "temperature", "set"), "adapt": ("planner", "adapt", "set"),
     "delta": ("planner", "adapt", "set"), "noise": ("planner", "noise_std", "set"),
-    "q_scale": ("cost", "q", "scale"), "r_scale": ("cost", "r", "scale"),
+    "noise_std": ("planner", "noise_std", "set"),
 }
 PUSH_SHAPES = ("samples", "horizon")
 IMPEDANCE_PARAMS = {"k_free": "k_free", "k_max": "k_max", "slope": "slope", "centre": "centre", "novelty": "novelty_p"}
@@ -355,6 +358,7 @@ PUSH_LIMITS = {
     "adapt": Limit(0.0, 1.0, False, False, "the temperature adaptation δ"),
     "delta": Limit(0.0, 1.0, False, False, "the temperature adaptation δ"),
     "noise": Limit(0.0, what="the std of MPPI's control noise"),
+    "noise_std": Limit(0.0, what="the std of MPPI's control noise"),
     "q_scale": Limit(0.0, low_open=False, what="the scale of the state cost Q"),
     "r_scale": Limit(0.0, low_open=False, what="the scale of the action cost R"),
 }
@@ -368,10 +372,46 @@ IMPEDANCE_LIMITS = {
 }
 
 
-def check_values(name: str, values, target: str) -> None:
-    """Refuse values of sweep parameter `name` of `target` ("push" or "impedance") outside its `Limit`, non-finite,
-    or beyond float32 range (as float32 values: 1e-50 is 0 there). Raises ValueError naming the parameter."""
-    limits = {"push": PUSH_LIMITS, "impedance": IMPEDANCE_LIMITS}[target]
+def push_params(planner: str = "mppi") -> dict:
+    """The push sweep's names for planner `planner` (`mppi.tune.planner_classes`: mppi, kmppi, cem, icem, ps,
+    smppi): {name: (pytree, field, "set" | "scale")} — the task's γ and Q/R scales, every field of the planner's
+    traced params (e.g. cem: noise_std, smoothing, elite_fraction) and the aliases lambda, delta, noise."""
+    if planner == "mppi":
+        return dict(PUSH_PARAMS)
+    fields = _planner_class(planner).Params._fields
+    out = {**PUSH_COST_PARAMS, **{f: ("planner", f, "set") for f in fields}}
+    out.update({a: ("planner", f, "set") for a, f in PUSH_ALIASES.items() if f in fields})
+    return out
+
+
+def push_limits(planner: str = "mppi") -> dict:
+    """{name: `Limit`} of `push_params(planner)`: the task's, and the planner's own `LIMITS` (what its
+    `check_params` refuses)."""
+    if planner == "mppi":
+        return dict(PUSH_LIMITS)
+    cls = _planner_class(planner)
+    out = {n: PUSH_LIMITS[n] for n in PUSH_COST_PARAMS}
+    for name, (_, field, _) in push_params(planner).items():
+        if name not in out:
+            lo, hi, lo_open, hi_open, what = cls.LIMITS[field]
+            out[name] = Limit(lo, hi, lo_open, hi_open, f"{what} of {cls.__name__}")
+    return out
+
+
+def _planner_class(planner: str):
+    from mppi.tune import planner_classes
+
+    classes = planner_classes()
+    if planner not in classes:
+        raise ValueError(f"planner must be one of {tuple(classes)}, got {planner!r}")
+    return classes[planner]
+
+
+def check_values(name: str, values, target: str, planner: str = "mppi") -> None:
+    """Refuse values of sweep parameter `name` of `target` ("push" or "impedance"; push: of `planner`) outside
+    its `Limit`, non-finite, or beyond float32 range (as float32 values: 1e-50 is 0 there). Raises ValueError
+    naming the parameter."""
+    limits = push_limits(planner) if target == "push" else IMPEDANCE_LIMITS
     if name not in limits:
         raise ValueError(f"unknown {target} sweep parameter {name!r}; known: {', '.join(limits)}")
     lim = limits[name]
@@ -390,17 +430,17 @@ def check_values(name: str, values, target: str) -> None:
 
 
 def check_table(table: Mapping[str, np.ndarray], target: str, defaults: Mapping[str, float] | None = None,
-                k_bounds: tuple[float, float] | None = None) -> None:
+                k_bounds: tuple[float, float] | None = None, planner: str = "mppi") -> None:
     """Refuse, before a sweep starts, values that the planner or controller does not accept.
 
     table: {name: (P,)} of `target` "push" or "impedance" (`PUSH_LIMITS` / `IMPEDANCE_LIMITS`): every value
     must be finite, representable in float32 (it is swept as float32) and within its limit there. Impedance
     also needs K_free <= K_max row by row (an unswept one taken from `defaults`) and both within `k_bounds`
     (the controller's hard clip; a value outside would be clipped, so rows would silently repeat).
-    Raises ValueError naming the parameter.
+    Raises ValueError naming the parameter. planner: the push sweep's (`push_limits`).
     """
     for name, values in table.items():
-        check_values(name, values, target)
+        check_values(name, values, target, planner)
     if target == "impedance":
         if k_bounds is not None:
             lo, hi = k_bounds
@@ -452,39 +492,22 @@ def push_setup(episodes: int, quick: bool = False, seed: int = 0):
     return base.replace(episodes=episodes)
 
 
-def push_target(episodes: int, quick: bool = False, seed: int = 0, samples: int | None = None,
-                horizon: int | None = None, model=None) -> Target:
-    """H1's problem (pairs across the hole inside the lesion, E-MDN planner) for `episodes` episodes.
+def episodes_fn(batch: Callable, params: Any, cost: Any, starts, goals, keys, names: Mapping[str, tuple]) -> Callable:
+    """`fn(values {name: ()}, key_unused) -> {metric: ()}` over one batch of closed-loop episodes.
 
-    Metrics per configuration: success_rate, failure_rate (into the hole), timeout_rate, steps_success_mean
-    (pushes to goal, over the successful episodes).
-    samples/horizon: MPPI's K and T (shape parameters; one compilation per value). model: a
-    `train.experiments.push.LesionModel` to reuse (default: fitted here, which takes a while).
-    """
-    import jax
+    batch: `mppi.runner.make_episode_batch`'s function; params, cost: the planner's traced parameters and the
+    task's cost parameters (the defaults of what is not swept); starts, goals (E, dx), keys (E,): the
+    episodes (the same for every configuration); names: {name: (pytree "planner" | "cost", field, "set" |
+    "scale")} (`push_params`): a "set" value is broadcast to the field's shape, a "scale" multiplies it.
+    Metrics: success_rate, failure_rate, timeout_rate, steps_success_mean (steps over the successes)."""
     import jax.numpy as jnp
 
-    from train.experiments import push_scenario as pe
+    defaults = {"planner": params, "cost": cost}
 
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    setup = push_setup(episodes, quick, seed)
-    model = pe.lesion_model(setup) if model is None else model
-    world = pe.h1_world(setup)
-    overrides = {k: v for k, v in (("samples", samples), ("horizon", horizon)) if v is not None}
-    cfg = setup.planner(**overrides)
-    planner = pe.make_planner(model.forward(), setup.task(world), cfg)
-    batch = pe.episode_batch_fn(world, planner, setup)
-    key = jax.random.key(seed)
-    starts, goals = pe.crossing_pairs(setup, jax.random.fold_in(key, 2))
-    starts, goals = jnp.asarray(starts), jnp.asarray(goals)
-    keys = jax.random.split(jax.random.fold_in(key, 3), episodes)
-    defaults = {"planner": planner.default_params(), "cost": planner.default_cost()}
-
-    def fn(values: dict, key_unused) -> dict:
+    def fn(values: dict, key_unused=None) -> dict:
         trees = dict(defaults)
         for name, v in values.items():
-            tree, field, how = PUSH_PARAMS[name]
+            tree, field, how = names[name]
             old = getattr(trees[tree], field)
             new = old * v if how == "scale" else jnp.broadcast_to(v, jnp.shape(old))
             trees[tree] = trees[tree]._replace(**{field: new.astype(jnp.float32)})
@@ -495,8 +518,43 @@ def push_target(episodes: int, quick: bool = False, seed: int = 0, samples: int 
                 "timeout_rate": 1.0 - jnp.mean(succ) - jnp.mean(fail),
                 "steps_success_mean": jnp.sum(res.steps * succ) / jnp.maximum(jnp.sum(succ), 1.0)}
 
-    meta = {"target": "push", "episodes": episodes, "max_pushes": setup.max_pushes, "samples": cfg.samples,
-            "horizon": cfg.horizon, "iterations": cfg.iterations, "preset": setup.preset, "quick": quick}
+    return fn
+
+
+def push_target(episodes: int, quick: bool = False, seed: int = 0, samples: int | None = None,
+                horizon: int | None = None, model=None, planner: str = "mppi") -> Target:
+    """H1's problem (pairs across the hole inside the lesion, E-MDN planner) for `episodes` episodes.
+
+    Metrics per configuration (`episodes_fn`): success_rate, failure_rate (into the hole), timeout_rate,
+    steps_success_mean (pushes to goal, over the successful episodes).
+    samples/horizon: K and T (shape parameters; one compilation per value). model: a
+    `train.experiments.push.LesionModel` to reuse (default: fitted here, which takes a while). planner: any of
+    the family (`mppi.tune.make_planner`: the preset's shapes and noise; swept names `push_params(planner)`).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from mppi.tune import make_planner
+    from train.experiments import push_scenario as pe
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    names = push_params(planner)  # refuses an unknown planner before the model is fitted
+    setup = push_setup(episodes, quick, seed)
+    model = pe.lesion_model(setup) if model is None else model
+    world = pe.h1_world(setup)
+    overrides = {k: v for k, v in (("samples", samples), ("horizon", horizon)) if v is not None}
+    cfg = setup.planner(**overrides)
+    plan = make_planner(planner, model.forward(), setup.task(world), cfg)
+    batch = pe.episode_batch_fn(world, plan, setup)
+    key = jax.random.key(seed)
+    starts, goals = pe.crossing_pairs(setup, jax.random.fold_in(key, 2))
+    keys = jax.random.split(jax.random.fold_in(key, 3), episodes)
+    fn = episodes_fn(batch, plan.default_params(), plan.default_cost(), jnp.asarray(starts), jnp.asarray(goals), keys,
+                     names)
+    meta = {"target": "push", "planner": planner, "episodes": episodes, "max_pushes": setup.max_pushes,
+            "samples": cfg.samples, "horizon": cfg.horizon, "iterations": cfg.iterations, "preset": setup.preset,
+            "quick": quick}
     return Target(fn, key, meta, episodes * setup.max_pushes)
 
 

@@ -18,9 +18,13 @@ class SweepConfig:
     `train.sweep.push_target`, `train.sweep.impedance_target`)."""
 
     target: str | None = field(default=None, metadata={"help": "what to sweep (also the positional argument)"})
+    planner: str = field(default="mppi", metadata={"help": "push: the planner (mppi, kmppi, cem, icem, ps, smppi; "
+                                                           "as fmplan tune's --planner)"})
     param: tuple[str, ...] = field(default=(), metadata={
-        "help": "name=lo:hi:n, name=v1,v2,... (grid = Cartesian product). push: gamma, temperature|lambda, "
-                "adapt|delta, noise, q_scale, r_scale; impedance: k_free, k_max, slope, centre, novelty"})
+        "help": "name=lo:hi:n, name=v1,v2,... (grid = Cartesian product). push: gamma, q_scale, r_scale and the "
+                "planner's traced params (mppi: temperature|lambda, adapt|delta, noise|noise_std; cem: noise_std, "
+                "smoothing, elite_fraction; icem: those and beta; smppi: temperature, noise_std, smoothness; ...); "
+                "impedance: k_free, k_max, slope, centre, novelty"})
     shape: tuple[str, ...] = field(default=(), metadata={
         "help": "shape parameter, one compilation per value: push samples=..., horizon=...; impedance capacity=..."})
     random: int | None = field(default=None, metadata={"help": "N uniform draws instead of the grid"})
@@ -37,7 +41,9 @@ class SweepConfig:
 def schema():
     from train.config import Part, Schema
 
-    return Schema("sweep", [Part("", SweepConfig())], choices={"target": TARGETS})
+    from train.commands.tune import PLANNERS
+
+    return Schema("sweep", [Part("", SweepConfig())], choices={"target": TARGETS, "planner": PLANNERS})
 
 
 def add_arguments(p) -> None:
@@ -114,15 +120,17 @@ def run(args) -> int:
 
 
 def _run(args, writes: bool = True) -> int:
-    from train.sweep import (IMPEDANCE_PARAMS, IMPEDANCE_SHAPES, PUSH_PARAMS, PUSH_SHAPES, check_table, check_values,
-                             grid_table, impedance_defaults, impedance_target, parse_param, push_setup, push_target,
+    from train.sweep import (IMPEDANCE_PARAMS, IMPEDANCE_SHAPES, PUSH_SHAPES, check_table, check_values, grid_table,
+                             impedance_defaults, impedance_target, parse_param, push_params, push_setup, push_target,
                              random_table, rows, run_sweep, write_outputs)
 
     if args.target not in TARGETS:
         raise ValueError(f"give what to sweep: fmplan sweep {{{','.join(TARGETS)}}} (or target in --config), "
                          f"got {args.target!r}")
     push = args.target == "push"
-    known, shape_names = (PUSH_PARAMS, PUSH_SHAPES) if push else (IMPEDANCE_PARAMS, IMPEDANCE_SHAPES)
+    if not push and args.planner != "mppi":
+        raise ValueError(f"--planner is the push sweep's; the impedance sweep has no planner, got {args.planner!r}")
+    known, shape_names = (push_params(args.planner), PUSH_SHAPES) if push else (IMPEDANCE_PARAMS, IMPEDANCE_SHAPES)
     specs = [parse_param(s, list(known)) for s in args.param]
     shapes = [parse_param(s, list(shape_names)) for s in args.shape]
     if not specs:
@@ -137,10 +145,10 @@ def _run(args, writes: bool = True) -> int:
     if args.random is not None and args.random < 1:
         raise ValueError(f"--random must be >= 1, got {args.random}")
     for s in specs:  # the whole range of a random search, not only the values drawn
-        check_values(s.name, (s.low, s.high, *s.values), args.target)
+        check_values(s.name, (s.low, s.high, *s.values), args.target, args.planner)
     table = random_table(specs, args.random, args.seed) if args.random else grid_table(specs)
     if push:
-        check_table(table, "push")
+        check_table(table, "push", planner=args.planner)
     else:
         defaults, k_bounds = impedance_defaults()
         check_table(table, "impedance", defaults, k_bounds)
@@ -167,7 +175,7 @@ def _run(args, writes: bool = True) -> int:
 
                 _log.info("the push sweep's model: the E-MDN on lesioned pushes")
                 model = lesion_model(push_setup(args.episodes, args.quick, args.seed))
-            target = push_target(args.episodes, args.quick, args.seed, model=model, **shape)
+            target = push_target(args.episodes, args.quick, args.seed, model=model, planner=args.planner, **shape)
         else:
             target = impedance_target(args.trials, args.task, args.steps, args.quick, args.seed, **shape)
         metrics, timing = run_sweep(target.fn, table, target.key)
