@@ -3,16 +3,19 @@
 Every planner (`mppi.tune.make_planner`) gets the system's preset shapes — the same K samples, R rollouts,
 T steps and P iterations, so the same K·R·(T + 1)·P model calls per decision — and its noise std; the other
 knobs are the planners' defaults (CEM: 1/8 elites, α = 0; iCEM: β = 2, 30 % of the elites kept; SMPPI:
-λ = the preset's, no smoothness cost). Per planner, over the same episodes (pairs across the hole or
+λ = the preset's, no smoothness cost; KMPPI: MPPI's update on 4 natural-cubic knots, λ₀ and δ the preset's). Per planner, over the same episodes (pairs across the hole or
 hazard, the same keys): success, hazard (failure) and time-out rates with 95 % Wilson intervals
 (`train.stats`), steps to goal over the successes against a lower bound (`train.commands.tune`'s
 systems: push — straight line less the tolerance over the longest single push of the data; arm — tip
 distance less the tolerance over the longest one-step tip travel of the data), and planning ms per
 decision (`mppi.runner.run_episodes`' replay timing). Extra arms: MPPI at 4× K on the push task (does
 more compute close the steps gap?), CEM on 4 cubic knots on the arm. `--tune`: CMA-ES (evosax) over MPPI's
-noise std and λ on 32 push episodes, the best and the preset scored on 64 held-out pairs.
+noise std and λ on 32 push episodes, the best and the preset scored on 64 held-out pairs. `--latency N`: no
+episodes; each arm's closed-loop decision latency instead (one `planner.step` from one state, jitted: the
+median of N after a compile call; a controller's ms per decision, where the episode rows' figure is a
+64-episode batch's replay time per decision).
 
-    python benchmarks/planners.py [--quick] [--episodes 64] [--systems push two-link] [--tune] [--out PATH]
+    python benchmarks/planners.py [--quick] [--episodes 64] [--systems push two-link] [--tune] [--latency N] [--out PATH]
 """
 
 from __future__ import annotations
@@ -29,9 +32,10 @@ from train import benchtools as _common  # noqa: E402
 
 ARMS = {  # system -> [(label, planner, config overrides, samples multiplier)]
     "push": [("mppi", "mppi", {}, 1), ("cem", "cem", {}, 1), ("icem", "icem", {}, 1), ("ps", "ps", {}, 1),
-             ("smppi", "smppi", {}, 1), ("mppi 4xK", "mppi", {}, 4)],
+             ("smppi", "smppi", {}, 1), ("kmppi", "kmppi", {}, 1), ("mppi 4xK", "mppi", {}, 4)],
     "two-link": [("mppi", "mppi", {}, 1), ("cem", "cem", {}, 1), ("icem", "icem", {}, 1), ("ps", "ps", {}, 1),
-                 ("smppi", "smppi", {}, 1), ("cem 4 cubic knots", "cem", {"knots": 4, "interpolation": "cubic"}, 1)],
+                 ("smppi", "smppi", {}, 1), ("kmppi", "kmppi", {}, 1),
+                 ("cem 4 cubic knots", "cem", {"knots": 4, "interpolation": "cubic"}, 1)],
 }
 
 
@@ -61,6 +65,23 @@ def run_arm(system, label, name, overrides, mult, key, timing: bool = True) -> d
                                 "steps": np.asarray(res.steps).tolist()}}
 
 
+def latency_arm(system, label, name, overrides, mult, key, repeats: int) -> dict:
+    """One decision's latency: `planner.step` (validated, jitted) from the first start towards its goal."""
+    import dataclasses
+
+    from mppi.tune import make_planner
+
+    base = dataclasses.replace(system.base, samples=system.base.samples * mult)
+    planner = make_planner(name, system.model, system.task, base, **overrides)
+    state = planner.init(key, goal=system.goals[0])
+    x = system.starts[0]
+    t = _common.timed(lambda: _common.block(planner.step(state, x)[0]), repeats=repeats)
+    calls = base.samples * base.rollouts * (base.horizon + (base.sigma_at == "predicted")) * base.iterations
+    return {"arm": label, "planner": name, "overrides": overrides, "samples": base.samples,
+            "model_calls_per_decision": calls, "decision_ms_median": 1e3 * t["median_s"], "decision_ms_min": 1e3 * t["min_s"],
+            "compile_s": t["compile_s"], "repeats": t["repeats"]}
+
+
 def tune_arm(system, episodes: int, key, generations: int, population: int) -> dict:
     import jax
 
@@ -86,6 +107,8 @@ def main(argv=None) -> int:
     p.add_argument("--arms", nargs="+", default=None, help="only these arm labels")
     p.add_argument("--tune", action="store_true", help="also the CMA-ES tuner on the push task")
     p.add_argument("--no-timing", action="store_true", help="skip the planning-time replay (halves an arm's time)")
+    p.add_argument("--latency", type=int, default=0, metavar="N",
+                   help="no episodes: each arm's decision latency, the median of N jitted planner.step calls")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
 
@@ -110,11 +133,18 @@ def main(argv=None) -> int:
             if (args.arms and label not in args.arms) or (args.quick and label not in QUICK_ARMS[sys_name]):
                 continue
             t1 = time.perf_counter()
-            row = run_arm(system, label, name, overrides, mult, key, timing=not args.no_timing)
+            if args.latency:
+                row = latency_arm(system, label, name, overrides, mult, key, args.latency)
+            else:
+                row = run_arm(system, label, name, overrides, mult, key, timing=not args.no_timing)
             row["arm_wall_s"] = time.perf_counter() - t1
             rows.append(row)
             payload["systems"][sys_name] = {"meta": system.meta, "setup_s": setup_s, "arms": rows}
             _common.write("planners", args.out, payload)  # after every arm: a cut-off run keeps what it measured
+            if args.latency:
+                print(f"{sys_name} {label}: {row['decision_ms_median']:.2f} ms/decision (median of {row['repeats']}; "
+                      f"compile {row['compile_s']:.1f} s)", flush=True)
+                continue
             print(f"{sys_name} {label}: success {row['success_rate']:.3f} hazard {row['failure_rate']:.3f} steps "
                   f"{row['steps_success_mean']:.1f} (bound {row['lower_bound_success_mean']:.1f}) "
                   f"{row['planning_ms_per_decision']:.2f} ms/decision ({row['arm_wall_s']:.0f} s)", flush=True)
@@ -128,6 +158,8 @@ def main(argv=None) -> int:
         payload["systems"][sys_name] = entry
         cols = ["arm", "success_rate", "failure_rate", "timeout_rate", "steps_success_mean", "lower_bound_success_mean",
                 "planning_ms_per_decision", "model_calls_per_decision"]
+        if args.latency:
+            cols = ["arm", "decision_ms_median", "decision_ms_min", "compile_s", "model_calls_per_decision"]
         print(_common.table(rows, cols))
     path = _common.write("planners", args.out, payload)
     print(f"-> {path}")
