@@ -7,6 +7,11 @@ Problems:
   user      the push task with the same ensemble written as a user writes a per-sample model: `model(x, u)`
             on one item, `einsum` over the members, no `dynamics.layers` (fmplan vmaps it over the samples;
             pytorch_mppi runs its batched twin, the push problem's torch dynamics).
+  push-bf16 the push problem with the ensemble's (64 × 64) and (64 × 3) products in bfloat16 with float32
+            accumulation (`preferred_element_type`; tanh, sums and the planner stay float32), for CPUs
+            with bf16 matrix units (AMX, AVX-512 BF16). pytorch_mppi runs its float32 twin, as a user
+            runs it. The row also gives the first action's |u_bf16 − u_f32| for the same key, and the
+            spread of that action over keys for scale.
   pendulum  pytorch_mppi's own pendulum swing-up (known dynamics, dt = 0.05, |u| ≤ 2) from hanging down.
 
 fmplan runs twice: as is, and with `shard_samples` (the K samples split over the host's CPU devices,
@@ -40,6 +45,7 @@ PUSH_START = (2.5, 3.0, 0.0)
 Q = (1.0, 1.0, 0.0)
 R = (0.17,)
 GAMMA = 20.0
+PUSH_PROBLEMS = ("push", "user", "push-bf16")
 
 
 # ------------------------------------------------------------------------------------------- models
@@ -100,7 +106,9 @@ def push_features(xp, x, u):
     return xp.stack([x[..., 0] / 10.0, x[..., 1] / 10.0, xp.cos(x[..., 2]), xp.sin(x[..., 2]), u[..., 0]], -1)
 
 
-def jax_push_model(weights):
+def jax_push_model(weights, matmul_dtype=None):
+    """The hand-laid push ensemble (one item); matmul_dtype "bfloat16": its hidden and output products take
+    bf16 inputs and accumulate in float32."""
     import jax.numpy as jnp
 
     from dynamics.protocol import Prediction
@@ -110,13 +118,21 @@ def jax_push_model(weights):
     from dynamics.layers import matmul
 
     w = {k: jnp.asarray(v) for k, v in weights.items()}
+    low = jnp.dtype(matmul_dtype) if matmul_dtype else None
+    if low is not None:
+        w |= {k: w[k].astype(low) for k in ("w2", "w3")}
+
+    def dot(h, wk):  # (M, i) x (M, i, j) -> (M, j), float32 out
+        if low is None:
+            return jnp.einsum("mi,mij->mj", h, wk)
+        return jnp.einsum("mi,mij->mj", h.astype(low), wk, preferred_element_type=jnp.float32)
 
     def model(x, u):  # one item: x (3,), u (1,) -> Prediction; vmapped by the planner
         f = push_features(jnp, x, u)
         # the 5-input first layer as multiply-adds (dynamics.layers: XLA:CPU's dot is slow at fan-in 5)
         h = jnp.tanh(jax.vmap(matmul, (None, 0))(f, w["w1"]) + w["b1"])
-        h = jnp.tanh(jnp.einsum("mi,mij->mj", h, w["w2"]) + w["b2"])
-        d = jnp.einsum("mi,mij->mj", h, w["w3"]) + w["b3"]  # (M, 3)
+        h = jnp.tanh(dot(h, w["w2"]) + w["b2"])
+        d = dot(h, w["w3"]) + w["b3"]  # (M, 3)
         mean = x + jnp.mean(d, 0)
         epi = jnp.var(d, 0)
         return Prediction(mean, epi, epi)
@@ -187,12 +203,13 @@ def fmplan_planner(problem: str, K: int, T: int, weights=None, shard: bool = Fal
     # pytorch_mppi, whose cost reads the σ that the dynamics appended to the new state (and T model calls)
     common = dict(samples=K, horizon=T, iterations=1, adapt=0.0, temperature=1.0, patience=0, include_nominal=False,
                   sigma_at="input", shard_samples=shard, unroll=unroll)
-    if problem in ("push", "user"):
+    if problem in PUSH_PROBLEMS:
         # running γ·σ + eᵀQe + uᵀRu, terminal eᵀQe, e = x − goal with θ wrapped; σ = sqrt(Σ epistemic var);
         # u clipped to [0, 1] (not periodic: pytorch_mppi clips); the goal is set by `planner.init(goal=...)`
         task = QuadraticTask(state_dim=3, action_dim=1, u_min=(0.0,), u_max=(1.0,), u_init=(0.5,), angle_dims=(2,),
                              q=Q, r=R, gamma=GAMMA, uncertainty="epistemic")
-        model = jax_push_model(weights) if problem == "push" else jax_user_model(weights)
+        model = {"push": lambda: jax_push_model(weights), "user": lambda: jax_user_model(weights),
+                 "push-bf16": lambda: jax_push_model(weights, "bfloat16")}[problem]()
         return MPPI(model, task, MPPIConfig(noise_std=0.3, **common))
     cfg = MPPIConfig(noise_std=1.0, **common)
     return MPPI(lambda x, u: pendulum_step(jnp, x, u), lambda x, u, s: pendulum_cost(jnp, x), None, cfg,
@@ -205,7 +222,7 @@ def torch_planner(problem: str, K: int, T: int, weights=None, device: str = "cpu
 
     common = dict(num_samples=K, horizon=T, lambda_=1.0, device=device, sample_null_action=False)
     t = lambda v: torch.tensor(v, device=device)  # noqa: E731
-    if problem in ("push", "user"):
+    if problem in PUSH_PROBLEMS:
         goal = t(PUSH_GOAL)
         q, r = t(Q), t(R)
 
@@ -232,7 +249,7 @@ def run_fmplan(problem, planner, steps, world_step, seed: int = 0):
     import jax
     import jax.numpy as jnp
 
-    push = problem in ("push", "user")
+    push = problem in PUSH_PROBLEMS
     if push:
         x = jnp.asarray(PUSH_START, jnp.float32)
         goal = np.asarray(PUSH_GOAL)
@@ -253,11 +270,28 @@ def run_fmplan(problem, planner, steps, world_step, seed: int = 0):
     return times, cost
 
 
+def first_action_agreement(planner, reference, x0, seeds: int) -> dict:
+    """The first command's action of `planner` against `reference` (same keys 0..seeds−1, from x0): mean
+    |u − u_ref|, and the mean |u_ref(key a) − u_ref(key b)| over key pairs (the sampling's own spread)."""
+    import itertools
+
+    import jax
+
+    def first(p, seed):
+        return float(np.asarray(p.step(p.init(jax.random.PRNGKey(seed), goal=PUSH_GOAL), x0)[0])[0])
+
+    u = [first(planner, e) for e in range(max(seeds, 2))]
+    ref = [first(reference, e) for e in range(max(seeds, 2))]
+    spread = [abs(a - b) for a, b in itertools.combinations(ref, 2)]
+    return {"action_diff_vs_f32": float(np.mean(np.abs(np.subtract(u, ref)))),
+            "action_spread_over_keys": float(np.mean(spread))}
+
+
 def run_torch(problem, planner, steps, world_step, device: str = "cpu", seed: int = 0):
     import torch
 
     torch.manual_seed(seed)
-    push = problem in ("push", "user")
+    push = problem in PUSH_PROBLEMS
     if push:
         x = np.asarray(PUSH_START, np.float32)
         goal = np.asarray(PUSH_GOAL)
@@ -309,7 +343,8 @@ def main(argv=None) -> int:
     p.add_argument("--samples", type=int, nargs="*", default=None)
     p.add_argument("--horizon", type=int, default=20)
     p.add_argument("--episodes", type=int, default=None, help="episodes per planner and K (default 3; --quick 1)")
-    p.add_argument("--problems", nargs="*", default=["push", "user", "pendulum"], choices=("push", "user", "pendulum"))
+    p.add_argument("--problems", nargs="*", default=["push", "user", "push-bf16", "pendulum"],
+                   choices=("push", "user", "push-bf16", "pendulum"))
     p.add_argument("--no-torch", action="store_true", help="fmplan only (e.g. where torch is absent)")
     p.add_argument("--torch-device", default="cpu", help="torch device for pytorch_mppi (cpu or cuda)")
     p.add_argument("--host-devices", type=int, default=os.cpu_count() or 1,
@@ -335,7 +370,7 @@ def main(argv=None) -> int:
     Ks = args.samples or ([64, 256] if args.quick else [256, 1024, 4096, 16384])
     T = 5 if args.quick else args.horizon
     steps = {"push": 3 if args.quick else 12, "pendulum": 5 if args.quick else 60}
-    steps["user"] = steps["push"]
+    steps["user"] = steps["push-bf16"] = steps["push"]
     rate = matmul_rate()
     weights = fit_push_ensemble(256 if args.quick else 2500, 50 if args.quick else 1500)
 
@@ -344,7 +379,7 @@ def main(argv=None) -> int:
     world = PushWorld(PushConfig())
     push_step = jax.jit(world.step)
     pend_step = jax.jit(lambda x, u: pendulum_step(jnp, x, u))
-    world_steps = {"push": push_step, "user": push_step, "pendulum": pend_step}
+    world_steps = {"push": push_step, "user": push_step, "push-bf16": push_step, "pendulum": pend_step}
     rows = []
     E = args.episodes or (1 if args.quick else 3)
 
@@ -365,11 +400,13 @@ def main(argv=None) -> int:
     for problem in args.problems:
         for K in Ks:
             planner = fmplan_planner(problem, K, T, weights)
-            x0 = jnp.asarray(PUSH_START if problem in ("push", "user") else (math.pi, 0.0), jnp.float32)
+            x0 = jnp.asarray(PUSH_START if problem in PUSH_PROBLEMS else (math.pi, 0.0), jnp.float32)
             flops = iteration_flops(fmplan_planner(problem, K, T, weights, unroll=T), x0)
             row = {"problem": problem, "K": K, "T": T, "episodes": E, "flops_per_iter": flops}
             row |= figures("fmplan", *episodes(problem, run_fmplan, planner, world_steps[problem]))
             row["matmul_fraction"] = (flops / (row["fmplan_ms"] / 1e3) / rate) if flops else None
+            if problem == "push-bf16":
+                row |= first_action_agreement(planner, fmplan_planner("push", K, T, weights), x0, E)
             if n_dev > 1 and K % n_dev == 0:
                 sp = fmplan_planner(problem, K, T, weights, shard=True)
                 row |= figures("sharded", *episodes(problem, run_fmplan, sp, world_steps[problem])) | {"devices": n_dev}
@@ -386,7 +423,8 @@ def main(argv=None) -> int:
                   (f", sharded {row['sharded_ms']:.2f} ms" if "sharded_ms" in row else "") +
                   (f", torch {row['torch_ms']:.2f} ms" if have_torch else ""), flush=True)
     cols = ["problem", "K", "T", "fmplan_ms", "sharded_ms", "torch_ms", "speedup", "sharded_speedup",
-            "fmplan_episode_cost", "sharded_episode_cost", "torch_episode_cost", "flops_per_iter", "matmul_fraction"]
+            "fmplan_episode_cost", "sharded_episode_cost", "torch_episode_cost", "flops_per_iter", "matmul_fraction",
+            "action_diff_vs_f32", "action_spread_over_keys"]
     print(_common.table(rows, cols))
     print(f"measured float32 matmul rate: {rate / 1e9:.1f} GFLOP/s")
     path = _common.write("mppi_vs_torch", args.out, {"rows": rows, "matmul_flops_per_s": rate, "quick": args.quick,
