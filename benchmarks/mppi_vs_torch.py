@@ -372,12 +372,12 @@ def main(argv=None) -> int:
     steps = {"push": 3 if args.quick else 12, "pendulum": 5 if args.quick else 60}
     steps["user"] = steps["push-bf16"] = steps["push"]
     rate = matmul_rate()
-    weights = fit_push_ensemble(256 if args.quick else 2500, 50 if args.quick else 1500)
+    push = any(problem in PUSH_PROBLEMS for problem in args.problems)  # the ensemble and the MJX world
+    weights = fit_push_ensemble(256 if args.quick else 2500, 50 if args.quick else 1500) if push else None
 
     from sims.push import PushConfig, PushWorld
 
-    world = PushWorld(PushConfig())
-    push_step = jax.jit(world.step)
+    push_step = jax.jit(PushWorld(PushConfig()).step) if push else None
     pend_step = jax.jit(lambda x, u: pendulum_step(jnp, x, u))
     world_steps = {"push": push_step, "user": push_step, "push-bf16": push_step, "pendulum": pend_step}
     rows = []

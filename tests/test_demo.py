@@ -3,6 +3,7 @@
 import json
 import re
 
+import numpy as np
 import pytest
 
 from train.cli import main
@@ -52,6 +53,34 @@ def test_report_facts_hold(report):
     # stage 1 (high stiffness) tracks better than stage 2 (low stiffness, no model): physics
     st = r["impedance"]["stages"]
     assert sum(st["high"]["rms_error_mean"]) < sum(st["low"]["rms_error_mean"])
+
+
+def test_h1_json_is_consistent_with_its_episodes(report):
+    """The demo's H1 (train.experiments.push.h1 on the demo's lesion model) writes h1.json and h1.png whose
+    per-arm figures are those of its own episodes."""
+    from train.experiments import push as X
+    from train.stats import wilson_interval
+    from train.tasks import push_preset
+
+    saved = json.loads((report / "h1.json").read_text())
+    assert saved["format"] == X.RESULT_FORMAT and saved["experiment"] == "h1"
+    assert (report / "h1.png").stat().st_size > 10_000
+    assert set(saved["arms"]) == {"averse", "no_uncertainty_cost"}
+    n, max_pushes = saved["setup"]["episodes"], saved["setup"]["max_pushes"]
+    for arm in ("averse", "no_uncertainty_cost"):
+        s, detail = saved["arms"][arm], saved["arms"][arm]["episodes_detail"]
+        assert s["episodes"] == n == len(detail["steps"])
+        assert s["success_rate"] == pytest.approx(np.mean(detail["success"]))
+        assert s["failure_rate"] == pytest.approx(np.mean(detail["failed"]))
+        assert s["steps_mean"] == pytest.approx(np.mean(detail["steps"]))
+        assert all(0 <= p <= max_pushes for p in detail["steps"])
+        assert s["success_rate"] + s["failure_rate"] + s["timeout_rate"] == pytest.approx(1.0)
+        assert s["success_ci95"] == pytest.approx(list(wilson_interval(int(sum(detail["success"])), n)))
+    assert saved["arms"]["averse"]["label"] == f"Algorithm 1, γ = {saved['gamma']:g}"
+    assert saved["arms"]["no_uncertainty_cost"]["label"] == "Algorithm 1, γ = 0"
+    assert saved["gamma"] == push_preset().cost["gamma"] > 0 and saved["task"]["gamma"] == saved["gamma"]
+    arms = saved["arms"]
+    assert saved["success_gain"] == pytest.approx(arms["averse"]["success_rate"] - arms["no_uncertainty_cost"]["success_rate"])
 
 
 def test_report_shows_the_episode_videos(report):

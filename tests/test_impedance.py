@@ -181,27 +181,8 @@ def spring_task():
     return SpringTask(SpringConfig(kind="linear"))
 
 
-def test_grad_of_tracking_loss_wrt_stiffness_params_is_finite(spring_task):
-    """Issue 7 differentiates a trial: the adaptive-law parameters get finite, non-zero gradients."""
-    cfg = imp.ImpedanceConfig(igmm=imp.default_igmm_config(capacity=2), sensor_noise=0.5)
-    trial = imp.make_trial(spring_task, cfg, 30)
-
-    def loss(p):
-        m, _, _ = trial(p, jax.random.PRNGKey(1), jnp.array([0.01, -0.01, 0.0]))
-        return imp.tracking_loss(m)
-
-    params = cfg.params()._replace(novelty_p=None)
-    value_and_grad = jax.jit(jax.value_and_grad(loss))  # one compile serves the gradient and the FDs
-    _, g = value_and_grad(params)
-    for name in ("k_free", "k_max", "slope", "centre"):
-        assert np.all(np.isfinite(np.asarray(getattr(g, name)))), name
-    # the gradient matches a central finite difference of the same (float32) trial
-    for name, h in (("k_free", 0.5), ("k_max", 10.0), ("slope", 0.01), ("centre", 0.01)):
-        base = getattr(params, name)
-        up, dn = (value_and_grad(params._replace(**{name: base + s * h}))[0] for s in (1.0, -1.0))
-        fd = float(up - dn) / (2 * h)
-        assert abs(fd) > 0, name
-        np.testing.assert_allclose(float(getattr(g, name)), fd, rtol=0.05, atol=1e-9)
+# The trial's gradient w.r.t. the stiffness law (finite, non-zero, equal to central differences) is checked
+# in tests/test_gradients.py (`impedance_check`: make_trial + tracking_loss through gradtools.stiffness_objective).
 
 
 def test_batched_trials_equal_single_trials_in_chunks_or_one_by_one(free_task):

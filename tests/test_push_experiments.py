@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 
 import jax
@@ -83,29 +82,6 @@ def test_setup_validation():
         X.PushSetup(pair_radius=6.0)
     with pytest.raises(ValueError, match="experiments must be among"):
         X.run_experiments(["h4"], X.PushSetup.quick())
-
-
-def test_h1_end_to_end_writes_consistent_json_and_figure(tmp_path):
-    setup = X.PushSetup.quick(episodes=2, max_pushes=3, n_data=300, fit_epochs=3)
-    result = X.h1(setup, tmp_path)
-    saved = json.loads((tmp_path / "h1.json").read_text())
-    assert saved["format"] == X.RESULT_FORMAT and saved["experiment"] == "h1"
-    assert (tmp_path / "h1.png").stat().st_size > 10_000
-    assert set(saved["arms"]) == {"averse", "no_uncertainty_cost"}
-    for arm in ("averse", "no_uncertainty_cost"):
-        s, detail = saved["arms"][arm], saved["arms"][arm]["episodes_detail"]
-        assert s["episodes"] == 2 and len(detail["steps"]) == 2
-        assert s["success_rate"] == pytest.approx(np.mean(detail["success"]))
-        assert s["failure_rate"] == pytest.approx(np.mean(detail["failed"]))
-        assert s["steps_mean"] == pytest.approx(np.mean(detail["steps"]))
-        assert all(0 <= p <= 3 for p in detail["steps"])
-        assert s["success_rate"] + s["failure_rate"] + s["timeout_rate"] == pytest.approx(1.0)
-        assert s["success_ci95"] == pytest.approx(list(wilson_interval(int(sum(detail["success"])), 2)))
-    assert saved["arms"]["averse"]["label"] == f"Algorithm 1, γ = {saved['gamma']:g}"
-    assert saved["arms"]["no_uncertainty_cost"]["label"] == "Algorithm 1, γ = 0"
-    assert saved["gamma"] == push_preset().cost["gamma"] > 0 and saved["task"]["gamma"] == saved["gamma"]
-    arms = saved["arms"]
-    assert result["success_gain"] == pytest.approx(arms["averse"]["success_rate"] - arms["no_uncertainty_cost"]["success_rate"])
 
 
 def test_bootstrap_mean_interval_matches_the_normal_interval_on_a_large_sample():
