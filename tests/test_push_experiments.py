@@ -97,8 +97,9 @@ def test_bootstrap_mean_interval_matches_the_normal_interval_on_a_large_sample()
         bootstrap_mean_interval([1.0, float("nan")])
 
 
-def test_contact_h3_has_both_models_arms_and_iterations_within_the_early_stop():
-    # tiny sizes: 2 of H2's pairs, 3 pushes, barely fitted models; what is checked is the bookkeeping and the
+def test_contact_h3_arms_and_iterations_within_the_early_stop(monkeypatch):
+    # tiny sizes: 2 of H2's pairs, 3 pushes, barely fitted models, the E-MDN's arms only (the GP's are the same
+    # code with another forward model, at twice the compile time); what is checked is the bookkeeping and the
     # early stop's invariant, from MPPI.step_pure's while_loop: a decision stops when `patience` consecutive
     # iterations after the first changed the best cost by <= tol·|prev| + atol, or at the cap P, so every
     # decision (applied or not) runs between min(patience + 1, P) and P iterations
@@ -106,12 +107,17 @@ def test_contact_h3_has_both_models_arms_and_iterations_within_the_early_stop():
 
     setup = X.PushSetup.quick(reality="contact", h2_episodes=2, max_pushes=3, n_data=200, fit_epochs=2, gp_points=30,
                               gp_steps=5, h3_latency_episodes=0)
-    r = X.h3(setup)
+    with pytest.raises(ValueError, match="models must be distinct names"):
+        X.h3_contact(setup, models=("emdn", "nope"))
+    monkeypatch.setattr(X, "h3_contact", lambda s, out, key: ("contact", s))  # h3 hands a contact setup over
+    assert X.h3(setup) == ("contact", setup)
+    monkeypatch.undo()
+    r = X.h3_contact(setup, models=("emdn",))
     stop = r["early_stop"]
     assert stop == X.h3_contact_early_stop() and stop["patience"] == thesis_preset().config.patience
     assert r["planner"]["patience"] == stop["patience"] and r["planner"]["iterations"] == stop["iterations"]
-    assert set(r["arms"]) == {f"{m}_algorithm_{a}" for m in ("emdn", "gp") for a in (1, 2)}
-    assert set(r["comparison"]) == {"emdn", "gp"} and r["complete"]
+    assert set(r["arms"]) == {"emdn_algorithm_1", "emdn_algorithm_2"}
+    assert set(r["comparison"]) == {"emdn"} and r["complete"]
     P, lo = stop["iterations"], min(stop["patience"] + 1, stop["iterations"])
     for name, a in r["arms"].items():
         assert (a["model"], a["algorithm"]) == (name.split("_")[0], int(name[-1]))
@@ -124,4 +130,4 @@ def test_contact_h3_has_both_models_arms_and_iterations_within_the_early_stop():
             assert a["iterations_mean"] == pytest.approx(applied.mean())
             assert a["capped_rate"] == pytest.approx(np.mean(applied == P))
         assert math.isnan(a["latency_per_push_s"]) and a["latency_episodes"] == 0
-    assert r["arms"]["gp_algorithm_1"]["label"].startswith("GP, Algorithm 1")
+    assert r["arms"]["emdn_algorithm_1"]["label"].startswith("E-MDN, Algorithm 1")

@@ -287,8 +287,11 @@ def _latency_stats(runs, iterations_per_push: float) -> dict:
             "latency_detail_s": [float(r.planning_time_s) for r in runs]}
 
 
+H3_CONTACT_MODELS = ("emdn", "gp")
+
+
 def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path | None = None, key=None,
-               learned: RealityModels | None = None) -> dict:
+               learned: RealityModels | None = None, models: tuple[str, ...] = H3_CONTACT_MODELS) -> dict:
     """H3 on the contact reality: Algorithm 1 (γ > 0) vs Algorithm 2 + waypoint MPPI (γ = 0), each with the
     E-MDN and with the GP of H2 (trained on `n_data` lesion-free pushes of `sims.push_contact`), on H2's
     `h2_episodes` start/goal pairs (same keys, so the same pairs and models as `h2` of this setup).
@@ -299,7 +302,8 @@ def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path 
     batch of all pairs, and planning latency from `h3_latency_episodes` pairs run one at a time
     (`_latency_stats`; the batch's planning is not replayed). "comparison": per model, Algorithm 1's
     iterations and latency per push over Algorithm 2's. Figures h3_emdn.png, h3_gp.png (σ of that model).
-    learned: H2's data and models (`reality_models`, made here if not given).
+    learned: H2's data and models (`reality_models`, made here if not given). models: which of "emdn" and "gp"
+    to plan with (both by default; the GP's arms cost ~60x the E-MDN's at 500 points).
     """
     import jax
 
@@ -308,6 +312,9 @@ def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path 
     key = jax.random.key(setup.seed) if key is None else key
     if setup.reality != "contact":
         raise ValueError(f"h3_contact needs setup.reality == 'contact', got {setup.reality!r}")
+    models = tuple(models)
+    if not models or len(set(models)) != len(models) or not set(models) <= set(H3_CONTACT_MODELS):
+        raise ValueError(f"models must be distinct names from {H3_CONTACT_MODELS}, got {models!r}")
     folder = Path(out) if out is not None else None
     learned = reality_models(setup, key, log=_log.name) if learned is None else learned
     reality = learned.reality
@@ -323,7 +330,8 @@ def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path 
                   arms={}, comparison={}, uncertainty_map_s={}, shown_episode={})
     names = {"emdn": "E-MDN", "gp": "GP"}
     figures = []
-    for m, f in _arms("H3", {"emdn": learned.forward(), "gp": learned.gp}, setup):
+    forward = {"emdn": learned.forward, "gp": lambda: learned.gp}
+    for m, f in _arms("H3", {m: forward[m]() for m in models}, setup):
         planner = make_planner(f, task, cfg)
         with stage(f"H3: Algorithm 2's uncertainty map of the {names[m]} (101 x 101 positions)", _log):
             sigma_map, result["uncertainty_map_s"][m] = path_sigma_fn(f, reality.config.table_size,
