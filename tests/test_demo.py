@@ -80,7 +80,8 @@ def test_h1_json_is_consistent_with_its_episodes(report):
     assert saved["arms"]["no_uncertainty_cost"]["label"] == "Algorithm 1, γ = 0"
     assert saved["gamma"] == push_preset().cost["gamma"] > 0 and saved["task"]["gamma"] == saved["gamma"]
     arms = saved["arms"]
-    assert saved["success_gain"] == pytest.approx(arms["averse"]["success_rate"] - arms["no_uncertainty_cost"]["success_rate"])
+    gain = arms["averse"]["success_rate"] - arms["no_uncertainty_cost"]["success_rate"]
+    assert saved["success_gain"] == pytest.approx(gain)
 
 
 def test_report_shows_the_episode_videos(report):
