@@ -620,7 +620,7 @@ def mean_epistemic_sigma(fm, x, seed):
     return float(np.mean(np.sqrt(np.sum(np.asarray(fm(x, u).epistemic), -1))))
 
 
-@pytest.mark.parametrize("d", [3, 4, 6])
+@pytest.mark.parametrize("d", [3, 6])  # 4-D: the arm's EMDN(4, 2) in tests/test_two_link_experiment.py
 def test_default_emdn_fits_any_state_size_and_is_unsure_inside_a_lesion(d):
     """EMDN(d, 1) with default arguments (the additive prior: an RBF over all d dims, its pair spline off as the
     ball leaves no hole in any 2-D projection) on 2000 transitions around a ball

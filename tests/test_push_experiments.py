@@ -109,6 +109,8 @@ def test_contact_h3_arms_and_iterations_within_the_early_stop(monkeypatch):
                               gp_steps=5, h3_latency_episodes=0)
     with pytest.raises(ValueError, match="models must be distinct names"):
         X.h3_contact(setup, models=("emdn", "nope"))
+    with pytest.raises(ValueError, match="algorithms must be distinct numbers"):
+        X.h3_contact(setup, algorithms=(1, 3))
     monkeypatch.setattr(X, "h3_contact", lambda s, out, key: ("contact", s))  # h3 hands a contact setup over
     assert X.h3(setup) == ("contact", setup)
     monkeypatch.undo()

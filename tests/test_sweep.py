@@ -131,18 +131,17 @@ def test_sweep_rows_equal_configurations_run_one_by_one(spring_target):
 
 
 def test_sharded_sweep_equals_unsharded():
+    """3 rows over 4 host devices (padded) in a subprocess, against this process's one device. The sweep is
+    tests/test_sweep_distributed.py's, so that its one-device program compiles once in a run."""
     code = textwrap.dedent(
         """
         import json, jax, numpy as np
         from train.sweep import grid_table, impedance_target, parse_param, run_sweep
         assert len(jax.devices()) == 4
         t = impedance_target(trials=2, task="spring", steps=40, quick=True)
-        table = grid_table([parse_param("k_max=300:900:3", ["k_max"])])  # 3 rows over 4 devices: padded
+        table = grid_table([parse_param("k_free=100:400:3", ["k_free"])])
         sharded, info = run_sweep(t.fn, table, t.key)
-        single, _ = run_sweep(t.fn, table, t.key, devices=jax.devices()[:1])
-        print(json.dumps({"devices": info["devices"],
-                          "diff": max(float(np.max(np.abs(sharded[k] - single[k]))) for k in single),
-                          "scale": max(float(np.max(np.abs(single[k]))) for k in single)}))
+        print(json.dumps({"devices": info["devices"], "metrics": {k: np.asarray(v).tolist() for k, v in sharded.items()}}))
         """
     )
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
@@ -150,7 +149,12 @@ def test_sharded_sweep_equals_unsharded():
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["devices"] == 4
-    assert res["diff"] <= 1e-5 * max(res["scale"], 1.0)
+    t = impedance_target(trials=2, task="spring", steps=40, quick=True)
+    single, info = run_sweep(t.fn, grid_table([parse_param("k_free=100:400:3", ["k_free"])]), t.key)
+    assert info["devices"] == 1 and set(res["metrics"]) == set(single)
+    scale = max(float(np.max(np.abs(v))) for v in single.values())
+    for k, v in single.items():
+        np.testing.assert_allclose(res["metrics"][k], np.asarray(v), rtol=0, atol=1e-5 * max(scale, 1.0), err_msg=k)
 
 
 @pytest.mark.parametrize(
@@ -176,11 +180,12 @@ def test_cli_rejects_bad_sweeps_and_writes_nothing(tmp_path, capsys, argv, messa
 
 def test_cli_impedance_sweep_writes_csv_json_and_plot(tmp_path):
     out = tmp_path / "sw"
-    rc = main(["sweep", "impedance", "--param", "k_free=100,300", "--trials", "2", "--steps", "60", "--quick",
-               "--out", str(out)])
+    # the grid of test_sweep_rows_equal_configurations_run_one_by_one: the same program, compiled once in a run
+    rc = main(["sweep", "impedance", "--param", "k_free=100,400", "--param", "slope=0.5,3", "--trials", "2",
+               "--steps", "60", "--quick", "--out", str(out)])
     assert rc == 0
     doc = json.loads((out / "sweep.json").read_text())
-    assert [r["k_free"] for r in doc["rows"]] == [100.0, 300.0]
+    assert [(r["k_free"], r["slope"]) for r in doc["rows"]] == [(100.0, 0.5), (100.0, 3.0), (400.0, 0.5), (400.0, 3.0)]
     csv_lines = (out / "sweep.csv").read_text().strip().splitlines()
-    assert len(csv_lines) == 3 and "rms_mean" in csv_lines[0]
+    assert len(csv_lines) == 5 and "rms_mean" in csv_lines[0]
     assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
