@@ -291,7 +291,8 @@ H3_CONTACT_MODELS = ("emdn", "gp")
 
 
 def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path | None = None, key=None,
-               learned: RealityModels | None = None, models: tuple[str, ...] = H3_CONTACT_MODELS) -> dict:
+               learned: RealityModels | None = None, models: tuple[str, ...] = H3_CONTACT_MODELS,
+               algorithms: tuple[int, ...] = (1, 2)) -> dict:
     """H3 on the contact reality: Algorithm 1 (γ > 0) vs Algorithm 2 + waypoint MPPI (γ = 0), each with the
     E-MDN and with the GP of H2 (trained on `n_data` lesion-free pushes of `sims.push_contact`), on H2's
     `h2_episodes` start/goal pairs (same keys, so the same pairs and models as `h2` of this setup).
@@ -303,7 +304,9 @@ def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path 
     (`_latency_stats`; the batch's planning is not replayed). "comparison": per model, Algorithm 1's
     iterations and latency per push over Algorithm 2's. Figures h3_emdn.png, h3_gp.png (σ of that model).
     learned: H2's data and models (`reality_models`, made here if not given). models: which of "emdn" and "gp"
-    to plan with (both by default; the GP's arms cost ~60x the E-MDN's at 500 points).
+    to plan with (both by default; the GP's arms cost ~60x the E-MDN's at 500 points). algorithms: which of
+    the two arms to run for each model (both by default; "comparison" and the figure need both), so that a
+    long arm can be run on its own and its result joined to the others' (same setup, same keys).
     """
     import jax
 
@@ -315,6 +318,9 @@ def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path 
     models = tuple(models)
     if not models or len(set(models)) != len(models) or not set(models) <= set(H3_CONTACT_MODELS):
         raise ValueError(f"models must be distinct names from {H3_CONTACT_MODELS}, got {models!r}")
+    algorithms = tuple(algorithms)
+    if not algorithms or len(set(algorithms)) != len(algorithms) or not set(algorithms) <= {1, 2}:
+        raise ValueError(f"algorithms must be distinct numbers from (1, 2), got {algorithms!r}")
     folder = Path(out) if out is not None else None
     learned = reality_models(setup, key, log=_log.name) if learned is None else learned
     reality = learned.reality
@@ -339,6 +345,7 @@ def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path 
         arms = {1: (f"{names[m]}, Algorithm 1, γ = {task.gamma:g}", None),
                 2: (f"{names[m]}, Algorithm 2 + waypoint MPPI (γ = 0)", sigma_map)}
         runs = {}
+        arms = {alg: arms[alg] for alg in algorithms}
         for alg, (label, unc) in arms.items():
             with _arm("H3", label, setup, setup.h2_episodes) as info:
                 res = run_batch(reality, planner, setup, starts, goals, k_ep, uncertainty_fn=unc)
@@ -353,6 +360,8 @@ def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path 
                                 s.get("iterations_mean", float("nan")))
             result["arms"][f"{m}_algorithm_{alg}"] = s
             write_result(folder, "h3", result | {"complete": False})  # what is done so far, in case of a stop
+        if len(runs) < 2:
+            continue
         a1, a2 = (result["arms"][f"{m}_algorithm_{alg}"] for alg in (1, 2))
         ratio = lambda k: a1.get(k, float("nan")) / a2[k] if a2.get(k, 0) > 0 else float("nan")  # noqa: E731
         result["comparison"][m] = {"iterations_ratio_alg1_over_alg2": ratio("iterations_mean"),
@@ -372,7 +381,7 @@ def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path 
         "2's path optimisation is inside the planning time; its σ map (uncertainty_map_s) is not.")
     if figures:
         result["figures"] = figures
-    return write_result(folder, "h3", result | {"complete": True})
+    return write_result(folder, "h3", result | {"complete": len(algorithms) == 2})
 
 
 # ------------------------------------------------------------------------------------------------- H2
