@@ -16,11 +16,11 @@ python3 -c "import jax; print(jax.__version__, jax.devices())" | tee -a "$OUT/gp
 run() { local name=$1 limit=$2; shift 2; echo "== $name $*"; timeout "$limit" python3 "benchmarks/$name.py" "$@" 2>&1 | grep -v -i warp | tail -${TAIL:-16}; }
 case "${1:-speed}" in
 speed)
-  run mppi 110 --model emdn mlp --samples 1024 --horizon 20 --iterations 5 --unroll 1 4 20 --closed-loop --repeats 30 --out "$OUT/mppi.json"
-  run sweep 170 --batched-only --out "$OUT/sweep.json"
-  echo "== hlo profile"; timeout 45 python3 benchmarks/_hlo_profile.py --batch 8192 --unroll 1 2>&1 | grep -v -i warp | tee "$OUT/hlo_profile.txt"
-  run physics 90 --worlds push --batches 8192 --repeats 3 --out "$OUT/physics.json"
-  run push_contact 100 --sizes 256 4096 --repeats 3 --out "$OUT/push_contact.json"
+  run mppi 90 --model emdn mlp --samples 1024 --horizon 20 --iterations 5 --unroll 1 4 20 --closed-loop --repeats 30 --out "$OUT/mppi.json"
+  run sweep 150 --batched-only --out "$OUT/sweep.json"
+  echo "== hlo profile"; timeout 40 python3 benchmarks/_hlo_profile.py --batch 8192 --unroll 1 2>&1 | grep -v -i warp | tee "$OUT/hlo_profile.txt"
+  run physics 80 --worlds push --batches 8192 --repeats 3 --out "$OUT/physics.json"
+  run push_contact 80 --sizes 256 4096 --repeats 3 --out "$OUT/push_contact.json"
   ;;
 h3)
   timeout 540 python3 -m train.cli push --experiment h3 --reality contact --h2-episodes 32 --no-progress --out "$OUT/h3c" 2>&1 \
