@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Issue 16/17 GPU runs of the sixth session (one H100), in two calls of < 10 min each:
-#   bash benchmarks/gpu4.sh speed   MPPI iteration / closed-loop latency at K = 1024, T = 20 with the horizon
-#                                   scan unrolled 1 / 4 / 20; the 21 x 64 gamma sweep as one compiled call; the
+#   bash benchmarks/gpu4.sh mppi    MPPI iteration / closed-loop latency at K = 1024, T = 20 with the horizon
+#                                   scan unrolled 1 / 4 / 20.
+#   bash benchmarks/gpu4.sh speed   the 21 x 64 gamma sweep as one compiled call; the
 #                                   push world's kernels per step and its throughput at 8192 against native MuJoCo
 #                                   on the host's threads; the contact push world, native against MJX.
 #   bash benchmarks/gpu4.sh h3      `fmplan push --experiment h3 --reality contact` (all four arms) on one machine.
@@ -15,8 +16,10 @@ nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm,clocks.max.sm 
 python3 -c "import jax; print(jax.__version__, jax.devices())" | tee -a "$OUT/gpu.txt"
 run() { local name=$1 limit=$2; shift 2; echo "== $name $*"; timeout "$limit" python3 "benchmarks/$name.py" "$@" 2>&1 | grep -v -i warp | tail -${TAIL:-16}; }
 case "${1:-speed}" in
-speed)
+mppi)
   run mppi 90 --model emdn mlp --samples 1024 --horizon 20 --iterations 5 --unroll 1 4 20 --closed-loop --repeats 30 --out "$OUT/mppi.json"
+  ;;
+speed)
   run sweep 150 --batched-only --out "$OUT/sweep.json"
   echo "== hlo profile"; timeout 40 python3 benchmarks/_hlo_profile.py --batch 8192 --unroll 1 2>&1 | grep -v -i warp | tee "$OUT/hlo_profile.txt"
   run physics 80 --worlds push --batches 8192 --repeats 3 --out "$OUT/physics.json"
