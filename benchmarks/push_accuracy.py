@@ -13,7 +13,8 @@ with `FitConfig(max_epochs=--epochs)` for each `--seeds` key; without heading in
 at H2's mis-specified 0.45.
 
     python benchmarks/push_accuracy.py [--quick] [--n 2500] [--epochs 400] [--seeds 3] [--out results.json]
-    python benchmarks/push_accuracy.py --system two-link [--variants e300 cos1000_beta0.5 experiment ...] [--seeds 1]
+    python benchmarks/push_accuracy.py --system two-link [--variants e300 lin_trig_acc experiment ...] [--seeds 1]
+        [--first-seed 0] [--no-gp]
 
 `--quick` (the CI smoke): 100 pushes, 3 epochs, hidden (8,), the push E-MDN, nearest neighbours and the true
 physics only.
@@ -22,8 +23,10 @@ physics only.
 model (for each seed: its lesioned transitions, fit key, `lesion_contrast` and held-out `one_step_error` tip
 error), for each `--variants` entry of `TWO_LINK_VARIANTS` (an `EMDN(4, 2, ...)` and a `FitConfig`;
 "experiment": the experiment's own, `TwoLinkSetup.fit_config()`; "accurate": `two_link.ACCURATE_FIT`), and the
-GP (500 points, 200 steps) on the same data. NLL: the Gaussian of the 4-D `Prediction` of the change, nats. `--quick`: 300 transitions, 3
-epochs, hidden (8,), the experiment's variant only.
+GP (500 points, 200 steps) on the same data (`--no-gp`: not). NLL: the Gaussian of the 4-D `Prediction` of the
+change, nats. Also: the mean one-step error of q (mrad) and q̇ (mrad/s), and the lesion's inside σ (rad). Variants
+with an `encoding` use `two_link.ArmEncoding` (its `basis` weights fitted to each seed's data). `--quick`: 300
+transitions, 3 epochs, hidden (8,), the experiment's variant only.
 """
 
 from __future__ import annotations
@@ -38,7 +41,14 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 from train import benchtools  # noqa: E402
 
 COLUMNS = ["model", "seed", "pos_err_m", "nll_gaussian", "nll_mixture", "epochs", "fit_s"]
-TWO_LINK_COLUMNS = ["model", "seed", "tip_err_mm", "nll_gaussian", "lesion_ratio", "epochs", "fit_s"]
+TWO_LINK_COLUMNS = ["model", "seed", "tip_err_mm", "q_err_mrad", "qd_err_mrad_s", "nll_gaussian", "lesion_ratio",
+                    "lesion_inside", "epochs", "fit_s"]
+
+
+def _arm(**config) -> dict:
+    """An `ArmEncoding` (train.experiments.two_link) as `EMDN(encoding=...)` takes its dict form."""
+    return {"name": "two-link", "config": config}
+
 
 TWO_LINK_VARIANTS = {  # name: (EMDN(4, 2) arguments, FitConfig arguments); "experiment": TwoLinkSetup.fit_config()
     "e300": ({}, {"max_epochs": 300}),  # the experiment's fit before: 300 epochs, FitConfig's defaults
@@ -51,6 +61,27 @@ TWO_LINK_VARIANTS = {  # name: (EMDN(4, 2) arguments, FitConfig arguments); "exp
     "cos1000": ({}, {"max_epochs": 1000, "schedule": "cosine", "patience": 1000}),
     "cos1000_beta0.5": ({}, {"max_epochs": 1000, "schedule": "cosine", "patience": 1000, "beta_nll": 0.5}),
     "cos2000_beta0.5": ({}, {"max_epochs": 2000, "schedule": "cosine", "patience": 2000, "beta_nll": 0.5}),
+    # issue 18, sixth session: the arm's known structure (train.experiments.two_link.ArmEncoding) and the rest
+    "res300": ({"encoding": _arm(alpha=0.0)}, {"max_epochs": 300}),  # δq = Δq − q̇ dt
+    "shear300": ({"encoding": _arm()}, {"max_epochs": 300}),  # δq = Δq − q̇ dt − 0.055 Δq̇
+    "shear_trig300": ({"encoding": _arm(trig=(1,))}, {"max_epochs": 300}),  # + (cos q2, sin q2)
+    "plain_trig300": ({"encoding": _arm(dt=0.0, alpha=0.0, trig=(1,))}, {"max_epochs": 300}),
+    "shear_trig_depth3_acc": ({"encoding": _arm(trig=(1,)), "hidden": (64, 64, 64)}, "ACCURATE_FIT"),
+    "shear_trig_m10_acc": ({"encoding": _arm(trig=(1,)), "members": 10}, "ACCURATE_FIT"),
+    "shear_trig_b50_acc": ({"encoding": _arm(trig=(1,))}, {"base": "ACCURATE_FIT", "batch_size": 50}),
+    "shear_trig_lr2_acc": ({"encoding": _arm(trig=(1,))}, {"base": "ACCURATE_FIT", "learning_rate": 2e-2}),
+    # ... and a least-squares part W φ(x, u) of the step taken out too (ArmEncoding.fitted: W on these data)
+    "lin_trig300": ({"encoding": _arm(trig=(1,), basis="linear")}, {"max_epochs": 300}),
+    "phys_trig300": ({"encoding": _arm(trig=(1,), basis="physics")}, {"max_epochs": 300}),
+    "phys300": ({"encoding": _arm(basis="physics")}, {"max_epochs": 300}),
+    "lin_acc": ({"encoding": _arm(basis="linear")}, "ACCURATE_FIT"),
+    "lin_trig_acc": ({"encoding": _arm(trig=(1,), basis="linear")}, "ACCURATE_FIT"),  # two_link.accurate_emdn
+    "phys_trig_acc": ({"encoding": _arm(trig=(1,), basis="physics")}, "ACCURATE_FIT"),
+    "phys_acc": ({"encoding": _arm(basis="physics")}, "ACCURATE_FIT"),
+    "phys_trig_a0_acc": ({"encoding": _arm(alpha=0.0, trig=(1,), basis="physics")}, "ACCURATE_FIT"),
+    "res_acc": ({"encoding": _arm(alpha=0.0)}, "ACCURATE_FIT"),
+    "shear_acc": ({"encoding": _arm()}, "ACCURATE_FIT"),
+    "shear_trig_acc": ({"encoding": _arm(trig=(1,))}, "ACCURATE_FIT"),
     "accurate": ({}, "ACCURATE_FIT"),  # train.experiments.two_link.ACCURATE_FIT: cos1000_beta0.5 with batch 100
     "experiment": ({}, None),
 }
@@ -117,7 +148,7 @@ def two_link(args) -> int:
             raise SystemExit(f"unknown --variants entry {name!r}; known: {', '.join(TWO_LINK_VARIANTS)}")
     rows = []
     world = tl.two_link.two_link_world()
-    for seed in range(1 if args.quick else args.seeds):
+    for seed in range(args.first_seed, args.first_seed + (1 if args.quick else args.seeds)):
         key = jax.random.key(seed)  # as two_link.h1 splits its key: the same data, fit key and scores
         k_data, k_fit = jax.random.split(jax.random.fold_in(key, 0))
         k_eval = jax.random.fold_in(key, 3)
@@ -130,26 +161,34 @@ def two_link(args) -> int:
         def add(name, f, **extra):  # the tip error as `two_link.one_step_error` scores it, on the same transitions
             pred = f(test.x, test.u)
             err = float(jnp.mean(jnp.linalg.norm(tip(pred.mean) - tip(test.x_next), axis=-1)))
+            e = jnp.abs(pred.mean - test.x_next)  # the one-step error of each entry, q (rad) and q̇ (rad/s)
             row = {"model": name, "seed": seed, "tip_err_mm": 1e3 * err,
+                   "q_err_mrad": 1e3 * float(jnp.mean(e[:, :2])), "qd_err_mrad_s": 1e3 * float(jnp.mean(e[:, 2:])),
                    "nll_gaussian": gaussian_nll(pred, test, coding),
-                   "lesion_ratio": tl.lesion_contrast(f, setup, k_eval)["ratio"], **extra}
+                   **{f"lesion_{k}": v for k, v in tl.lesion_contrast(f, setup, k_eval).items()
+                      if k in ("ratio", "inside", "outside")}, **extra}
             rows.append(row)
             print(benchtools.table([row], TWO_LINK_COLUMNS).splitlines()[-1], flush=True)
 
         for name in names:
             model_kw, fit_kw = TWO_LINK_VARIANTS[name]
+            enc = model_kw.get("encoding")
+            if isinstance(enc, dict) and enc["config"].get("basis", "none") != "none":  # W fitted to these data
+                model_kw = {**model_kw, "encoding": tl.ArmEncoding.fitted(data, **enc["config"])}
             model = EMDN(4, 2, **model_kw)
             if args.quick:
                 model = dataclasses.replace(model, hidden=(8,))
-            fit_kw = tl.ACCURATE_FIT if fit_kw == "ACCURATE_FIT" else fit_kw
+            if fit_kw == "ACCURATE_FIT" or isinstance(fit_kw, dict) and fit_kw.get("base") == "ACCURATE_FIT":
+                fit_kw = {**tl.ACCURATE_FIT, **{k: v for k, v in (fit_kw if isinstance(fit_kw, dict) else {}).items()
+                                                if k != "base"}}
             config = setup.fit_config() if fit_kw is None else FitConfig(**fit_kw, progress=False)
             t0 = time.perf_counter()
             params, history = fit(model, data, k_fit, config)
             fit_s = time.perf_counter() - t0
             add(f"E-MDN {name}", jax.jit(model.bind(params)), epochs=history["epochs"], fit_s=fit_s,
-                model_args={k: list(v) if isinstance(v, tuple) else v for k, v in model_kw.items()},
+                model_args=model.config_dict(),
                 fit_args=dataclasses.asdict(config))
-        if not args.quick:
+        if not (args.quick or args.no_gp):
             t0 = time.perf_counter()
             state, _ = fit_dynamics(GP(4, 2), data, jax.random.PRNGKey(seed), steps=200, max_points=500,
                                     progress=False)
@@ -169,6 +208,8 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=None,
                    help="fit keys of the push experiments' E-MDN (default 3); two-link: data seeds (default 1)")
     p.add_argument("--system", choices=["push", "two-link"], default="push")
+    p.add_argument("--first-seed", type=int, default=0, help="two-link: the first data seed")
+    p.add_argument("--no-gp", action="store_true", help="two-link: leave the GP's row out (104 s on 2 cores)")
     p.add_argument("--variants", nargs="+", default=["e300", "experiment"],
                    help=f"two-link rows: {', '.join(TWO_LINK_VARIANTS)}")
     args = p.parse_args(argv)

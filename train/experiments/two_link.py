@@ -18,11 +18,13 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dynamics.encoding import register_encoding
 from mppi import MPPI, MPPIConfig, run_episodes, summarize
 from sims import two_link
 from sims.mjx_world import collect
@@ -40,6 +42,152 @@ RESULT_FILE = "two_link_h1.json"
 ACCURATE_FIT = {"max_epochs": 1000, "patience": 1000, "schedule": "cosine", "batch_size": 100, "beta_nll": 0.5}
 """`train.emdn.FitConfig` arguments of the most accurate two-link fit measured (issue 18): Adam at 1e-2 cosine-decayed
 over 1000 epochs, no early stop (each member's best-validation parameters kept), batch 100, β-NLL 0.5."""
+
+ARM_BASES = ("none", "linear", "physics")
+"""`ArmEncoding.basis`: the fixed least-squares part of the step (`arm_basis`)."""
+
+
+def arm_basis(name: str, x, u):
+    """The functions φ(x, u) (..., k) whose least-squares combination `ArmEncoding` takes out of the step.
+
+    "linear": (q̇1, q̇2, τ1, τ2, 1). "physics": the terms in which the arm's step is linear given the elbow
+    angle, c = cos q2, s = sin q2: (q̇, τ, c q̇, c τ, c, c² q̇, c² τ, s q̇1², s q̇2², s q̇1 q̇2, 1), 17
+    functions (a rigid two-link arm's mass matrix is affine in c, its velocity terms s · products of q̇).
+    "none": ().
+    """
+    x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
+    lead = jnp.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+    x, u = jnp.broadcast_to(x, lead + (4,)), jnp.broadcast_to(u, lead + (2,))
+    qd, one = x[..., 2:], jnp.ones(lead + (1,), jnp.float32)
+    if name == "none":
+        return jnp.zeros(lead + (0,), jnp.float32)
+    if name == "linear":
+        return jnp.concatenate([qd, u, one], -1)
+    c, s = jnp.cos(x[..., 1:2]), jnp.sin(x[..., 1:2])
+    return jnp.concatenate([qd, u, c * qd, c * u, c, c * c * qd, c * c * u, s * qd**2, s * qd[..., :1] * qd[..., 1:],
+                            one], -1)
+
+
+@register_encoding
+@dataclass(frozen=True)
+class ArmEncoding:
+    """The arm's step as a residual of known structure: E-MDN features and output frame (`dynamics.encoding.Encoding`).
+
+    The model predicts what a fixed affine map of the change leaves (unit Jacobian: densities are equal),
+
+        δ = (Δq − dt q̇ − α Δq̇, Δq̇) − W φ(x, u),
+        from_local: Δq̇ = δq̇ + (Wφ)q̇,  Δq = δq + (Wφ)q + dt q̇ + α Δq̇,  var Δq = v_q + α² v_q̇,
+
+    φ = `arm_basis(basis, x, u)` and W (k × 4) its least-squares weights on the training data (`fitted`).
+    Features: (q1, q2, q̇1, q̇2), then (cos, sin) of each state entry in `trig`, then u; the prior reads the
+    raw (q, q̇) (plain dims 0-3, feature entries 0-3).
+
+    dt: s (q̇ dt is taken out of Δq; 0: not).  alpha: s, the share of Δq̇ taken out of Δq (MuJoCo's
+    semi-implicit Euler over N substeps: dt (N + 1) / (2N) at a constant acceleration).  trig: state entries
+    whose (cos, sin) are added to the features.  basis: `ARM_BASES`.  weights: W, k rows of 4 (() for "none").
+    """
+
+    name: ClassVar[str] = "two-link"
+    state_dim: ClassVar[int] = 4
+    action_dim: ClassVar[int] = 2
+    angle_dims: ClassVar[tuple[int, ...]] = ()
+    plain_dims: ClassVar[tuple[int, ...]] = (0, 1, 2, 3)
+
+    dt: float = 0.1
+    alpha: float = 0.055
+    trig: tuple[int, ...] = ()
+    basis: str = "none"
+    weights: tuple[tuple[float, ...], ...] = ()
+
+    def __post_init__(self):
+        object.__setattr__(self, "trig", tuple(int(d) for d in self.trig))
+        object.__setattr__(self, "weights", tuple(tuple(float(w) for w in row) for row in self.weights))
+        if not all(0 <= d < 4 for d in self.trig) or len(set(self.trig)) != len(self.trig):
+            raise ValueError(f"trig must be distinct state entries in [0, 4), got {self.trig}")
+        for name in ("dt", "alpha"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be >= 0 and finite, got {v}")
+        if self.basis not in ARM_BASES:
+            raise ValueError(f"basis must be one of {ARM_BASES}, got {self.basis!r}")
+        k = arm_basis(self.basis, np.zeros(4), np.zeros(2)).shape[-1]
+        if self.weights and (len(self.weights) != k or any(len(r) != 4 for r in self.weights)):
+            raise ValueError(f"weights must be {k} rows of 4 for basis {self.basis!r}, got {len(self.weights)} rows")
+        if k and not self.weights:
+            raise ValueError(f"basis {self.basis!r} needs its weights: build it with ArmEncoding.fitted(data, ...)")
+
+    @classmethod
+    def fitted(cls, data, ridge: float = 1e-6, **kw) -> "ArmEncoding":
+        """The encoding with W fitted by ridge least squares (float64, ridge × mean diag of ΦᵀΦ) to the shear
+        target of `data` (a `Dataset`: x (n, 4), u (n, 2), x_next (n, 4))."""
+        kw.pop("weights", None)
+        enc = cls(**{**kw, "basis": "none"})
+        x, u, xn = (np.asarray(a) for a in (data.x, data.u, data.x_next))
+        y = np.asarray(enc.to_local(x, u, xn - x), np.float64)
+        phi = np.asarray(arm_basis(kw.get("basis", "none"), x, u), np.float64)
+        if phi.shape[-1] == 0:
+            return enc
+        g = phi.T @ phi
+        w = np.linalg.solve(g + ridge * np.mean(np.diag(g)) * np.eye(len(g)), phi.T @ y)
+        return cls(**{**kw, "weights": tuple(map(tuple, w))})
+
+    @property
+    def feature_dim(self) -> int:
+        return 6 + 2 * len(self.trig)
+
+    def features(self, x, u):
+        x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
+        lead = jnp.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        x, u = jnp.broadcast_to(x, lead + (4,)), jnp.broadcast_to(u, lead + (2,))
+        t = x[..., list(self.trig)]
+        return jnp.concatenate([x, jnp.cos(t), jnp.sin(t), u], -1)
+
+    def feature_index(self, dims):
+        return tuple(int(d) for d in dims)
+
+    def delta(self, x, x_next):
+        return jnp.asarray(x_next) - jnp.asarray(x)
+
+    def compose(self, x, delta):
+        return jnp.asarray(x) + jnp.asarray(delta)
+
+    def _fixed(self, x, u):
+        """W φ(x, u) (..., 4); zeros without a basis."""
+        if not self.weights:
+            return 0.0
+        return arm_basis(self.basis, x, u) @ jnp.asarray(self.weights, jnp.float32)
+
+    def to_local(self, x, u, delta):
+        d = jnp.asarray(delta)
+        dq = d[..., :2] - self.dt * jnp.asarray(x)[..., 2:] - self.alpha * d[..., 2:]
+        return jnp.concatenate([dq, d[..., 2:]], -1) - self._fixed(x, u)
+
+    def from_local(self, x, u, local, var):
+        local, var = jnp.asarray(local) + self._fixed(x, u), jnp.asarray(var)
+        dq = local[..., :2] + self.dt * jnp.asarray(x)[..., 2:] + self.alpha * local[..., 2:]
+        vq = var[..., :2] + self.alpha**2 * var[..., 2:]
+        return jnp.concatenate([dq, local[..., 2:]], -1), jnp.concatenate([vq, var[..., 2:]], -1)
+
+    def to_dict(self) -> dict:
+        return {"dt": self.dt, "alpha": self.alpha, "trig": list(self.trig), "basis": self.basis,
+                "weights": [list(r) for r in self.weights]}
+
+
+ACCURATE_ENCODING = {"trig": (1,), "basis": "linear"}
+"""`ArmEncoding.fitted` arguments of the most accurate two-link E-MDN measured that keeps a wide lesion contrast
+(issue 18; `accurate_emdn`): q̇ dt and 0.055 Δq̇ out of Δq, a least-squares map of (q̇, τ, 1) out of the step, and
+(cos q2, sin q2) among the features. With `ACCURATE_FIT`, seed 0: tip error 0.037 mm (the GP's 0.135 mm), NLL
+−27.5 (−21.0), σ inside/outside 23 but σ inside 0.0027 rad, 7× below `ACCURATE_FIT`'s alone: γ is tuned for the
+default fit's σ (benchmarks/RESULTS.md, "Two-link candidates, sixth session")."""
+
+
+def accurate_emdn(data, **encoding):
+    """`EMDN(4, 2)` on the arm's `ArmEncoding`, fitted to `data` (a `Dataset`) with `ACCURATE_ENCODING` (or the
+    given arguments); fit it with `FitConfig(**ACCURATE_FIT)`."""
+    from dynamics.emdn import EMDN
+
+    return EMDN(4, 2, encoding=ArmEncoding.fitted(data, **(encoding or ACCURATE_ENCODING)))
+
 
 PLANNER = MPPIConfig(samples=128, horizon=10, iterations=3, noise_std=1.5, temperature=1.0)
 
