@@ -115,18 +115,39 @@ class ArmEncoding:
             raise ValueError(f"weights must be {k} rows of 4 for basis {self.basis!r}, got {len(self.weights)} rows")
         if k and not self.weights:
             raise ValueError(f"basis {self.basis!r} needs its weights: build it with ArmEncoding.fitted(data, ...)")
+        if not np.all(np.isfinite(np.asarray(self.weights, np.float64))):
+            raise ValueError("weights must be finite")
 
     @classmethod
     def fitted(cls, data, ridge: float = 1e-6, **kw) -> "ArmEncoding":
         """The encoding with W fitted by ridge least squares (float64, ridge × mean diag of ΦᵀΦ) to the shear
-        target of `data` (a `Dataset`: x (n, 4), u (n, 2), x_next (n, 4))."""
+        target of `data` (a `Dataset`: x (n, 4), u (n, 2), x_next (n, 4)).
+
+        Refuses (ValueError) data of other shapes, non-finite data, a negative or non-finite ridge, and a basis
+        the data cannot determine: fewer rows than its k functions, or Φ (n, k) of rank < k (e.g. a torque
+        that never varies, a copy of the constant term).
+        """
         kw.pop("weights", None)
         enc = cls(**{**kw, "basis": "none"})
-        x, u, xn = (np.asarray(a) for a in (data.x, data.u, data.x_next))
-        y = np.asarray(enc.to_local(x, u, xn - x), np.float64)
-        phi = np.asarray(arm_basis(kw.get("basis", "none"), x, u), np.float64)
-        if phi.shape[-1] == 0:
+        if not (np.isfinite(ridge) and ridge >= 0):
+            raise ValueError(f"ridge must be >= 0 and finite, got {ridge}")
+        x, u, xn = (np.asarray(a, np.float32) for a in (data.x, data.u, data.x_next))
+        if x.ndim != 2 or x.shape[1] != 4 or xn.shape != x.shape or u.shape != (len(x), 2):
+            raise ValueError(f"data must be x (n, 4), u (n, 2), x_next (n, 4), got {x.shape}, {u.shape}, {xn.shape}")
+        if not all(np.all(np.isfinite(a)) for a in (x, u, xn)):
+            raise ValueError("data must be finite")
+        basis = kw.get("basis", "none")
+        k = arm_basis(basis, np.zeros(4), np.zeros(2)).shape[-1]
+        if k == 0:
             return enc
+        if len(x) < k:
+            raise ValueError(f"basis {basis!r} has {k} functions: it needs at least {k} transitions, got {len(x)}")
+        y = np.asarray(enc.to_local(x, u, xn - x), np.float64)
+        phi = np.asarray(arm_basis(basis, x, u), np.float64)
+        rank = np.linalg.matrix_rank(phi)
+        if rank < k:
+            raise ValueError(f"the data do not determine basis {basis!r}: its {k} functions have rank {rank} "
+                             "on them (an input that never varies?)")
         g = phi.T @ phi
         w = np.linalg.solve(g + ridge * np.mean(np.diag(g)) * np.eye(len(g)), phi.T @ y)
         return cls(**{**kw, "weights": tuple(map(tuple, w))})
