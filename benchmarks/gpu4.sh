@@ -5,6 +5,7 @@
 #   bash benchmarks/gpu4.sh speed   the 21 x 64 gamma sweep as one compiled call; the
 #                                   push world's kernels per step and its throughput at 8192 against native MuJoCo
 #                                   on the host's threads; the contact push world, native against MJX.
+#   bash benchmarks/gpu4.sh short   the sweep and the push world only (when little device time is left).
 #   bash benchmarks/gpu4.sh h3      `fmplan push --experiment h3 --reality contact` (all four arms) on one machine.
 # Run from the repo root on the device machine with .whl/ carried (../shared/tools/device-wheels.sh).
 # Writes JSON and logs under $OUT.
@@ -18,6 +19,10 @@ run() { local name=$1 limit=$2; shift 2; echo "== $name $*"; timeout "$limit" py
 case "${1:-speed}" in
 mppi)
   run mppi 90 --model emdn mlp --samples 1024 --horizon 20 --iterations 5 --unroll 1 4 20 --closed-loop --repeats 30 --out "$OUT/mppi.json"
+  ;;
+short)
+  run sweep 130 --batched-only --out "$OUT/sweep.json"
+  run physics 80 --worlds push --batches 8192 --repeats 3 --out "$OUT/physics.json"
   ;;
 speed)
   run sweep 150 --batched-only --out "$OUT/sweep.json"
