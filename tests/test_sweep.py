@@ -1,11 +1,7 @@
 """Sweeps: one compiled call equals the configurations run one by one (also for a non-MPPI planner's knobs),
-sharding changes nothing, bad specs fail."""
+bad specs fail. Sharding over devices and processes: tests/test_sweep_distributed.py."""
 
 import json
-import os
-import subprocess
-import sys
-import textwrap
 
 import jax
 import numpy as np
@@ -128,33 +124,6 @@ def test_sweep_rows_equal_configurations_run_one_by_one(spring_target):
     by = {(r["k_free"], r["slope"]): r for r in rows(table, metrics)}
     assert by[(400.0, 0.5)]["rms_mean"] < by[(100.0, 0.5)]["rms_mean"]
     assert by[(400.0, 0.5)]["mean_stiffness"] > by[(100.0, 0.5)]["mean_stiffness"]
-
-
-def test_sharded_sweep_equals_unsharded():
-    """3 rows over 4 host devices (padded) in a subprocess, against this process's one device. The sweep is
-    tests/test_sweep_distributed.py's, so that its one-device program compiles once in a run."""
-    code = textwrap.dedent(
-        """
-        import json, jax, numpy as np
-        from train.sweep import grid_table, impedance_target, parse_param, run_sweep
-        assert len(jax.devices()) == 4
-        t = impedance_target(trials=2, task="spring", steps=40, quick=True)
-        table = grid_table([parse_param("k_free=100:400:3", ["k_free"])])
-        sharded, info = run_sweep(t.fn, table, t.key)
-        print(json.dumps({"devices": info["devices"], "metrics": {k: np.asarray(v).tolist() for k, v in sharded.items()}}))
-        """
-    )
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stderr[-3000:]
-    res = json.loads(out.stdout.strip().splitlines()[-1])
-    assert res["devices"] == 4
-    t = impedance_target(trials=2, task="spring", steps=40, quick=True)
-    single, info = run_sweep(t.fn, grid_table([parse_param("k_free=100:400:3", ["k_free"])]), t.key)
-    assert info["devices"] == 1 and set(res["metrics"]) == set(single)
-    scale = max(float(np.max(np.abs(v))) for v in single.values())
-    for k, v in single.items():
-        np.testing.assert_allclose(res["metrics"][k], np.asarray(v), rtol=0, atol=1e-5 * max(scale, 1.0), err_msg=k)
 
 
 @pytest.mark.parametrize(

@@ -1,5 +1,6 @@
-"""The sweep across processes: `fmplan sweep --processes 2` (two CPU processes joined by jax.distributed with
-gloo collectives, started by the command itself) gives the rows of the one-process run."""
+"""The sweep across processes and devices: `fmplan sweep --processes 2` (two CPU processes joined by
+jax.distributed with gloo collectives, started by the command itself, each with two host devices, so the rows
+are sharded over 4 devices, 3 rows padded to 4) gives the rows of the one-process, one-device run."""
 
 import json
 import os
@@ -7,7 +8,7 @@ import signal
 import subprocess
 import sys
 
-import numpy as np
+import jax
 import pytest
 
 from train.sweep import grid_table, impedance_target, join_cluster, parse_param, rows, run_sweep
@@ -17,7 +18,7 @@ ARGS = ["sweep", "impedance", "--param", "k_free=100:400:3", "--trials", "2", "-
 
 def _fmplan(argv, timeout=150):
     """Run `python -m train.cli ARGV` in its own process group; on a timeout kill the group (the children too)."""
-    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS="")
+    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS="--xla_force_host_platform_device_count=2")
     proc = subprocess.Popen([sys.executable, "-m", "train.cli", *argv], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
@@ -34,12 +35,12 @@ def test_two_processes_give_the_rows_of_one(tmp_path):
     assert rc == 0, err[-3000:]
     doc = json.loads((tmp_path / "two" / "sweep.json").read_text())
     timing = doc["meta"]["timings"][0]
-    assert timing["processes"] == 2 and timing["devices"] == 2  # one CPU device per process, 3 rows padded to 4
+    assert timing["processes"] == 2 and timing["devices"] == 4  # two CPU devices per process, 3 rows padded to 4
     # the same sweep in this one process
     t = impedance_target(trials=2, task="spring", steps=40, quick=True)
     table = grid_table([parse_param("k_free=100:400:3", ["k_free"])])
     metrics, info = run_sweep(t.fn, table, t.key)
-    assert info["processes"] == 1
+    assert info["processes"] == 1 and info["devices"] == len(jax.devices()) == 1
     one = rows(table, metrics)
     assert [r["k_free"] for r in doc["rows"]] == [r["k_free"] for r in one] == [100.0, 250.0, 400.0]
     for two_row, one_row in zip(doc["rows"], one):
