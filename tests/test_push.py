@@ -102,13 +102,11 @@ def test_frictionless_push_phase_travels_half_a_t_squared():
 def test_slippery_patch_moves_the_box_further(step):
     patch = Patch(Circle((5.0, 5.0), 2.0), 0.40)
     slippery = PushWorld(PushConfig(regions=(patch,)))
-    x, u = jnp.array([5.0, 5.0, 0.0]), jnp.array([0.125])
-    d_slip = float(slippery.step(x, u)[1] - 5.0)
-    d_table = float(step(x[None], u[None])[0, 1] - 5.0)
-    assert d_slip > 2 * d_table
-    # outside the patch the slippery world is the normal table
-    far = jnp.array([1.0, 1.0, 0.0])
-    np.testing.assert_allclose(slippery.step(far, u), step(far[None], u[None])[0], atol=1e-5)
+    # a push in the patch's centre, and one far outside it (one compiled batch of two for each world)
+    x, u = jnp.array([[5.0, 5.0, 0.0], [1.0, 1.0, 0.0]]), jnp.array([[0.125], [0.125]])
+    slip, table = jax.jit(jax.vmap(slippery.step))(x, u), step(x, u)
+    assert float(slip[0, 1] - 5.0) > 2 * float(table[0, 1] - 5.0)
+    np.testing.assert_allclose(slip[1], table[1], atol=1e-5)  # outside the patch: the normal table
 
 
 def test_box_that_enters_a_hole_stops_there():
