@@ -128,3 +128,41 @@ def test_the_manifest_lists_every_file_of_the_report(report):
     files = sorted(p.relative_to(report).as_posix() for p in report.rglob("*") if p.is_file())
     assert files == sorted(listed + [MANIFEST_NAME])
     check_output_dir(report, force=True, fresh=True)  # nothing foreign: --force would go ahead
+
+
+def test_the_demos_emdn_is_the_thesis_setting_and_predicts_held_out_pushes(report):
+    """The demo's E-MDN (model.ckpt: `lesion_model` of `PushSetup.quick()`, the push experiments' E-MDN on 2500
+    pushes outside the lesion, at most 400 epochs) on 500 held-out pushes of the same world and lesion.
+
+    Held-out end-position error: measured 0.0043-0.0058 m on such data (fit keys 1, 2, 3; benchmarks/RESULTS.md,
+    "Push accuracy": 0.005 m on 2500 pushes without a lesion, where the GP makes 0.056 m and the E-MDN without
+    the push encoding 0.35 m). The bound, 0.02 m, leaves a margin of 3.5x over the worst fit and stays under
+    the GP's error (issue 18's regression bound)."""
+    import jax
+    from scipy import stats
+
+    from dynamics.encoding import StateCoding
+    from sims.push import Circle, PushWorld, collect
+    from train.checkpoint import load_model
+    from train.data import load_dataset
+    from train.experiments.push_scenario import PushSetup
+
+    model, params = load_model(report / "model.ckpt", kind="emdn")
+    train, meta = load_dataset(report / "data.npz")
+    setup = PushSetup.quick()
+    assert train.x.shape[0] == setup.n_data
+    lesion = Circle(tuple(setup.lesion[:2]), setup.lesion[2])
+    assert meta["lesions"] == [lesion.to_json()]
+    test = collect(PushWorld(setup.world), jax.random.PRNGKey(2500), 500, lesions=(lesion,))
+    pred = model.predict(params, test.x, test.u)
+    err = float(np.mean(np.linalg.norm(np.asarray(pred.mean)[:, :2] - np.asarray(test.x_next)[:, :2], axis=-1)))
+    assert err < 0.02, err
+    # better than a constant Gaussian of the training changes on the held-out pushes
+    c = StateCoding(3, 1, (2,))
+    d_tr, d_te = np.asarray(c.delta(train.x, train.x_next)), np.asarray(c.delta(test.x, test.x_next))
+    baseline = -stats.norm.logpdf(d_te, d_tr.mean(0), d_tr.std(0)).sum(-1).mean()
+    nll = -float(np.mean(np.asarray(model.log_prob(params, test.x, test.u, test.x_next))))
+    assert nll < baseline - 1.0, (nll, baseline)
+    # and twice as uncertain inside the lesion as outside (the report's 30 x 30 map of the epistemic σ)
+    r = json.loads((report / "results.json").read_text())
+    assert r["heatmap"]["epistemic"]["ratio"] >= 2.0, r["heatmap"]["epistemic"]

@@ -548,50 +548,8 @@ def test_bad_input_is_refused_with_clear_errors(small):
 
 
 # ------------------------------------------------------------------------------ thesis setting
-@pytest.fixture(scope="module")
-def thesis():
-    """2500 random pushes of the MJX push world around one lesion (radius 1.5 m at (5, 5)), plus 500
-    held-out pushes of the same distribution; the push experiments' E-MDN (`train_emdn`: the push
-    encoding, at most 400 epochs) trained once for the tests below."""
-    from sims.push import Circle, PushConfig, PushWorld, collect
-    from train.experiments.push_scenario import PushSetup, train_emdn
-
-    lesion = Circle((5.0, 5.0), 1.5)
-    ds = collect(PushWorld(PushConfig()), jax.random.PRNGKey(0), 3000, lesions=(lesion,))
-    train = Data(*(np.asarray(a)[:2500] for a in ds))
-    test = Data(*(np.asarray(a)[2500:] for a in ds))
-    model, params, history = train_emdn(train, PushSetup(progress=False), jax.random.PRNGKey(1))
-    return model, params, history, train, test, lesion
-
-
-def test_thesis_setting_predicts_held_out_pushes_within_2_cm(thesis):
-    """Held-out end-position error of the push experiments' E-MDN. Measured on this data: 0.0043 m (fit keys
-    1, 2, 3: 0.0043-0.0058 m); benchmarks/RESULTS.md, "Push accuracy": 0.005 m on 2500 pushes without a
-    lesion, where the GP makes 0.056 m and the E-MDN without the push encoding 0.35 m. The bound, 0.02 m,
-    leaves a margin of 3.5x over the worst fit and stays under the GP's error."""
-    model, params, _, _, test, _ = thesis
-    pred = model.predict(params, test.x, test.u)
-    err = float(np.mean(np.linalg.norm(np.asarray(pred.mean)[:, :2] - test.x_next[:, :2], axis=-1)))
-    assert err < 0.02, err
-
-
-def test_thesis_setting_beats_a_constant_gaussian_on_held_out_pushes(thesis):
-    model, params, history, train, test, _ = thesis
-    c = StateCoding(3, 1, (2,))
-    d_tr, d_te = np.asarray(c.delta(train.x, train.x_next)), np.asarray(c.delta(test.x, test.x_next))
-    baseline = -stats.norm.logpdf(d_te, d_tr.mean(0), d_tr.std(0)).sum(-1).mean()
-    nll = -float(jnp.mean(model.log_prob(params, test.x, test.u, test.x_next)))
-    assert nll < baseline - 1.0
-    assert min(history["val_nll"]) < history["val_nll"][0]
-
-
-def test_thesis_setting_is_twice_as_uncertain_inside_the_lesion(thesis):
-    from train.report import lesion_contrast, uncertainty_map
-
-    model, params, _, _, _, lesion = thesis
-    umap = uncertainty_map(model.bind(params), grid=(40, 40))
-    c = lesion_contrast(umap, [lesion], "epistemic")
-    assert c["ratio"] >= 2.0, c
+# The thesis setting (2500 lesioned pushes, the push experiments' E-MDN) on held-out pushes: tests/test_demo.py,
+# on the model that `fmplan demo --quick` fits (the same setting), so that it is fitted once in the suite.
 
 
 # ------------------------------------------------------------------------------ any state size

@@ -75,6 +75,7 @@ class Demo:
 
     # 1 -------------------------------------------------------------------------------------------
     def data_and_model(self):
+        from train.checkpoint import save_model
         from train.data import save_dataset
         from train.experiments.push_scenario import h1_world, lesion_model, lesion_region
         from train.plots import plot_dataset
@@ -85,6 +86,8 @@ class Demo:
         ds, lesion, world = self.model.dataset, lesion_region(self.setup), h1_world(self.setup)
         save_dataset(self.folder / "data.npz", ds, {"config": world.config.to_json(), "lesions": [lesion.to_json()],
                                                     "seed": self.setup.seed})
+        save_model(self.folder / "model.ckpt", self.model.model, self.model.params,
+                   {"data": "data.npz", "seed": self.setup.seed, "epochs": self.model.epochs})
         plot_dataset(ds, world.config, [lesion], self.folder / "data.png")
         travel = np.linalg.norm(np.asarray(ds.x_next[:, :2] - ds.x[:, :2]), axis=-1)
         r = self.doc.results["data"] = {
@@ -99,6 +102,8 @@ class Demo:
         sec.tables.append((["pushes", "travel mean m", "min m", "max m", "fit s", "epochs"],
                            [[r["pushes"], r["travel_mean_m"], r["travel_min_m"], r["travel_max_m"], r["fit_s"], r["epochs"]]]))
         sec.figures.append(("data.png", "start -> end of each push; the lesion is grey"))
+        sec.text += (" The data are in data.npz and the fitted model in model.ckpt (`fmplan heatmap --model "
+                     "model.ckpt --data data.npz`, `train.checkpoint.load_model`).")
 
     # 2 -------------------------------------------------------------------------------------------
     def heatmap(self):
@@ -231,6 +236,7 @@ class Demo:
         out = self.doc.results["videos"] = {}
         vmin, vmax = self.sigma_range or (None, None)
         size = (320, 320) if self.sizes.quick else (400, 400)
+        push_frames = 1 if self.sizes.quick else 3  # frames drawn per push (quick: the test suite's size)
         for v in self.pending_videos:
             eps = v["episodes"]
             files = []
@@ -239,7 +245,7 @@ class Demo:
                 save_episode(self.folder / files[-1], ep)
             push = next(iter(eps.values())).world == "push"
             path, renderer, frames = render_video(self.folder / f"{v['name']}.gif", list(eps.values()), size=size,
-                                                  frames_per_step=3 if push else 1, hold=8, vmin=vmin, vmax=vmax)
+                                                  frames_per_step=push_frames if push else 1, hold=8, vmin=vmin, vmax=vmax)
             outcomes = {arm: ep.meta.get("outcome") for arm, ep in eps.items()}
             out[v["name"]] = {"file": path.name, "renderer": renderer, "frames": frames, "episode": v["index"],
                               "outcomes": outcomes, "episode_files": files}
