@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# Issue 16/17 GPU runs of the sixth session (one H100), in two calls of < 10 min each:
+# Issue 16/17 GPU runs (one H100), one stage a call (< 10 min each); it replaces gpu3.sh, whose stages it holds:
+#   bash benchmarks/gpu4.sh fused   the fused horizon (goal 2): the mlp ensemble as dynamics.fused.TanhEnsemble (one
+#                                   Pallas kernel for the T steps) at block sizes 16-128 against XLA, same process.
 #   bash benchmarks/gpu4.sh mppi    MPPI iteration / closed-loop latency at K = 1024, T = 20 with the horizon
 #                                   scan unrolled 1 / 4 / 20.
 #   bash benchmarks/gpu4.sh speed   the 21 x 64 gamma sweep as one compiled call; the
@@ -17,6 +19,11 @@ nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm,clocks.max.sm 
 python3 -c "import jax; print(jax.__version__, jax.devices())" | tee -a "$OUT/gpu.txt"
 run() { local name=$1 limit=$2; shift 2; echo "== $name $*"; timeout "$limit" python3 "benchmarks/$name.py" "$@" 2>&1 | grep -v -i warp | tail -${TAIL:-16}; }
 case "${1:-speed}" in
+fused)
+  echo "== mppi fused"; timeout 120 python3 benchmarks/mppi.py --model mlp --samples 1024 --horizon 20 --iterations 5 \
+    --fused 16 32 64 128 --closed-loop --repeats 50 --out "$OUT/mppi_fused.json" 2>&1 | grep -v -i warp \
+    | tee "$OUT/mppi_fused.log" | tail -24
+  ;;
 mppi)
   run mppi 90 --model emdn mlp --samples 1024 --horizon 20 --iterations 5 --unroll 1 4 20 --closed-loop --repeats 30 --out "$OUT/mppi.json"
   ;;
