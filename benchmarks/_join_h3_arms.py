@@ -1,10 +1,18 @@
 #!/usr/bin/env python3
-"""Aid (not a benchmark), used once for results/cpu/h3_contact.json: join the GP's Algorithm 2 arm (a second run, h3_contact(models=("gp",), algorithms=(2,))) to the first run's
-h3_contact.json; the comparison for the GP computed as h3_contact computes it.
+"""Aid (not a benchmark), used once for results/cpu/h3_contact.json: join the GP's Algorithm 2 arm (a second
+run, h3_contact(models=("gp",), algorithms=(2,))) to the first run's h3_contact.json, with the GP's comparison (`train.experiments.push.contact_comparison`).
 
     python benchmarks/_join_h3_arms.py FIRST.json SECOND.json OUT.json
 """
-import json, sys
+import json
+import sys
+from pathlib import Path
+
+# Run as a script, this folder would head sys.path and shadow packages of the same name.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+from train.experiments.push import contact_comparison  # noqa: E402
+
 first, second, out = sys.argv[1:4]
 a = json.load(open(first)); b = json.load(open(second))
 # the CLI run wrote the preset's planner settings into setup.planner_settings, the second (Python) run left None:
@@ -14,11 +22,7 @@ assert strip(a["setup"]) == strip(b["setup"]) and a["early_stop"] == b["early_st
 assert a["contact_world"] == b["contact_world"] and a["n_data"] == b["n_data"]
 assert a["task"] == b["task"], "different task"
 a["arms"]["gp_algorithm_2"] = b["arms"]["gp_algorithm_2"]
-a1, a2 = a["arms"]["gp_algorithm_1"], a["arms"]["gp_algorithm_2"]
-ratio = lambda k: a1[k] / a2[k] if a2.get(k, 0) > 0 else float("nan")
-a["comparison"]["gp"] = {"iterations_ratio_alg1_over_alg2": ratio("iterations_mean"),
-                         "latency_per_push_ratio_alg1_over_alg2": ratio("latency_per_push_s"),
-                         "latency_per_step_ratio_alg1_over_alg2": ratio("latency_per_step_s")}
+a["comparison"]["gp"] = contact_comparison(a["arms"]["gp_algorithm_1"], a["arms"]["gp_algorithm_2"])
 a["uncertainty_map_s"]["gp"] = b["uncertainty_map_s"]["gp"]
 a["provenance_gp_algorithm_2"] = b["provenance"]
 a["models_gp_algorithm_2_run"] = b["models"]

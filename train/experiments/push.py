@@ -290,6 +290,15 @@ def _latency_stats(runs, iterations_per_push: float) -> dict:
 H3_CONTACT_MODELS = ("emdn", "gp")
 
 
+def contact_comparison(a1: dict, a2: dict) -> dict:
+    """`h3_contact`'s "comparison" of one model: Algorithm 1's iterations and latencies per push and per decision
+    slot over Algorithm 2's, from the two arms' statistics a1, a2 (NaN where Algorithm 2's is missing or 0)."""
+    ratio = lambda k: a1.get(k, float("nan")) / a2[k] if a2.get(k, 0) > 0 else float("nan")  # noqa: E731
+    return {"iterations_ratio_alg1_over_alg2": ratio("iterations_mean"),
+            "latency_per_push_ratio_alg1_over_alg2": ratio("latency_per_push_s"),
+            "latency_per_step_ratio_alg1_over_alg2": ratio("latency_per_step_s")}
+
+
 def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path | None = None, key=None,
                learned: RealityModels | None = None, models: tuple[str, ...] = H3_CONTACT_MODELS,
                algorithms: tuple[int, ...] = (1, 2)) -> dict:
@@ -342,10 +351,10 @@ def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path 
         with stage(f"H3: Algorithm 2's uncertainty map of the {names[m]} (101 x 101 positions)", _log):
             sigma_map, result["uncertainty_map_s"][m] = path_sigma_fn(f, reality.config.table_size,
                                                                       smooth=setup.path_margin)
-        arms = {1: (f"{names[m]}, Algorithm 1, γ = {task.gamma:g}", None),
-                2: (f"{names[m]}, Algorithm 2 + waypoint MPPI (γ = 0)", sigma_map)}
+        labels = {1: (f"{names[m]}, Algorithm 1, γ = {task.gamma:g}", None),
+                  2: (f"{names[m]}, Algorithm 2 + waypoint MPPI (γ = 0)", sigma_map)}
+        arms = {alg: labels[alg] for alg in algorithms}
         runs = {}
-        arms = {alg: arms[alg] for alg in algorithms}
         for alg, (label, unc) in arms.items():
             with _arm("H3", label, setup, setup.h2_episodes) as info:
                 res = run_batch(reality, planner, setup, starts, goals, k_ep, uncertainty_fn=unc)
@@ -362,15 +371,11 @@ def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path 
             write_result(folder, "h3", result | {"complete": False})  # what is done so far, in case of a stop
         if len(runs) < 2:
             continue
-        a1, a2 = (result["arms"][f"{m}_algorithm_{alg}"] for alg in (1, 2))
-        ratio = lambda k: a1.get(k, float("nan")) / a2[k] if a2.get(k, 0) > 0 else float("nan")  # noqa: E731
-        result["comparison"][m] = {"iterations_ratio_alg1_over_alg2": ratio("iterations_mean"),
-                                   "latency_per_push_ratio_alg1_over_alg2": ratio("latency_per_push_s"),
-                                   "latency_per_step_ratio_alg1_over_alg2": ratio("latency_per_step_s")}
+        result["comparison"][m] = contact_comparison(*(result["arms"][f"{m}_algorithm_{alg}"] for alg in (1, 2)))
         shown = result["shown_episode"][m] = contrast_episode(runs[2], runs[1])
         if folder is not None:
             plot_episodes(folder / f"h3_{m}.png", heat_grid(f, reality.config.table_size),
-                          [(arms[1][0], runs[1]), (arms[2][0], runs[2])], task_world, highlight=shown)
+                          [(labels[1][0], runs[1]), (labels[2][0], runs[2])], task_world, highlight=shown)
             figures.append(f"h3_{m}.png")
     result["timing_note"] = (
         "latency_*: single episodes run one at a time (the first latency_episodes pairs), planning timed by a "
