@@ -136,7 +136,6 @@ def two_link(args) -> int:
     from dynamics.emdn import EMDN
     from dynamics.encoding import StateCoding
     from dynamics.gp import GP, as_forward_model
-    from sims.mjx_world import collect
     from train.emdn import FitConfig, fit
     from train.experiments import two_link as tl
     from train.gp import fit_dynamics
@@ -153,8 +152,7 @@ def two_link(args) -> int:
         k_data, k_fit = jax.random.split(jax.random.fold_in(key, 0))
         k_eval = jax.random.fold_in(key, 3)
         data = tl.collect_data(setup, k_data, world)
-        test = collect(world, jax.random.fold_in(k_eval, 1), 1000, sampler=tl.two_link.sample_states,
-                       lesions=[tl.lesion(setup)], lesion_features=tl.two_link.end_effector)
+        test = tl.held_out(setup, world, jax.random.fold_in(k_eval, 1))
 
         tip, coding = tl.two_link.end_effector, StateCoding(4, 2)  # the arm's angles are not wrapped
 

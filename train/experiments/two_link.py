@@ -36,15 +36,24 @@ RESULT_FORMAT = "fmplan.two-link-experiment"
 RESULT_VERSION = 1
 RESULT_FILE = "two_link_h1.json"
 
-# The planner, tuned on 16 episodes: horizon 10 (1 s) and 15 gave the same rates at γ = 800 on four seeds (hazard
-# 0/16 each; success 13, 16, 15-16, 16 of 16), so the cheaper 10; 256 samples, noise 1.0 N·m or λ = 10 were no
-# better at γ = 600-1000 (more time-outs).
 ACCURATE_FIT = {"max_epochs": 1000, "patience": 1000, "schedule": "cosine", "batch_size": 100, "beta_nll": 0.5}
 """`train.emdn.FitConfig` arguments of the most accurate two-link fit measured (issue 18): Adam at 1e-2 cosine-decayed
 over 1000 epochs, no early stop (each member's best-validation parameters kept), batch 100, β-NLL 0.5."""
 
 ARM_BASES = ("none", "linear", "physics")
 """`ArmEncoding.basis`: the fixed least-squares part of the step (`arm_basis`)."""
+
+
+def _broadcast(x, u):
+    """x (..., 4), u (..., 2) as float32 with their leading axes broadcast."""
+    x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
+    lead = jnp.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+    return jnp.broadcast_to(x, lead + (4,)), jnp.broadcast_to(u, lead + (2,))
+
+
+def basis_size(name: str) -> int:
+    """k, the number of functions of `arm_basis(name, ...)`."""
+    return arm_basis(name, np.zeros(4), np.zeros(2)).shape[-1]
 
 
 def arm_basis(name: str, x, u):
@@ -55,9 +64,8 @@ def arm_basis(name: str, x, u):
     functions (a rigid two-link arm's mass matrix is affine in c, its velocity terms s · products of q̇).
     "none": ().
     """
-    x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
-    lead = jnp.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-    x, u = jnp.broadcast_to(x, lead + (4,)), jnp.broadcast_to(u, lead + (2,))
+    x, u = _broadcast(x, u)
+    lead = x.shape[:-1]
     qd, one = x[..., 2:], jnp.ones(lead + (1,), jnp.float32)
     if name == "none":
         return jnp.zeros(lead + (0,), jnp.float32)
@@ -110,7 +118,7 @@ class ArmEncoding:
                 raise ValueError(f"{name} must be >= 0 and finite, got {v}")
         if self.basis not in ARM_BASES:
             raise ValueError(f"basis must be one of {ARM_BASES}, got {self.basis!r}")
-        k = arm_basis(self.basis, np.zeros(4), np.zeros(2)).shape[-1]
+        k = basis_size(self.basis)
         if self.weights and (len(self.weights) != k or any(len(r) != 4 for r in self.weights)):
             raise ValueError(f"weights must be {k} rows of 4 for basis {self.basis!r}, got {len(self.weights)} rows")
         if k and not self.weights:
@@ -137,7 +145,7 @@ class ArmEncoding:
         if not all(np.all(np.isfinite(a)) for a in (x, u, xn)):
             raise ValueError("data must be finite")
         basis = kw.get("basis", "none")
-        k = arm_basis(basis, np.zeros(4), np.zeros(2)).shape[-1]
+        k = basis_size(basis)
         if k == 0:
             return enc
         if len(x) < k:
@@ -157,9 +165,7 @@ class ArmEncoding:
         return 6 + 2 * len(self.trig)
 
     def features(self, x, u):
-        x, u = jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32)
-        lead = jnp.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-        x, u = jnp.broadcast_to(x, lead + (4,)), jnp.broadcast_to(u, lead + (2,))
+        x, u = _broadcast(x, u)
         t = x[..., list(self.trig)]
         return jnp.concatenate([x, jnp.cos(t), jnp.sin(t), u], -1)
 
@@ -210,6 +216,9 @@ def accurate_emdn(data, **encoding):
     return EMDN(4, 2, encoding=ArmEncoding.fitted(data, **(encoding or ACCURATE_ENCODING)))
 
 
+# The planner, tuned on 16 episodes: horizon 10 (1 s) and 15 gave the same rates at γ = 800 on four seeds (hazard
+# 0/16 each; success 13, 16, 15-16, 16 of 16), so the cheaper 10; 256 samples, noise 1.0 N·m or λ = 10 were no
+# better at γ = 600-1000 (more time-outs).
 PLANNER = MPPIConfig(samples=128, horizon=10, iterations=3, noise_std=1.5, temperature=1.0)
 
 
@@ -361,14 +370,20 @@ def lesion_contrast(model_fn, setup: TwoLinkSetup, key, n: int = 4096) -> dict:
     return out
 
 
+def held_out(setup: TwoLinkSetup, world, key, n: int = 1000):
+    """n transitions of the arm from `sims.two_link.sample_states` outside the lesion (a `Dataset`): the held-out
+    data of `one_step_error` and benchmarks/push_accuracy.py."""
+    return collect(world, key, n, sampler=two_link.sample_states, lesions=[lesion(setup)],
+                   lesion_features=two_link.end_effector)
+
+
 def one_step_error(model_fn, world, setup: TwoLinkSetup, key, n: int = 1000) -> dict:
     """How well the model's mean predicts one step (0.1 s) of the arm, on n held-out lesion-free transitions.
 
     Returns {"tip_error_m": mean ‖p(x̂') − p(x')‖ of the end-effector (m), "tip_travel_m": mean ‖p(x') − p(x)‖
     over the same steps (m), "test_transitions": n}.
     """
-    test = collect(world, key, n, sampler=two_link.sample_states, lesions=[lesion(setup)],
-                   lesion_features=two_link.end_effector)
+    test = held_out(setup, world, key, n)
     tip = two_link.end_effector
     pred = model_fn(test.x, test.u).mean
     return {"tip_error_m": float(jnp.mean(jnp.linalg.norm(tip(pred) - tip(test.x_next), axis=-1))),
