@@ -142,16 +142,16 @@ def test_the_demos_emdn_is_the_thesis_setting_and_predicts_held_out_pushes(repor
     from scipy import stats
 
     from dynamics.encoding import StateCoding
-    from sims.push import Circle, PushWorld, collect
+    from sims.push import PushWorld, collect
     from train.checkpoint import load_model
     from train.data import load_dataset
-    from train.experiments.push_scenario import PushSetup
+    from train.experiments.push_scenario import PushSetup, lesion_region
 
     model, params = load_model(report / "model.ckpt", kind="emdn")
     train, meta = load_dataset(report / "data.npz")
     setup = PushSetup.quick()
     assert train.x.shape[0] == setup.n_data
-    lesion = Circle(tuple(setup.lesion[:2]), setup.lesion[2])
+    lesion = lesion_region(setup)
     assert meta["lesions"] == [lesion.to_json()]
     test = collect(PushWorld(setup.world), jax.random.PRNGKey(2500), 500, lesions=(lesion,))
     pred = model.predict(params, test.x, test.u)
