@@ -167,30 +167,35 @@ def test_closed_loop_applies_the_planner_actions_to_the_step_function():
 
 
 # ------------------------------------------------------------------------------------ MJX impedance trial
-FD_STEPS = {"k_free": 4.0, "k_max": 40.0, "slope": 0.05, "centre": 0.05}
+FD_STEPS = {"k_free": 2.0, "k_max": 40.0, "slope": 0.05, "centre": 0.05}
 
 
 @pytest.fixture(scope="module")
 def impedance_check():
-    """RMS tracking error (summed over axes, mean over 2 trials of 100 steps = 0.2 s of the spring pull) as a
-    function of the stiffness law's parameters; one compiled value-and-gradient serves gradient and FDs."""
+    """The loss of notebook 03 at its CI size (RMS tracking error summed over axes, mean over 2 trials of 200
+    steps = 0.4 s of a 0.3 s spring pull, + 1e-5 × mean stiffness) as a function of the stiffness law's
+    parameters, at the thesis's law; one compiled value-and-gradient serves gradient and FDs. It is the
+    notebook's program, built the same way, so the suite compiles it once (the run's XLA cache, conftest.py)."""
     from sims import impedance as imp
     from sims.tasks.springs import SpringConfig, SpringTask
 
-    task = SpringTask(SpringConfig(kind="linear"))
-    cfg = imp.ImpedanceConfig(igmm=imp.default_igmm_config(capacity=2), sensor_noise=0.5, k_free=200.0, k_max=800.0)
-    keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    offsets = 0.005 * jax.random.normal(jax.random.PRNGKey(1), (2, 3))
-    objective = gt.stiffness_objective(task, cfg, 100, keys, offsets, stiffness_weight=0.0)
+    task = SpringTask(SpringConfig(kind="linear", pull_time=0.3))
+    cfg = imp.ImpedanceConfig(k_bounds=(50.0, 2000.0), sensor_noise=0.5, igmm=imp.default_igmm_config(capacity=4))
     params = cfg.params()._replace(novelty_p=None)
-    value_and_grad = jax.jit(jax.value_and_grad(lambda p: objective(p)[0]))
-    value, grads = value_and_grad(params)
-    return value, grads, gt.fd_check(value_and_grad, grads, params, FD_STEPS)
+    k_noise, k_off = jax.random.split(jax.random.PRNGKey(0))
+    keys = jax.random.split(k_noise, 2)
+    offsets = 0.005 * jax.random.normal(k_off, (2, 3))
+    objective = gt.stiffness_objective(task, cfg, 200, keys, offsets, stiffness_weight=1e-5, record_every=2)
+    value_and_grad = jax.jit(jax.value_and_grad(objective, has_aux=True))
+    (value, aux), grads = value_and_grad(params)
+    return value, aux.metrics, grads, gt.fd_check(value_and_grad, grads, params, FD_STEPS)
 
 
 def test_impedance_trial_gradient_is_finite_and_nonzero(impedance_check):
-    value, grads, _ = impedance_check
-    assert 0 < float(value) < 0.05  # m: the spring is tracked to within centimetres
+    value, metrics, grads, _ = impedance_check
+    rms = float(jnp.mean(jnp.sum(metrics.rms_error, -1)))
+    assert float(value) == pytest.approx(rms + 1e-5 * float(jnp.mean(jnp.sum(metrics.mean_stiffness, -1))), rel=1e-5)
+    assert 0 < rms < 0.05  # m: the spring is tracked to within centimetres
     for name in FD_STEPS:
         g = float(getattr(grads, name))
         assert math.isfinite(g) and g != 0.0, name
@@ -198,7 +203,7 @@ def test_impedance_trial_gradient_is_finite_and_nonzero(impedance_check):
 
 @pytest.mark.parametrize("name", list(FD_STEPS))
 def test_impedance_trial_gradient_matches_central_differences(impedance_check, name):
-    check = impedance_check[2][name]
+    check = impedance_check[3][name]
     assert check["rel_error"] <= RTOL, check
 
 

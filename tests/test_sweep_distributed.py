@@ -1,6 +1,9 @@
 """The sweep across processes and devices: `fmplan sweep --processes 2` (two CPU processes joined by
-jax.distributed with gloo collectives, started by the command itself, each with two host devices, so the rows
-are sharded over 4 devices, 3 rows padded to 4) gives the rows of the one-process, one-device run."""
+jax.distributed with gloo collectives, started by the command itself, each with three host devices, so the rows
+are sharded over 6 devices, 4 rows padded to 6) gives the rows of the one-process, one-device run.
+
+The grid and sizes are test_sweep.py's, so the one-device run is the program that file compiles (the run's XLA
+cache, conftest.py)."""
 
 import json
 import os
@@ -13,12 +16,13 @@ import pytest
 
 from train.sweep import grid_table, impedance_target, join_cluster, parse_param, rows, run_sweep
 
-ARGS = ["sweep", "impedance", "--param", "k_free=100:400:3", "--trials", "2", "--steps", "40", "--quick"]
+ARGS = ["sweep", "impedance", "--param", "k_free=100,400", "--param", "slope=0.5,3", "--trials", "2", "--steps", "60",
+        "--quick"]
 
 
 def _fmplan(argv, timeout=150):
     """Run `python -m train.cli ARGV` in its own process group; on a timeout kill the group (the children too)."""
-    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS="--xla_force_host_platform_device_count=3")
     proc = subprocess.Popen([sys.executable, "-m", "train.cli", *argv], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
@@ -35,19 +39,21 @@ def test_two_processes_give_the_rows_of_one(tmp_path):
     assert rc == 0, err[-3000:]
     doc = json.loads((tmp_path / "two" / "sweep.json").read_text())
     timing = doc["meta"]["timings"][0]
-    assert timing["processes"] == 2 and timing["devices"] == 4  # two CPU devices per process, 3 rows padded to 4
+    assert timing["processes"] == 2 and timing["devices"] == 6  # three CPU devices per process, 4 rows padded to 6
     # the same sweep in this one process
-    t = impedance_target(trials=2, task="spring", steps=40, quick=True)
-    table = grid_table([parse_param("k_free=100:400:3", ["k_free"])])
+    t = impedance_target(trials=2, task="spring", steps=60, quick=True)
+    names = ["k_free", "slope"]
+    table = grid_table([parse_param("k_free=100,400", names), parse_param("slope=0.5,3", names)])
     metrics, info = run_sweep(t.fn, table, t.key)
     assert info["processes"] == 1 and info["devices"] == len(jax.devices()) == 1
     one = rows(table, metrics)
-    assert [r["k_free"] for r in doc["rows"]] == [r["k_free"] for r in one] == [100.0, 250.0, 400.0]
+    assert ([(r["k_free"], r["slope"]) for r in doc["rows"]] == [(r["k_free"], r["slope"]) for r in one]
+            == [(100.0, 0.5), (100.0, 3.0), (400.0, 0.5), (400.0, 3.0)])
     for two_row, one_row in zip(doc["rows"], one):
         for name, value in one_row.items():
             assert two_row[name] == pytest.approx(value, rel=1e-5, abs=1e-7), name
     # and the swept stiffness acts (the rows are not all one configuration)
-    assert one[2]["mean_stiffness"] > one[0]["mean_stiffness"]
+    assert one[2]["mean_stiffness"] > one[0]["mean_stiffness"]  # k_free 400 against 100
 
 
 @pytest.mark.parametrize("argv, message", [
