@@ -49,6 +49,38 @@ def test_setup_validation():
     with pytest.raises(ValueError, match="episodes"):
         tl.TwoLinkSetup(episodes=0)
     assert tl.TwoLinkSetup.quick().episodes == 16 and tl.TwoLinkSetup.quick(episodes=3).episodes == 3
+    for kw, message in (({"gamma": -1.0}, "gamma must be >= 0"), ({"gamma": float("nan")}, "gamma must be"),
+                        ({"sigma_cost": 0.0}, "sigma_cost must be > 0"), ({"encoding": "push"}, "encoding must be")):
+        with pytest.raises(ValueError, match=message):
+            tl.TwoLinkSetup(**kw)
+    from train.emdn import FitConfig
+
+    old = tl.TwoLinkSetup(encoding="none", fit_epochs=300, gamma=800.0)  # the model and γ before issue 18
+    assert old.fit_config() == FitConfig(max_epochs=300, progress=False)
+    new = tl.TwoLinkSetup().fit_config()
+    assert (new.max_epochs, new.patience, new.schedule, new.beta_nll) == (1000, 1000, "cosine", 0.5)
+
+
+def test_gamma_is_sigma_cost_over_the_models_sigma_inside_the_lesion():
+    """γ = sigma_cost / σ̄ inside the lesion unless gamma is given; a model without spread there is refused."""
+    import jax.numpy as jnp
+
+    from dynamics.protocol import Prediction
+
+    def flat(scale):  # epistemic variance scale² on q1 and q2 everywhere: σ = √2 scale
+        def f(x, u):
+            x = jnp.asarray(x)
+            var = jnp.zeros_like(x).at[..., :2].set(scale**2)
+            return Prediction(x, var, var)
+        return f
+
+    setup, key = tl.TwoLinkSetup(), jax.random.key(0)
+    gamma, c = tl.resolve_gamma(setup, flat(0.01), key)
+    assert c["inside"] == pytest.approx(np.sqrt(2) * 0.01, rel=1e-5)
+    assert gamma == pytest.approx(setup.sigma_cost / c["inside"], rel=1e-6)
+    assert tl.resolve_gamma(setup.replace(gamma=123.0), flat(0.01), key)[0] == 123.0
+    with pytest.raises(ValueError, match="give gamma"):
+        tl.resolve_gamma(setup, flat(0.0), key)
 
 
 def test_h1_tiny_result_structure_lesion_and_physics(tmp_path):
@@ -63,7 +95,9 @@ def test_h1_tiny_result_structure_lesion_and_physics(tmp_path):
     saved = json.loads((tmp_path / tl.RESULT_FILE).read_text())
     assert saved["format"] == tl.RESULT_FORMAT and saved["arms"].keys() == r["arms"].keys()
     assert set(r["arms"]) == {"averse", "no_uncertainty_cost"}
-    assert r["arms"]["averse"]["gamma"] == TINY.gamma and r["arms"]["no_uncertainty_cost"]["gamma"] == 0.0
+    # γ = sigma_cost / σ inside the lesion (TINY.gamma is None)
+    assert TINY.gamma is None and r["gamma"] == pytest.approx(TINY.sigma_cost / r["lesion_contrast"]["inside"])
+    assert r["arms"]["averse"]["gamma"] == r["gamma"] and r["arms"]["no_uncertainty_cost"]["gamma"] == 0.0
     for arm in r["arms"].values():
         assert arm["episodes"] == TINY.episodes
         assert arm["success_rate"] + arm["failure_rate"] + arm["timeout_rate"] == pytest.approx(1.0)
@@ -74,7 +108,8 @@ def test_h1_tiny_result_structure_lesion_and_physics(tmp_path):
     assert r["hazard_reduction"] == pytest.approx(r["arms"]["no_uncertainty_cost"]["failure_rate"]
                                                   - r["arms"]["averse"]["failure_rate"])
     assert r["model"]["n_data"] == TINY.n_data and r["model"]["config"]["prior_dims"] == [0, 1, 2, 3]
-    assert r["model"]["config"]["prior_basis"] == "additive"  # EMDN(4, 2)'s defaults
+    assert r["model"]["config"]["prior_basis"] == "additive"  # EMDN(4, 2)'s defaults, on the arm's encoding
+    assert r["model"]["config"]["encoding"]["name"] == "two-link" and r["model"]["fit"]["schedule"] == "cosine"
     c = r["lesion_contrast"]
     assert c["inside"] > 0 and c["outside"] > 0 and c["ratio"] == pytest.approx(c["inside"] / c["outside"])
     assert 0 < r["one_step"]["tip_error_m"] and 0 < r["one_step"]["tip_travel_m"]
@@ -92,23 +127,24 @@ def test_h1_tiny_result_structure_lesion_and_physics(tmp_path):
 
 
 
-def test_default_emdn_predicts_the_arm_and_is_unsure_in_the_lesion():
-    """`EMDN(4, 2)` with defaults, fitted as `h1` fits it (4000 lesioned transitions, 300 epochs, seed 0): its
-    additive prior finds the lesion's pair (q1, q2) in the data. Measured (benchmarks/RESULTS.md): σ inside/outside
-    the lesion 12.5 (seeds 0-3: 8.8-12.4 before the fit precomputed the prior terms), held-out one-step tip error
-    0.83 mm (0.67-0.76 mm before; mean tip travel 35 mm; the GP's 0.135 mm). Bounds: ratio >= 2 (issue 13's) and
-    1.5 mm. At 1500 transitions and 100 epochs the same defaults gave 10.7 mm: the prior's 1649 functions need
-    n >> J."""
+def test_default_emdn_predicts_the_arm_below_the_gps_error_and_is_unsure_in_the_lesion():
+    """The default model, fitted as `h1` fits it (4000 lesioned transitions, seed 0): `EMDN(4, 2)` on the arm's
+    `ArmEncoding` (ACCURATE_ENCODING's least-squares map W fitted to the data), `ACCURATE_FIT`'s 1000 cosine epochs.
+    Its additive prior finds the lesion's pair (q1, q2) in the data. Measured (benchmarks/RESULTS.md): held-out
+    one-step tip error 0.037 mm (seed 1: 0.039; the GP's 0.135 / 0.123 mm; the plain EMDN(4, 2) at 300 epochs 0.83),
+    σ inside/outside the lesion 23 (seeds 1-2: 16, 14). Bounds: the tip error below 0.1 mm (under the GP's, issue
+    18) and the ratio >= 2 (issue 13's)."""
     from dynamics.emdn import EMDN
 
     setup = tl.TwoLinkSetup()
     key = jax.random.key(setup.seed)
     k_eval = jax.random.fold_in(key, 3)
-    world, _, model, params, _ = tl.fit_model(setup, jax.random.fold_in(key, 0))
-    assert model == EMDN(4, 2) and model.prior_basis == "additive"
+    world, data, model, params, history = tl.fit_model(setup, jax.random.fold_in(key, 0))
+    assert model == EMDN(4, 2, encoding=tl.ArmEncoding.fitted(data, **tl.ACCURATE_ENCODING))
+    assert model.prior_basis == "additive" and history["epochs"] == 1000
     assert tuple(np.asarray(params["norm"]["pair"])) == (0, 1) and float(params["norm"]["pair_weight"]) == 1.0
     f = jax.jit(model.bind(params))
     c = tl.lesion_contrast(f, setup, k_eval)
     assert c["ratio"] >= 2.0, c
     err = tl.one_step_error(f, world, setup, jax.random.fold_in(k_eval, 1))
-    assert err["tip_error_m"] < 1.5e-3, err
+    assert err["tip_error_m"] < 1.0e-4, err

@@ -115,14 +115,15 @@ def two_link_system(episodes: int = 64, held_out: int = 64, seed: int = 0, quick
     hs, hg = tl.crossing_pairs(setup.replace(episodes=held_out), jax.random.fold_in(key, 101))
     tip = two_link.end_effector
     longest = float(np.max(np.linalg.norm(np.asarray(tip(data.x_next)) - np.asarray(tip(data.x)), axis=1)))
-    task = two_link_task(gamma=setup.gamma)
+    gamma, _ = tl.resolve_gamma(setup, model.bind(params), jax.random.fold_in(key, 3))  # as h1 sets it
+    task = two_link_task(gamma=gamma)
 
     def lower_bound(s, g):
         d = np.linalg.norm(np.asarray(tip(jax.numpy.asarray(g))) - np.asarray(tip(jax.numpy.asarray(s))), axis=1)
         return np.maximum(0.0, np.ceil((d - task.reach_tol) / longest))
 
     meta = {"system": "two-link", "max_steps": setup.max_steps, "longest_tip_step_m": longest,
-            "reach_tol": task.reach_tol, "n_data": setup.n_data, "gamma": setup.gamma}
+            "reach_tol": task.reach_tol, "n_data": setup.n_data, "gamma": gamma}
     return System(world.step, model.bind(params), task, setup.planner, starts, goals, hs, hg, setup.max_steps,
                   lower_bound, meta)
 

@@ -22,7 +22,7 @@ def schema():
     return Schema("two-link", [
         Part("", TwoLinkRun()),
         Part("", TwoLinkSetup(), title="setup (train.experiments.two_link.TwoLinkSetup; --planner.*: mppi.MPPIConfig)"),
-    ], aliases={"--physics": "physics_arm"}, choices={"planner.sigma_at": ("predicted", "input")})
+    ], aliases={"--physics": "physics_arm"}, choices={"planner.sigma_at": ("predicted", "input"), "encoding": ("arm", "none")})
 
 
 def add_arguments(p) -> None:

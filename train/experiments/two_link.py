@@ -1,10 +1,11 @@
 """H1 on a system no chapter of the thesis has: a planar two-link arm reaching round a hazard disc.
 
 The arm (`sims.two_link`, MJCF in `sims/assets/two_link.xml`) is stepped by MJX (`sims.MJXWorld`, 0.1 s a
-step); the E-MDN is fitted to random transitions with a *lesion* — no data where the end-effector is within
-`lesion_radius` of the hazard's centre — and MPPI plans on the reaching task (`train.tasks.two_link_task`)
-with γ > 0 and with γ = 0 on start/goal pairs whose straight line crosses the hazard. The hazard is in no
-cost: the planner meets it only through the model's uncertainty where the data are missing. As in the
+step); the E-MDN (on `ArmEncoding`: the step as a residual of its known structure) is fitted to random
+transitions with a *lesion* — no data where the end-effector is within `lesion_radius` of the hazard's centre —
+and MPPI plans on the reaching task (`train.tasks.two_link_task`) with γ > 0 (by default γ = `sigma_cost` / the
+model's σ inside the lesion) and with γ = 0 on start/goal pairs whose straight line crosses the hazard. The
+hazard is in no cost: the planner meets it only through the model's uncertainty where the data are missing. As in the
 push world's H1: success (end-effector within the task's `reach_tol` = 5 cm of the goal's) and hazard
 (failure) rates over the episodes, with 95 % Wilson intervals. Optionally a third arm plans γ = 0 on the
 true physics (`MJXWorld.forward_model()`): it separates what the task and planner do from what the model does.
@@ -204,8 +205,9 @@ ACCURATE_ENCODING = {"trig": (1,), "basis": "linear"}
 """`ArmEncoding.fitted` arguments of the most accurate two-link E-MDN measured that keeps a wide lesion contrast
 (issue 18; `accurate_emdn`): q̇ dt and 0.055 Δq̇ out of Δq, a least-squares map of (q̇, τ, 1) out of the step, and
 (cos q2, sin q2) among the features. With `ACCURATE_FIT`, seed 0: tip error 0.037 mm (the GP's 0.135 mm), NLL
-−27.5 (−21.0), σ inside/outside 23 but σ inside 0.0027 rad, 7× below `ACCURATE_FIT`'s alone: γ is tuned for the
-default fit's σ (benchmarks/RESULTS.md, "Two-link candidates, sixth session")."""
+−27.5 (−21.0), σ inside/outside 23 but σ inside 0.0027 rad, 7× below `ACCURATE_FIT`'s alone, so H1 sets γ from
+each fit's σ (`TwoLinkSetup.sigma_cost`). `TwoLinkSetup`'s default (encoding "arm"); benchmarks/RESULTS.md,
+"Two-link candidates, sixth session"."""
 
 
 def accurate_emdn(data, **encoding):
@@ -234,12 +236,18 @@ class TwoLinkSetup:
         (hazard radius 0.15 m < lesion_radius < pair_radius).
       n_data: random lesion-free transitions (states from `sims.two_link.sample_states`, torques uniform in
         ±3 N·m).
+      encoding: the E-MDN's output frame. "arm" (default): `ArmEncoding` with `ACCURATE_ENCODING` (the step as a
+        residual of q̇ dt, 0.055 Δq̇ and a least-squares map of (q̇, τ, 1); (cos q2, sin q2) among the features),
+        fitted with `ACCURATE_FIT`'s schedule; "none": plain `EMDN(4, 2)` at `FitConfig`'s defaults (the model
+        before issue 18: `encoding="none", fit_epochs=300, gamma=800`).
       fit_epochs: cap on the E-MDN's training epochs (`fit_config`).
       prior_dims: the state entries the E-MDN's randomized prior sees (`EMDN.prior_dims`). None (default):
         EMDN's default, every non-angle entry (here all four), whose additive basis finds the lesion's pair
         (q1, q2) in the data itself.
       gamma: the uncertainty weight γ of the averse arm, cost per rad of σ per step (σ = √(Σ epistemic
-        variance of the predicted q1, q2)).
+        variance of the predicted q1, q2)). None (default): `sigma_cost` / σ̄, σ̄ the fitted model's mean σ
+        inside the lesion (`resolve_gamma`).
+      sigma_cost: γσ̄, the uncertainty cost of a step inside the lesion, when `gamma` is None.
       planner: the MPPI settings (`PLANNER`).
       physics_arm: also run γ = 0 on the true physics model (costs ~3× an E-MDN arm).
       seed: the one seed of data, fit, pairs and episodes.
@@ -250,22 +258,25 @@ class TwoLinkSetup:
     pair_radius: float = 0.35
     lesion_radius: float = 0.3
     n_data: int = 4000
-    # 300 epochs at FitConfig's defaults gave a held-out tip error of 0.72-0.83 mm. ACCURATE_FIT (1000 cosine
-    # epochs, batch 100, β-NLL 0.5) gives 0.25 mm (the GP 0.135 mm) and σ inside/outside 29 instead of 12, but with
-    # it γ = 800 timed out more (H1, 64 episodes: success 64 % instead of 78 %, hazard 0 % both): γ was tuned on
-    # this fit, so it stays until γ is tuned again (benchmarks/RESULTS.md, the two-link accuracy table).
-    fit_epochs: int = 300
+    # issue 18: the plain EMDN(4, 2), 300 epochs at FitConfig's defaults, gave a held-out tip error of 0.72-0.83 mm
+    # (the GP 0.135 mm); "arm" with ACCURATE_FIT (1000 cosine epochs, batch 100, β-NLL 0.5) 0.037-0.039 mm on seeds
+    # 0-1, NLL -27.5 against the GP's -21.0, σ inside/outside 14-23 (benchmarks/RESULTS.md, "Two-link candidates")
+    encoding: str = "arm"
+    fit_epochs: int = 1000
     # EMDN(4, 2)'s default prior (the additive basis: a 4-D RBF plus the 25 × 25 spline over the pair whose data
     # have a hole, here (q1, q2)): σ inside/outside the lesion 12.4, 10.1, 8.8, 12.0 on seeds 0-3. The 4-D RBF
     # alone gave 0.95-1.2 (and γ = 0, 40, 200 the same 31 % success / 69 % hazard); prior_dims=(0, 1), the
     # spline over (q1, q2) alone, 11, 5.8, 6.6, 8.7 (40 nodes a dim: 30, but a sharper σ edge, more hazards).
     prior_dims: tuple[int, ...] | None = None
-    # γσ has to outweigh the tip cost 20·d² (5 a step at d = 0.5 m) with σ ≈ 0.008-0.016 rad inside the lesion
-    # (seed to seed): on seed 0 γ = 100/300/400 gave 38/6/0 % hazard, on seed 1 γ = 300/400 19 %; 800 gave 0 %
-    # on seeds 0-3. The price: on seed 0, 12-25 % of episodes at γ = 600-1000 stop 6-7 cm short of a goal 5 cm
-    # from the lesion's edge, where σ has begun to rise (time-outs); a tip weight of 40 instead of 20 cured that
-    # on seed 0 but let 19-25 % into the hazard on seeds 1-3.
-    gamma: float = 800.0
+    # γσ has to outweigh the tip cost 20·d² (5 a step at d = 0.5 m). The plain model's σ inside the lesion was
+    # 0.008-0.016 rad seed to seed, and γ = 800 (γσ̄ 6-13) kept it out of the hazard on seeds 0-3; the arm model's
+    # σ̄ is 0.0016-0.0027 rad and moves more with the seed, so no fixed γ serves seeds 0-2. In units of σ̄, at 64
+    # episodes: γσ̄ = 9 let 10.9 % into the hazard on seed 2 (16 episodes had shown none), 11 gave success / hazard
+    # 76.6 / 0, 100 / 0 and 90.6 / 3.1 % on seeds 0 / 1 / 2, within the intervals of the plain model at γ = 800
+    # (78.1 / 0, 100 / 0, 96.9 / 1.6); 14 kept seed 2 out (87.5 / 0) but timed out 38 % on seed 0 (16 episodes).
+    # Measured in benchmarks/RESULTS.md ("The two-link default, seventh session").
+    gamma: float | None = None
+    sigma_cost: float = 11.0
     planner: MPPIConfig = PLANNER
     physics_arm: bool = False
     seed: int = 0
@@ -282,8 +293,12 @@ class TwoLinkSetup:
         if far > sum(two_link.LINK_LENGTHS):
             raise ValueError(f"pair_radius {self.pair_radius} puts goals out of reach ({far:.2f} m > "
                              f"{sum(two_link.LINK_LENGTHS)} m)")
-        if not (np.isfinite(self.gamma) and self.gamma >= 0):
-            raise ValueError(f"gamma must be >= 0 and finite, got {self.gamma}")
+        if self.gamma is not None and not (np.isfinite(self.gamma) and self.gamma >= 0):
+            raise ValueError(f"gamma must be >= 0 and finite (or None: sigma_cost / σ inside the lesion), got {self.gamma}")
+        if not (np.isfinite(self.sigma_cost) and self.sigma_cost > 0):
+            raise ValueError(f"sigma_cost must be > 0 and finite, got {self.sigma_cost}")
+        if self.encoding not in ("arm", "none"):
+            raise ValueError(f"encoding must be 'arm' or 'none', got {self.encoding!r}")
         if not isinstance(self.planner, MPPIConfig):
             raise ValueError(f"planner must be an MPPIConfig, got {type(self.planner).__name__}")
         if self.prior_dims is not None:
@@ -298,9 +313,13 @@ class TwoLinkSetup:
         return replace(self, **kw)
 
     def fit_config(self, progress: bool = False):
-        """The E-MDN's `train.emdn.FitConfig`: at most `fit_epochs` epochs, every other setting the default."""
+        """The E-MDN's `train.emdn.FitConfig`: "arm": `ACCURATE_FIT` over `fit_epochs` epochs (cosine decay, no
+        early stop); "none": at most `fit_epochs` epochs, every other setting the default."""
         from train.emdn import FitConfig
 
+        if self.encoding == "arm":
+            return FitConfig(**{**ACCURATE_FIT, "max_epochs": self.fit_epochs, "patience": self.fit_epochs},
+                             progress=progress)
         return FitConfig(max_epochs=self.fit_epochs, progress=progress)
 
 
@@ -337,8 +356,9 @@ def collect_data(setup: TwoLinkSetup, key, world=None):
 def fit_model(setup: TwoLinkSetup, key, progress: bool = False):
     """Lesioned data and the E-MDN fitted to them: (world, data, model, params, history).
 
-    The model is `EMDN(4, 2)` (with `prior_dims=setup.prior_dims` where given), every other argument its default,
-    fitted with `setup.fit_config()`; history is `train.emdn.fit`'s (its "seconds" the fit's wall time).
+    The model is `EMDN(4, 2)` (with `prior_dims=setup.prior_dims` where given), on `ArmEncoding.fitted(data,
+    **ACCURATE_ENCODING)` for `setup.encoding` "arm", every other argument its default, fitted with
+    `setup.fit_config()`; history is `train.emdn.fit`'s (its "seconds" the fit's wall time).
     """
     from dynamics.emdn import EMDN
     from train.emdn import fit
@@ -346,8 +366,10 @@ def fit_model(setup: TwoLinkSetup, key, progress: bool = False):
     world = two_link.two_link_world()
     k_data, k_fit = jax.random.split(key)
     data = collect_data(setup, k_data, world)
-    model = EMDN(world.state_dim, world.action_dim) if setup.prior_dims is None else \
-        EMDN(world.state_dim, world.action_dim, prior_dims=setup.prior_dims)
+    kw = {} if setup.prior_dims is None else {"prior_dims": setup.prior_dims}
+    if setup.encoding == "arm":
+        kw["encoding"] = ArmEncoding.fitted(data, **ACCURATE_ENCODING)
+    model = EMDN(world.state_dim, world.action_dim, **kw)
     params, history = fit(model, data, k_fit, setup.fit_config(progress))
     return world, data, model, params, history
 
@@ -365,9 +387,23 @@ def lesion_contrast(model_fn, setup: TwoLinkSetup, key, n: int = 4096) -> dict:
     sigma = np.sqrt(np.asarray(model_fn(x, u).epistemic)[:, :2].sum(-1))
     inside = np.asarray(lesion(setup).contains(two_link.end_effector(x)))
     out = {"inside": float(sigma[inside].mean()), "outside": float(sigma[~inside].mean())}
-    out["ratio"] = out["inside"] / out["outside"]
+    out["ratio"] = out["inside"] / out["outside"] if out["outside"] > 0 else float("nan")
     out.update(n_inside=int(inside.sum()), n_outside=int((~inside).sum()))
     return out
+
+
+def resolve_gamma(setup: TwoLinkSetup, model_fn, key) -> tuple[float, dict]:
+    """The averse arm's γ and the model's `lesion_contrast` (scored with `key`): `setup.gamma` where set, else
+    γ = `setup.sigma_cost` / σ̄, σ̄ the mean epistemic σ (rad) inside the lesion, so that a step inside the
+    lesion costs `sigma_cost` whatever the fit's σ scale (the experiment knows where its data are missing)."""
+    contrast = lesion_contrast(model_fn, setup, key)
+    if setup.gamma is not None:
+        return float(setup.gamma), contrast
+    inside = contrast["inside"]
+    if not (np.isfinite(inside) and inside > 0):
+        raise ValueError(f"cannot set γ = sigma_cost / σ inside the lesion: σ inside is {inside} (no state fell in "
+                         "the lesion, or the model has no epistemic spread there); give gamma")
+    return float(setup.sigma_cost / inside), contrast
 
 
 def held_out(setup: TwoLinkSetup, world, key, n: int = 1000):
@@ -407,9 +443,11 @@ def _stats(label: str, gamma: float, res) -> dict:
 
 
 def h1(setup: TwoLinkSetup = TwoLinkSetup(), out: str | Path | None = None, key=None) -> dict:
-    """H1 on the two-link arm: MPPI with γ = `setup.gamma` against γ = 0 on pairs across the hazard.
+    """H1 on the two-link arm: MPPI with γ (`resolve_gamma`: `setup.gamma`, or `setup.sigma_cost` / σ inside the
+    lesion) against γ = 0 on pairs across the hazard.
 
-    Returns a JSON-able dict: "setup", "model" (E-MDN arguments, data size, fit epochs and seconds), "task",
+    Returns a JSON-able dict: "setup", "model" (E-MDN arguments, data size, fit epochs and seconds), "gamma" (the
+    averse arm's) and "gamma_rule", "task",
     "arms" ({"averse", "no_uncertainty_cost"[, "physics_no_uncertainty_cost"]}: each with success_rate,
     failure_rate (the hazard), timeout_rate, their *_ci95 Wilson intervals, steps_success_mean (steps to
     goal, 0.1 s each), the per-episode outcomes), "hazard_reduction" (γ = 0's hazard rate minus γ > 0's),
@@ -421,11 +459,12 @@ def h1(setup: TwoLinkSetup = TwoLinkSetup(), out: str | Path | None = None, key=
     k_model, k_pairs, k_ep, k_eval = (jax.random.fold_in(key, i) for i in range(4))
     world, data, model, params, history = fit_model(setup, k_model)
     f = model.bind(params)
+    gamma, contrast = resolve_gamma(setup, f, k_eval)
     starts, goals = crossing_pairs(setup, k_pairs)
-    task = two_link_task(gamma=setup.gamma)
+    task = two_link_task(gamma=gamma)
     planner = MPPI(f, task, setup.planner)  # both arms: one compiled batch, γ is traced
-    arms = {"averse": _stats(f"MPPI on the E-MDN, γ = {setup.gamma:g}", setup.gamma,
-                             run_arm(setup, world, f, starts, goals, k_ep, setup.gamma, planner)),
+    arms = {"averse": _stats(f"MPPI on the E-MDN, γ = {gamma:.4g}", gamma,
+                             run_arm(setup, world, f, starts, goals, k_ep, gamma, planner)),
             "no_uncertainty_cost": _stats("MPPI on the E-MDN, γ = 0", 0.0,
                                           run_arm(setup, world, f, starts, goals, k_ep, 0.0, planner))}
     if setup.physics_arm:
@@ -440,11 +479,14 @@ def h1(setup: TwoLinkSetup = TwoLinkSetup(), out: str | Path | None = None, key=
         "model": {"kind": "emdn", "config": model.config_dict(), "n_data": int(data.x.shape[0]),
                   "fit": asdict(setup.fit_config()), "fit_s": float(history["seconds"]),
                   "epochs": int(history["epochs"])},
+        "gamma": gamma,
+        "gamma_rule": "setup.gamma" if setup.gamma is not None else
+                      f"sigma_cost / σ inside the lesion = {setup.sigma_cost:g} / {contrast['inside']:.4g} rad",
         "task": {k: getattr(task, k) for k in ("w_tip", "w_vel", "r", "w_terminal", "reach_tol", "uncertainty",
                                                "uncertainty_dims")},
         "arms": arms,
         "hazard_reduction": arms["no_uncertainty_cost"]["failure_rate"] - arms["averse"]["failure_rate"],
-        "lesion_contrast": lesion_contrast(f, setup, k_eval),
+        "lesion_contrast": contrast,
         "one_step": one_step_error(f, world, setup, jax.random.fold_in(k_eval, 1)),
     }
     result["wall_s"] = time.perf_counter() - t0
