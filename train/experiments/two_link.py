@@ -10,8 +10,8 @@ push world's H1: success (end-effector within the task's `reach_tol` = 5 cm of t
 (failure) rates over the episodes, with 95 % Wilson intervals. Optionally a third arm plans γ = 0 on the
 true physics (`MJXWorld.forward_model()`): it separates what the task and planner do from what the model does.
 
-The settings (`TwoLinkSetup` defaults) were tuned on 16 episodes; what was measured is in the comments at
-the numbers. `fmplan two-link` runs it.
+The settings (`TwoLinkSetup` defaults) were tuned on 16 episodes, γ's rule checked at 64; what was measured is in
+the comments at the numbers. `fmplan two-link` runs it.
 """
 
 from __future__ import annotations
