@@ -176,31 +176,42 @@ class MPPIInfo(NamedTuple):
     controls: Array
 
 
+LIMITS = {  # MPPIParams field -> (low, high, low_open, high_open, what), the table every planner has (`Planner.LIMITS`)
+    "temperature": (0.0, math.inf, True, True, "the temperature λ"),
+    "adapt": (0.0, 1.0, False, False, "the temperature adaptation δ"),
+    "noise_std": (0.0, math.inf, True, True, "the std of the control noise"),
+}
+
+
+def _span(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
+    if hi == math.inf:
+        return f"{'>' if lo_open else '>='} {lo:g}"
+    return f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+
 def check_params(params: MPPIParams) -> None:
-    """Refuse concrete parameters that would silently corrupt a plan: λ ≤ 0, δ outside [0, 1], noise ≤ 0,
-    or any non-finite value. Traced values pass (they are checked where they are made, e.g. by the sweep)."""
-    for name in ("temperature", "adapt", "noise_std"):
+    """Refuse concrete parameters that would silently corrupt a plan: outside `LIMITS` (λ ≤ 0, δ outside [0, 1],
+    noise ≤ 0) or non-finite. Traced values pass (they are checked where they are made, e.g. by the sweep)."""
+    for name, (lo, hi, lo_open, hi_open, what) in LIMITS.items():
         v = getattr(params, name)
         if not is_concrete(v):
             continue
         a = np.asarray(v, np.float64)
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"MPPIParams.{name} must be finite, got {a}")
-        if name == "adapt" and not np.all((a >= 0) & (a <= 1)):
-            raise ValueError(f"MPPIParams.adapt (δ) must be in [0, 1], got {a}")
-        if name != "adapt" and not np.all(a > 0):
-            raise ValueError(f"MPPIParams.{name} must be > 0, got {a}")
+            raise ValueError(f"MPPIParams.{name} ({what}) must be finite, got {a}")
+        if not np.all((a > lo if lo_open else a >= lo) & (a < hi if hi_open else a <= hi)):
+            raise ValueError(f"MPPIParams.{name} ({what}) must be {_span(lo, hi, lo_open, hi_open)}, got {a}")
 
 
 def params_valid(params: MPPIParams) -> Array:
-    """() bool: the traced twin of `check_params` — λ > 0, noise > 0, δ ∈ [0, 1], all finite. `step_pure`
+    """() bool: the traced twin of `check_params` — every field finite and within `LIMITS`. `step_pure`
     returns a NaN action and NaN costs where it is False (a traced λ ≤ 0 or zero noise would otherwise plan
     greedily or not explore, silently), and `mppi.runner.run_episodes` counts a NaN action as a failure."""
-    lam = jnp.asarray(params.temperature, jnp.float32)
-    delta = jnp.asarray(params.adapt, jnp.float32)
-    std = jnp.asarray(params.noise_std, jnp.float32)
-    return (jnp.all(jnp.isfinite(lam) & (lam > 0)) & jnp.all(jnp.isfinite(std) & (std > 0))
-            & jnp.all(jnp.isfinite(delta) & (delta >= 0) & (delta <= 1)))
+    ok = jnp.asarray(True)
+    for name, (lo, hi, lo_open, hi_open, _) in LIMITS.items():
+        a = jnp.asarray(getattr(params, name), jnp.float32)
+        ok &= jnp.all(jnp.isfinite(a) & ((a > lo) if lo_open else (a >= lo)) & ((a < hi) if hi_open else (a <= hi)))
+    return ok
 
 
 def adapt_temperature(lam: Array, best: Array, prev_best: Array, delta: Array) -> Array:
@@ -234,6 +245,9 @@ class MPPI:
     `u, state, info = planner.step(state, x, params=None)`. `step` takes one state; vmap it (or use
     `mppi.runner`) for batches. It is jitted and pure: the same state and x give the same action.
     """
+
+    Params = MPPIParams
+    LIMITS = LIMITS  # what `check_params` refuses, as every planner's (train.sweep reads it)
 
     def __init__(self, model: Callable, task: Task | Callable, *args, config: MPPIConfig | None = None,
                  sample_fn: Callable | None = None, **task_fields):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from train.cli import main
-from train.sweep import (PUSH_PARAMS, episodes_fn, grid_table, impedance_target, parse_param, push_limits, push_params,
+from train.sweep import (episodes_fn, grid_table, impedance_target, parse_param, push_limits, push_params,
                          random_table, rows, run_sweep)
 
 KNOWN = ["gamma", "temperature"]
@@ -51,11 +51,13 @@ def test_grid_is_the_cartesian_product_and_random_stays_in_range():
 def test_push_params_name_fields_of_the_planner_params_or_the_task_cost_params():
     from mppi import CostParams, MPPIParams
 
-    for name, (tree, field, how) in PUSH_PARAMS.items():
+    names = push_params("mppi")
+    assert set(names) == {"gamma", "q_scale", "r_scale", "temperature", "lambda", "adapt", "delta", "noise", "noise_std"}
+    for name, (tree, field, how) in names.items():
         fields = {"planner": MPPIParams._fields, "cost": CostParams._fields}[tree]
         assert field in fields and how in ("set", "scale"), name
     # γ, Q and R are the task's (swept in its cost pytree), λ, δ and the noise the planner's
-    assert {n for n, (t, _, _) in PUSH_PARAMS.items() if t == "cost"} == {"gamma", "q_scale", "r_scale"}
+    assert {n for n, (t, _, _) in names.items() if t == "cost"} == {"gamma", "q_scale", "r_scale"}
 
 
 def test_every_planner_sweeps_each_of_its_traced_params():

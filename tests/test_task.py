@@ -343,16 +343,16 @@ def test_step_refuses_concrete_bad_planner_params(planner4):
     good = planner4.default_params()
     assert isinstance(good, MPPIParams) and good._fields == ("temperature", "adapt", "noise_std")
     for bad, message in (
-        (good._replace(temperature=jnp.float32(-1.0)), "MPPIParams.temperature must be > 0"),
-        (good._replace(temperature=jnp.float32(0.0)), "MPPIParams.temperature must be > 0"),
-        (good._replace(noise_std=jnp.zeros(2)), "MPPIParams.noise_std must be > 0"),
-        (good._replace(adapt=jnp.float32(1.5)), r"MPPIParams.adapt \(δ\) must be in \[0, 1\]"),
-        (good._replace(temperature=jnp.float32(jnp.nan)), "MPPIParams.temperature must be finite"),
+        (good._replace(temperature=jnp.float32(-1.0)), r"MPPIParams.temperature \(the temperature λ\) must be > 0"),
+        (good._replace(temperature=jnp.float32(0.0)), r"MPPIParams.temperature \(the temperature λ\) must be > 0"),
+        (good._replace(noise_std=jnp.zeros(2)), r"MPPIParams.noise_std \(the std of the control noise\) must be > 0"),
+        (good._replace(adapt=jnp.float32(1.5)), r"MPPIParams.adapt \(the temperature adaptation δ\) must be in \[0, 1\]"),
+        (good._replace(temperature=jnp.float32(jnp.nan)), r"MPPIParams.temperature \(the temperature λ\) must be finite"),
     ):
         with pytest.raises(ValueError, match=message):
             planner4.step(state, x, bad)
         with pytest.raises(ValueError, match=message):
             planner4.init(jax.random.key(0), params=bad)
-    with pytest.raises(ValueError, match="MPPIParams.temperature must be > 0"):
+    with pytest.raises(ValueError, match=r"MPPIParams.temperature \(the temperature λ\) must be > 0"):
         run_episodes(world4, planner4, STARTS, GOALS, jax.random.key(0), M,
                      params=good._replace(temperature=jnp.float32(-1.0)))

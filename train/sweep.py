@@ -318,12 +318,6 @@ def _edges(v: Sequence[float]) -> np.ndarray:
 # ------------------------------------------------------------------------------------------------
 PUSH_COST_PARAMS = {"gamma": ("cost", "gamma", "set"), "q_scale": ("cost", "q", "scale"), "r_scale": ("cost", "r", "scale")}
 PUSH_ALIASES = {"lambda": "temperature", "delta": "adapt", "noise": "noise_std"}  # sweep name -> params field
-PUSH_PARAMS = {  # sweep name -> (pytree, field, how the value applies): MPPI's MPPIParams or the task's CostParams
-    **PUSH_COST_PARAMS, "temperature": ("planner", "temperature", "set"),
-    "lambda": ("planner", "temperature", "set"), "adapt": ("planner", "adapt", "set"),
-    "delta": ("planner", "adapt", "set"), "noise": ("planner", "noise_std", "set"),
-    "noise_std": ("planner", "noise_std", "set"),
-}
 PUSH_SHAPES = ("samples", "horizon")
 IMPEDANCE_PARAMS = {"k_free": "k_free", "k_max": "k_max", "slope": "slope", "centre": "centre", "novelty": "novelty_p"}
 IMPEDANCE_SHAPES = ("capacity",)
@@ -350,15 +344,11 @@ class Limit:
         return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
 
 
-# what the planner and the task accept (mppi.mppi.check_params, mppi.task.CostParams); a traced value outside
-# these would not be refused inside the compiled sweep (MPPI makes NaN actions of a bad λ or noise: a failure)
-PUSH_LIMITS = {
+# what the task accepts (mppi.task.CostParams); the planner's own are its class's `LIMITS` (`push_limits`). A traced
+# value outside these would not be refused inside the compiled sweep (a planner makes NaN actions of a bad λ or
+# noise: a failure)
+COST_LIMITS = {
     "gamma": Limit(0.0, low_open=False, what="the uncertainty weight γ"),
-    "temperature": Limit(0.0, what="MPPI's temperature λ"), "lambda": Limit(0.0, what="MPPI's temperature λ"),
-    "adapt": Limit(0.0, 1.0, False, False, "the temperature adaptation δ"),
-    "delta": Limit(0.0, 1.0, False, False, "the temperature adaptation δ"),
-    "noise": Limit(0.0, what="the std of MPPI's control noise"),
-    "noise_std": Limit(0.0, what="the std of MPPI's control noise"),
     "q_scale": Limit(0.0, low_open=False, what="the scale of the state cost Q"),
     "r_scale": Limit(0.0, low_open=False, what="the scale of the action cost R"),
 }
@@ -376,8 +366,6 @@ def push_params(planner: str = "mppi") -> dict:
     """The push sweep's names for planner `planner` (`mppi.tune.planner_classes`: mppi, kmppi, cem, icem, ps,
     smppi): {name: (pytree, field, "set" | "scale")} — the task's γ and Q/R scales, every field of the planner's
     traced params (e.g. cem: noise_std, smoothing, elite_fraction) and the aliases lambda, delta, noise."""
-    if planner == "mppi":
-        return dict(PUSH_PARAMS)
     fields = _planner_class(planner).Params._fields
     out = {**PUSH_COST_PARAMS, **{f: ("planner", f, "set") for f in fields}}
     out.update({a: ("planner", f, "set") for a, f in PUSH_ALIASES.items() if f in fields})
@@ -387,10 +375,8 @@ def push_params(planner: str = "mppi") -> dict:
 def push_limits(planner: str = "mppi") -> dict:
     """{name: `Limit`} of `push_params(planner)`: the task's, and the planner's own `LIMITS` (what its
     `check_params` refuses)."""
-    if planner == "mppi":
-        return dict(PUSH_LIMITS)
     cls = _planner_class(planner)
-    out = {n: PUSH_LIMITS[n] for n in PUSH_COST_PARAMS}
+    out = dict(COST_LIMITS)
     for name, (_, field, _) in push_params(planner).items():
         if name not in out:
             lo, hi, lo_open, hi_open, what = cls.LIMITS[field]
@@ -433,7 +419,7 @@ def check_table(table: Mapping[str, np.ndarray], target: str, defaults: Mapping[
                 k_bounds: tuple[float, float] | None = None, planner: str = "mppi") -> None:
     """Refuse, before a sweep starts, values that the planner or controller does not accept.
 
-    table: {name: (P,)} of `target` "push" or "impedance" (`PUSH_LIMITS` / `IMPEDANCE_LIMITS`): every value
+    table: {name: (P,)} of `target` "push" or "impedance" (`push_limits(planner)` / `IMPEDANCE_LIMITS`): every value
     must be finite, representable in float32 (it is swept as float32) and within its limit there. Impedance
     also needs K_free <= K_max row by row (an unswept one taken from `defaults`) and both within `k_bounds`
     (the controller's hard clip; a value outside would be clipped, so rows would silently repeat).
