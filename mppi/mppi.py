@@ -183,7 +183,8 @@ LIMITS = {  # MPPIParams field -> (low, high, low_open, high_open, what), the ta
 }
 
 
-def _span(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
+def limit_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
+    """A `LIMITS` entry's range as an error message says it: "> 0", ">= 0" or "in [0, 1]"."""
     if hi == math.inf:
         return f"{'>' if lo_open else '>='} {lo:g}"
     return f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
@@ -200,7 +201,7 @@ def check_params(params: MPPIParams) -> None:
         if not np.all(np.isfinite(a)):
             raise ValueError(f"MPPIParams.{name} ({what}) must be finite, got {a}")
         if not np.all((a > lo if lo_open else a >= lo) & (a < hi if hi_open else a <= hi)):
-            raise ValueError(f"MPPIParams.{name} ({what}) must be {_span(lo, hi, lo_open, hi_open)}, got {a}")
+            raise ValueError(f"MPPIParams.{name} ({what}) must be {limit_text(lo, hi, lo_open, hi_open)}, got {a}")
 
 
 def params_valid(params: MPPIParams) -> Array:

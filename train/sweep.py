@@ -339,9 +339,9 @@ class Limit:
         return lo and hi
 
     def text(self) -> str:
-        if self.high == math.inf:
-            return f"{'>' if self.low_open else '>='} {self.low:g}"
-        return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+        from mppi.mppi import limit_text
+
+        return limit_text(self.low, self.high, self.low_open, self.high_open)
 
 
 # what the task accepts (mppi.task.CostParams); the planner's own are its class's `LIMITS` (`push_limits`). A traced
