@@ -38,6 +38,29 @@ class Bounds(NamedTuple):
     periodic: bool
 
 
+def in_limits(a, lo: float, hi: float, lo_open: bool, hi_open: bool):
+    """Elementwise lo < a < hi (≤ at a closed end) for a NumPy or JAX array (or a float): one entry of a planner's
+    `LIMITS` table, {params field: (lo, hi, lo_open, hi_open, what)}."""
+    return ((a > lo) if lo_open else (a >= lo)) & ((a < hi) if hi_open else (a <= hi))
+
+
+def limits_valid(params, limits: dict) -> Array:
+    """() bool: every field of `params` named in `limits` finite and `in_limits` (as float32) — the traced check of
+    a planner's parameters (a decision with invalid ones returns NaN)."""
+    ok = jnp.asarray(True)
+    for name, (lo, hi, lo_open, hi_open, _) in limits.items():
+        a = jnp.asarray(getattr(params, name), jnp.float32)
+        ok &= jnp.all(jnp.isfinite(a) & in_limits(a, lo, hi, lo_open, hi_open))
+    return ok
+
+
+def limit_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
+    """A `LIMITS` entry's range as an error message says it: "> 0", ">= 0" or "in [0, 1]"."""
+    if hi == float("inf"):
+        return f"{'>' if lo_open else '>='} {lo:g}"
+    return f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+
 def task_bounds(task: Task) -> Bounds:
     """The `Bounds` of a task (float32)."""
     du = task.action_dim

@@ -183,13 +183,6 @@ LIMITS = {  # MPPIParams field -> (low, high, low_open, high_open, what), the ta
 }
 
 
-def limit_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
-    """A `LIMITS` entry's range as an error message says it: "> 0", ">= 0" or "in [0, 1]"."""
-    if hi == math.inf:
-        return f"{'>' if lo_open else '>='} {lo:g}"
-    return f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
-
-
 def check_params(params: MPPIParams) -> None:
     """Refuse concrete parameters that would silently corrupt a plan: outside `LIMITS` (λ ≤ 0, δ outside [0, 1],
     noise ≤ 0) or non-finite. Traced values pass (they are checked where they are made, e.g. by the sweep)."""
@@ -200,19 +193,15 @@ def check_params(params: MPPIParams) -> None:
         a = np.asarray(v, np.float64)
         if not np.all(np.isfinite(a)):
             raise ValueError(f"MPPIParams.{name} ({what}) must be finite, got {a}")
-        if not np.all((a > lo if lo_open else a >= lo) & (a < hi if hi_open else a <= hi)):
-            raise ValueError(f"MPPIParams.{name} ({what}) must be {limit_text(lo, hi, lo_open, hi_open)}, got {a}")
+        if not np.all(core.in_limits(a, lo, hi, lo_open, hi_open)):
+            raise ValueError(f"MPPIParams.{name} ({what}) must be {core.limit_text(lo, hi, lo_open, hi_open)}, got {a}")
 
 
 def params_valid(params: MPPIParams) -> Array:
     """() bool: the traced twin of `check_params` — every field finite and within `LIMITS`. `step_pure`
     returns a NaN action and NaN costs where it is False (a traced λ ≤ 0 or zero noise would otherwise plan
     greedily or not explore, silently), and `mppi.runner.run_episodes` counts a NaN action as a failure."""
-    ok = jnp.asarray(True)
-    for name, (lo, hi, lo_open, hi_open, _) in LIMITS.items():
-        a = jnp.asarray(getattr(params, name), jnp.float32)
-        ok &= jnp.all(jnp.isfinite(a) & ((a > lo) if lo_open else (a >= lo)) & ((a < hi) if hi_open else (a <= hi)))
-    return ok
+    return core.limits_valid(params, LIMITS)
 
 
 def adapt_temperature(lam: Array, best: Array, prev_best: Array, delta: Array) -> Array:

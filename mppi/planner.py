@@ -173,18 +173,14 @@ class SamplingPlanner:
             if not is_concrete(v):
                 continue
             a = np.asarray(v, np.float64)
-            ok = np.all(np.isfinite(a)) and np.all(a > lo if lo_open else a >= lo) and np.all(a < hi if hi_open else a <= hi)
+            ok = np.all(np.isfinite(a)) and np.all(core.in_limits(a, lo, hi, lo_open, hi_open))
             if not ok:
                 span = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
                 raise ValueError(f"{self.Params.__name__}.{name} ({what}) must be finite and in {span}, got {a}")
 
     def params_valid(self, params) -> Array:
         """() bool, the traced twin of `check_params`: a decision with invalid traced params returns NaN."""
-        ok = jnp.asarray(True)
-        for name, (lo, hi, lo_open, hi_open, _) in self.LIMITS.items():
-            a = jnp.asarray(getattr(params, name), jnp.float32)
-            ok &= jnp.all(jnp.isfinite(a) & ((a > lo) if lo_open else (a >= lo)) & ((a < hi) if hi_open else (a <= hi)))
-        return ok
+        return core.limits_valid(params, self.LIMITS)
 
     def default_cost(self, goal: Array | None = None) -> Any:
         """The task's cost parameters with their defaults (and `goal` (dx,) if given)."""

@@ -334,12 +334,12 @@ class Limit:
     what: str = ""
 
     def ok(self, v: float) -> bool:
-        lo = v > self.low if self.low_open else v >= self.low
-        hi = v < self.high if self.high_open else v <= self.high
-        return lo and hi
+        from mppi.core import in_limits
+
+        return bool(in_limits(v, self.low, self.high, self.low_open, self.high_open))
 
     def text(self) -> str:
-        from mppi.mppi import limit_text
+        from mppi.core import limit_text
 
         return limit_text(self.low, self.high, self.low_open, self.high_open)
 
