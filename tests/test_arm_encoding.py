@@ -206,7 +206,7 @@ def test_fitted_refuses_wrong_shapes():
            Dataset(d.x, d.u[:N // 2], d.x_next), Dataset(d.x, d.u, d.x_next[:N // 2]),
            Dataset(d.x[0], d.u[0], d.x_next[0])]
     for data in bad:
-        with pytest.raises(ValueError, match="data must be x"):
+        with pytest.raises(ValueError, match=r"dataset(\.x|\.u)? (must have shape|shapes disagree)"):
             ArmEncoding.fitted(data, basis="linear")
 
 

@@ -140,11 +140,9 @@ class ArmEncoding:
         enc = cls(**{**kw, "basis": "none"})
         if not (np.isfinite(ridge) and ridge >= 0):
             raise ValueError(f"ridge must be >= 0 and finite, got {ridge}")
-        x, u, xn = (np.asarray(a, np.float32) for a in (data.x, data.u, data.x_next))
-        if x.ndim != 2 or x.shape[1] != 4 or xn.shape != x.shape or u.shape != (len(x), 2):
-            raise ValueError(f"data must be x (n, 4), u (n, 2), x_next (n, 4), got {x.shape}, {u.shape}, {xn.shape}")
-        if not all(np.all(np.isfinite(a)) for a in (x, u, xn)):
-            raise ValueError("data must be finite")
+        from train.emdn import check_dataset
+
+        x, u, xn = check_dataset(data, 4, 2)  # float32 (n, 4), (n, 2), (n, 4), finite, n >= 1
         basis = kw.get("basis", "none")
         k = basis_size(basis)
         if k == 0:
