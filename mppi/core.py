@@ -10,7 +10,13 @@ every planner built on them jits, vmaps and differentiates.
 `Planner` is the protocol that the episode runner (`mppi.runner`) and Algorithm 2's waypoint follower
 read: `task`, `config.horizon`, `default_params()`, `default_cost()`, `check_params(params)`,
 `init(key, params=, cost=)` and `step_pure(state, x, params) -> (u, state, info)`, the state a NamedTuple
-with a `cost` field and the info one with `best_cost` and `iterations`.
+with a `cost` field and the info one with `best_cost`, `iterations` and `fallback`.
+
+A decision never returns a non-finite action. Where it cannot plan — traced parameters that `check_params`
+would refuse (a jitted or vmapped step cannot raise), a non-finite state, no finite sampled cost, or a plan
+that came out non-finite — it acts on the plan its state holds (the previous plan shifted by one step, or
+`u_init` at every step before the first decision) and says why in `info.fallback`, one of the `FALLBACK_*`
+codes below (`fallback_code`, `keep_plan`: a `jnp.where` on the final plan, no extra rollout).
 """
 
 from __future__ import annotations
@@ -26,6 +32,14 @@ from mppi.task import Task
 
 BIG_COST = 1e30  # cost given to a rollout whose cost is NaN/inf, so that it gets no weight and is no elite
 SIGMA_AT = ("predicted", "input")
+
+# Why a decision acted on its state's plan instead of its own (`info.fallback`, () int32; the first that applies):
+FALLBACK_NONE = 0    # the planner's own plan
+FALLBACK_PARAMS = 1  # traced parameters outside the planner's `LIMITS` or non-finite (what `check_params` refuses)
+FALLBACK_STATE = 2   # the state x is not finite
+FALLBACK_COSTS = 3   # no finite sampled cost in the decision's last iteration (every cost NaN/+inf, or a −inf best)
+FALLBACK_PLAN = 4    # the plan came out non-finite although the above were fine
+FALLBACK_REASONS = ("none", "params", "state", "costs", "plan")  # the names of the codes, by code
 
 
 class Bounds(NamedTuple):
@@ -46,12 +60,37 @@ def in_limits(a, lo: float, hi: float, lo_open: bool, hi_open: bool):
 
 def limits_valid(params, limits: dict) -> Array:
     """() bool: every field of `params` named in `limits` finite and `in_limits` (as float32) — the traced check of
-    a planner's parameters (a decision with invalid ones returns NaN)."""
+    a planner's parameters (a decision with invalid ones falls back: `FALLBACK_PARAMS`)."""
     ok = jnp.asarray(True)
     for name, (lo, hi, lo_open, hi_open, _) in limits.items():
         a = jnp.asarray(getattr(params, name), jnp.float32)
         ok &= jnp.all(jnp.isfinite(a) & in_limits(a, lo, hi, lo_open, hi_open))
     return ok
+
+
+def fallback_code(params_ok: Array, x: Array, best_cost: Array, plan: Any) -> Array:
+    """() int32: the `FALLBACK_*` code of one decision, the first of its reasons that applies.
+
+    Args:
+      params_ok: () bool, the planner's `params_valid(params)` (`limits_valid`).
+      x: (dx,) the state decided from.
+      best_cost: () the best sampled cost of the last iteration (`rollout_costs` maps NaN/inf to ±`BIG_COST`).
+      plan: a pytree of the arrays the decision keeps (the controls acted on, the next plan).
+    """
+    finite_plan = jnp.asarray(True)
+    for leaf in jax.tree_util.tree_leaves(plan):
+        finite_plan &= jnp.all(jnp.isfinite(leaf))
+    code = jnp.where(finite_plan, FALLBACK_NONE, FALLBACK_PLAN)
+    code = jnp.where(jnp.abs(best_cost) < BIG_COST / 2, code, FALLBACK_COSTS)
+    code = jnp.where(jnp.all(jnp.isfinite(x)), code, FALLBACK_STATE)
+    return jnp.where(params_ok, code, FALLBACK_PARAMS).astype(jnp.int32)
+
+
+def keep_plan(code: Array, planned: Any, held: Any) -> Any:
+    """`planned` where `code` is `FALLBACK_NONE`, else `held` (the plan the state holds): pytrees of the same
+    structure, selected leaf by leaf with one `jnp.where` on the scalar code each."""
+    keep = code == FALLBACK_NONE
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), planned, held)
 
 
 def limit_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:

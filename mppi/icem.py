@@ -77,6 +77,11 @@ class ICEM(SamplingPlanner):
     def shift_extra(self, extra, knots):
         return self.recentre(self.shift_knots(extra))
 
+    def held_plan(self, state: PlannerState) -> Array:
+        """The first kept elite (the cheapest plan of the last decision, shifted; the plan acted on), or the
+        mean when none is kept."""
+        return state.extra[0] if self.config.kept else state.mean
+
     def start(self, state: PlannerState, params: ICEMParams):
         var = jnp.broadcast_to(jnp.asarray(params.noise_std, jnp.float32) ** 2, state.mean.shape)
         best = jnp.asarray(jnp.inf, jnp.float32)

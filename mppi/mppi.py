@@ -163,9 +163,11 @@ class MPPIState(NamedTuple):
 
 
 class MPPIInfo(NamedTuple):
-    """What one decision did. best_cost/mean_cost: () of the last iteration's samples; iterations: () int;
-    temperature: () final λ; best_history/temperature_history: (P,) per iteration (NaN after an early stop);
-    controls: (T, du) the optimised sequence before the shift (its first row is the returned action)."""
+    """What one decision did. best_cost/mean_cost: () of the last iteration's samples (NaN on a fallback);
+    iterations: () int; temperature: () final λ (the state's on a fallback); best_history/temperature_history:
+    (P,) per iteration (NaN after an early stop); controls: (T, du) the sequence acted on, before the shift (its
+    first row is the returned action); fallback: () int32, `mppi.core.FALLBACK_NONE` (0) or why the decision
+    acted on the state's sequence instead (`mppi.core.FALLBACK_*`)."""
 
     best_cost: Array
     mean_cost: Array
@@ -174,6 +176,7 @@ class MPPIInfo(NamedTuple):
     best_history: Array
     temperature_history: Array
     controls: Array
+    fallback: Array
 
 
 LIMITS = {  # MPPIParams field -> (low, high, low_open, high_open, what), the table every planner has (`Planner.LIMITS`)
@@ -198,9 +201,9 @@ def check_params(params: MPPIParams) -> None:
 
 
 def params_valid(params: MPPIParams) -> Array:
-    """() bool: the traced twin of `check_params` — every field finite and within `LIMITS`. `step_pure`
-    returns a NaN action and NaN costs where it is False (a traced λ ≤ 0 or zero noise would otherwise plan
-    greedily or not explore, silently), and `mppi.runner.run_episodes` counts a NaN action as a failure."""
+    """() bool: the traced twin of `check_params` — every field finite and within `LIMITS`. Where it is False
+    `step_pure` falls back (`mppi.core.FALLBACK_PARAMS`: the warm-start sequence's first action, NaN costs) —
+    a traced λ ≤ 0 or zero noise would otherwise plan greedily or not explore, silently, or return NaN."""
     return core.limits_valid(params, LIMITS)
 
 
@@ -385,8 +388,10 @@ class MPPI:
 
     def step_pure(self, state: MPPIState, x: Array, params: MPPIParams) -> tuple[Array, MPPIState, MPPIInfo]:
         """One decision from pose x (dx,): (u (du,), new state, info). Pure; jit/vmap/grad-able (grad only
-        with patience = 0). Traced params that `check_params` would refuse (λ ≤ 0, noise ≤ 0, δ ∉ [0, 1],
-        non-finite; see `params_valid`) give a NaN action and NaN best/mean cost: a visibly failed decision."""
+        with patience = 0). The action is always finite: traced params that `check_params` would refuse (λ ≤ 0,
+        noise ≤ 0, δ ∉ [0, 1], non-finite; see `params_valid`), a non-finite x, no finite sampled cost or a
+        non-finite result make the decision act on `state.u` (the previous sequence shifted, or u_init's) with
+        NaN best/mean cost and `info.fallback` the reason (`mppi.core.FALLBACK_*`)."""
         cfg = self.config
         P = cfg.iterations
         x = jnp.asarray(x, jnp.float32)
@@ -426,15 +431,15 @@ class MPPI:
             c0 = (jnp.asarray(0, jnp.int32), state.u, lam0, inf, inf, jnp.asarray(0, jnp.int32), nan, nan)
             iters, u, lam, best, mean, _, bh, lh = lax.while_loop(cond, wl_body, c0)
 
-        # parameters outside what check_params accepts (traced, so not refused): a visibly failed decision
-        ok = params_valid(params)
-        action = jnp.where(ok, u[0], jnp.nan)
-        best, mean = jnp.where(ok, best, jnp.nan), jnp.where(ok, mean, jnp.nan)
-        shifted = core.shift(u, self._u_init)
-        new_state = MPPIState(u=shifted, key=next_key, temperature=lam, cost=state.cost)
+        # bad traced params, state or costs (not refused under jit): act on the warm start, flagged
+        code = core.fallback_code(params_valid(params), x, best, u)
+        u, lam = core.keep_plan(code, (u, lam), (state.u, state.temperature))
+        nan = jnp.asarray(jnp.nan, jnp.float32)
+        best, mean = core.keep_plan(code, (best, mean), (nan, nan))
+        new_state = MPPIState(u=core.shift(u, self._u_init), key=next_key, temperature=lam, cost=state.cost)
         info = MPPIInfo(best_cost=best, mean_cost=mean, iterations=iters, temperature=lam,
-                        best_history=bh, temperature_history=lh, controls=u)
-        return action, new_state, info
+                        best_history=bh, temperature_history=lh, controls=u, fallback=code)
+        return u[0], new_state, info
 
     def step(self, state: MPPIState, x: Array, params: MPPIParams | None = None) -> tuple[Array, MPPIState, MPPIInfo]:
         """Validated, jitted `step_pure`: x (dx,) pose (NaN/inf and wrong shapes rejected when concrete)."""

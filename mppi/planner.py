@@ -115,15 +115,17 @@ class PlannerState(NamedTuple):
 
 
 class PlannerInfo(NamedTuple):
-    """What one decision did. best_cost/mean_cost: () best and mean sampled cost of the last iteration;
-    iterations: () int32 (P); best_history: (P,) best sampled cost per iteration; controls: (T, du) the
-    admissible plan acted on (its first row is the returned action)."""
+    """What one decision did. best_cost/mean_cost: () best and mean sampled cost of the last iteration (NaN on a
+    fallback); iterations: () int32 (P); best_history: (P,) best sampled cost per iteration; controls: (T, du)
+    the admissible plan acted on (its first row is the returned action); fallback: () int32,
+    `mppi.core.FALLBACK_NONE` (0) or why the decision acted on the state's plan (`mppi.core.FALLBACK_*`)."""
 
     best_cost: Array
     mean_cost: Array
     iterations: Array
     best_history: Array
     controls: Array
+    fallback: Array
 
 
 class SamplingPlanner:
@@ -179,7 +181,8 @@ class SamplingPlanner:
                 raise ValueError(f"{self.Params.__name__}.{name} ({what}) must be finite and in {span}, got {a}")
 
     def params_valid(self, params) -> Array:
-        """() bool, the traced twin of `check_params`: a decision with invalid traced params returns NaN."""
+        """() bool, the traced twin of `check_params`: a decision with invalid traced params falls back
+        (`mppi.core.FALLBACK_PARAMS`)."""
         return core.limits_valid(params, self.LIMITS)
 
     def default_cost(self, goal: Array | None = None) -> Any:
@@ -248,6 +251,11 @@ class SamplingPlanner:
         """The extra advanced to the next decision (knots: the knots acted on)."""
         return extra
 
+    def held_plan(self, state: PlannerState) -> Array:
+        """The knots (N, du) that the state's plan acts on — the previous plan shifted, or u_init's before the
+        first decision: what a decision that falls back (`mppi.core.FALLBACK_*`) acts on, as `finish`'s first."""
+        return state.mean
+
     # ------------------------------------------------------------------------------- decisions
     def init(self, key: Array, u_nominal: Array | None = None, goal: Array | None = None, params=None,
              cost: Any = None) -> PlannerState:
@@ -271,7 +279,10 @@ class SamplingPlanner:
     def step_pure(self, state: PlannerState, x: Array, params) -> tuple[Array, PlannerState, PlannerInfo]:
         """One decision from state x (dx,): (u (du,), new state, info). Pure. Keys: (next, iterations,
         outcomes) = split(state.key, 3); iteration p samples with fold_in(iterations key, p); the outcome
-        key is the same for every iteration (common random numbers). Invalid traced params: NaN action."""
+        key is the same for every iteration (common random numbers). The action is always finite: invalid
+        traced params, a non-finite x, no finite sampled cost or a non-finite plan make the decision act on
+        `held_plan(state)` (the state's mean and extra are kept, then shifted), with NaN best/mean cost and
+        `info.fallback` the reason (`mppi.core.FALLBACK_*`)."""
         x = jnp.asarray(x, jnp.float32)
         next_key, key, k_roll = jax.random.split(state.key, 3)
 
@@ -282,13 +293,18 @@ class SamplingPlanner:
         carry, (bh, mh) = lax.scan(body, self.start(state, params), jnp.arange(self.config.iterations))
         act, mean, extra = self.finish(carry, state, params)
         u = self.to_controls(act)
-        ok = self.params_valid(params)
-        action = jnp.where(ok, u[0], jnp.nan)
+        # bad traced params, state or costs (not refused under jit): act on the state's plan, flagged
+        code = core.fallback_code(self.params_valid(params), x, bh[-1], (u, mean, extra))
+        held = self.held_plan(state)
+        act, u, mean, extra = core.keep_plan(code, (act, u, mean, extra),
+                                             (held, self.to_controls(held), state.mean, state.extra))
+        nan = jnp.asarray(jnp.nan, jnp.float32)
+        best, mean_cost = core.keep_plan(code, (bh[-1], mh[-1]), (nan, nan))
         new_state = PlannerState(mean=self.recentre(self.shift_knots(mean)), key=next_key, cost=state.cost,
                                  extra=self.shift_extra(extra, act))
-        info = PlannerInfo(best_cost=jnp.where(ok, bh[-1], jnp.nan), mean_cost=jnp.where(ok, mh[-1], jnp.nan),
-                           iterations=jnp.asarray(self.config.iterations, jnp.int32), best_history=bh, controls=u)
-        return action, new_state, info
+        info = PlannerInfo(best_cost=best, mean_cost=mean_cost, iterations=jnp.asarray(self.config.iterations, jnp.int32),
+                           best_history=bh, controls=u, fallback=code)
+        return u[0], new_state, info
 
     def step(self, state: PlannerState, x: Array, params=None) -> tuple[Array, PlannerState, PlannerInfo]:
         """Validated, jitted `step_pure`: x (dx,) (NaN/inf and wrong shapes refused)."""

@@ -80,6 +80,10 @@ class SMPPI(SamplingPlanner):
         """Unwrapped actions of rates (..., T, du) after the anchor (du,): anchor + cumulative sum."""
         return anchor + jnp.cumsum(rates, axis=-2)
 
+    def held_plan(self, state: PlannerState) -> Array:
+        """The actions (T, du) of the state's rates after its anchor (what a fallback decision acts on)."""
+        return self.actions(state.mean, state.extra)
+
     def shift_knots(self, rates: Array) -> Array:
         return jnp.concatenate([rates[..., 1:, :], jnp.zeros_like(rates[..., :1, :])], axis=-2)
 

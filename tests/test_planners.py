@@ -307,16 +307,17 @@ def test_bad_configs_are_refused_with_a_message(make, match):
         make()
 
 
-def test_bad_params_are_refused_and_traced_ones_fail_visibly(cem):
+def test_bad_params_are_refused_and_traced_ones_fall_back_visibly(cem):
     state = cem.init(jax.random.key(0), goal=GOAL)
     with pytest.raises(ValueError, match="smoothing"):
         cem.step(state, X0, CEMParams(noise_std=jnp.ones(2), smoothing=jnp.float32(1.0),
                                       elite_fraction=jnp.float32(0.1)))
     with pytest.raises(ValueError, match="params must be CEMParams"):
         cem.step(state, X0, MPPI(integrator, reach_task(), MPPIConfig(samples=4, horizon=T)).default_params())
-    u, _, _ = jax.jit(cem.step_pure)(state, jnp.asarray(X0), CEMParams(noise_std=-jnp.ones(2), smoothing=jnp.float32(0),
-                                                                      elite_fraction=jnp.float32(0.1)))
-    assert np.all(np.isnan(np.asarray(u)))
+    u, _, info = jax.jit(cem.step_pure)(state, jnp.asarray(X0), CEMParams(noise_std=-jnp.ones(2), smoothing=jnp.float32(0),
+                                                                         elite_fraction=jnp.float32(0.1)))
+    np.testing.assert_array_equal(np.asarray(u), np.asarray(state.mean[0]))  # the held plan (u_init), flagged
+    assert int(info.fallback) == core.FALLBACK_PARAMS and np.isnan(float(info.best_cost))
     with pytest.raises(ValueError, match="planner must be"):
         run_episodes(integrator, object(), jnp.zeros((1, 2)), jnp.ones((1, 2)), jax.random.key(0), 3)
 
