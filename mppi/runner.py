@@ -5,8 +5,10 @@ the "reality" (e.g. `sims.PushWorld.step` or `sims.MJXWorld.step`, pure and vmap
 resulting state back, for up to `max_steps` steps (`lax.scan`); episodes are `vmap`ped. An episode ends
 (and its state freezes) when the planner's task says the goal is reached (`task.reached(x, goal)`:
 success) or the state has failed (`task.failed(x)`, e.g. the box in a hole, or a non-finite state from
-the world: failure; so is a non-finite action, which a planner's `step_pure` returns for traced parameters that
-its `check_params` would refuse, e.g. λ ≤ 0 in a sweep). Any planner of the family (`mppi.core.Planner`: MPPI,
+the world: failure; so is a non-finite action, which no planner of the family returns). A decision that could
+not plan — traced parameters that the planner's `check_params` would refuse (e.g. λ ≤ 0 in a sweep), no finite
+sampled cost — acts on its previous plan shifted (`info.fallback`, `mppi.core.FALLBACK_*`); the episode goes
+on, and `EpisodeBatch.fallback` / `fallback_steps` record such decisions. Any planner of the family (`mppi.core.Planner`: MPPI,
 CEM, iCEM, predictive sampling, SMPPI) plans the episodes and follows Algorithm 2's waypoints. In Algorithm-2
 mode (an `uncertainty_fn` and
 a `PathConfig` given) each episode first optimises a low-uncertainty path over the task's position
@@ -45,7 +47,9 @@ class EpisodeBatch(NamedTuple):
     per decision; iterations: (E, M) int32 planner iterations per decision; waypoint_index: (E, M + 1)
     int32 current waypoint (0 in Algorithm-1 mode); waypoints: (E, N, 2) or None; path_sigma_sum,
     path_initial_sigma_sum: (E,) Σσ of the optimised path and of the straight line (eq. 3.14), or None;
-    path_iterations: (E,) int32 or None.
+    path_iterations: (E,) int32 or None; fallback: (E, M) int32 the `info.fallback` code of each applied
+    decision (`mppi.core.FALLBACK_*`; 0 after the end); fallback_steps: (E,) int32 applied decisions that fell
+    back (acted on the previous plan, shifted).
     """
 
     states: Array
@@ -60,6 +64,8 @@ class EpisodeBatch(NamedTuple):
     path_sigma_sum: Array | None
     path_initial_sigma_sum: Array | None
     path_iterations: Array | None
+    fallback: Array
+    fallback_steps: Array
 
 
 class EpisodeResult(NamedTuple):
@@ -165,16 +171,17 @@ def make_episode(
             x_next = world_step(x, u) if replay is None else replay[m + 1]
             x_next = jnp.where(done, x, jnp.asarray(x_next, jnp.float32))
             new_state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state, new_state)
-            bad = (ended(x_next) | ~jnp.all(jnp.isfinite(u))) & ~done  # a NaN action: the planner failed
+            bad = (ended(x_next) | ~jnp.all(jnp.isfinite(u))) & ~done  # a NaN action (outside the family): failed
             hit = jnp.asarray(task.reached(x_next, goal), bool) & ~done & ~bad
             if alg2:
                 idx = jnp.where(done, idx, advance_waypoint(x_next[pos], wp, idx, waypoint_tol))
-            out = (x_next, jnp.where(done, jnp.nan, u), info.best_cost, info.iterations, idx)
+            code = jnp.where(done, 0, jnp.asarray(info.fallback, jnp.int32))
+            out = (x_next, jnp.where(done, jnp.nan, u), info.best_cost, info.iterations, idx, code)
             carry = (x_next, new_state, idx, success | hit, failed | bad, steps + (~done).astype(jnp.int32))
             return carry, out
 
         c0 = (start, state0, idx0, success0, failed0, jnp.asarray(0, jnp.int32))
-        (_, _, _, success, failed, steps), (xs, us, best, iters, idxs) = lax.scan(body, c0, jnp.arange(M))
+        (_, _, _, success, failed, steps), (xs, us, best, iters, idxs, codes) = lax.scan(body, c0, jnp.arange(M))
         return EpisodeBatch(
             states=jnp.concatenate([start[None], xs], axis=0),
             actions=us,
@@ -188,6 +195,8 @@ def make_episode(
             path_sigma_sum=None if pinfo is None else pinfo.sigma_sum,
             path_initial_sigma_sum=None if pinfo is None else pinfo.initial_sigma_sum,
             path_iterations=None if pinfo is None else pinfo.iterations,
+            fallback=codes,
+            fallback_steps=jnp.sum(codes != 0).astype(jnp.int32),
         )
 
     return episode
@@ -294,8 +303,10 @@ def summarize(result: EpisodeBatch | EpisodeResult) -> dict:
 
     episodes; success_rate, failure_rate, timeout_rate (fractions of all episodes; they sum to 1);
     steps_mean (steps applied, over all episodes); steps_success_mean (over the successful ones; NaN if
-    none); iterations_per_step (planner iterations per applied step). For an `EpisodeResult` also its
-    timings (s): compile_time_s, wall_time_s, planning_time_s, planning_time_per_step_s.
+    none); iterations_per_step (planner iterations per applied step); fallback_steps (applied decisions that
+    fell back, `EpisodeBatch.fallback_steps` summed over the episodes: int); fallback_rate (their fraction of
+    the applied steps; NaN if none). For an `EpisodeResult` also its timings (s): compile_time_s, wall_time_s,
+    planning_time_s, planning_time_per_step_s.
     """
     success = np.asarray(result.success)
     failed = np.asarray(result.failed)
@@ -311,6 +322,8 @@ def summarize(result: EpisodeBatch | EpisodeResult) -> dict:
         "steps_mean": float(steps.mean()),
         "steps_success_mean": float(steps[success].mean()) if success.any() else float("nan"),
         "iterations_per_step": float(iters[applied].mean()) if applied.any() else float("nan"),
+        "fallback_steps": int(np.sum(result.fallback_steps)),
+        "fallback_rate": float(np.sum(result.fallback_steps) / steps.sum()) if steps.sum() else float("nan"),
     }
     if isinstance(result, EpisodeResult):
         out.update(compile_time_s=float(result.compile_time_s), wall_time_s=float(result.wall_time_s),

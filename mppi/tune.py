@@ -7,7 +7,8 @@ a batch of closed-loop episodes (`mppi.runner.make_episode_batch`) and their sco
 .. math:: \\text{score} = \\text{success} − \\text{failure} − 0.1 · \\overline{\\text{steps}} / M
 
 (rates over the episodes; mean steps applied over all episodes, M the step cap: among equal rates, the
-faster wins). It is pure, so a whole population of parameter sets is one vmapped, compiled call (the
+faster wins); NaN, never the best, for a parameter set that the planner refuses (its decisions fall back,
+`mppi.core.FALLBACK_PARAMS`). It is pure, so a whole population of parameter sets is one vmapped, compiled call (the
 `sweep` argument: `train.sweep.run_sweep` from the CLI, which shards it over devices; `vmapped` here).
 
 `tune(objective, space, key, method=...)` searches `space` {name: (low, high)}:
@@ -30,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mppi.core import check_planner
+from mppi.core import FALLBACK_PARAMS, check_planner
 from mppi.runner import make_episode_batch
 
 METHODS = ("random", "grid", "cmaes")
@@ -67,8 +68,9 @@ def episodes_objective(world_step: Callable, planner, starts, goals, key, max_st
         res = batch(starts, goals, keys, trees["params"], trees["cost"])
         succ, fail = jnp.mean(res.success.astype(jnp.float32)), jnp.mean(res.failed.astype(jnp.float32))
         steps = jnp.mean(res.steps.astype(jnp.float32))
-        return {"score": succ - fail - 0.1 * steps / max_steps, "success_rate": succ, "failure_rate": fail,
-                "steps_mean": steps}
+        invalid = jnp.any(res.fallback == FALLBACK_PARAMS)  # the planner refuses these values
+        score = jnp.where(invalid, jnp.nan, succ - fail - 0.1 * steps / max_steps)
+        return {"score": score, "success_rate": succ, "failure_rate": fail, "steps_mean": steps}
 
     return fn
 

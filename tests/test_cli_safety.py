@@ -221,10 +221,12 @@ def test_sweep_values_the_planner_refuses_stop_the_sweep_before_it_starts(tmp_pa
     assert not out.exists()
 
 
-def test_a_traced_bad_temperature_or_noise_fails_the_episode_visibly():
+def test_a_traced_bad_temperature_or_noise_falls_back_visibly():
     """Under jit + vmap over λ (a sweep through the API, no check_table): λ ≤ 0, NaN, zero noise or δ > 1 give
-    NaN actions and the runner counts every such episode as failed; a valid λ plans as before."""
+    finite actions — the warm start's, u_init here — flagged as fallbacks (issue 30): no episode fails, every
+    applied step of the bad rows falls back; a valid λ plans as before."""
     from mppi import MPPI, MPPIConfig
+    from mppi.core import FALLBACK_PARAMS
     from mppi.mppi import params_valid
     from mppi.runner import make_episode_batch
     from train.sweep import run_sweep
@@ -242,19 +244,22 @@ def test_a_traced_bad_temperature_or_noise_fails_the_episode_visibly():
         p = base._replace(temperature=v["temperature"], noise_std=base.noise_std * v["noise"], adapt=v["adapt"])
         res = batch(starts, goals, keys, p, cost)
         return {"failed": jnp.mean(res.failed.astype(jnp.float32)), "nan_actions": jnp.mean(jnp.isnan(res.actions)),
-                "valid": params_valid(p).astype(jnp.float32)}
+                "valid": params_valid(p).astype(jnp.float32),
+                "fallback": jnp.sum(res.fallback_steps) / jnp.sum(res.steps)}
 
     table = {"temperature": np.array([1.0, -1.0, 0.0, np.nan, 1.0, 1.0], np.float32),
              "noise": np.array([1.0, 1.0, 1.0, 1.0, 0.0, 1.0], np.float32),
              "adapt": np.array([0.1, 0.1, 0.1, 0.1, 0.1, 1.5], np.float32)}
     m, _ = run_sweep(fn, table, None)
     np.testing.assert_array_equal(m["valid"], [1, 0, 0, 0, 0, 0])
-    np.testing.assert_array_equal(m["failed"], [0, 1, 1, 1, 1, 1])
-    assert m["nan_actions"][0] == 0 and np.all(m["nan_actions"][1:] == 1)  # failed at the first step
-    # a single decision under jit: NaN action and NaN cost
+    np.testing.assert_array_equal(m["failed"], [0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(m["nan_actions"], [0, 0, 0, 0, 0, 0])  # every row runs its 4 steps
+    np.testing.assert_array_equal(m["fallback"], [0, 1, 1, 1, 1, 1])
+    # a single decision under jit: u_init (the middle of the bounds), NaN cost, the reason
     state = planner.init(jax.random.key(1))
     u, _, info = jax.jit(planner.step_pure)(state, jnp.zeros(1), base._replace(temperature=jnp.float32(-1)))
-    assert np.isnan(np.asarray(u)).all() and np.isnan(float(info.best_cost))
+    np.testing.assert_array_equal(np.asarray(u), [0.0])
+    assert int(info.fallback) == FALLBACK_PARAMS and np.isnan(float(info.best_cost))
 
 
 # ----------------------------------------------------------------------------- done by others: verified here

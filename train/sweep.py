@@ -345,8 +345,8 @@ class Limit:
 
 
 # what the task accepts (mppi.task.CostParams); the planner's own are its class's `LIMITS` (`push_limits`). A traced
-# value outside these would not be refused inside the compiled sweep (a planner makes NaN actions of a bad λ or
-# noise: a failure)
+# value outside the planner's would not be refused inside the compiled sweep: its decisions fall back
+# (`mppi.core.FALLBACK_PARAMS`, finite actions) and `episodes_fn` marks the row invalid
 COST_LIMITS = {
     "gamma": Limit(0.0, low_open=False, what="the uncertainty weight γ"),
     "q_scale": Limit(0.0, low_open=False, what="the scale of the state cost Q"),
@@ -485,8 +485,13 @@ def episodes_fn(batch: Callable, params: Any, cost: Any, starts, goals, keys, na
     task's cost parameters (the defaults of what is not swept); starts, goals (E, dx), keys (E,): the
     episodes (the same for every configuration); names: {name: (pytree "planner" | "cost", field, "set" |
     "scale")} (`push_params`): a "set" value is broadcast to the field's shape, a "scale" multiplies it.
-    Metrics: success_rate, failure_rate, timeout_rate, steps_success_mean (steps over the successes)."""
+    Metrics: success_rate, failure_rate, timeout_rate, steps_success_mean (steps over the successes);
+    fallback_rate (the fraction of applied decisions that fell back, `mppi.runner.EpisodeBatch.fallback`);
+    invalid (1 where a decision fell back for the row's traced parameters, `mppi.core.FALLBACK_PARAMS`: the
+    planner would refuse them, and the row's other metrics are those of its fallback actions, else 0)."""
     import jax.numpy as jnp
+
+    from mppi.core import FALLBACK_PARAMS
 
     defaults = {"planner": params, "cost": cost}
 
@@ -502,7 +507,9 @@ def episodes_fn(batch: Callable, params: Any, cost: Any, starts, goals, keys, na
         fail = res.failed.astype(jnp.float32)
         return {"success_rate": jnp.mean(succ), "failure_rate": jnp.mean(fail),
                 "timeout_rate": 1.0 - jnp.mean(succ) - jnp.mean(fail),
-                "steps_success_mean": jnp.sum(res.steps * succ) / jnp.maximum(jnp.sum(succ), 1.0)}
+                "steps_success_mean": jnp.sum(res.steps * succ) / jnp.maximum(jnp.sum(succ), 1.0),
+                "fallback_rate": jnp.sum(res.fallback_steps) / jnp.maximum(jnp.sum(res.steps), 1),
+                "invalid": jnp.any(res.fallback == FALLBACK_PARAMS).astype(jnp.float32)}
 
     return fn
 
@@ -512,7 +519,7 @@ def push_target(episodes: int, quick: bool = False, seed: int = 0, samples: int 
     """H1's problem (pairs across the hole inside the lesion, E-MDN planner) for `episodes` episodes.
 
     Metrics per configuration (`episodes_fn`): success_rate, failure_rate (into the hole), timeout_rate,
-    steps_success_mean (pushes to goal, over the successful episodes).
+    steps_success_mean (pushes to goal, over the successful episodes), fallback_rate, invalid.
     samples/horizon: K and T (shape parameters; one compilation per value). model: a
     `train.experiments.push.LesionModel` to reuse (default: fitted here, which takes a while). planner: any of
     the family (`mppi.tune.make_planner`: the preset's shapes and noise; swept names `push_params(planner)`).
