@@ -9,10 +9,13 @@ Cost: the posterior is O(N³) time and O(N²) memory per output (N training poin
 O(N) per query for the mean and O(N²) for the variance — why the thesis found GPs do not scale to its
 data, and why `train.gp.fit` subsamples to `max_points`.
 
-As a push forward model (`GP`), the GP uses the same encoding as the E-MDN (`dynamics.encoding`):
+As a forward model (`GP`), the GP uses the same encoding as the E-MDN (`dynamics.encoding`): by default
 inputs are (x, u) with angles as (cos, sin), normalised by the training data; outputs are the state
-change Δ (angle changes wrapped), normalised; the prediction is x + Δ. `Prediction.epistemic` is
-the latent (noise-free) variance, `Prediction.var` adds the noise variance.
+change Δ (angle changes wrapped), normalised; the prediction is x + Δ. An `Encoding` passed as `encoding`
+(the push world's `sims.PushEncoding`, the arm's `ArmEncoding`) replaces both, as for the E-MDN: its
+features, and the output frame δ = to_local(x, u, Δ), whose moments `from_local` maps back. So a user's
+encoding helps every model. `Prediction.epistemic` is the latent (noise-free) variance, `Prediction.var`
+adds the noise variance.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import jax.numpy as jnp
 from flax import struct
 from jax import Array
 
-from dynamics.encoding import Normaliser, StateCoding
+from dynamics.encoding import Encoding, Normaliser, StateCoding, encoding_from_dict, encoding_to_dict
 from dynamics.protocol import ForwardModel, Prediction, check_finite, check_last_dim, is_concrete
 
 DEFAULT_JITTER = 1e-6
@@ -52,7 +55,7 @@ class GPState:
     x_train: (n, d) normalised inputs.  y_train: (n, dy) normalised targets.
     chol: (dy, n, n) lower Cholesky factors of K + (σ_n² + jitter) I.  alpha: (dy, n) = K⁻¹ y.
     hyper: `Hyper` with full shapes (dy, d), (dy,), (dy,).  jitter: () the diagonal jitter used.
-    coding: the state encoding when this GP is a forward model (static), else None.
+    coding: the encoding (`StateCoding` or an `Encoding`) when this GP is a forward model (static), else None.
     """
 
     x_train: Array
@@ -63,7 +66,7 @@ class GPState:
     in_norm: Normaliser
     out_norm: Normaliser
     jitter: Array
-    coding: StateCoding | None = struct.field(pytree_node=False, default=None)
+    coding: Encoding | None = struct.field(pytree_node=False, default=None)
 
 
 def rbf(z1: Array, z2: Array, lengthscale: Array, signal_var: Array) -> Array:
@@ -118,7 +121,7 @@ def posterior(
     in_norm: Normaliser | None = None,
     out_norm: Normaliser | None = None,
     jitter: float = DEFAULT_JITTER,
-    coding: StateCoding | None = None,
+    coding: Encoding | None = None,
 ) -> GPState:
     """Condition the GP on data. x_train: (n, d), y_train: (n, dy) raw; hyper in normalised units.
 
@@ -152,7 +155,7 @@ def from_normalised(
     in_norm: Normaliser,
     out_norm: Normaliser,
     jitter: float = DEFAULT_JITTER,
-    coding: StateCoding | None = None,
+    coding: Encoding | None = None,
 ) -> GPState:
     """The posterior on already-normalised data z (n, d), y (n, dy) (used by `posterior` and to
     rebuild a saved state exactly)."""
@@ -199,8 +202,9 @@ def predict(state: GPState, x: Array) -> tuple[Array, Array]:
 def as_forward_model(state: GPState) -> ForwardModel:
     """The GP as a ForwardModel (x (..., dx), u (..., du)) -> Prediction, leading axes broadcast.
 
-    With `state.coding` set (a `GP` dynamics posterior) it predicts x + Δ from the encoded features;
-    without, its inputs are concat(x, u) and its output is the next state itself.
+    With `state.coding` set (a `GP` dynamics posterior) it predicts x + Δ from the encoded features, Δ's
+    moments mapped from the coding's output frame by `from_local`; without, its inputs are concat(x, u) and
+    its output is the next state itself.
     epistemic = latent variance; var = latent + noise variance.
     """
     coding = state.coding
@@ -220,6 +224,9 @@ def as_forward_model(state: GPState) -> ForwardModel:
         mean, latent = _predict_latent(state, z)
         noise = state.hyper.noise_var * state.out_norm.std**2
         if coding is not None:
+            local = mean
+            mean, latent = coding.from_local(x, u, local, latent)
+            noise = coding.from_local(x, u, local, jnp.broadcast_to(noise, local.shape))[1]
             mean = coding.compose(jnp.broadcast_to(x, mean.shape), mean)
         return Prediction(mean.astype(jnp.float32), (latent + noise).astype(jnp.float32), latent.astype(jnp.float32))
 
@@ -231,26 +238,48 @@ class GP:
     """A GP forward model of (x, u) -> x_next with the E-MDN's encoding (see module docstring).
 
     state_dim, action_dim: dx, du.  angle_dims: state entries that are angles (push world: (2,)).
+    encoding: None (`StateCoding(state_dim, action_dim, angle_dims)`), an `Encoding` of the same dims, or its
+      `encoding_to_dict` form, as `dynamics.emdn.EMDN` takes it; with angle_dims left at (), the encoding's.
     """
 
     state_dim: int
     action_dim: int
     angle_dims: tuple[int, ...] = ()
+    encoding: Encoding | None = None
 
     def __post_init__(self):
+        if isinstance(self.encoding, dict):
+            object.__setattr__(self, "encoding", encoding_from_dict(self.encoding))
+        enc = self.encoding
+        if enc is not None:
+            if not isinstance(enc, Encoding):
+                raise ValueError(f"encoding must be a dynamics.encoding.Encoding or None, got {type(enc).__name__}")
+            if (enc.state_dim, enc.action_dim) != (self.state_dim, self.action_dim):
+                raise ValueError(f"encoding is for state_dim {enc.state_dim}, action_dim {enc.action_dim}; "
+                                 f"the model has {self.state_dim}, {self.action_dim}")
+            if tuple(self.angle_dims) == ():
+                object.__setattr__(self, "angle_dims", tuple(enc.angle_dims))
         object.__setattr__(self, "angle_dims", tuple(int(a) for a in self.angle_dims))
+        if enc is not None and self.angle_dims != tuple(enc.angle_dims):
+            raise ValueError(f"angle_dims {self.angle_dims} differ from the encoding's {tuple(enc.angle_dims)}")
         StateCoding(self.state_dim, self.action_dim, self.angle_dims)  # validates
 
     @property
-    def coding(self) -> StateCoding:
+    def coding(self) -> Encoding:
+        """`encoding`, or the default `StateCoding(state_dim, action_dim, angle_dims)`."""
+        if self.encoding is not None:
+            return self.encoding
         return StateCoding(self.state_dim, self.action_dim, self.angle_dims)
 
     def config_dict(self) -> dict:
-        return {"state_dim": self.state_dim, "action_dim": self.action_dim, "angle_dims": list(self.angle_dims)}
+        return {"state_dim": self.state_dim, "action_dim": self.action_dim, "angle_dims": list(self.angle_dims),
+                "encoding": None if self.encoding is None else encoding_to_dict(self.encoding)}
 
     def data(self, x: Array, u: Array, x_next: Array) -> tuple[Array, Array]:
-        """Regression data of transitions: features (n, F) and wrapped state changes (n, dx)."""
-        return self.coding.features(x, u), self.coding.delta(x, x_next)
+        """Regression data of transitions: features (n, F) and the state changes in the coding's output frame,
+        δ = to_local(x, u, Δ) (n, dx) (Δ with angle changes wrapped; δ = Δ for the default coding)."""
+        c = self.coding
+        return c.features(x, u), c.to_local(x, u, c.delta(x, x_next))
 
     def attach(self, state: GPState) -> GPState:
         """`state` (a posterior on `data(...)`) marked as this model's forward model."""

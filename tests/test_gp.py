@@ -122,3 +122,36 @@ def test_bad_input_is_refused():
     state = posterior(x, np.zeros((5, 1)), Hyper(1.0, 1.0, 0.1))
     with pytest.raises(ValueError, match=r"x must have shape \(\.\.\., 2\)"):
         predict(state, np.zeros((3, 4)))
+
+
+def test_gp_on_an_encoding_predicts_in_its_output_frame():
+    """GP(encoding=PushEncoding()): regression on the encoding's features and local targets δ = to_local(x, u, Δ),
+    and a prediction whose moments are from_local's of the GP's own (the same GP fitted on those arrays by hand)."""
+    from sims import PushEncoding
+    from train.gp import fit as gp_fit
+
+    rng = np.random.default_rng(3)
+    n = 120
+    x = np.concatenate([rng.uniform(0, 10, (n, 2)), rng.uniform(-np.pi, np.pi, (n, 1))], 1).astype(np.float32)
+    u = rng.uniform(0, 1, (n, 1)).astype(np.float32)
+    xn = (x + rng.normal(0, 0.1, x.shape)).astype(np.float32)
+
+    class DS:
+        pass
+
+    ds = DS()
+    ds.x, ds.u, ds.x_next = x, u, xn
+    enc = PushEncoding()
+    model = GP(3, 1, encoding=enc)
+    assert model.angle_dims == (2,) and GP(**{**model.config_dict()}) == model
+    state, _ = fit_dynamics(model, ds, jax.random.PRNGKey(0), steps=20, max_points=n, progress=False)
+    z, local = enc.features(x, u), enc.to_local(x, u, enc.delta(x, xn))
+    raw, _ = gp_fit(z, local, jax.random.PRNGKey(0), steps=20, max_points=n, progress=False)
+    q, qu = x[:7], u[:7]
+    pred = model.predict(state, q, qu)
+    m, v = predict(raw, enc.features(q, qu))
+    want_mean, want_var = enc.from_local(q, qu, m, v)
+    np.testing.assert_allclose(pred.mean, enc.compose(q, want_mean), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(pred.var, want_var, rtol=1e-4, atol=1e-6)
+    with pytest.raises(ValueError, match="encoding is for state_dim"):
+        GP(4, 1, encoding=enc)
