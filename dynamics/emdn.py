@@ -12,8 +12,14 @@ is N(R μ_k, R diag(σ_k²) Rᵀ), whose mixture gives the member's mean and the
 eqs. 3.4–3.5 combine the members' world-frame moments, so the epistemic part is the spread of the members'
 world-frame means.
 
+The member's mean (residual "linear", the default): a least-squares affine map of the normalised features,
+fitted in closed form before training, plus the network's output times the std of what that map leaves
+(`linear_residual`): t̂ = [h, 1] A + s ⊙ f_θ(h), σ = s ⊙ σ_θ(h). A smooth system's small step is mostly
+linear in (x, u), and the network then spends its capacity, and its σ bounds, on the rest.
+
 Where-data-is-missing uncertainty: a *randomized prior function* (Osband et al. 2018) over the prior
-dims p of the state (default: every non-angle entry, e.g. the push world's position). Member m's
+dims p of the state (default: every entry, an angle by its wrapped value; with an `Encoding`, its non-angle
+entries, e.g. the push world's position). Member m's
 component means get the extra term β·g_m(p), in units of the data's output std, with
 
     g_m(p) = b(p)ᵀ (W_m + L_m),   W_m ~ N(0, I) a random prior (J × dx),
@@ -24,6 +30,9 @@ positions and ε_m = 0 (or ~ N(0, λ) with `prior_perturb`: then g_m is an exact
 Bayesian linear model g = bᵀw, w ~ N(0, I), observed as 0 with noise variance λ at the data). So g_m is
 ≈ 0 near the data and keeps its unit prior spread where there are none, and the members' means disagree
 by ≈ β output stds inside a lesion. `condition_prior` solves L in closed form, once, before training.
+The members' W_m are drawn centred (`prior_centred`, the default): Σ_m g_m = 0, so the ensemble mean is the
+networks' and the prior only spreads the members, also where its conditioning leaves a residual between the
+data (the box's edge, a lesion's rim), which would otherwise bias the mean.
 
 Bases (`prior_basis`, default "auto": "spline" for at most `MAX_SPLINE_DIMS` prior dims, "additive" beyond):
 "spline" — tensor cubic B-splines on a grid of `prior_nodes` per dim spanning the training positions
@@ -44,7 +53,10 @@ members, later layers batched GEMMs), serialises with `flax.serialization`, and 
 a pure function of (params, x, u). nnx would need split/merge around every vmap for the same result.
 """
 
-# Measured (benchmarks/train_emdn.py, benchmarks/emdn_lesion.py; figures in benchmarks/RESULTS.md):
+# Measured (benchmarks/train_emdn.py, benchmarks/emdn_lesion.py, benchmarks/model_zoo.py; figures in
+# benchmarks/RESULTS.md). The defaults since issue 25 (SiLU, residual "linear", rbf_centres 128, rbf_width 0.2,
+# prior_ridge 1e-4, prior_centred, angles in the prior) were set on the model zoo; the points below are older
+# (`LEGACY`'s settings):
 # - A plain deep ensemble whose data do not depend on position is as unsure inside a lesion as outside:
 #   inside/outside epistemic σ ≈ 1.0 on 2500 MJX pushes around a lesion of radius 1.5 m.
 # - Fitting the head L by Adam jointly with the networks (Osband's recipe) instead of in closed form, on
@@ -75,7 +87,7 @@ from jax import Array
 
 from dynamics import layers
 from dynamics.compile import cached
-from dynamics.encoding import Encoding, Normaliser, StateCoding, encoding_from_dict, encoding_to_dict
+from dynamics.encoding import Encoding, Normaliser, StateCoding, encoding_from_dict, encoding_to_dict, wrap_angle
 from dynamics.protocol import ForwardModel, Prediction, check_finite, check_last_dim
 
 
@@ -92,17 +104,29 @@ class MemberOutput(NamedTuple):
     sigma: Array
 
 
+ACTIVATIONS = {"tanh": jnp.tanh, "silu": jax.nn.silu}
+"""`EMDN.activation`: the hidden layers' non-linearity."""
+
+RESIDUALS = ("none", "linear")
+"""`EMDN.residual`: what the networks' output is added to (`EMDN.with_normalisation`)."""
+
+RESIDUAL_RIDGE = 1e-6
+"""Ridge of the least-squares linear part, relative to the mean diagonal of its Gram matrix."""
+
+
 class _MLP(nn.Module):
-    """One member's trunk: tanh hidden layers, then a linear layer with K·(1 + 2·dy) outputs."""
+    """One member's trunk: hidden layers (tanh or SiLU), then a linear layer with K·(1 + 2·dy) outputs."""
 
     hidden: tuple[int, ...]
     components: int
     out_dim: int
+    activation: str = "tanh"
 
     @nn.compact
     def __call__(self, h):
+        act = ACTIVATIONS[self.activation]
         for width in self.hidden:
-            h = jnp.tanh(nn.Dense(width, dot_general=layers.dot_general)(h))
+            h = act(nn.Dense(width, dot_general=layers.dot_general)(h))
         k, d = self.components, self.out_dim
         out = nn.Dense(k * (1 + 2 * d))(h)
         logits = out[..., :k]
@@ -122,6 +146,12 @@ PRIOR_BASES = ("spline", "rbf", "additive", "fourier", "none")
 MAX_SPLINE_DIMS = 2
 """Most prior dims for which "auto" picks the tensor spline (25^P nodes; 25^3 is too many for the J × J solve)."""
 
+
+LEGACY = {"activation": "tanh", "residual": "none", "rbf_centres": 1024, "rbf_width": 0.35, "prior_ridge": 1e-3,
+          "prior_centred": False}
+"""`EMDN`'s defaults before issue 25 changed them, with which the push and two-link experiments were measured
+(they pass these; benchmarks/RESULTS.md "A forward model for any system"), and which a checkpoint written
+before the fields "activation" and "residual" existed has."""
 
 AUTO_BASIS = "additive"
 """What "auto" picks beyond `MAX_SPLINE_DIMS` prior dims."""
@@ -184,6 +214,24 @@ def _halton_centres(n: int, dim: int) -> np.ndarray:
     return qmc.Halton(dim, scramble=True, seed=0).random(n).astype(np.float32)
 
 
+def linear_residual(h: Array, t: Array) -> dict:
+    """The least-squares affine map of normalised features to normalised targets, and what it leaves.
+
+    Args:
+      h: (n, F) normalised features; t: (n, dy) normalised targets.
+
+    Returns:
+      {"linear": A (F + 1, dy), "res_std": s (dy,)}: A = argmin |[h, 1] A − t|² + ρ |A|², ρ = `RESIDUAL_RIDGE` ×
+      the mean diagonal of the Gram matrix, solved by Cholesky; s the standard deviation of the residual
+      t − [h, 1] A per output (floored at 1e-3: a target the map explains exactly keeps a scale to learn in).
+    """
+    a = jnp.concatenate([h, jnp.ones(h.shape[:-1] + (1,), h.dtype)], -1)
+    g = a.T @ a
+    g = g + RESIDUAL_RIDGE * jnp.mean(jnp.diag(g)) * jnp.eye(g.shape[0], dtype=g.dtype)
+    A = jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(g), True), a.T @ t)
+    return {"linear": A, "res_std": jnp.maximum(jnp.std(t - a @ A, axis=0), 1e-3)}
+
+
 def mixture_moments(logits: Array, mu: Array, sigma: Array) -> tuple[Array, Array]:
     """Mean and variance of a diagonal Gaussian mixture.
 
@@ -221,7 +269,12 @@ class EMDN:
 
     Args:
       state_dim, action_dim: dx, du.
-      members: M >= 1.  components: K >= 1 per member.  hidden: tanh layer widths.
+      members: M >= 1.  components: K >= 1 per member.  hidden: hidden layer widths.
+      activation: the hidden layers' non-linearity, "tanh" or "silu" (`ACTIVATIONS`).
+      residual: "none", or "linear": the networks learn what a least-squares affine map of the normalised
+        features leaves of the normalised target, t ≈ [h, 1] A + s ⊙ r(h), A fitted in closed form before
+        training and s the residual's standard deviation (`with_normalisation`); σ bounds and a component's σ
+        are in units of s. With a smooth system's small step most of Δ is linear in (x, u).
       angle_dims: state entries that are angles (push world: (2,)).
       prior_basis: basis b(p) of the head + randomized prior over the prior dims (module docstring):
         "auto" (default; resolved on construction: "spline" for at most 2 prior dims, else "additive"),
@@ -236,7 +289,11 @@ class EMDN:
       prior_perturb: perturb those zero targets by ε ~ N(0, λ), which makes each member's prior term an
         exact posterior sample (Osband et al.'s noise-perturbed targets); off by default, as it adds spread
         near the data where the networks' own disagreement already measures data noise.
-      prior_dims: the P state entries the basis sees (default: all non-angle entries, e.g. the position).
+      prior_centred: draw the members' prior weights W_m centred, W_m − mean_m' W_m' scaled by √(M / (M − 1))
+        (each still N(0, I) alone): the prior terms then sum to zero over the members, so the ensemble's mean is
+        the networks' alone and the prior adds only spread (eq. 3.5), wherever its conditioning leaves a residual.
+      prior_dims: the P state entries the basis sees, an angle as its wrapped value (default: every entry with
+        the default coding; an encoding's non-angle entries, e.g. the push position, with an encoding).
       min_std, max_std: bounds of a component's σ in normalised output units (log σ is squashed).
       encoding: None (default: `StateCoding(state_dim, action_dim, angle_dims)`) or an `Encoding` of the
         same dims (e.g. the push world's `sims.push.PushEncoding`), or its `encoding_to_dict` form; with
@@ -248,16 +305,19 @@ class EMDN:
     members: int = 5
     components: int = 1
     hidden: tuple[int, ...] = (64, 64)
+    activation: str = "silu"
+    residual: str = "linear"
     angle_dims: tuple[int, ...] = ()
     prior_basis: str = "auto"
     prior_scale: float = 1.5
     prior_nodes: int = 25
-    rbf_centres: int = 1024
-    rbf_width: float = 0.35
+    rbf_centres: int = 128
+    rbf_width: float = 0.2
     fourier_features: int = 256
     prior_lengthscale: float = 0.5
-    prior_ridge: float = 1e-3
+    prior_ridge: float = 1e-4
     prior_perturb: bool = False
+    prior_centred: bool = True
     prior_dims: tuple[int, ...] | None = None
     min_std: float = 1e-3
     max_std: float = 10.0
@@ -285,6 +345,10 @@ class EMDN:
             raise ValueError(f"components must be >= 1, got {self.components}")
         if any(h < 1 for h in self.hidden):
             raise ValueError(f"hidden widths must be >= 1, got {self.hidden}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {tuple(ACTIVATIONS)}, got {self.activation!r}")
+        if self.residual not in RESIDUALS:
+            raise ValueError(f"residual must be one of {RESIDUALS}, got {self.residual!r}")
         if self.prior_basis not in ("auto",) + PRIOR_BASES:
             raise ValueError(f"prior_basis must be 'auto', 'spline', 'rbf', 'fourier' or 'none', got {self.prior_basis!r}")
         if self.prior_scale < 0:
@@ -304,15 +368,23 @@ class EMDN:
         if not 0 < self.min_std < self.max_std:
             raise ValueError(f"need 0 < min_std < max_std, got {self.min_std}, {self.max_std}")
         coding = self.coding  # validates dims
-        dims = coding.plain_dims if self.prior_dims is None else tuple(int(d) for d in self.prior_dims)
+        reads_angles = isinstance(coding, StateCoding)  # its features hold each angle's (cos, sin)
+        if self.prior_dims is None:  # every state entry the features let the prior read
+            dims = tuple(range(self.state_dim)) if reads_angles else tuple(coding.plain_dims)
+        else:
+            dims = tuple(int(d) for d in self.prior_dims)
+        allowed = tuple(range(self.state_dim)) if reads_angles else tuple(coding.plain_dims)
         for d in dims:
-            if d not in coding.plain_dims:
-                raise ValueError(f"prior_dims must be non-angle state entries {coding.plain_dims}, got {d}")
+            if d not in allowed:
+                raise ValueError(f"prior_dims must be state entries {allowed} (an encoding's prior reads its "
+                                 f"non-angle entries only), got {d}")
+        if len(set(dims)) != len(dims):
+            raise ValueError(f"prior_dims must not repeat, got {dims}")
         if self.prior_basis == "auto":  # the spline where its P-D grid is small, local RBFs beyond
             basis = "none" if not dims else "spline" if len(dims) <= MAX_SPLINE_DIMS else AUTO_BASIS
             object.__setattr__(self, "prior_basis", basis)
         if self.prior_basis != "none" and not dims:
-            raise ValueError(f"prior_basis {self.prior_basis!r} needs at least one non-angle state entry")
+            raise ValueError(f"prior_basis {self.prior_basis!r} needs at least one prior dim")
         if self.prior_basis == "additive" and len(dims) < 2:
             raise ValueError(f"prior_basis 'additive' needs at least two prior dims (its spline is over a pair), got {dims}")
         if self.prior_basis == "spline" and self.prior_nodes ** len(dims) > 8192:
@@ -330,12 +402,7 @@ class EMDN:
 
     @property
     def _net(self) -> _MLP:
-        return _MLP(self.hidden, self.components, self.state_dim)
-
-    @property
-    def _prior_idx(self) -> tuple[int, ...]:
-        """Positions of the prior dims inside the feature vector (`Encoding.feature_index`)."""
-        return self.coding.feature_index(self.prior_dims)
+        return _MLP(self.hidden, self.components, self.state_dim, self.activation)
 
     @property
     def basis_size(self) -> int:
@@ -373,7 +440,10 @@ class EMDN:
         net = {"mlp": jax.vmap(lambda k: self._net.init(k, dummy))(jax.random.split(k_net, M))}
         fixed = {}
         if J > 0:
-            fixed["prior"] = jax.random.normal(k_pr, (M, J, dy), jnp.float32)
+            W = jax.random.normal(k_pr, (M, J, dy), jnp.float32)
+            if self.prior_centred and M > 1:  # the members' draws sum to zero, each of unit variance
+                W = (W - jnp.mean(W, axis=0)) * math.sqrt(M / (M - 1))
+            fixed["prior"] = W
             fixed["table"] = fixed["prior"]
         if self.prior_basis == "fourier":
             fixed["omega"] = jax.random.normal(k_om, (M, P, J), jnp.float32) / self.prior_lengthscale
@@ -389,6 +459,8 @@ class EMDN:
         }
         if self.prior_basis == "additive":
             norm |= {"pair": jnp.arange(2, dtype=jnp.int32), "pair_weight": jnp.zeros((), jnp.float32)}
+        if self.residual == "linear":
+            norm |= {"linear": jnp.zeros((F + 1, dy), jnp.float32), "res_std": jnp.ones((dy,), jnp.float32)}
         return {"net": net, "fixed": fixed, "norm": norm}
 
     def with_normalisation(self, params: dict, x: Array, u: Array, x_next: Array) -> dict:
@@ -398,12 +470,13 @@ class EMDN:
         spline grid spans the data's position range, with one node spacing to spare each side; the RBF box
         ("grid_lo", "grid_step" = its lower corner and side lengths) is the data's position range; the
         additive basis's pair is `hole_pair`'s on prior_nodes − 3 cells a dim, its weight 1 where the hole
-        holds at least `HOLE_FRACTION` of the cells, else 0.
+        holds at least `HOLE_FRACTION` of the cells, else 0; with residual "linear", "linear" and "res_std" are
+        `linear_residual`'s.
         """
         c = self.coding
         fin = Normaliser.fit(c.features(x, u))
         fout = Normaliser.fit(c.to_local(x, u, c.delta(x, x_next)))
-        pos = jnp.asarray(x, jnp.float32)[:, list(self.prior_dims)]
+        pos = self.raw_position(x)
         lo, hi = jnp.min(pos, axis=0), jnp.max(pos, axis=0)
         # a prior dim the data do not spread over gets a box of side 1 (its units), as Normaliser.fit keeps a
         # flat column: a box of side 1e-6 would put every other position outside it
@@ -425,6 +498,8 @@ class EMDN:
         if self.prior_basis == "additive":
             pair, hole = hole_pair((pos - grid_lo) / step, self.prior_nodes - 3)
             norm |= {"pair": pair, "pair_weight": (hole >= HOLE_FRACTION).astype(jnp.float32)}
+        if self.residual == "linear":
+            norm |= linear_residual(fin.apply(c.features(x, u)), fout.apply(c.to_local(x, u, c.delta(x, x_next))))
         return {**params, "norm": norm}
 
     # ------------------------------------------------------------------------- normalised internals
@@ -491,9 +566,26 @@ class EMDN:
         return self._spline_basis(pos, norm)
 
     def _position(self, norm: dict, h: Array) -> Array:
-        """Raw prior-dim positions (..., P) from normalised features h: (..., F)."""
-        idx = jnp.asarray(self._prior_idx)
-        return h[..., idx] * norm["in_std"][idx] + norm["in_mean"][idx]
+        """Raw prior-dim positions (..., P) from normalised features h: (..., F); an angle entry as atan2 of its
+        (sin, cos) features, in (−π, π] (`raw_position`'s)."""
+        raw = lambda i: h[..., i] * norm["in_std"][i] + norm["in_mean"][i]  # noqa: E731
+        angles = self.coding.angle_dims
+        cols = []
+        for d in self.prior_dims:
+            if d in angles:
+                c, s = self.coding.angle_feature_index(d)
+                cols.append(jnp.arctan2(raw(s), raw(c)))
+            else:
+                cols.append(raw(self.coding.feature_index((d,))[0]))
+        return jnp.stack(cols, -1)
+
+    def raw_position(self, x: Array) -> Array:
+        """The prior dims of states x: (..., dx) -> (..., P), angle entries wrapped to (−π, π]."""
+        pos = jnp.asarray(x, jnp.float32)[..., list(self.prior_dims)]
+        wrap = [i for i, d in enumerate(self.prior_dims) if d in self.coding.angle_dims]
+        if wrap:
+            pos = pos.at[..., jnp.asarray(wrap)].set(wrap_angle(pos[..., jnp.asarray(wrap)]))
+        return pos
 
     def prior_term(self, fixed: dict, norm: dict, pos: Array) -> Array:
         """ONE member's conditioned prior g_m(p) = b(p)ᵀ(W_m + L_m) at raw positions pos: (..., P) -> (..., dx),
@@ -518,7 +610,7 @@ class EMDN:
             return params
         x = jnp.asarray(x, jnp.float32)
         check_last_dim("x", x, self.state_dim)
-        pos = x[:, list(self.prior_dims)]
+        pos = self.raw_position(x)
         norm, J, lam = params["norm"], self.basis_size, self.prior_ridge
         eps = math.sqrt(lam) * jax.random.normal(key, (self.members, x.shape[0], self.state_dim), jnp.float32)
         eps = eps if self.prior_perturb else jnp.zeros_like(eps)
@@ -572,6 +664,32 @@ class EMDN:
         lo, hi = math.log(self.min_std), math.log(self.max_std)
         return logits, mu, jnp.exp(lo + (hi - lo) * jax.nn.sigmoid(raw))
 
+    def network(self, net: dict, norm: dict, h: Array) -> tuple[Array, Array, Array]:
+        """ONE member's network in normalised target units: `_trunk`'s mu and sigma times the residual's std s
+        (residual "linear"; unchanged otherwise). -> logits (..., K), mu (..., K, dx), sigma (..., K, dx)."""
+        logits, mu, sigma = self._trunk(net, h)
+        if self.residual == "linear":
+            mu, sigma = mu * norm["res_std"], sigma * norm["res_std"]
+        return logits, mu, sigma
+
+    def linear_part(self, norm: dict, h: Array) -> Array:
+        """The least-squares affine part [h, 1] A (..., dx) of the normalised target at features h: (..., F)
+        (residual "linear"; zeros otherwise)."""
+        if self.residual != "linear":
+            return jnp.zeros(h.shape[:-1] + (self.state_dim,), jnp.float32)
+        A = norm["linear"]
+        return h @ A[:-1] + A[-1]
+
+    def offsets(self, params: dict, h: Array, prior: bool = True) -> Array:
+        """The fixed part of every member's component means at features h: (..., F) -> (M, ..., dx): the
+        randomized prior β g_m (`prior_means`; not with prior=False) plus the linear part (`linear_part`). No
+        trainable parameter: `train.emdn.fit` evaluates it once per training and validation point."""
+        if not prior:
+            zero = jnp.zeros((self.members,) + h.shape[:-1] + (self.state_dim,), jnp.float32)
+            return zero + self.linear_part(params["norm"], h)
+        g = self.prior_means(params, h)
+        return g + self.linear_part(params["norm"], h) if self.residual == "linear" else g
+
     @property
     def _has_prior(self) -> bool:
         return self.prior_basis != "none" and self.prior_scale > 0
@@ -583,9 +701,11 @@ class EMDN:
         sigma (..., K, dx). Meant to be vmapped over the member axis (training does, each member on
         its own batch); `outputs` evaluates all members on shared inputs.
         """
-        logits, mu, sigma = self._trunk(net, h)
+        logits, mu, sigma = self.network(net, norm, h)
         if self._has_prior:
             mu = mu + self.prior_scale * self.prior_term(fixed, norm, self._position(norm, h))[..., None, :]
+        if self.residual == "linear":
+            mu = mu + self.linear_part(norm, h)[..., None, :]
         return logits, mu, sigma
 
     def outputs(self, params: dict, h: Array) -> MemberOutput:
@@ -593,9 +713,11 @@ class EMDN:
 
         One vmapped call of the networks (the member axis fuses into the matrix products), plus `prior_means`.
         """
-        logits, mu, sigma = jax.vmap(self._trunk, in_axes=(0, None))(params["net"], h)
+        logits, mu, sigma = jax.vmap(self.network, in_axes=(0, None, None))(params["net"], params["norm"], h)
         if self._has_prior:
             mu = mu + self.prior_means(params, h)[..., None, :]
+        if self.residual == "linear":
+            mu = mu + self.linear_part(params["norm"], h)[..., None, :]
         return MemberOutput(logits, mu, sigma)
 
     def prior_means(self, params: dict, h: Array) -> Array:

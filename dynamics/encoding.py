@@ -102,6 +102,13 @@ class StateCoding:
                 raise ValueError(f"state entry {d} is not a plain feature of this coding (plain: {plain})")
         return tuple(plain.index(d) for d in dims)
 
+    def angle_feature_index(self, dim: int) -> tuple[int, int]:
+        """Feature entries (cos, sin) of the angle state entry `dim`."""
+        if dim not in self.angle_dims:
+            raise ValueError(f"state entry {dim} is not an angle of this coding (angles: {self.angle_dims})")
+        k, base = self.angle_dims.index(dim), len(self.plain_dims)
+        return base + k, base + len(self.angle_dims) + k
+
     def to_local(self, x: Array, u: Array, delta: Array) -> Array:
         """The change in the model's output frame: here the world frame itself, δ = Δ (..., dx)."""
         return jnp.asarray(delta)

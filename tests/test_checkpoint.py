@@ -196,3 +196,27 @@ def test_a_model_of_another_member_count_refuses_the_parameters(emdn):
     other = EMDN(3, 1, members=3, components=2, hidden=(8,), angle_dims=(2,), prior_nodes=6)
     with pytest.raises(ValueError, match=r"params hold \[2\] member\(s\) but the model has members=3"):
         other.predict(p, x[:2], u[:2])
+
+
+def test_a_checkpoint_from_before_the_new_emdn_fields_loads_with_their_old_values(tmp_path, emdn):
+    """A header written before "activation", "residual" and "prior_centred" existed rebuilds the model those files
+    held (`dynamics.emdn.LEGACY`'s values: tanh, no residual, uncentred prior), with identical predictions."""
+    import json
+    import struct
+
+    from dynamics.emdn import LEGACY
+
+    _, _, x, u = emdn
+    model = EMDN(3, 1, members=2, hidden=(8,), angle_dims=(2,), prior_dims=(0, 1), prior_nodes=6, **LEGACY)
+    p = model.with_normalisation(model.init(jax.random.PRNGKey(0)), x, u, x + 0.1)
+    path = save_model(tmp_path / "old.ckpt", model, p)
+    data = path.read_bytes()
+    (n,) = struct.unpack("<Q", data[len(MAGIC):len(MAGIC) + 8])
+    header = json.loads(data[len(MAGIC) + 8:len(MAGIC) + 8 + n])
+    for key in ("activation", "residual", "prior_centred"):
+        del header["config"][key]
+    head = json.dumps(header).encode()
+    path.write_bytes(MAGIC + struct.pack("<Q", len(head)) + head + data[len(MAGIC) + 8 + n:])
+    old, p2 = load_model(path, kind="emdn")
+    assert old == model
+    np.testing.assert_array_equal(old.predict(p2, x, u).mean, model.predict(p, x, u).mean)

@@ -51,7 +51,7 @@ def prepared(model, ds, seed=0):
 @pytest.fixture(scope="module")
 def small():
     """A 3-member, 2-component model with data normalisation and a conditioned prior (untrained nets)."""
-    model = EMDN(3, 1, members=3, components=2, hidden=(16,), angle_dims=(2,), prior_nodes=8)
+    model = EMDN(3, 1, members=3, components=2, hidden=(16,), angle_dims=(2,), prior_dims=(0, 1), prior_nodes=8)
     ds = toy_push(200)
     return model, prepared(model, ds), ds
 
@@ -121,7 +121,8 @@ def test_fused_member_evaluation_equals_the_per_member_training_path(basis):
 
 
 def test_one_component_member_is_a_gaussian():
-    model = EMDN(3, 1, members=1, components=1, hidden=(8,), angle_dims=(2,), prior_basis="none")
+    model = EMDN(3, 1, members=1, components=1, hidden=(8,), angle_dims=(2,), prior_basis="none",
+                 activation="tanh")  # un-normalised: SiLU's unbounded outputs put the log density at 1e6, past float32
     p = model.init(jax.random.PRNGKey(3))
     ds = toy_push(5, seed=1)
     pred = model.predict(p, ds.x, ds.u)
@@ -304,7 +305,7 @@ def test_prior_conditioning_is_the_ridge_solution(small):
 
 
 def test_conditioned_prior_vanishes_at_data_and_keeps_its_spread_in_a_gap():
-    model = EMDN(3, 1, members=32, hidden=(4,), angle_dims=(2,), prior_nodes=25, prior_ridge=1e-3)
+    model = EMDN(3, 1, members=32, hidden=(4,), angle_dims=(2,), prior_dims=(0, 1), prior_nodes=25, prior_ridge=1e-3)
     ds = toy_push(2500, seed=2)
     keep = np.linalg.norm(ds.x[:, :2] - 5.0, axis=1) > 1.5
     ds = Data(ds.x[keep], ds.u[keep], ds.x_next[keep])
@@ -379,16 +380,25 @@ def test_additive_prior_is_the_ridge_solution_and_its_pair_spline_keeps_the_tube
     assert float(q["norm"]["pair_weight"]) == 0.0
 
 
-def test_default_prior_basis_is_the_spline_on_a_2d_position_and_additive_beyond():
-    push = EMDN(3, 1, angle_dims=(2,))
+def test_default_prior_basis_is_the_spline_on_two_prior_dims_and_additive_beyond():
+    from sims import PushEncoding
+
+    push = EMDN(3, 1, encoding=PushEncoding())  # an encoding's prior reads its non-angle entries: the position
     assert push.prior_basis == "spline" and push.basis_size == 25**2 and push.prior_dims == (0, 1)
-    assert push == EMDN(3, 1, angle_dims=(2,), prior_basis="spline")  # the push model is unchanged
     assert push.config_dict()["prior_basis"] == "spline"
+    raw = EMDN(3, 1, angle_dims=(2,))  # the default coding's prior reads every entry, θ as its wrapped value
+    assert raw.prior_dims == (0, 1, 2) and raw.prior_basis == "additive"
+    assert EMDN(3, 1, angle_dims=(2,), prior_dims=(0, 1)).prior_basis == "spline"
     assert EMDN(1, 0).prior_basis == "spline"
     for d in (3, 4, 6):
-        assert EMDN(d, 1).prior_basis == "additive" and EMDN(d, 1).basis_size == 1024 + 25**2
+        assert EMDN(d, 1).prior_basis == "additive" and EMDN(d, 1).basis_size == 128 + 25**2
     assert EMDN(6, 1, prior_dims=(0, 3)).prior_basis == "spline"
-    assert EMDN(2, 1, angle_dims=(0, 1)).prior_basis == "none"  # nothing but angles: no position prior
+    pendulum = EMDN(2, 1, angle_dims=(0,))  # (q, q̇): a lesion in q is seen
+    assert pendulum.prior_dims == (0, 1) and pendulum.prior_basis == "spline"
+    with pytest.raises(ValueError, match="prior_dims must be state entries"):
+        EMDN(3, 1, encoding=PushEncoding(), prior_dims=(2,))
+    with pytest.raises(ValueError, match="must not repeat"):
+        EMDN(3, 1, prior_dims=(0, 0))
     with pytest.raises(ValueError, match="spline nodes is too many"):
         EMDN(3, 1, prior_basis="spline")
 
@@ -420,8 +430,8 @@ def test_training_loss_is_the_sum_over_members_of_their_mean_mixture_nll():
 
 
 def test_beta_nll_and_precomputed_prior_against_their_equations():
-    """β-NLL (K = 1): Σ_d stop_grad(σ_d^2β) · (½ z_d² + log σ_d + ½ log 2π), batch mean; prior terms from
-    `EMDN.prior_means` passed in give the computed loss (the fit's shortcut)."""
+    """β-NLL (K = 1): Σ_d stop_grad(σ_d^2β) · (½ z_d² + log σ_d + ½ log 2π), batch mean; the fixed parts from
+    `EMDN.offsets` (prior + [h, 1] A) passed in give the computed loss (the fit's shortcut)."""
     model = EMDN(2, 1, members=2, hidden=(4,), prior_nodes=6)  # K = 1, the spline prior
     rng = np.random.default_rng(8)
     x = rng.uniform(-1, 1, (40, 2)).astype(np.float32)
@@ -436,9 +446,12 @@ def test_beta_nll_and_precomputed_prior_against_their_equations():
     np.testing.assert_allclose(losses(model, p["net"], p["fixed"], p["norm"], h, y, 0.5), want, rtol=1e-5)
     plain = losses(model, p["net"], p["fixed"], p["norm"], h, y)
     np.testing.assert_allclose(plain, np.mean(np.sum(per_dim, -1), -1), rtol=1e-5)  # β = 0: the plain NLL
-    # member m's prior term at its own batch: row m of prior_means at h[m]
-    g = jnp.stack([model.prior_means(p, h[m])[m] for m in range(2)])
-    assert float(jnp.max(jnp.abs(g))) > 1e-3  # the prior is there to be added
+    # member m's fixed part at its own batch: row m of offsets at h[m], the prior plus the linear residual's part
+    g = jnp.stack([model.offsets(p, h[m])[m] for m in range(2)])
+    assert float(jnp.max(jnp.abs(model.prior_means(p, h)))) > 1e-3  # the prior is there to be added
+    lin = np.asarray(p["norm"]["linear"])
+    np.testing.assert_allclose(g - jnp.stack([model.prior_means(p, h[m])[m] for m in range(2)]),
+                               np.asarray(h) @ lin[:-1] + lin[-1], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(member_losses(model, p["net"], p["fixed"], p["norm"], h, y, prior=g), plain, rtol=1e-5)
     with pytest.raises(ValueError, match="beta_nll"):
         FitConfig(beta_nll=1.5)
@@ -453,7 +466,7 @@ def test_adversarial_inputs_step_along_the_gradient_sign():
 
 
 def test_fit_history_and_determinism_on_tiny_data():
-    model = EMDN(3, 1, members=2, hidden=(8,), angle_dims=(2,), prior_nodes=6)
+    model = EMDN(3, 1, members=2, hidden=(8,), angle_dims=(2,), prior_dims=(0, 1), prior_nodes=6)
     ds = toy_push(120, seed=3)
     cfg = FitConfig(max_epochs=6, batch_size=32, patience=50, progress=False, bootstrap=True)
     p1, h1 = fit(model, ds, jax.random.PRNGKey(0), cfg)
@@ -486,7 +499,7 @@ def test_cosine_schedule_steps_adam_by_the_cosine_decayed_rate():
 
 
 def test_a_second_fit_of_the_same_shapes_compiles_nothing():
-    model = EMDN(3, 1, members=2, hidden=(8,), angle_dims=(2,), prior_nodes=6)  # as in the test above: its
+    model = EMDN(3, 1, members=2, hidden=(8,), angle_dims=(2,), prior_dims=(0, 1), prior_nodes=6)  # as in the test above: its
     cfg = FitConfig(max_epochs=6, batch_size=32, patience=50, progress=False, bootstrap=True)  # compiles serve
     fit(model, toy_push(120, seed=5), jax.random.PRNGKey(0), cfg)
     compiles = []
@@ -497,7 +510,7 @@ def test_a_second_fit_of_the_same_shapes_compiles_nothing():
 
     jax.monitoring.register_event_duration_secs_listener(listen)
     try:
-        fit(EMDN(3, 1, members=2, hidden=(8,), angle_dims=(2,), prior_nodes=6), toy_push(120, seed=6),
+        fit(EMDN(3, 1, members=2, hidden=(8,), angle_dims=(2,), prior_dims=(0, 1), prior_nodes=6), toy_push(120, seed=6),
             jax.random.PRNGKey(1), cfg)  # an equal model, other data and key
     finally:
         jax.monitoring.unregister_event_duration_listener(listen)
@@ -578,21 +591,20 @@ def mean_epistemic_sigma(fm, x, seed):
     return float(np.mean(np.sqrt(np.sum(np.asarray(fm(x, u).epistemic), -1))))
 
 
-@pytest.mark.parametrize("d", [3, 6])  # 4-D: the arm's EMDN(4, 2) in tests/test_two_link_experiment.py
-def test_default_emdn_fits_any_state_size_and_is_unsure_inside_a_lesion(d):
+@pytest.mark.parametrize("d, kw", [(3, {}), (6, {"rbf_centres": 1024})])  # 4-D: the zoo tests (test_model_zoo.py)
+def test_default_emdn_fits_any_state_size_and_is_unsure_inside_a_lesion(d, kw):
     """EMDN(d, 1) with default arguments (the additive prior: an RBF over all d dims, its pair spline off as the
-    ball leaves no hole in any 2-D projection) on 2000 transitions around a ball
-    lesion holding 10 % of the cube. Measured (benchmarks/emdn_lesion.py, these sizes and 100 epochs):
-    inside/outside epistemic σ over the whole ball 10.8 (3-D), 6.4 (4-D), 1.7 (6-D: most of a 6-D ball
-    lies within one data spacing of its surface, where no model can tell it from the data); deeper than
-    one data spacing 14.7, 12.2, 6.3."""
+    ball leaves no hole in any 2-D projection) on 2000 transitions around a ball lesion holding 10 % of the
+    cube. In 6-D the default's 128 centres put none deeper than one data spacing inside the ball (its σ there
+    0.0021 against 0.0032 outside): a round lesion in 6 dims needs rbf_centres=1024 (the default before issue
+    25, which costs held-out accuracy on the model zoo: benchmarks/RESULTS.md)."""
     from scipy.spatial import cKDTree
 
     n = 2000
     full, radius = lesioned_system(d, n + 500)
     train = Data(full.x[:n], full.u[:n], full.x_next[:n])
     held_out = full.x[n:]  # states of the training distribution, outside the lesion
-    model = EMDN(d, 1)
+    model = EMDN(d, 1, **kw)
     assert model.prior_basis == "additive"
     params, history = fit(model, train, jax.random.PRNGKey(0), FitConfig(max_epochs=100, progress=False))
     # it fits: far better than a constant Gaussian on held-out transitions
@@ -611,3 +623,57 @@ def test_default_emdn_fits_any_state_size_and_is_unsure_inside_a_lesion(d):
     assert float(params["norm"]["pair_weight"]) == 0.0
     if d <= 4:
         assert mean_epistemic_sigma(fm, ball_states(d, 500, radius, 1), 2) >= 3.0 * outside
+
+
+def test_linear_residual_is_numpys_least_squares_and_the_member_mean_adds_it():
+    """with_normalisation's A = lstsq([h, 1], t) (numpy, float64; the ridge 1e-6 is below the test's tolerance), s the
+    residual's std; a member's mean is [h, 1] A + s · f_θ(h) (+ its prior), its σ s · σ_θ(h)."""
+    ds = toy_push(400, seed=3)
+    model = EMDN(3, 1, members=2, hidden=(8,), angle_dims=(2,), prior_basis="none")
+    assert model.residual == "linear" and model.activation == "silu"  # the defaults
+    p = prepared(model, ds)
+    h = np.asarray(model.encode(p, ds.x, ds.u), np.float64)
+    t = np.asarray(model.encode_target(p, ds.x, ds.x_next), np.float64)
+    a = np.concatenate([h, np.ones((len(h), 1))], -1)
+    A = np.linalg.lstsq(a, t, rcond=None)[0]
+    np.testing.assert_allclose(p["norm"]["linear"], A, rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(p["norm"]["res_std"], np.maximum(np.std(t - a @ A, 0), 1e-3), rtol=1e-3)
+    _, mu, sigma = model.outputs(p, jnp.asarray(h[:5], jnp.float32))
+    _, mu0, sigma0 = jax.vmap(model._trunk, in_axes=(0, None))(p["net"], jnp.asarray(h[:5], jnp.float32))
+    s = np.asarray(p["norm"]["res_std"])
+    np.testing.assert_allclose(mu, (a[:5] @ A)[:, None, :] + s * np.asarray(mu0), rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(sigma, s * np.asarray(sigma0), rtol=1e-5)
+
+
+def test_centred_prior_sums_to_zero_over_members_and_leaves_the_mean_to_the_networks():
+    """prior_centred (default): the members' W_m sum to 0, each of unit variance (√(M/(M−1)) scaling), so the
+    ensemble mean is the networks' (plus the linear part) alone, while the spread keeps the prior."""
+    ds = toy_push(600, seed=4)
+    keep = np.linalg.norm(ds.x[:, :2] - 5.0, axis=1) > 2.5  # a gap round (5, 5), a few spline cells wide
+    ds = Data(ds.x[keep], ds.u[keep], ds.x_next[keep])
+    model = EMDN(3, 1, members=4, hidden=(8,), angle_dims=(2,), prior_dims=(0, 1), prior_nodes=16)
+    p = prepared(model, ds)
+    W = np.asarray(p["fixed"]["prior"])
+    np.testing.assert_allclose(W.sum(0), 0.0, atol=1e-4)
+    assert np.var(W) == pytest.approx(1.0, rel=0.1)
+    q = jnp.asarray([[5.0, 5.0, 0.3], [2.0, 8.0, 0.3]]), jnp.asarray([[0.4], [0.4]])
+    plain = dataclasses.replace(model, prior_scale=0.0)
+    with_prior, without = model.predict(p, *q), plain.predict(p, *q)
+    np.testing.assert_allclose(with_prior.mean, without.mean, rtol=1e-5, atol=1e-5)
+    assert float(jnp.sum(with_prior.epistemic[0])) > 3 * float(jnp.sum(without.epistemic[0]))  # in the gap
+    legacy = EMDN(3, 1, members=4, hidden=(8,), angle_dims=(2,), prior_dims=(0, 1), prior_nodes=16, prior_centred=False)
+    assert abs(float(np.asarray(prepared(legacy, ds)["fixed"]["prior"]).sum(0).std())) > 0.5
+
+
+def test_prior_reads_an_angle_by_its_wrapped_value():
+    """A prior dim that is an angle: `_position` recovers atan2(sin, cos) from the features, equal to
+    `raw_position`'s wrapped state entry, also for states one turn away."""
+    ds = toy_push(200, seed=5)
+    model = EMDN(3, 1, members=2, hidden=(4,), angle_dims=(2,))
+    assert model.prior_dims == (0, 1, 2)
+    p = prepared(model, ds)
+    x = np.asarray(ds.x[:20]).copy()
+    x[:10, 2] += 2 * np.pi  # unwrapped, as MJX leaves a hinge
+    pos = model._position(p["norm"], model.encode(p, x, ds.u[:20]))
+    np.testing.assert_allclose(pos, model.raw_position(x), atol=1e-5)
+    np.testing.assert_allclose(pos[:, 2], wrap_angle(x[:, 2]), atol=1e-5)

@@ -128,19 +128,19 @@ def test_h1_tiny_result_structure_lesion_and_physics(tmp_path):
 
 
 def test_default_emdn_predicts_the_arm_below_the_gps_error_and_is_unsure_in_the_lesion():
-    """The default model, fitted as `h1` fits it (4000 lesioned transitions, seed 0): `EMDN(4, 2)` on the arm's
+    """The default model, fitted as `h1` fits it (4000 lesioned transitions, seed 0): `EMDN(4, 2, **LEGACY)` on the arm's
     `ArmEncoding` (ACCURATE_ENCODING's least-squares map W fitted to the data), `ACCURATE_FIT`'s 1000 cosine epochs.
     Its additive prior finds the lesion's pair (q1, q2) in the data. Measured (benchmarks/RESULTS.md): held-out
     one-step tip error 0.037 mm (seed 1: 0.039; the GP's 0.135 / 0.123 mm; the plain EMDN(4, 2) at 300 epochs 0.83),
     σ inside/outside the lesion 23 (seeds 1-2: 16, 14). Bounds: the tip error below 0.1 mm (under the GP's, issue
     18) and the ratio >= 2 (issue 13's)."""
-    from dynamics.emdn import EMDN
+    from dynamics.emdn import EMDN, LEGACY
 
     setup = tl.TwoLinkSetup()
     key = jax.random.key(setup.seed)
     k_eval = jax.random.fold_in(key, 3)
     world, data, model, params, history = tl.fit_model(setup, jax.random.fold_in(key, 0))
-    assert model == EMDN(4, 2, encoding=tl.ArmEncoding.fitted(data, **tl.ACCURATE_ENCODING))
+    assert model == EMDN(4, 2, encoding=tl.ArmEncoding.fitted(data, **tl.ACCURATE_ENCODING), **LEGACY)
     assert model.prior_basis == "additive" and history["epochs"] == 1000
     assert tuple(np.asarray(params["norm"]["pair"])) == (0, 1) and float(params["norm"]["pair_weight"]) == 1.0
     f = jax.jit(model.bind(params))

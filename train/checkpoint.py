@@ -152,15 +152,17 @@ def load_model(path: str | os.PathLike, kind: str | None = None):
         raise ValueError(f"{path}: checkpoint payload is not readable: {err}") from None
     config = header["config"]
     _check_finite_arrays(arrays, str(path))
-    if found == "emdn":
+    encoding = config.get("encoding") if isinstance(config, dict) else None
+    if isinstance(encoding, dict) and encoding.get("name") in ENCODING_MODULES:
         import importlib
 
-        from dynamics.emdn import EMDN
+        importlib.import_module(ENCODING_MODULES[encoding["name"]])
+    if found == "emdn":
+        from dynamics.emdn import EMDN, LEGACY
 
         _check_config(path, EMDN, config)
-        encoding = config.get("encoding")
-        if isinstance(encoding, dict) and encoding.get("name") in ENCODING_MODULES:
-            importlib.import_module(ENCODING_MODULES[encoding["name"]])
+        # written before the E-MDN had these fields: their values then (the defaults since differ)
+        config = {k: LEGACY[k] for k in ("activation", "residual", "prior_centred")} | config
         try:
             model = EMDN(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in config.items()})
         except (TypeError, ValueError) as err:

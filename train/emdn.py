@@ -34,6 +34,10 @@ from dynamics.emdn import EMDN
 from dynamics.protocol import check_finite
 
 
+LEGACY_FIT = {"val_prior": True, "batch_size": 250, "patience": 25}
+"""`FitConfig`'s settings before issue 25 changed them, with which the push and two-link experiments were measured
+(they pass these, with `dynamics.emdn.LEGACY`'s model)."""
+
 SCHEDULES = ("constant", "cosine")
 """`FitConfig.schedule`: Adam's step size constant, or cosine-decayed to `FINAL_LR_FRACTION` of it over max_epochs."""
 
@@ -50,7 +54,9 @@ def optimizer(config: "FitConfig", steps_per_epoch: int) -> optax.GradientTransf
 
 @dataclasses.dataclass(frozen=True)
 class FitConfig:
-    """Training settings. Defaults early-stop the thesis setting (2500 pushes, M = 5) after ~750 epochs.
+    """Training settings. The defaults (Adam 1e-2, batch 100, patience 50, validation without the prior) were set
+    on the model zoo (benchmarks/model_zoo.py: 2000 transitions of seven systems; they early-stop after 300-900
+    epochs); `LEGACY_FIT` holds what they replaced.
 
     learning_rate: Adam step size.  batch_size: samples per member per step.
     max_epochs: cap on passes over the training split.  patience: epochs without a validation
@@ -60,13 +66,16 @@ class FitConfig:
     replacement.  adversarial: add the adversarial-example loss, step adversarial_eps × feature range.
     schedule: "constant" (Adam at learning_rate) or "cosine" (decayed to `FINAL_LR_FRACTION` of it over
     max_epochs; `optimizer`).  beta_nll: β of β-NLL (Seitzer et al. 2022; 0: the plain NLL), each output's
-    NLL weighted by stop_grad(σ²)^β (`member_losses`).  progress: show a tqdm bar.
+    NLL weighted by stop_grad(σ²)^β (`member_losses`).  val_prior: score a member's validation NLL with its
+    randomized-prior term added (its networks' fit plus the prior's residual between the data); False
+    (default): without it, the networks' fit alone, as the prior is fixed and the ensemble's mean does not
+    depend on it (`EMDN.prior_centred`).  progress: show a tqdm bar.
     """
 
     learning_rate: float = 1e-2
-    batch_size: int = 250
+    batch_size: int = 100
     max_epochs: int = 1000
-    patience: int = 25
+    patience: int = 50
     min_delta: float = 1e-3
     val_fraction: float = 0.1
     bootstrap: bool = False
@@ -74,6 +83,7 @@ class FitConfig:
     adversarial_eps: float = 0.01
     schedule: str = "constant"
     beta_nll: float = 0.0
+    val_prior: bool = False
     progress: bool = True
 
     def __post_init__(self):
@@ -85,7 +95,7 @@ class FitConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
                 raise ValueError(f"{name} must be a finite number, got {v!r}")
-        for name in ("bootstrap", "adversarial"):
+        for name in ("bootstrap", "adversarial", "val_prior"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.schedule not in SCHEDULES:
@@ -132,8 +142,9 @@ def member_losses(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: 
       beta: β-NLL's β (Seitzer et al. 2022): with K = 1 each output dimension's Gaussian NLL weighted by
         stop_grad(σ_d^2β); with K > 1 each sample's mixture NLL by stop_grad(mean_d v_d^β), v the member's
         mixture variance (`dynamics.emdn.mixture_moments`); 0 (default): the plain NLL.
-      prior: None, or (M, B, dx) the members' prior terms β g_m at h (`EMDN.prior_means`), precomputed: the
-        same value as computing them, without evaluating the basis at every step.
+      prior: None, or (M, B, dx) the fixed part of the members' means at h (`EMDN.offsets`: the prior terms
+        β g_m plus the linear residual's part), precomputed: the same value as computing them, without
+        evaluating the basis at every step.
 
     Returns:
       (M,) nats per sample, in normalised output units (add Σ log out_std for state-change units):
@@ -149,7 +160,7 @@ def member_losses(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: 
         if g is None:
             logits, mu, sigma = model.member_apply(n, fx, norm, hh)
         else:
-            logits, mu, sigma = model._trunk(n, hh)
+            logits, mu, sigma = model.network(n, norm, hh)
             mu = mu + g[..., None, :]
         nll = mixture_nll(logits, mu, sigma, yy)  # (B,)
         if not beta:
@@ -238,8 +249,8 @@ def _build(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: bool
         h_tr, h_va = model.encode(params, x_tr, u_tr), model.encode(params, x_va, u_va)
         # the prior terms are fixed functions of the inputs: evaluated once here, gathered at every step
         encoded = (h_tr, model.encode_target(params, x_tr, xn_tr, u_tr), h_va,
-                   model.encode_target(params, x_va, xn_va, u_va), model.prior_means(params, h_tr),
-                   model.prior_means(params, h_va))
+                   model.encode_target(params, x_va, xn_va, u_va), model.offsets(params, h_tr),
+                   model.offsets(params, h_va, prior=config.val_prior))
         return params, encoded
 
     def run_epochs(carry: _Carry, keys, indices, data):

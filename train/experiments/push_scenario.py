@@ -251,20 +251,23 @@ def reality_models(setup: PushSetup, key, log: str = "train.experiments") -> Rea
 
 
 def push_emdn(world: PushConfig | None = None) -> "EMDN":
-    """The push experiments' E-MDN: 5 × (64, 64), spline prior over the position, the push encoding
-    (`sims.push.PushEncoding`: the push's world direction and offset in, the change along/across it out)."""
-    from dynamics.emdn import EMDN
+    """The push experiments' E-MDN: 5 × (64, 64) tanh, spline prior over the position, the push encoding
+    (`sims.push.PushEncoding`: the push's world direction and offset in, the change along/across it out), and
+    `dynamics.emdn.LEGACY`'s settings, with which H1–H3 were measured."""
+    from dynamics.emdn import EMDN, LEGACY
     from sims.push import PushEncoding
 
-    return EMDN(3, 1, angle_dims=(2,), encoding=PushEncoding.for_world(world))
+    return EMDN(3, 1, angle_dims=(2,), encoding=PushEncoding.for_world(world), **LEGACY)
 
 
 def train_emdn(ds, setup: PushSetup, key):
-    """`push_emdn` for the setup's world, fitted to `ds` (`fit_epochs` at most); returns (model, params, history)."""
-    from train.emdn import FitConfig, fit
+    """`push_emdn` for the setup's world, fitted to `ds` (`fit_epochs` at most, `train.emdn.LEGACY_FIT`'s settings);
+    returns (model, params, history)."""
+    from train.emdn import LEGACY_FIT, FitConfig, fit
 
     model = push_emdn(setup.world)
-    params, history = fit(model, ds, key, FitConfig(max_epochs=setup.fit_epochs, progress=setup.progress))
+    params, history = fit(model, ds, key, FitConfig(max_epochs=setup.fit_epochs, progress=setup.progress,
+                                                    **LEGACY_FIT))
     return model, params, history
 
 

@@ -211,9 +211,9 @@ each fit's σ (`TwoLinkSetup.sigma_cost`). `TwoLinkSetup`'s default (encoding "a
 def accurate_emdn(data, **encoding):
     """`EMDN(4, 2)` on the arm's `ArmEncoding`, fitted to `data` (a `Dataset`) with `ACCURATE_ENCODING` (or the
     given arguments); fit it with `FitConfig(**ACCURATE_FIT)`."""
-    from dynamics.emdn import EMDN
+    from dynamics.emdn import EMDN, LEGACY
 
-    return EMDN(4, 2, encoding=ArmEncoding.fitted(data, **(encoding or ACCURATE_ENCODING)))
+    return EMDN(4, 2, encoding=ArmEncoding.fitted(data, **(encoding or ACCURATE_ENCODING)), **LEGACY)
 
 
 # The planner, tuned on 16 episodes: horizon 10 (1 s) and 15 gave the same rates at γ = 800 on four seeds (hazard
@@ -312,13 +312,14 @@ class TwoLinkSetup:
 
     def fit_config(self, progress: bool = False):
         """The E-MDN's `train.emdn.FitConfig`: "arm": `ACCURATE_FIT` over `fit_epochs` epochs (cosine decay, no
-        early stop); "none": at most `fit_epochs` epochs, every other setting the default."""
-        from train.emdn import FitConfig
+        early stop); "none": at most `fit_epochs` epochs; both with `train.emdn.LEGACY_FIT`, every other setting
+        the default."""
+        from train.emdn import LEGACY_FIT, FitConfig
 
         if self.encoding == "arm":
-            return FitConfig(**{**ACCURATE_FIT, "max_epochs": self.fit_epochs, "patience": self.fit_epochs},
-                             progress=progress)
-        return FitConfig(max_epochs=self.fit_epochs, progress=progress)
+            return FitConfig(**{**LEGACY_FIT, **ACCURATE_FIT, "max_epochs": self.fit_epochs,
+                                "patience": self.fit_epochs}, progress=progress)
+        return FitConfig(max_epochs=self.fit_epochs, progress=progress, **LEGACY_FIT)
 
 
 def lesion(setup: TwoLinkSetup) -> Circle:
@@ -354,17 +355,17 @@ def collect_data(setup: TwoLinkSetup, key, world=None):
 def fit_model(setup: TwoLinkSetup, key, progress: bool = False):
     """Lesioned data and the E-MDN fitted to them: (world, data, model, params, history).
 
-    The model is `EMDN(4, 2)` (with `prior_dims=setup.prior_dims` where given), on `ArmEncoding.fitted(data,
+    The model is `EMDN(4, 2, **LEGACY)` (with `prior_dims=setup.prior_dims` where given), on `ArmEncoding.fitted(data,
     **ACCURATE_ENCODING)` for `setup.encoding` "arm", every other argument its default, fitted with
     `setup.fit_config()`; history is `train.emdn.fit`'s (its "seconds" the fit's wall time).
     """
-    from dynamics.emdn import EMDN
+    from dynamics.emdn import EMDN, LEGACY
     from train.emdn import fit
 
     world = two_link.two_link_world()
     k_data, k_fit = jax.random.split(key)
     data = collect_data(setup, k_data, world)
-    kw = {} if setup.prior_dims is None else {"prior_dims": setup.prior_dims}
+    kw = dict(LEGACY) if setup.prior_dims is None else {**LEGACY, "prior_dims": setup.prior_dims}
     if setup.encoding == "arm":
         kw["encoding"] = ArmEncoding.fitted(data, **ACCURATE_ENCODING)
     model = EMDN(world.state_dim, world.action_dim, **kw)
