@@ -44,9 +44,20 @@ class GPFit:
 
 MODELS = ("emdn", "gp")
 ENCODINGS = ("auto", "push", "state")
-# the E-MDN of `fmplan train` unless flags say otherwise: 3 components, the spline prior
-EMDN_DEFAULTS = dict(components=3, prior_basis="spline")
 PUSH_DIMS = dict(state_dim=3, action_dim=1, angle_dims=(2,))  # --help's; the data's dims at run time
+
+
+def emdn_template():
+    """The E-MDN whose field values `--help` and the written config show: the library's defaults, with
+    prior_basis "auto" and prior_dims unset as the dataclass declares them (both resolve on the data's dims)."""
+    import dataclasses
+
+    from dynamics.emdn import EMDN
+
+    model = EMDN(**PUSH_DIMS)
+    for f in ("prior_basis", "prior_dims"):
+        object.__setattr__(model, f, next(g.default for g in dataclasses.fields(EMDN) if g.name == f))
+    return model
 
 
 def _encoding(name: str, data_meta, dx: int, du: int):
@@ -63,7 +74,7 @@ def _encoding(name: str, data_meta, dx: int, du: int):
 
 
 def schema():
-    from dynamics.emdn import EMDN, PRIOR_BASES
+    from dynamics.emdn import PRIOR_BASES
     from train.config import Part, Schema
     from train.emdn import FitConfig
 
@@ -75,7 +86,7 @@ def schema():
                "--max-points": "gp.max_points"}
     return Schema("train", [
         Part("", TrainRun()),
-        Part("emdn", EMDN(**PUSH_DIMS, **EMDN_DEFAULTS), skip=("state_dim", "action_dim", "angle_dims", "encoding")),
+        Part("emdn", emdn_template(), skip=("state_dim", "action_dim", "angle_dims", "encoding")),
         Part("fit", FitConfig(), skip=("progress",)),
         Part("gp", GPFit(), title="--gp.* (the GP's fit: train.gp.fit_dynamics)"),
     ], aliases=aliases, choices={"model": MODELS, "encoding": ENCODINGS, "emdn.prior_basis": ("auto",) + tuple(PRIOR_BASES)})
@@ -124,7 +135,7 @@ def run(args) -> int:
 
         # built on the data's dims from the given values (prior_basis "auto" resolves on these dims)
         model = EMDN(dx, du, angle_dims=opts.angle_dims, encoding=_encoding(opts.encoding, data_meta, dx, du),
-                     **{**EMDN_DEFAULTS, **{k[len("emdn."):]: v for k, v in values.items() if k.startswith("emdn.")}})
+                     **{k[len("emdn."):]: v for k, v in values.items() if k.startswith("emdn.")})
         with logs.stage(f"fit the E-MDN ({model.members} members, {fit_config.max_epochs} epochs at most) on "
                         f"{len(ds.x)} transitions", "train.commands") as info:
             params, history = fit(model, ds, key, dataclasses.replace(fit_config, progress=progress))
@@ -137,7 +148,7 @@ def run(args) -> int:
         from dynamics.gp import GP
         from train.gp import fit_dynamics
 
-        model = GP(dx, du, opts.angle_dims)
+        model = GP(dx, du, opts.angle_dims, encoding=_encoding(opts.encoding, data_meta, dx, du))
         with logs.stage(f"fit the GP ({gp_fit.max_points} points at most, {gp_fit.steps} steps)", "train.commands"):
             params, history = fit_dynamics(model, ds, key, steps=gp_fit.steps, max_points=gp_fit.max_points,
                                            progress=progress)
@@ -146,7 +157,7 @@ def run(args) -> int:
         summary = f"{history['points']} points, {gp_fit.steps} steps"
     seconds = time.perf_counter() - t0
     save_model(args.out, model, params, meta)
-    emdn = model if opts.model == "emdn" else build(EMDN(**PUSH_DIMS, **EMDN_DEFAULTS), values, "emdn")
+    emdn = model if opts.model == "emdn" else build(emdn_template(), values, "emdn")
     write_config(config_path(args.out, folder=False), schema(), [opts, emdn, fit_config, gp_fit])
     print(f"trained {opts.model} on {len(ds.x)} transitions in {seconds:.1f} s ({summary}) -> {args.out}")
     return 0
