@@ -51,7 +51,7 @@ def _arm(**config) -> dict:
 
 
 TWO_LINK_VARIANTS = {  # name: (EMDN(4, 2) arguments, FitConfig arguments); "experiment": TwoLinkSetup.fit_config()
-    "e300": ({}, {"max_epochs": 300}),  # the experiment's fit before: 300 epochs, FitConfig's defaults
+    "e300": ({}, {"max_epochs": 300}),  # 300 epochs at the defaults (issue 18's "before" ran LEGACY's, issue 25's since)
     "none300": ({"prior_basis": "none"}, {"max_epochs": 300}),
     "beta0.5_300": ({}, {"max_epochs": 300, "beta_nll": 0.5}),
     "beta1_300": ({}, {"max_epochs": 300, "beta_nll": 1.0}),
