@@ -15,7 +15,7 @@ from train.cli import main
 from train.commands.bench import available
 
 NAMES = sorted(available())
-CHEAP = ["igmm", "emdn_lesion"]  # end to end in CI: ~22 s together (push_world: 16 s more; in SMOKE=all)
+CHEAP = ["igmm", "emdn_lesion", "model_zoo"]  # end to end in CI: ~36 s together (push_world: 16 s more; in SMOKE=all)
 SMOKE = NAMES if os.environ.get("FMPLAN_BENCH_SMOKE") == "all" else [n for n in CHEAP if n in NAMES]
 
 
