@@ -1,13 +1,15 @@
-"""Trust (issue 15): what `--force` may remove, outputs checked before the work, sweep values the planner
-refuses, a traced bad λ failing visibly, file modes and strict JSON. No fits: the expensive calls are
-replaced by functions that fail the test if they are reached."""
+"""Trust (issue 15): what `--force` may remove, outputs checked before the work, a user's files never replaced
+without `--force` (issue 30), sweep values the planner refuses, a traced bad λ failing visibly, file modes and
+strict JSON. No fits: the expensive calls are replaced by functions that fail the test if they are reached."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import stat
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -187,6 +189,181 @@ def test_an_unwritable_parent_is_refused_first(tmp_path, capsys, no_work, monkey
     _fails_fast(["push", "--out", str(locked)], capsys, "is not writable")
     _fails_fast(["demo", "--out", str(locked / "report")], capsys, "is not writable")
     assert check_output_file(tmp_path / "ok" / "x.json") == tmp_path / "ok" / "x.json"  # missing folders are made
+
+
+# ----------------------------------------------------------------------------- 2b. a user's files are not replaced
+USER = b"user data"
+
+
+def _foreign(*paths):
+    """Write a file fmplan did not write at each path (folders made); returns the paths."""
+    for path in paths:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(USER)
+    return paths
+
+
+def _untouched(*paths):
+    assert [path.read_bytes() for path in paths] == [USER] * len(paths)
+
+
+def _fake_collect(monkeypatch):
+    """sims.push's world and collect made instant: ten random pushes, a different set per seed."""
+    import sims.push
+    from dynamics.data import Dataset
+
+    def collect(world, key, n, lesions=()):
+        rng = np.random.default_rng(int(jax.random.randint(key, (), 0, 2**30)))
+        x = rng.uniform(0, 1, (n, 3)).astype(np.float32)
+        return Dataset(jnp.asarray(x), jnp.asarray(rng.uniform(0, 1, (n, 1)), jnp.float32), jnp.asarray(x + 0.1))
+
+    monkeypatch.setattr(sims.push, "PushWorld", lambda config: None)
+    monkeypatch.setattr(sims.push, "collect", collect)
+
+
+@pytest.mark.parametrize("which", ["out", "config", "plot"])
+def test_collect_refuses_to_replace_a_file_fmplan_did_not_write(tmp_path, capsys, no_work, which):
+    """Issue 30: `fmplan collect --n 10 --out mine.npz` replaced the user's mine.npz, its mine.config.toml (a
+    name the user never gave) and `--plot mine.png`; each is refused before the work, naming --force."""
+    out, config, plot = tmp_path / "mine.npz", tmp_path / "mine.config.toml", tmp_path / "mine.png"
+    (mine,) = _foreign({"out": out, "config": config, "plot": plot}[which])
+    err = _fails_fast(["collect", "--n", "10", "--out", str(out), "--plot", str(plot)], capsys, "--force")
+    assert str(mine) in err and "not written by fmplan" in err
+    _untouched(mine)
+    assert sorted(tmp_path.iterdir()) == [mine]  # nothing else written either
+
+
+def test_collect_force_replaces_a_users_files_and_its_own_are_replaced_without(tmp_path, capsys, monkeypatch):
+    from train.data import load_dataset, written_by_fmplan
+
+    _fake_collect(monkeypatch)
+    out, config, plot = _foreign(tmp_path / "mine.npz", tmp_path / "mine.config.toml", tmp_path / "mine.png")
+    argv = ["collect", "--n", "10", "--out", str(out), "--plot", str(plot)]
+    assert main([*argv, "--force"]) == 0, capsys.readouterr().err
+    assert all(written_by_fmplan(f) for f in (out, config, plot))
+    first = out.read_bytes()
+    assert main([*argv, "--seed", "1"]) == 0, capsys.readouterr().err  # fmplan's own files: no --force needed
+    assert out.read_bytes() != first and load_dataset(out)[1]["seed"] == 1
+    assert "seed = 1" in config.read_text() and written_by_fmplan(plot)
+
+
+def test_every_single_file_output_refuses_a_users_file_before_the_work(tmp_path, capsys, no_work):
+    """The same for train, heatmap, view --gif and bench --out (and the configs beside train's and heatmap's)."""
+    data, ckpt, ep = _foreign(tmp_path / "data.npz", tmp_path / "m.ckpt", tmp_path / "a.episode.npz")  # not read
+    cases = [
+        (["train", "--data", str(data), "--out", str(tmp_path / "mine.ckpt")], tmp_path / "mine.ckpt"),
+        (["train", "--data", str(data), "--out", str(tmp_path / "t.ckpt")], tmp_path / "t.config.toml"),
+        (["heatmap", "--model", str(ckpt), "--out", str(tmp_path / "map.png")], tmp_path / "map.png"),
+        (["heatmap", "--model", str(ckpt), "--out", str(tmp_path / "h.pdf")], tmp_path / "h.config.toml"),
+        (["view", str(ep), "--gif", str(tmp_path / "mine.gif")], tmp_path / "mine.gif"),
+        (["bench", "--out", str(tmp_path / "mine.json")], tmp_path / "mine.json"),
+    ]
+    for argv, mine in cases:
+        _foreign(mine)
+        err = _fails_fast(argv, capsys, "--force")
+        assert str(mine) in err
+        _untouched(mine)
+
+
+def test_folder_commands_refuse_a_users_file_at_one_of_their_names_and_leave_others_alone(tmp_path, capsys, no_work):
+    spring = ["impedance", "--task", "spring"]
+    cases = [(["push"], "h1.json"), (["push"], "config.toml"), (spring, "impedance_spring.json"),
+             (spring, "impedance_spring_force.png"), (["two-link"], "two_link_h1.json"),
+             (["sweep", "push", "--param", "gamma=0,1"], "sweep.csv"), (["tune"], "tune.json")]
+    for argv, name in cases:
+        folder = tmp_path / f"out_{argv[0]}_{name}"
+        mine, notes = _foreign(folder / name, folder / "notes.txt")
+        err = _fails_fast([*argv, "--out", str(folder)], capsys, "--force")
+        assert str(mine) in err and "notes.txt" not in err  # only the files it writes are checked
+        _untouched(mine, notes)
+
+
+def test_push_force_replaces_a_users_file_in_its_folder_and_a_rerun_replaces_its_own(tmp_path, capsys, monkeypatch):
+    from train.data import written_by_fmplan
+    from train.experiments import push as pe
+
+    runs = []
+
+    def run_experiments(names, setup, out):
+        runs.append(out)
+        pe.write_result(Path(out), "h1", {"format": pe.RESULT_FORMAT, "run": len(runs)})
+        return {}
+
+    monkeypatch.setattr(pe, "run_experiments", run_experiments)
+    folder = tmp_path / "push_out"
+    h1, config, notes = _foreign(folder / "h1.json", folder / "config.toml", folder / "notes.txt")
+    assert main(["push", "--out", str(folder), "--force"]) == 0, capsys.readouterr().err
+    assert json.loads(h1.read_text())["run"] == 1 and written_by_fmplan(config)
+    assert main(["push", "--out", str(folder)]) == 0, capsys.readouterr().err
+    assert json.loads(h1.read_text())["run"] == 2
+    _untouched(notes)  # --force replaces the files the command writes, nothing else
+
+
+def test_savers_refuse_a_users_file_unless_forced_and_replace_their_own(tmp_path):
+    """The Python API: train.checkpoint.save_model, train.data.save_dataset, train.render.save_episode, write_gif."""
+    from dynamics.data import Dataset
+    from dynamics.gp import GP, Hyper, posterior
+    from train import render
+    from train.checkpoint import read_header, save_model
+    from train.data import load_dataset, save_dataset, written_by_fmplan
+
+    rng = np.random.default_rng(0)
+    gp = GP(3, 1, (2,))
+    state = gp.attach(posterior(rng.normal(size=(8, 5)).astype(np.float32), rng.normal(size=(8, 3)).astype(np.float32),
+                                Hyper(np.ones(5), 1.0, 0.1)))
+    x = rng.uniform(0, 1, (10, 3)).astype(np.float32)
+    ds = Dataset(x, rng.uniform(0, 1, (10, 1)).astype(np.float32), x + 0.1)
+    ep = render.Episode("push", np.zeros((3, 3), np.float32), {}, {})
+    frames = np.zeros((2, 4, 4, 3), np.uint8)
+    savers = {"model.ckpt": lambda p, **k: save_model(p, gp, state, {"run": k.pop("run")}, **k),
+              "data.npz": lambda p, **k: save_dataset(p, ds, {"run": k.pop("run")}, **k),
+              "a.episode.npz": lambda p, **k: render.save_episode(p, dataclasses.replace(ep, meta={"run": k.pop("run")}),
+                                                                  **k),
+              "a.gif": lambda p, **k: render.write_gif(p, frames + k.pop("run"), **k)}
+    for name, save in savers.items():
+        (mine,) = _foreign(tmp_path / name)
+        with pytest.raises(FileExistsError, match="pass --force"):
+            save(mine, run=1)
+        _untouched(mine)
+        assert save(mine, run=1, force=True) == mine and written_by_fmplan(mine)
+        before = mine.read_bytes()
+        save(mine, run=2)  # its own file: replaced without force
+        assert mine.read_bytes() != before
+    assert read_header(tmp_path / "model.ckpt")["meta"] == {"run": 2}
+    assert load_dataset(tmp_path / "data.npz")[1] == {"run": 2}
+
+
+def test_written_by_fmplan_knows_each_format_it_writes_and_nothing_else(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from train.data import atomic_save_figure, written_by_fmplan
+    from train.sweep import write_outputs
+
+    fig = plt.figure()
+    ours = [atomic_save_figure(fig, tmp_path / f"f.{ext}") for ext in ("png", "pdf", "svg", "eps")]
+    ours.append(write_json(tmp_path / "r.json", {"provenance": {"fmplan": "1.0"}}))
+    rows = [{"gamma": 0.0, "success_rate": 0.5}, {"gamma": 1.0, "success_rate": 0.75}]
+    write_outputs(tmp_path / "sw", rows, {"seed": 0}, ["gamma"], "success_rate")
+    ours += [tmp_path / "sw" / n for n in ("sweep.csv", "sweep.json", "sweep.png")]
+    theirs = [tmp_path / f"u.{ext}" for ext in ("png", "pdf", "svg")]
+    for p in theirs:
+        fig.savefig(p)  # matplotlib's own metadata
+    plt.close(fig)
+    theirs += [write_json(tmp_path / "u.json", {"format": "other", "provenance": {}}), *_foreign(tmp_path / "u.npz")]
+    np.savez(tmp_path / "v.npz", header=np.frombuffer(b'{"format": "theirs"}', np.uint8))
+    (tmp_path / "t.ckpt").write_bytes(b"FMPLAN-MODEL\n\x05")  # truncated
+    (tmp_path / "c.toml").write_text('# fmplan collect: not written by it\nn = 3\n')
+    theirs += [tmp_path / "v.npz", tmp_path / "t.ckpt", tmp_path / "c.toml", tmp_path / "missing.png"]
+    assert [p.name for p in ours if not written_by_fmplan(p)] == []
+    assert [p.name for p in theirs if written_by_fmplan(p)] == []
+    csv = tmp_path / "sw" / "sweep.csv"
+    check_output_dir(csv.parent, files=("sweep.csv", "sweep.json", "sweep.png"))  # a rerun needs no --force
+    csv.write_text(csv.read_text() + "2.0,1.0\n")  # edited by the user: no longer the file sweep.json vouches for
+    with pytest.raises(FileExistsError, match="sweep.csv exists and was not written by fmplan"):
+        check_output_dir(csv.parent, files=("sweep.csv",))
 
 
 # ----------------------------------------------------------------------------- 3. sweep values refused

@@ -3,11 +3,11 @@
 Layout: the magic line `FMPLAN-MODEL\\n`, an 8-byte little-endian header length, a UTF-8 JSON header
 ({"format", "version", "kind", "config", "meta", "payload_sha256", "payload_bytes"}), then the
 parameters as a `flax.serialization` msgpack payload (arrays only: never pickle). The header is strict
-JSON (a NaN in `meta` is written as null). `save_model` refuses parameters holding NaN or inf. `load_model`
-refuses a file without the magic line, of another format, a newer version, a damaged payload (hash),
-when `kind` is given another kind of model, a header whose config has unknown, missing or wrongly typed
-keys (named), parameters of another shape or member count than the config's, and non-finite parameters,
-each with a ValueError saying so.
+JSON (a NaN in `meta` is written as null). `save_model` refuses parameters holding NaN or inf, and replacing
+a file that fmplan did not write unless `force`. `load_model` refuses a file without the magic line, of
+another format, a newer version, a damaged payload (hash), when `kind` is given another kind of model, a
+header whose config has unknown, missing or wrongly typed keys (named), parameters of another shape or member
+count than the config's, and non-finite parameters, each with a ValueError saying so.
 """
 
 from __future__ import annotations
@@ -59,17 +59,18 @@ def _kind_of(model) -> str:
     raise ValueError(f"model must be a dynamics.emdn.EMDN or dynamics.gp.GP, got {type(model).__name__}")
 
 
-def save_model(path: str | os.PathLike, model, params, meta: dict[str, Any] | None = None) -> Path:
+def save_model(path: str | os.PathLike, model, params, meta: dict[str, Any] | None = None, force: bool = False) -> Path:
     """Write `model` (EMDN or GP) and its `params` (EMDN params dict or GPState) atomically to `path`.
 
     meta: extra JSON-able information (data file, seed, training history summary, ...).
+    force: replace an existing file at path that fmplan did not write; one that it wrote (a checkpoint, a
+    dataset, ...) is replaced without (`train.data.check_output_file`).
     """
     from flax import serialization
 
-    from train.data import atomic_write_bytes
+    from train.data import atomic_write_bytes, check_output_file, to_json
 
-    from train.data import to_json
-
+    check_output_file(path, force)
     kind = _kind_of(model)
     arrays = _payload(kind, model, params)
     arrays = _to_numpy(arrays)

@@ -5,16 +5,22 @@ entry, `header`, a JSON document (as a uint8 array) with `format`, `version`, th
 lesions and the seed. Files are written to a temporary name beside the target and renamed into place,
 so a crash never leaves half a file; they are read with `allow_pickle=False`, and anything that is not
 an fmplan dataset of a known version is refused with a message saying why.
+
+Outputs are checked before the work (`check_output_file`, `check_output_dir`): an existing file is replaced
+only when fmplan wrote it (`written_by_fmplan`, which reads the mark each format carries: a JSON header or
+provenance, a TOML `[fmplan]` table, figure metadata, a GIF comment) or with `--force`.
 """
 
 from __future__ import annotations
 
 import contextvars
 import dataclasses
+import hashlib
 import io
 import json
 import math
 import os
+import re
 import tempfile
 import zipfile
 from pathlib import Path
@@ -128,21 +134,112 @@ def _check_parent_writable(path: Path) -> None:
         raise ValueError(f"cannot write {path}: folder {parent} is not writable")
 
 
-def check_output_file(path: str | os.PathLike, force: bool = True, others: tuple = ()) -> Path:
-    """Refuse, before any work, an output file that could not be written at the end.
+def software_tag() -> str:
+    """The mark fmplan leaves where a format has room for one (figure metadata, GIF comment): "fmplan <version>"."""
+    from dynamics._version import __version__
 
-    Refused: an existing folder at path; an existing file when `force` is False; a path that is one of
-    `others` (the command's inputs and other outputs: it would overwrite them); a parent that is a file or
-    not writable. Raises ValueError or FileExistsError (exit code 2 in `fmplan`); returns path.
+    return f"fmplan {__version__}"
+
+
+def written_by_fmplan(path: str | os.PathLike) -> bool:
+    """Whether the file at path is one that fmplan wrote, recognised by its content (no list of files is kept):
+
+    - a model checkpoint (`train.checkpoint.read_header` reads its header);
+    - an `.npz` whose `header` entry (`npz_bytes`) has a format "fmplan.*" (datasets, episodes);
+    - a JSON object with a format "fmplan.*" or a `provenance` naming fmplan's version (`train.provenance`);
+    - a TOML starting with the comment line and holding the `[fmplan]` table of `train.config.write_config`;
+    - a PNG whose Software text, a PDF, PostScript or SVG whose Creator, a GIF whose comment starts with
+      "fmplan" (`atomic_save_figure`, `train.render.write_gif`);
+    - any other file whose same-stem `.json` beside it, itself fmplan's, lists the file's SHA-256 under
+      "sha256" (sweep.csv in sweep.json).
+    Anything unreadable or not recognised is not fmplan's.
+    """
+    path = Path(path)
+    try:
+        return path.is_file() and (_marked(path) or _vouched_for(path))
+    except Exception:  # noqa: BLE001 - unreadable, truncated or malformed: not ours
+        return False
+
+
+_READ_LIMIT = 256 << 20  # bytes: a larger file of no known binary format is not searched for a mark (not ours)
+
+
+def _marked(path: Path) -> bool:
+    """The file carries fmplan's mark (see `written_by_fmplan`); may raise on a malformed file."""
+    from train.checkpoint import MAGIC, read_header
+
+    with open(path, "rb") as f:
+        head = f.read(16)
+    if head.startswith(MAGIC):
+        return _names_fmplan(read_header(path))
+    if head.startswith(b"PK\x03\x04"):
+        with np.load(path, allow_pickle=False) as npz:
+            return "header" in npz.files and _names_fmplan(json.loads(npz["header"].tobytes().decode("utf-8")))
+    if head.startswith((b"\x89PNG", b"GIF8")):
+        from PIL import Image
+
+        with Image.open(path) as im:
+            mark = im.info.get("Software" if head.startswith(b"\x89PNG") else "comment", "")
+        return (mark.decode("utf-8") if isinstance(mark, bytes) else str(mark)).startswith("fmplan")
+    if path.stat().st_size > _READ_LIMIT:
+        return False
+    data = path.read_bytes()
+    if head.startswith(b"%PDF"):
+        return b"/Creator (fmplan" in data
+    if head.startswith(b"%!PS"):
+        return b"%%Creator: fmplan" in data
+    return _text_marked(data.decode("utf-8"))
+
+
+def _text_marked(text: str) -> bool:
+    """A JSON, TOML or SVG text carries fmplan's mark (see `written_by_fmplan`); may raise on malformed text."""
+    if text.lstrip().startswith("{"):
+        return _names_fmplan(json.loads(text))
+    if text.startswith("# fmplan "):
+        import tomllib
+
+        from train.config import META_KEY
+
+        meta = tomllib.loads(text).get(META_KEY)
+        return isinstance(meta, dict) and {"command", "version"} <= set(meta)
+    return re.search(r"<dc:creator>\s*<cc:Agent>\s*<dc:title>fmplan", text) is not None  # SVG's Creator
+
+
+def _names_fmplan(doc) -> bool:
+    """A JSON document of fmplan's: a format "fmplan.*", or a provenance with fmplan's version."""
+    if not isinstance(doc, dict):
+        return False
+    fmt, prov = doc.get("format"), doc.get("provenance")
+    return (isinstance(fmt, str) and fmt.startswith("fmplan.")) or (isinstance(prov, dict) and "fmplan" in prov)
+
+
+def _vouched_for(path: Path) -> bool:
+    """path's SHA-256 is listed under "sha256" in the same-stem `.json` beside it, itself fmplan's."""
+    sibling = path.with_suffix(".json")
+    if sibling == path or not sibling.is_file() or path.stat().st_size > _READ_LIMIT:
+        return False
+    doc = json.loads(sibling.read_text("utf-8"))
+    listed = doc.get("sha256") if _names_fmplan(doc) else None
+    return isinstance(listed, dict) and listed.get(path.name) == hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def check_output_file(path: str | os.PathLike, force: bool = False, others: tuple = ()) -> Path:
+    """Refuse, before any work, an output file that could not be written at the end, or should not be.
+
+    Refused: an existing folder at path; a path that is one of `others` (the command's inputs and other
+    outputs: it would overwrite them); an existing file that fmplan did not write (`written_by_fmplan`)
+    unless `force` — one that fmplan wrote is replaced without it; a parent that is a file or not writable.
+    Raises ValueError or FileExistsError (exit code 2 in `fmplan`); returns path.
     """
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"output {path} is an existing folder; give a file name")
-    if path.exists() and not force:
-        raise FileExistsError(f"{path} exists; pass --force to replace it")
     for other in others:
         if other is not None and path.resolve() == Path(other).resolve():
             raise ValueError(f"output {path} is also {other}, another file of this command; give another name")
+    if path.exists() and not force and not written_by_fmplan(path):
+        raise FileExistsError(f"{path} exists and was not written by fmplan; refusing to replace it: pass --force "
+                              "to replace it, or choose another name")
     _check_parent_writable(path)
     return path
 
@@ -169,7 +266,8 @@ def _unlisted(folder: Path, listed: set[str]) -> list[str]:
 def check_output_dir(path: str | os.PathLike, force: bool = False, files: tuple = (), fresh: bool = False) -> Path:
     """Refuse, before any work, an output folder that could not be written at the end.
 
-    files: names the command will write inside (each must not be an existing folder there).
+    files: names the command will write inside, each checked by `check_output_file(path / name, force)`: not an
+    existing folder there, nor an existing file fmplan did not write unless `force`. Other files are left alone.
     fresh: the folder is to hold this run's files only (a report): an existing non-empty folder needs `force`,
     and then every file in it must be listed in its manifest (`Manifest`) — the files that a previous fmplan
     run wrote; anything else is named in the refusal and nothing is removed.
@@ -184,7 +282,7 @@ def check_output_dir(path: str | os.PathLike, force: bool = False, files: tuple 
     if not os.access(path, os.W_OK | os.X_OK):
         raise ValueError(f"output folder {path} is not writable")
     for name in files:
-        check_output_file(path / name)
+        check_output_file(path / name, force)
     if fresh and any(path.iterdir()):
         if not force:
             raise FileExistsError(f"{path} exists and is not empty; pass --force to replace what fmplan wrote there")
@@ -260,15 +358,24 @@ def to_json(obj: Any) -> str:
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> Path:
-    """Write `to_json(obj)` to path atomically. Returns the path."""
+    """Write `to_json(obj)` to path atomically. Returns the path. Like `atomic_write_bytes` it replaces what is
+    there: a caller that writes a user's path checks it first (`check_output_file`)."""
     return atomic_write_text(path, to_json(obj) + "\n")
 
 
+_FIGURE_MARKS = {"png": "Software", "pdf": "Creator", "svg": "Creator", "eps": "Creator", "ps": "Creator"}
+"""The metadata key of each figure format that holds `software_tag()` (matplotlib's `savefig(metadata=)`)."""
+
+
 def atomic_save_figure(fig, path: str | os.PathLike, **kwargs) -> Path:
-    """Save a matplotlib figure atomically; the format follows the path's suffix (PNG by default)."""
+    """Save a matplotlib figure atomically; the format follows the path's suffix (PNG by default). PNG, PDF,
+    SVG and PostScript carry `software_tag()` in their metadata, which `written_by_fmplan` reads back."""
     path = Path(path)
+    fmt = path.suffix.lstrip(".") or "png"
+    if fmt.lower() in _FIGURE_MARKS:
+        kwargs["metadata"] = {**(kwargs.get("metadata") or {}), _FIGURE_MARKS[fmt.lower()]: software_tag()}
     buf = io.BytesIO()
-    fig.savefig(buf, format=(path.suffix.lstrip(".") or "png"), **kwargs)
+    fig.savefig(buf, format=fmt, **kwargs)
     return atomic_write_bytes(path, buf.getvalue())
 
 
@@ -306,9 +413,14 @@ def read_npz(path: str | os.PathLike, expected_format: str, max_version: int) ->
     return arrays, header
 
 
-def save_dataset(path: str | os.PathLike, ds, meta: dict[str, Any] | None = None) -> Path:
-    """Save a `dynamics.data.Dataset` with a JSON header (`meta`: config, lesions, seed, ...; JSON-able)."""
+def save_dataset(path: str | os.PathLike, ds, meta: dict[str, Any] | None = None, force: bool = False) -> Path:
+    """Save a `dynamics.data.Dataset` with a JSON header (`meta`: config, lesions, seed, ...; JSON-able).
+
+    An existing file at path is replaced only when fmplan wrote it, or with `force` (`check_output_file`).
+    """
     from dynamics.data import Dataset
+
+    check_output_file(path, force)
 
     if not isinstance(ds, Dataset):
         raise ValueError(f"ds must be a dynamics.data.Dataset (sims.push.Dataset), got {type(ds).__name__}")

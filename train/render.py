@@ -22,7 +22,8 @@ Two renderers draw the same states:
 
 Output is an animated GIF written by Pillow (which matplotlib already depends on): an `<img>` plays it in
 any browser and in Markdown, with no codec and no extra dependency. Frames are written atomically
-(`train.data.atomic_write_bytes`).
+(`train.data.atomic_write_bytes`), with fmplan's name as the GIF's comment; an existing file that fmplan did not
+write is replaced only with `force` (`train.data.check_output_file`).
 
 Saved episodes (`save_episode` / `load_episode`, what `fmplan view` replays): an `.npz` of the arrays
 (`states` and the extras) with a JSON header (format "fmplan.episode") naming the world and its
@@ -174,10 +175,12 @@ def _plain(v):
 
 
 # ------------------------------------------------------------------------------------------------ files
-def save_episode(path: str | os.PathLike, ep: Episode) -> Path:
-    """Write `ep` as an `.npz` (states, extras) with a JSON header naming the world; atomically."""
-    from train.data import atomic_write_bytes, npz_bytes
+def save_episode(path: str | os.PathLike, ep: Episode, force: bool = False) -> Path:
+    """Write `ep` as an `.npz` (states, extras) with a JSON header naming the world; atomically. An existing
+    file at path is replaced only when fmplan wrote it, or with `force` (`train.data.check_output_file`)."""
+    from train.data import atomic_write_bytes, check_output_file, npz_bytes
 
+    check_output_file(path, force)
     header = {"format": EPISODE_FORMAT, "version": EPISODE_VERSION, "world": ep.world, "meta": json.loads(_json(ep.meta))}
     arrays = {"states": ep.states, **{f"extra_{k}": v for k, v in ep.extras.items()}}
     return atomic_write_bytes(path, npz_bytes(arrays, header))
@@ -495,35 +498,44 @@ def side_by_side(*videos: np.ndarray, gap: int = 6) -> np.ndarray:
     return np.concatenate(cols, axis=2)
 
 
-def write_gif(path: str | os.PathLike, frames: np.ndarray, fps: float = 10.0, loop: bool = True) -> Path:
-    """Frames (F, H, W, 3) uint8 as an animated GIF (Pillow), written atomically; returns the path."""
+def write_gif(path: str | os.PathLike, frames: np.ndarray, fps: float = 10.0, loop: bool = True,
+              force: bool = False) -> Path:
+    """Frames (F, H, W, 3) uint8 as an animated GIF (Pillow), written atomically; returns the path. The GIF's
+    comment is `train.data.software_tag()`; an existing file at path is replaced only when fmplan wrote it,
+    or with `force` (`train.data.check_output_file`)."""
     import io
 
     from PIL import Image
 
-    from train.data import atomic_write_bytes
+    from train.data import atomic_write_bytes, check_output_file, software_tag
 
     path = Path(path)
     if path.suffix.lower() != ".gif":
         raise ValueError(f"{path}: videos are written as GIF (Pillow); give a .gif name")
+    check_output_file(path, force)
     frames = np.asarray(frames)
     if frames.ndim != 4 or frames.shape[0] < 1 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
         raise ValueError(f"frames must be (F, H, W, 3) uint8 with F >= 1, got {frames.shape} {frames.dtype}")
     images = [Image.fromarray(f).quantize(colors=255, method=Image.Quantize.MEDIANCUT) for f in frames]
     buf = io.BytesIO()
     images[0].save(buf, format="GIF", save_all=True, append_images=images[1:], duration=max(20, int(round(1000 / fps))),
-                   loop=0 if loop else 1, disposal=1)
+                   loop=0 if loop else 1, disposal=1, comment=software_tag().encode("utf-8"))
     return atomic_write_bytes(path, buf.getvalue())
 
 
 def render_video(path: str | os.PathLike, episodes: Episode | Sequence[Episode], backend: str = "auto",
                  size: tuple[int, int] = (400, 400), fps: float | None = None, frames_per_step: int = 1,
-                 hold: int = 6, vmin: float | None = None, vmax: float | None = None) -> tuple[Path, str, int]:
+                 hold: int = 6, vmin: float | None = None, vmax: float | None = None,
+                 force: bool = False) -> tuple[Path, str, int]:
     """One or several episodes (side by side, in one renderer) as a GIF at `path`. fps: default real time
-    where the episode has seconds_per_state (capped at 25), else 8. Returns (path, renderer, frames)."""
+    where the episode has seconds_per_state (capped at 25), else 8. force: as `write_gif`'s, checked before
+    rendering. Returns (path, renderer, frames)."""
+    from train.data import check_output_file
+
     eps = [episodes] if isinstance(episodes, Episode) else list(episodes)
     if not eps:
         raise ValueError("render_video needs at least one episode")
+    check_output_file(path, force)
     if vmin is None or vmax is None:  # one σ scale over the panels
         sig = [e.extras["sigma"] for e in eps if "sigma" in e.extras]
         if sig:
@@ -539,7 +551,7 @@ def render_video(path: str | os.PathLike, episodes: Episode | Sequence[Episode],
     if fps is None:
         sps = float(eps[0].meta.get("seconds_per_state", 0.0))
         fps = min(25.0, frames_per_step / sps) if sps > 0 else 8.0
-    return write_gif(path, frames, fps), used, int(frames.shape[0])
+    return write_gif(path, frames, fps, force=force), used, int(frames.shape[0])
 
 
 # ------------------------------------------------------------------------------------------------ top-down

@@ -257,7 +257,10 @@ def rows(table: Mapping[str, np.ndarray], metrics: Mapping[str, np.ndarray]) -> 
 
 
 def write_outputs(folder: str | Path, rows_: list[dict], meta: dict, param_names: Sequence[str], metric: str) -> dict:
-    """Write sweep.csv, sweep.json (pandas-free: {"meta", "rows"}) and sweep.png (metric vs 1 or 2 params)."""
+    """Write sweep.csv, sweep.json (pandas-free: {"meta", "rows"}, and the CSV's SHA-256, by which
+    `train.data.written_by_fmplan` knows the CSV for fmplan's) and sweep.png (metric vs 1 or 2 params)."""
+    import hashlib
+
     from train.data import atomic_write_text, write_json
 
     folder = Path(folder)
@@ -269,7 +272,9 @@ def write_outputs(folder: str | Path, rows_: list[dict], meta: dict, param_names
     atomic_write_text(folder / "sweep.csv", buf.getvalue())
     from train.provenance import provenance
 
-    write_json(folder / "sweep.json", {"meta": meta, "provenance": provenance(meta.get("seed")), "rows": rows_})
+    sha = {"sweep.csv": hashlib.sha256(buf.getvalue().encode("utf-8")).hexdigest()}
+    write_json(folder / "sweep.json", {"meta": meta, "provenance": provenance(meta.get("seed")), "rows": rows_,
+                                       "sha256": sha})
     plot_sweep(rows_, param_names, metric, folder / "sweep.png")
     return {"csv": str(folder / "sweep.csv"), "json": str(folder / "sweep.json"), "png": str(folder / "sweep.png")}
 

@@ -2,3 +2,11 @@
 
 Heavy imports (jax, mujoco) happen inside run(), so that `fmplan --help` is instant.
 """
+
+
+def add_force_flag(p, what: str) -> None:
+    """`--force`: replace the command's existing output files (`what`) that fmplan did not write; those it wrote
+    are replaced without it (`train.data.check_output_file`)."""
+    p.add_argument("--force", action="store_true",
+                   help=f"replace {what} even where an existing file was not written by fmplan "
+                        "(files that fmplan wrote are replaced without --force)")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from train.commands import add_force_flag
+
 HELP = "run throughput benchmarks (benchmarks/*.py): print tables, write JSON"
 
 
@@ -10,6 +12,7 @@ def add_arguments(p) -> None:
     p.add_argument("--list", action="store_true", help="list the benchmarks and exit")
     p.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test, not a measurement")
     p.add_argument("--out", default="bench-results.json", help="combined JSON of all benchmarks run")
+    add_force_flag(p, "--out")
 
 
 def benchmarks_dir():
@@ -44,7 +47,7 @@ def run(args) -> int:
         return 0
     from train.data import check_output_file
 
-    check_output_file(args.out)
+    check_output_file(args.out, args.force)
     names = args.names or list(found)
     unknown = [n for n in names if n not in found]
     if unknown:

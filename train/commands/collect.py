@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from train.commands import add_force_flag
+
 HELP = "collect random-push data in the MJX push world (with lesions) and save it as .npz"
 
 
@@ -42,16 +44,17 @@ def add_arguments(p) -> None:
     schema().add_arguments(p)
     p.add_argument("--out", default="data.npz", help="dataset file to write (.npz)")
     p.add_argument("--plot", default=None, metavar="PNG", help="also draw start->end arrows to this PNG")
+    add_force_flag(p, "--out, its .config.toml beside it and --plot")
 
 
 def run(args) -> int:
     from train.config import config_path
     from train.data import check_output_file
 
-    check_output_file(args.out)
-    check_output_file(config_path(args.out, folder=False), others=(args.out,))
+    check_output_file(args.out, args.force)
+    check_output_file(config_path(args.out, folder=False), args.force, others=(args.out,))
     if args.plot:
-        check_output_file(args.plot, others=(args.out, config_path(args.out, folder=False)))
+        check_output_file(args.plot, args.force, others=(args.out, config_path(args.out, folder=False)))
 
     import jax
 
@@ -70,7 +73,7 @@ def run(args) -> int:
         jax.block_until_ready(ds)
     meta = {"config": config.to_json(), "lesions": [r.to_json() for r in lesions], "seed": opts.seed,
             "provenance": provenance(opts.seed)}
-    save_dataset(args.out, ds, meta)
+    save_dataset(args.out, ds, meta, force=args.force)
     write_config(config_path(args.out, folder=False), schema(), [opts, config])
     print(f"collected {opts.n} pushes -> {args.out} (config: {config_path(args.out, folder=False)})")
     if args.plot:

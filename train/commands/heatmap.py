@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from train.commands import add_force_flag
+
 HELP = "draw a trained forward model's uncertainty over the table as a heat map (PNG)"
 
 
@@ -28,14 +30,15 @@ def schema():
 def add_arguments(p) -> None:
     schema().add_arguments(p)
     p.add_argument("--out", default="map.png", help="image to write (default map.png)")
+    add_force_flag(p, "--out and its .config.toml beside it")
 
 
 def run(args) -> int:
     from train.config import config_path
     from train.data import check_output_file
 
-    check_output_file(args.out, others=(args.model, args.data))
-    check_output_file(config_path(args.out, folder=False), others=(args.out, args.model, args.data))
+    check_output_file(args.out, args.force, others=(args.model, args.data))
+    check_output_file(config_path(args.out, folder=False), args.force, others=(args.out, args.model, args.data))
     if args.grid < 1:
         raise ValueError(f"grid must be >= 1, got {args.grid}")
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from train.commands import add_force_flag
+
 HELP = "run the four-stage variable-impedance experiment (online IGMM + adaptive stiffness) on one MJX task"
 
 
@@ -28,6 +30,7 @@ def add_arguments(p) -> None:
     schema().add_arguments(p)
     p.add_argument("--no-plots", action="store_true", help="write the JSON only")
     p.add_argument("--out", default="impedance_out", help="output folder (default impedance_out)")
+    add_force_flag(p, "the files it writes in --out")
 
 
 def configure(args):
@@ -56,7 +59,7 @@ def run(args) -> int:
     if not args.no_plots:
         names += [f"impedance_{config.task}{s}_{p}.png" for s in ("", "_surface2")
                   for p in ("tracking", "force", "stiffness")]
-    check_output_dir(args.out, files=(*names, "config.toml"))
+    check_output_dir(args.out, args.force, files=(*names, "config.toml"))
 
     from train.config import config_path, write_config
     from train.experiments.impedance import format_table, run_experiment, save_experiment, summarise

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from train.commands import add_force_flag
+
 HELP = ("run the push-planning experiments H1 (uncertainty cost vs none), H2 (physics vs GP vs E-MDN), H3 (Alg. 1 vs 2; "
         "--reality contact: in the contact world, E-MDN and GP, on H2's pairs)")
 
@@ -39,6 +41,7 @@ def schema():
 def add_arguments(p) -> None:
     schema().add_arguments(p)
     p.add_argument("--out", default="push_out", help="output folder (default push_out)")
+    add_force_flag(p, "the files it writes in --out")
 
 
 def configure(args):
@@ -84,7 +87,7 @@ def run(args) -> int:
 
     opts, setup = configure(args)
     names = ["h1", "h2", "h3"] if args.experiment == "all" else [args.experiment]
-    check_output_dir(args.out, files=(*output_files(names, setup.reality), "config.toml"))
+    check_output_dir(args.out, args.force, files=(*output_files(names, setup.reality), "config.toml"))
 
     from train import logs
     from train.config import config_path, write_config

@@ -5,6 +5,8 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 
+from train.commands import add_force_flag
+
 HELP = "sweep planner (push) or controller (impedance) parameters: one compiled call per shape"
 _log = logging.getLogger(__name__)
 
@@ -55,6 +57,7 @@ def add_arguments(p) -> None:
                    help="what to sweep (or `target` in --config)")
     schema().add_arguments(p)
     p.add_argument("--out", default="sweep-out", help="folder for sweep.csv, sweep.json, sweep.png")
+    add_force_flag(p, "the files it writes in --out")
     g = p.add_argument_group("processes", "one sweep over several processes (train/sweep.py: jax.distributed)")
     g.add_argument("--processes", type=int, default=1, help="start this many processes on this host (CPU: one "
                    "device each, gloo collectives) and shard the configurations over all of them")
@@ -156,7 +159,7 @@ def _run(args, writes: bool = True) -> int:
             raise ValueError(f"--steps must be >= 1, got {args.steps}")
     from train.data import check_output_dir
 
-    check_output_dir(args.out, files=("sweep.csv", "sweep.json", "sweep.png", "config.toml"))
+    check_output_dir(args.out, args.force, files=("sweep.csv", "sweep.json", "sweep.png", "config.toml"))
     metric = args.metric or ("success_rate" if push else "rms_mean")
 
     import itertools

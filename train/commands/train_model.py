@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from train.commands import add_force_flag
+
 HELP = "train a forward model (E-MDN ensemble or Gaussian process) on a push dataset; save a checkpoint"
 
 
@@ -95,14 +97,15 @@ def schema():
 def add_arguments(p) -> None:
     schema().add_arguments(p)
     p.add_argument("--out", default="model.ckpt", help="checkpoint to write (default model.ckpt)")
+    add_force_flag(p, "--out and its .config.toml beside it")
 
 
 def run(args) -> int:
     from train.config import config_path
     from train.data import check_output_file
 
-    check_output_file(args.out, others=(args.data,))
-    check_output_file(config_path(args.out, folder=False), others=(args.out, args.data))
+    check_output_file(args.out, args.force, others=(args.data,))
+    check_output_file(config_path(args.out, folder=False), args.force, others=(args.out, args.data))
 
     import dataclasses
     import time
@@ -156,7 +159,7 @@ def run(args) -> int:
                            "final_nll": history["nll"][-1] if history["nll"] else None}
         summary = f"{history['points']} points, {gp_fit.steps} steps"
     seconds = time.perf_counter() - t0
-    save_model(args.out, model, params, meta)
+    save_model(args.out, model, params, meta, force=args.force)
     emdn = model if opts.model == "emdn" else build(emdn_template(), values, "emdn")
     write_config(config_path(args.out, folder=False), schema(), [opts, emdn, fit_config, gp_fit])
     print(f"trained {opts.model} on {len(ds.x)} transitions in {seconds:.1f} s ({summary}) -> {args.out}")

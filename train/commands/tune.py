@@ -8,6 +8,8 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any, Callable, NamedTuple
 
+from train.commands import add_force_flag
+
 HELP = "tune a planner's traced parameters on H1 (push or two-link): random/grid/CMA-ES, held-out score"
 _log = logging.getLogger(__name__)
 
@@ -163,6 +165,7 @@ def schema():
 def add_arguments(p) -> None:
     schema().add_arguments(p)
     p.add_argument("--out", default="tune-out", help="folder for tune.json and config.toml")
+    add_force_flag(p, "the files it writes in --out")
 
 
 def run(args) -> int:
@@ -177,7 +180,7 @@ def run(args) -> int:
     if cfg.population < 4:
         raise ValueError(f"--population must be >= 4, got {cfg.population}")
     space = parse_space(cfg.param, cfg.planner)
-    check_output_dir(args.out, files=("tune.json", "config.toml"))
+    check_output_dir(args.out, args.force, files=("tune.json", "config.toml"))
 
     import jax
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from train.commands import add_force_flag
+
 HELP = "run H1 on the two-link arm: MPPI on a lesioned E-MDN with the uncertainty cost (γ > 0) and without (γ = 0)"
 
 
@@ -28,6 +30,7 @@ def schema():
 def add_arguments(p) -> None:
     schema().add_arguments(p)
     p.add_argument("--out", default="two_link_out", help="output folder (default two_link_out)")
+    add_force_flag(p, "the files it writes in --out")
 
 
 def _line(s: dict) -> str:
@@ -42,7 +45,7 @@ def run(args) -> int:
     from train.data import check_output_dir
     from train.experiments.two_link import RESULT_FILE
 
-    check_output_dir(args.out, files=(RESULT_FILE, "config.toml"))
+    check_output_dir(args.out, args.force, files=(RESULT_FILE, "config.toml"))
 
     from train.experiments.two_link import TwoLinkSetup, h1
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import sys
 
+from train.commands import add_force_flag
+
 HELP = "replay a saved episode (<name>.episode.npz from fmplan demo) in MuJoCo's interactive viewer"
 
 
@@ -22,6 +24,7 @@ def add_arguments(p) -> None:
     p.add_argument("--loop", action="store_true", help="replay until the window is closed")
     p.add_argument("--gif", default=None, metavar="FILE",
                    help="render the episode to this GIF instead (no display needed)")
+    add_force_flag(p, "--gif")
 
 
 def viewer_unavailable() -> str | None:
@@ -48,12 +51,14 @@ def run(args) -> int:
 
     if not args.speed > 0:
         raise ValueError(f"--speed must be > 0, got {args.speed}")
-    ep = load_episode(args.result)
     if args.gif is not None:
         from train.data import check_output_file
 
-        check_output_file(args.gif, others=(args.result,))
-        path, renderer, frames = render_video(args.gif, ep, frames_per_step=3 if ep.world == "push" else 1)
+        check_output_file(args.gif, args.force, others=(args.result,))
+    ep = load_episode(args.result)
+    if args.gif is not None:
+        path, renderer, frames = render_video(args.gif, ep, frames_per_step=3 if ep.world == "push" else 1,
+                                              force=args.force)
         print(f"{ep.describe()}: {frames} frames by {renderer} -> {path}")
         return 0
     reason = viewer_unavailable()
