@@ -1,4 +1,4 @@
-"""Forward models with predictive uncertainty: the `Prediction` contract, E-MDN, GP, IGMM + GMR.
+"""Forward models with predictive uncertainty: the `Prediction` contract, E-MDN, GP, IGMM + GMR, a bank of IGMMs.
 
     from dynamics import EMDN, GP, Prediction, ForwardModel, Dataset, igmm
 
@@ -22,12 +22,14 @@ _LAZY = {
     "IGMMConfig": "dynamics.igmm",
     "IGMMState": "dynamics.igmm",
     "igmm": "dynamics.igmm",
+    "igmm_bank": "dynamics.igmm_bank",
 }
 
-__all__ = ["__version__", "Dataset", "EMDN", "ForwardModel", "GP", "IGMMConfig", "IGMMState", "Prediction", "as_prediction", "igmm"]
+__all__ = ["__version__", "Dataset", "EMDN", "ForwardModel", "GP", "IGMMConfig", "IGMMState", "Prediction", "as_prediction", "igmm",
+           "igmm_bank"]
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time __getattr__ loads these on demand
-    from dynamics import igmm
+    from dynamics import igmm, igmm_bank
     from dynamics.emdn import EMDN
     from dynamics.gp import GP
     from dynamics.igmm import IGMMConfig, IGMMState
@@ -38,7 +40,7 @@ def __getattr__(name: str):
     if module is None:
         raise AttributeError(f"module 'dynamics' has no attribute {name!r}")
     mod = importlib.import_module(module)
-    value = mod if name == "igmm" else getattr(mod, name)
+    value = mod if name in ("igmm", "igmm_bank") else getattr(mod, name)
     globals()[name] = value
     return value
 
