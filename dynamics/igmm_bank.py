@@ -25,6 +25,9 @@ forward models of motor control (Wolpert & Kawato 1998, MOSAIC):
   NLL ``spawn_nll − τ``, below every other member's, so it learns the datum that spawned it and the data after
   it until the filter has measured it.
 
+The oracle (`update(..., context=c)`, `predict(..., context=c)`): the true context names the member, which
+alone learns and predicts; the upper bound of any gating, at the bank's capacity.
+
 A bank of one is the single IGMM exactly: its responsibility is 1, it learns every datum, nothing is ever
 spawned (a spawn could only recycle the responsible member), and its prediction is the member's own.
 Everything is pure and of fixed shapes: `init`, `update` and `predict` jit, vmap over trials and run
@@ -186,16 +189,21 @@ def _spawn(state: BankState, winner: Array, config: BankConfig) -> BankState:
         spawned=state.spawned + fire.astype(jnp.int32))
 
 
-def _update(state: BankState, x: Array, config: BankConfig, params: igmm.IGMMParams | None) -> BankState:
+def _update(state: BankState, x: Array, config: BankConfig, params: igmm.IGMMParams | None,
+            context: Array | None = None) -> BankState:
     alpha = 1.0 - math.exp(-1.0 / config.window)
     ell = jnp.minimum(scores(state, x, config), config.cap)
     nll = jnp.where(state.active, jnp.where(state.fresh, ell, state.nll + alpha * (ell - state.nll)), 0.0)
     # without a cap, a degenerate score (inf) must not poison the filter: it counts as a large finite NLL
     nll = jnp.where(jnp.isfinite(nll), nll, jnp.float32(1e30))
     state = state._replace(nll=jnp.where(state.active, nll, 0.0), fresh=state.fresh & ~state.active)
-    if config.spawn_nll is not None and config.members > 1:
+    if context is not None:  # the oracle: the context names the member, which is active from its first datum
+        r = jax.nn.one_hot(context, config.members, dtype=jnp.float32)
+        state = state._replace(active=state.active | (r > 0))
+    elif config.spawn_nll is not None and config.members > 1:
         state = _spawn(state, jnp.argmax(responsibilities(state, config)), config)
-    r = responsibilities(state, config)
+    if context is None:
+        r = responsibilities(state, config)
     w = jnp.argmax(r)
     member = jax.tree_util.tree_map(lambda a: a[w], state.members)
     member = igmm._update(member, jnp.asarray(x, jnp.float32), params, config.igmm)
@@ -217,15 +225,31 @@ def _check(state: BankState, config: BankConfig) -> None:
                          f"{jnp.shape(state.members.means)}")
 
 
-def update(state: BankState, x: Array, config: BankConfig, params: igmm.IGMMParams | None = None) -> BankState:
+def update(state: BankState, x: Array, config: BankConfig, params: igmm.IGMMParams | None = None,
+           context: Array | int | None = None) -> BankState:
     """Learn one datum x (D,): score it under every member, filter, maybe spawn, and let the responsible member
-    learn it (module docstring). params: optional traced `IGMMParams` for the learning member. Pure; vmap over
-    trials, ``lax.scan`` over time. A concrete x of the wrong shape or with NaN/inf is refused."""
+    learn it (module docstring). params: optional traced `IGMMParams` for the learning member. context: None, or
+    the oracle's context id in [0, B) (int32, may be traced): that member is responsible (r one-hot) and learns,
+    nothing is spawned; the scores are still filtered. Pure; vmap over trials, ``lax.scan`` over time. A concrete
+    x of the wrong shape or with NaN/inf, or a concrete context out of range, is refused."""
     _check(state, config)
     if jnp.shape(x) != (config.igmm.dim,):
         raise ValueError(f"x must have shape ({config.igmm.dim},) (one datum; vmap for more), got {jnp.shape(x)}")
     check_finite("x", x)
-    return _update_jit(state, x, config, params)
+    if context is not None:
+        context = _check_context(context, config)
+    return _update_jit(state, x, config, params, context)
+
+
+def _check_context(context, config: BankConfig) -> Array:
+    """The oracle's context id as int32; a concrete one must be in [0, members)."""
+    from dynamics.protocol import is_concrete
+
+    if jnp.shape(context) != ():
+        raise ValueError(f"context must be a scalar member index, got shape {jnp.shape(context)}")
+    if is_concrete(context) and not 0 <= int(context) < config.members:
+        raise ValueError(f"context must be in [0, {config.members}), got {int(context)}")
+    return jnp.asarray(context, jnp.int32)
 
 
 def _fit(state, xs, config, params):
@@ -244,8 +268,8 @@ def fit(state: BankState, xs: Array, config: BankConfig, params: igmm.IGMMParams
     return _fit_jit(state, jnp.asarray(xs, jnp.float32), config, params)
 
 
-def _predict(state: BankState, s_in: Array, config: BankConfig) -> Prediction:
-    r = responsibilities(state, config)
+def _predict(state: BankState, s_in: Array, config: BankConfig, context: Array | None = None) -> Prediction:
+    r = responsibilities(state, config) if context is None else jax.nn.one_hot(context, config.members)
     mean, cov = _member_predictions(state, s_in, config)
     mix = jnp.sum(r[:, None] * mean, 0)
     spread = jnp.sum(r[:, None] * (mean - mix) ** 2, 0)
@@ -256,11 +280,14 @@ def _predict(state: BankState, s_in: Array, config: BankConfig) -> Prediction:
 _predict_jit = jax.jit(_predict, static_argnames=("config",))
 
 
-def predict(state: BankState, s_in: Array, config: BankConfig) -> Prediction:
+def predict(state: BankState, s_in: Array, config: BankConfig, context: Array | int | None = None) -> Prediction:
     """The responsibility-weighted GMR prediction of the output dims at s_in (Din,) (module docstring):
-    Prediction(mean, var, epistemic) (Do,) each, epistemic the members' disagreement."""
+    Prediction(mean, var, epistemic) (Do,) each, epistemic the members' disagreement. context: the oracle's
+    member index (`update`), whose prediction it then is; None: the responsibilities."""
     _check(state, config)
     if jnp.shape(s_in) != (len(config.in_idx),):
         raise ValueError(f"s_in must have shape ({len(config.in_idx)},) (one query; vmap for more), got {jnp.shape(s_in)}")
     check_finite("s_in", s_in)
-    return _predict_jit(state, jnp.asarray(s_in, jnp.float32), config)
+    if context is not None:
+        context = _check_context(context, config)
+    return _predict_jit(state, jnp.asarray(s_in, jnp.float32), config, context)

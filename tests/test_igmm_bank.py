@@ -156,3 +156,24 @@ def test_bad_settings_and_input_are_refused():
         bank.update(state, jnp.array([0.0, np.nan, 0.0]), SPAWNING)
     with pytest.raises(ValueError, match="s_in"):
         bank.predict(state, jnp.zeros(3), SPAWNING)
+
+
+def test_the_oracle_context_picks_the_member_that_learns_and_predicts():
+    """With context c the member c alone learns (the others untouched) and the prediction is its own."""
+    config = bank.BankConfig(CFG, IN, members=2)
+    a, b = stream(jax.random.key(1), "A", 200), stream(jax.random.key(2), "B", 200)
+    state = bank.init(config)
+    for x in a[:50]:
+        state = bank.update(state, x, config, context=0)
+    for x in b[:50]:
+        state = bank.update(state, x, config, context=1)
+    assert np.asarray(state.members.count).tolist() == [50, 50] and bool(state.active.all())
+    single = igmm.fit(igmm.init(CFG), b[:50], CFG)
+    for f in igmm.IGMMState._fields:
+        np.testing.assert_allclose(np.asarray(getattr(state.members, f)[1], float), np.asarray(getattr(single, f), float),
+                                   rtol=1e-5, atol=1e-6)
+    q = jnp.array([0.5, 0.0])
+    np.testing.assert_allclose(np.asarray(bank.predict(state, q, config, context=1).mean),
+                               np.asarray(igmm.predict(single, q, IN).mean), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="context"):
+        bank.update(state, a[0], config, context=2)
