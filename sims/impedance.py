@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from dynamics import igmm
+from dynamics import igmm, igmm_bank
 from dynamics.protocol import check_finite, check_last_dim, is_concrete
 from sims import ee as ee_mod
 from sims import features, filters
@@ -119,6 +119,12 @@ class ImpedanceConfig:
     sensor:         a wrist F/T sensor's errors on top (`sims.sensor.FTSensorConfig`: noise, bias drift,
                     quantisation, delay), or None (the force plus `sensor_noise` only).
     igmm:           `dynamics.igmm.IGMMConfig` (dim 9, or 12 with efferent); None: `default_igmm_config`.
+    bank:           a bank of IGMMs as the force model (`dynamics.igmm_bank.BankConfig`, its members of
+                    `bank.igmm`, its in_idx the layout's `features.IN_IDX`): responsibilities from each
+                    member's filtered force-prediction NLL, the responsible member learns, the
+                    responsibility-weighted GMR gives the feed-forward and the error; None: one IGMM (`igmm`).
+    context:        with a bank, the oracle: the task's context id names the member (`igmm_bank.update`'s
+                    context); None: the bank's own responsibilities.
     """
 
     stiffness: str = "adaptive"
@@ -143,6 +149,8 @@ class ImpedanceConfig:
     sensor_noise: float = 0.2
     sensor: sensor_mod.FTSensorConfig | None = None
     igmm: igmm.IGMMConfig | None = None
+    bank: igmm_bank.BankConfig | None = None
+    context: int | None = None
 
     def __post_init__(self):
         if self.stiffness not in STIFFNESS_MODES:
@@ -184,6 +192,22 @@ class ImpedanceConfig:
         if not isinstance(self.igmm, igmm.IGMMConfig) or self.igmm.dim != want:
             got = getattr(self.igmm, "dim", type(self.igmm).__name__)
             raise ValueError(f"igmm must be an IGMMConfig of dim {want} (efferent={self.efferent}), got dim {got}")
+        self._check_bank()
+
+    def _check_bank(self) -> None:
+        if self.bank is None:
+            if self.context is not None:
+                raise ValueError("context (the oracle's context id) needs a bank")
+            return
+        if not isinstance(self.bank, igmm_bank.BankConfig):
+            raise ValueError(f"bank must be a dynamics.igmm_bank.BankConfig or None, got {type(self.bank).__name__}")
+        in_idx = features.IN_IDX_EFFERENT if self.efferent else features.IN_IDX
+        if self.bank.igmm.dim != self.igmm.dim or self.bank.in_idx != in_idx:
+            raise ValueError(f"bank must be over the layout's features: dim {self.igmm.dim}, in_idx {in_idx} "
+                             f"(efferent={self.efferent}), got dim {self.bank.igmm.dim}, in_idx {self.bank.in_idx}")
+        if self.context is not None and (isinstance(self.context, bool) or not isinstance(self.context, (int, np.integer))
+                                         or not 0 <= self.context < self.bank.members):
+            raise ValueError(f"context must be a member index in [0, {self.bank.members}) or None, got {self.context!r}")
 
     @property
     def needs_model(self) -> bool:
@@ -271,7 +295,7 @@ def damping_from_stiffness(k: Array, rule: str = "critical", mass: Array | float
 class ControllerState(NamedTuple):
     """Carry of the controller between steps (one trial).
 
-    model:   IGMMState or None (no model in this stage)
+    model:   IGMMState, BankState (`ImpedanceConfig.bank`) or None (no model in this stage)
     filt:    IIRState of the force low-pass, channels (3,)
     f_prev:  (3,) filtered force at t−1, N      xdot_prev: (3,) velocity at t−1, m/s
     u_prev:  (3,) command at t−1, N             u_prev2:   (3,) command at t−2, N (efferent datum)
@@ -311,14 +335,14 @@ def _filter_coeffs(config: ImpedanceConfig, dt: float):
 
 
 def init_controller(config: ImpedanceConfig, dt: float, model_state=None, f0: Array | None = None) -> ControllerState:
-    """A controller at rest. model_state: an IGMMState to start from (e.g. learned in a pretraining
+    """A controller at rest. model_state: an IGMMState (a BankState with `config.bank`) to start from (e.g. learned in a pretraining
     run); None: an empty mixture when the config needs a model. f0: (3,) force the filter starts at."""
     b, a = _filter_coeffs(config, dt)
     z3 = jnp.zeros(3, jnp.float32)
     f0 = z3 if f0 is None else jnp.asarray(f0, jnp.float32)
     filt = filters.iir_init(b, a, (3,), x0=f0)
     if config.needs_model and model_state is None:
-        model_state = igmm.init(config.igmm)
+        model_state = igmm.init(config.igmm) if config.bank is None else igmm_bank.init(config.bank)
     if not config.needs_model:
         model_state = None
     return ControllerState(model_state, filt, f0, z3, z3, z3, z3, z3, z3, jnp.zeros((), jnp.int32))
@@ -327,7 +351,7 @@ def init_controller(config: ImpedanceConfig, dt: float, model_state=None, f0: Ar
 def _igmm_params(config: ImpedanceConfig, params: StiffnessParams):
     if params.novelty_p is None:
         return None
-    base = igmm.default_params(config.igmm)
+    base = igmm.default_params(config.igmm if config.bank is None else config.bank.igmm)
     return base._replace(novelty_p=jnp.asarray(params.novelty_p, jnp.float32))
 
 
@@ -369,11 +393,17 @@ def controller_step(
         if config.learn:
             u_datum = state.u_prev2 if config.efferent else None
             datum = features.feature_vector(state.xdot_prev, state.f_prev, f, u_datum)
-            new_model = igmm.update(model, datum, config.igmm, _igmm_params(config, params))
+            if config.bank is None:
+                new_model = igmm.update(model, datum, config.igmm, _igmm_params(config, params))
+            else:
+                new_model = igmm_bank.update(model, datum, config.bank, _igmm_params(config, params), config.context)
             model = jax.tree_util.tree_map(lambda n, o: jnp.where(first, o, n), new_model, model)
         s_in = features.state_vector(xdot, f, state.u_prev if config.efferent else None)
         in_idx = features.IN_IDX_EFFERENT if config.efferent else features.IN_IDX
-        f_next = igmm.predict(model, s_in, in_idx).mean
+        if config.bank is None:
+            f_next = igmm.predict(model, s_in, in_idx).mean
+        else:
+            f_next = igmm_bank.predict(model, s_in, config.bank, config.context).mean
     else:
         err = state.err
         f_next = jnp.zeros(3, jnp.float32)
@@ -448,7 +478,7 @@ class TrialMetrics(NamedTuple):
     rms_force_error: RMS of (filtered force − its prediction from the step before), N
     mean_force:      mean filtered interaction force, N
     max_force:       () largest |interaction force| seen, N
-    n_components:    () IGMM components at the end (0 without a model)
+    n_components:    () IGMM components at the end (a bank's: all its active members'; 0 without a model)
     """
 
     rms_error: Array
@@ -462,7 +492,8 @@ class TrialMetrics(NamedTuple):
 class TrialLog(NamedTuple):
     """Recorded every `record_every` steps: t (T',) s; x, x_ref (T', 3) m; force (causally filtered),
     force_raw (noisy measurement), force_pred (its prediction from the step before) (T', 3) N;
-    stiffness (T', 3) N/m (0 on force axes); command (T', 3) N."""
+    stiffness (T', 3) N/m (0 on force axes); command (T', 3) N; responsibilities (T', B) of a bank's members
+    (`ImpedanceConfig.bank`; the oracle's one-hot context), else None."""
 
     t: Array
     x: Array
@@ -472,6 +503,7 @@ class TrialLog(NamedTuple):
     force_pred: Array
     stiffness: Array
     command: Array
+    responsibilities: Array | None = None
 
 
 class _Acc(NamedTuple):
@@ -480,6 +512,15 @@ class _Acc(NamedTuple):
     sq_ferr: Array
     f_sum: Array
     f_max: Array
+
+
+def _responsibilities(model, config: ImpedanceConfig) -> Array | None:
+    """The bank's responsibilities (B,) (the oracle's: its context one-hot), or None without a bank."""
+    if config.bank is None or model is None:
+        return None
+    if config.context is not None:
+        return jax.nn.one_hot(config.context, config.bank.members)
+    return igmm_bank.responsibilities(model, config.bank)
 
 
 def make_trial(
@@ -537,7 +578,8 @@ def make_trial(
                 acc.f_sum + info.force,
                 jnp.maximum(acc.f_max, _safe_sqrt(jnp.sum(f_meas**2))),
             )
-            rec = TrialLog(t, s.x, x_ref, info.force, f_raw, info.force_pred, info.stiffness * motion, info.command)
+            rec = TrialLog(t, s.x, x_ref, info.force, f_raw, info.force_pred, info.stiffness * motion, info.command,
+                           _responsibilities(cs2.model, config))
             return (d, cs2, env, f_next, acc, sens), rec
 
         body = jax.checkpoint(step) if remat else step
@@ -557,7 +599,12 @@ def make_trial(
         _, cs, _, _, acc, _ = carry
         n = float(steps)
         n_f = max(n - 1.0, 1.0)
-        n_comp = igmm.num_components(cs.model) if cs.model is not None else jnp.zeros((), jnp.int32)
+        if cs.model is None:
+            n_comp = jnp.zeros((), jnp.int32)
+        elif config.bank is None:
+            n_comp = igmm.num_components(cs.model)
+        else:  # every active member's components
+            n_comp = jnp.sum(jnp.where(cs.model.active, igmm.num_components(cs.model.members), 0))
         metrics = TrialMetrics(
             rms_error=_safe_sqrt(acc.sq_err / n),
             mean_stiffness=acc.k_sum / n,

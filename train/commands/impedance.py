@@ -1,4 +1,6 @@
-"""`fmplan impedance`: the thesis's four-stage variable-impedance experiment on one task, JSON + PNGs."""
+"""`fmplan impedance`: the thesis's four-stage variable-impedance experiment on one task, JSON + PNGs; with
+`--task polishing-switch|spring-switch`, the context-switching laps of `train.experiments.impedance_switch`
+(`--models single,oracle,bank`)."""
 
 from __future__ import annotations
 
@@ -20,10 +22,14 @@ class ImpedanceRun:
 def schema():
     from train.config import Part, Schema
     from train.experiments.impedance import EE_KINDS, TASK_NAMES, ExperimentConfig
+    from train.experiments.impedance_switch import SHARED, SWITCH_TASKS, SwitchConfig
 
-    return Schema("impedance", [Part("", ImpedanceRun()), Part("", ExperimentConfig(), title="experiment "
-                                                                "(train.experiments.impedance.ExperimentConfig)")],
-                  choices={"task": TASK_NAMES, "ee": EE_KINDS})
+    return Schema("impedance", [
+        Part("", ImpedanceRun()),
+        Part("", ExperimentConfig(), title="experiment (train.experiments.impedance.ExperimentConfig)"),
+        Part("switch", SwitchConfig(), skip=("task",) + SHARED,
+             title="--switch.* (the switch tasks' laps and arms: train.experiments.impedance_switch.SwitchConfig)"),
+    ], aliases={"--models": "switch.models"}, choices={"task": TASK_NAMES + SWITCH_TASKS, "ee": EE_KINDS})
 
 
 def add_arguments(p) -> None:
@@ -34,27 +40,44 @@ def add_arguments(p) -> None:
 
 
 def configure(args):
-    """(ImpedanceRun, ExperimentConfig) of parsed arguments: defaults (quick's with --quick) < file < flags.
-    A --steps that the default record_every does not divide logs every step, and --quick's pretraining
-    follows --steps, unless those are set too."""
+    """(ImpedanceRun, ExperimentConfig, SwitchConfig or None) of parsed arguments: defaults (quick's with --quick)
+    < file < flags. A --steps that the default record_every does not divide logs every step, and --quick's
+    pretraining follows --steps, unless those are set too. A switch task's SwitchConfig takes the experiment's
+    shared fields (trials, steps, ...) and its own `--switch.*`."""
     from train.config import build
     from train.experiments.impedance import ExperimentConfig
+    from train.experiments.impedance_switch import SHARED, SWITCH_TASKS, SwitchConfig
 
     values = dict(args.config_values)
     opts = build(ImpedanceRun(), values)
+    task = values.get("task", "spring")
+    if task in SWITCH_TASKS:
+        values.pop("task")
+        _, exp, _ = configure_experiment(opts, values)
+        return opts, exp, build(SwitchConfig(task=task, **{f: getattr(exp, f) for f in SHARED}), values, "switch")
+    return configure_experiment(opts, values)
+
+
+def configure_experiment(opts, values):
+    """(opts, ExperimentConfig, None) of the values (see `configure`)."""
+    from train.config import build
+    from train.experiments.impedance import ExperimentConfig
+
     base = ExperimentConfig.quick(values.get("task", "spring")) if opts.quick else ExperimentConfig()
     if "steps" in values:
         if "record_every" not in values and values["steps"] % base.record_every:
             values["record_every"] = 1
         if "pretrain_steps" not in values and base.pretrain_steps is not None:
             values["pretrain_steps"] = values["steps"]
-    return opts, build(base, values)
+    return opts, build(base, values), None
 
 
 def run(args) -> int:
     from train.data import check_output_dir
 
-    opts, config = configure(args)
+    opts, config, switch = configure(args)
+    if switch is not None:
+        return run_switch(args, opts, config, switch)
     names = [f"impedance_{config.task}.json"]
     if not args.no_plots:
         names += [f"impedance_{config.task}{s}_{p}.png" for s in ("", "_surface2")
@@ -63,11 +86,29 @@ def run(args) -> int:
 
     from train.config import config_path, write_config
     from train.experiments.impedance import format_table, run_experiment, save_experiment, summarise
+    from train.experiments.impedance_switch import SwitchConfig
 
     result = run_experiment(config)
     print(format_table(summarise(result)))
     paths = save_experiment(result, args.out, plots=not args.no_plots)
-    paths["config"] = write_config(config_path(args.out, folder=True), schema(), [opts, config])
+    paths["config"] = write_config(config_path(args.out, folder=True), schema(), [opts, config, SwitchConfig()])
+    for kind, path in paths.items():
+        print(f"{kind:>10} -> {path}")
+    return 0
+
+
+def run_switch(args, opts, config, switch) -> int:
+    """The switch task's laps for every arm: the table, `impedance_<task>.json` and its plot, config.toml."""
+    from train.config import config_path, write_config
+    from train.data import check_output_dir
+    from train.experiments import impedance_switch as sw
+
+    names = [f"impedance_{switch.task}.json"] + ([] if args.no_plots else [f"impedance_{switch.task}.png"])
+    check_output_dir(args.out, args.force, files=(*names, "config.toml"))
+    result = sw.run_switch(switch, progress=print)
+    print(sw.format_table(sw.summarise(result)))
+    paths = sw.save_switch(result, args.out, plots=not args.no_plots)
+    paths["config"] = write_config(config_path(args.out, folder=True), schema(), [opts, config, switch])
     for kind, path in paths.items():
         print(f"{kind:>10} -> {path}")
     return 0

@@ -186,14 +186,16 @@ class _Runner:
     """Runs the stages of one experiment: one batched, jitted trial function per (task, controller config,
     steps), kept in the compile cache (`dynamics.compile`) under the task."""
 
-    def __init__(self, exp: ExperimentConfig, progress: Callable[[str], None] | None):
+    def __init__(self, exp: ExperimentConfig, progress: Callable[[str], None] | None, total: int | None = None,
+                 labels: dict[str, str] | None = None):
         import jax
 
         from train.logs import progress as bar
 
         self.exp = exp
         self.progress = progress or (lambda msg: None)
-        self.bar = bar(desc=f"impedance {exp.task}", total=stage_count(exp), unit="stage")
+        self.labels = STAGE_LABELS if labels is None else labels
+        self.bar = bar(desc=f"impedance {exp.task}", total=stage_count(exp) if total is None else total, unit="stage")
         key = jax.random.PRNGKey(exp.seed)
         k_noise, k_off = jax.random.split(key)
         self.keys = jax.random.split(k_noise, exp.trials)
@@ -214,14 +216,14 @@ class _Runner:
         from train.logs import stage
 
         t0 = time.perf_counter()
-        label = f"impedance {self.exp.task} stage {name} ({STAGE_LABELS.get(name, 'pretraining on the epicycle')}), " \
+        label = f"impedance {self.exp.task} stage {name} ({self.labels.get(name, 'pretraining on the epicycle')}), " \
                 f"{self.exp.trials} trials x {steps} steps"
         with stage(label, _log):
             metrics, log, cs = fn(params, self.keys, self.offsets_raw, model_states)
             jax.block_until_ready(metrics)
         self.timing[name] = time.perf_counter() - t0
         self.bar.update()
-        self.progress(f"  {name:<11} {self.timing[name]:6.1f} s  ({STAGE_LABELS.get(name, name)})")
+        self.progress(f"  {name:<11} {self.timing[name]:6.1f} s  ({self.labels.get(name, name)})")
         return metrics, log, cs
 
 
