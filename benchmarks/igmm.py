@@ -9,9 +9,14 @@ state (the mixture first learns 2000 steps of a noisy circle stream with a sprin
 * batched: B trials (1024) vmapped over the same scan, trial-steps/s; also ``lax.map`` over chunks of
   trials (``batch_size``) around the vmapped scan, which keeps each chunk's mixtures in cache;
 * traced params: the step with ``IGMMParams`` traced (a novelty sweep; the chi-square quantile is
-  then computed in the step).
+  then computed in the step);
+* the bank (`dynamics.igmm_bank`, issue 29): B members of C / B components each, one step = the bank's update
+  (every member scores the datum by its GMR predictive, the responsible member learns) + its
+  responsibility-weighted prediction, against the single IGMM of C components in the same process (goal: at
+  most 2x its cost).
 
     python -m benchmarks.igmm [--quick] [--out PATH] [--repeats N] [--capacity 8,16,32] [--trials 1024]
+        [--bank-members 2,4]
 """
 
 from __future__ import annotations
@@ -130,6 +135,43 @@ def bench(capacity: int, dim: int, steps: int, trials: int, chunk: int, repeats:
     }
 
 
+def bench_bank(capacity: int, members: int, dim: int, steps: int, repeats: int) -> dict:
+    """µs per control step of a bank of `members` IGMMs of capacity / members components against one IGMM of
+    `capacity`, both a jitted ``lax.scan`` of update + prediction over the same stream, one trial."""
+    import jax
+    import jax.numpy as jnp
+    from jax import lax
+
+    from dynamics import igmm, igmm_bank
+    from sims import features
+
+    sig = (0.05,) * 3 + (1.0,) * (dim - 3)
+    in_idx = features.IN_IDX if dim == features.FEATURE_DIM else features.IN_IDX_EFFERENT
+    d_in = len(in_idx)
+    single_cfg = igmm.IGMMConfig(dim=dim, capacity=capacity, sigma_init=sig)
+    bank_cfg = igmm_bank.BankConfig(igmm.IGMMConfig(dim=dim, capacity=capacity // members, sigma_init=sig), in_idx,
+                                    members=members, spawn_nll=10.0, spawn_after=100)
+    xs = jnp.asarray(stream(steps, dim, seed=1))
+
+    def single_step(s, x):
+        s = igmm.update(s, x, single_cfg)
+        return s, igmm.predict(s, x[:d_in], in_idx).mean
+
+    def bank_step(s, x):
+        s = igmm_bank.update(s, x, bank_cfg)
+        return s, igmm_bank.predict(s, x[:d_in], bank_cfg).mean
+
+    out = {"capacity": capacity, "members": members, "dim": dim}
+    for name, step, state in (("single", single_step, igmm.fit(igmm.init(single_cfg), stream(2000, dim), single_cfg)),
+                              ("bank", bank_step, igmm_bank.fit(igmm_bank.init(bank_cfg), stream(2000, dim), bank_cfg))):
+        run = jax.jit(lambda s, xs, step=step: lax.scan(step, s, xs))
+        r = timed(lambda: _common.block(run(state, xs)), repeats)
+        out[f"{name}_us_per_step"] = 1e6 * r["median_s"] / steps
+        out[f"{name}_cpu_us_per_step"] = 1e6 * r["cpu_median_s"] / steps
+    out["bank_over_single"] = out["bank_us_per_step"] / out["single_us_per_step"]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = _common.parser(__doc__.splitlines()[0])
     p.add_argument("--capacity", default="8,16,32", help="comma-separated component capacities")
@@ -137,12 +179,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=2000, help="scan length of the single-trial runs")
     p.add_argument("--trials", type=int, default=1024)
     p.add_argument("--chunk", type=int, default=64, help="trials per lax.map chunk")
+    p.add_argument("--bank-members", default="2,4", help="comma-separated bank sizes B (members of C / B each)")
     args = p.parse_args(argv)
     caps = [int(c) for c in args.capacity.split(",")]
+    banks = [int(b) for b in args.bank_members.split(",")]
     dims = [int(d) for d in args.dims.split(",")]
     steps, trials, repeats = args.steps, args.trials, args.repeats
     if args.quick:
-        caps, dims, steps, trials, repeats = caps[:1], dims[:1], 40, 8, 1
+        caps, dims, steps, trials, repeats, banks = caps[:1], dims[:1], 40, 8, 1, banks[:1]
     rows = []
     for d in dims:
         for c in caps:
@@ -155,9 +199,12 @@ def main(argv: list[str] | None = None) -> int:
             "batched_cpu_us_per_trial_step",
             f"chunked{min(args.chunk, trials)}_trial_steps_per_s", "single_compile_s", "batched_compile_s"]
     print(_common.table([{k: v for k, v in r.items() if k != "raw"} for r in rows], cols))
+    bank_rows = [bench_bank(c, b, dims[0], steps, repeats) for c in caps for b in banks if c % b == 0]
+    print(_common.table(bank_rows, ["capacity", "members", "dim", "single_us_per_step", "bank_us_per_step",
+                                    "bank_over_single", "single_cpu_us_per_step", "bank_cpu_us_per_step"]))
     print(f"goal: <= {GOAL_US:.0f} us per update + prediction for one trial; "
           f"load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
-    path = _common.write("igmm", args.out, {"rows": rows, "steps": steps, "trials": trials, "quick": args.quick,
+    path = _common.write("igmm", args.out, {"rows": rows, "bank_rows": bank_rows, "steps": steps, "trials": trials, "quick": args.quick,
                                             "goal_us_per_step": GOAL_US, "load_average": os.getloadavg()})
     print(f"-> {path}")
     return 0
