@@ -10,9 +10,9 @@ state (the mixture first learns 2000 steps of a noisy circle stream with a sprin
   trials (``batch_size``) around the vmapped scan, which keeps each chunk's mixtures in cache;
 * traced params: the step with ``IGMMParams`` traced (a novelty sweep; the chi-square quantile is
   then computed in the step);
-* the bank (`dynamics.igmm_bank`, issue 29): B members of C / B components each, one step = the bank's update
-  (every member scores the datum by its GMR predictive, the responsible member learns) + its
-  responsibility-weighted prediction, against the single IGMM of C components in the same process (goal: at
+* the bank (`dynamics.igmm_bank`, issue 29): B members of C / B components each, one step = `igmm_bank.step` as
+  the controller calls it (the datum scored with each member's cached GMR predictive, the responsible member
+  learns, every member's GMR at the next input, the responsibility-weighted prediction), against the single IGMM of C components in the same process (goal: at
   most 2x its cost).
 
     python -m benchmarks.igmm [--quick] [--out PATH] [--repeats N] [--capacity 8,16,32] [--trials 1024]
@@ -157,18 +157,24 @@ def bench_bank(capacity: int, members: int, dim: int, steps: int, repeats: int) 
         s = igmm.update(s, x, single_cfg)
         return s, igmm.predict(s, x[:d_in], in_idx).mean
 
-    def bank_step(s, x):
+    def bank_step(s, x):  # as the controller calls it: the datum scored with the predictive cached at its S_{t-1}
+        s, pred = igmm_bank.step(s, x, x[:d_in], bank_cfg)
+        return s, pred.mean
+
+    def bank_two(s, x):  # update, then predict: two GMRs per member (what `step` saves)
         s = igmm_bank.update(s, x, bank_cfg)
         return s, igmm_bank.predict(s, x[:d_in], bank_cfg).mean
 
     out = {"capacity": capacity, "members": members, "dim": dim}
+    warm = igmm_bank.fit(igmm_bank.init(bank_cfg), stream(2000, dim), bank_cfg)
     for name, step, state in (("single", single_step, igmm.fit(igmm.init(single_cfg), stream(2000, dim), single_cfg)),
-                              ("bank", bank_step, igmm_bank.fit(igmm_bank.init(bank_cfg), stream(2000, dim), bank_cfg))):
+                              ("bank", bank_step, warm), ("bank_update_predict", bank_two, warm)):
         run = jax.jit(lambda s, xs, step=step: lax.scan(step, s, xs))
         r = timed(lambda: _common.block(run(state, xs)), repeats)
         out[f"{name}_us_per_step"] = 1e6 * r["median_s"] / steps
         out[f"{name}_cpu_us_per_step"] = 1e6 * r["cpu_median_s"] / steps
     out["bank_over_single"] = out["bank_us_per_step"] / out["single_us_per_step"]
+    out["update_predict_over_single"] = out["bank_update_predict_us_per_step"] / out["single_us_per_step"]
     return out
 
 
@@ -201,7 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     print(_common.table([{k: v for k, v in r.items() if k != "raw"} for r in rows], cols))
     bank_rows = [bench_bank(c, b, dims[0], steps, repeats) for c in caps for b in banks if c % b == 0]
     print(_common.table(bank_rows, ["capacity", "members", "dim", "single_us_per_step", "bank_us_per_step",
-                                    "bank_over_single", "single_cpu_us_per_step", "bank_cpu_us_per_step"]))
+                                    "bank_over_single", "bank_update_predict_us_per_step",
+                                    "update_predict_over_single", "single_cpu_us_per_step", "bank_cpu_us_per_step"]))
     print(f"goal: <= {GOAL_US:.0f} us per update + prediction for one trial; "
           f"load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     path = _common.write("igmm", args.out, {"rows": rows, "bank_rows": bank_rows, "steps": steps, "trials": trials, "quick": args.quick,

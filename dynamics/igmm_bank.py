@@ -122,6 +122,8 @@ class BankState(NamedTuple):
       (its first score is taken as it is; a spawned member starts at spawn_nll − τ instead).
     usage: (B,) accumulated responsibility Σ_t r_b.  unexplained: () int32, data in a row no member explained.
     spawned: () int32, members spawned so far (the first member is not counted).  count: () int32, data seen.
+    cache_mean: (B, Do), cache_cov: (B, Do, Do): every member's GMR predictive at the last `step`'s query (at
+      `init`, the empty members' own, which is the same at every input); `step` scores the next datum with it.
     """
 
     members: igmm.IGMMState
@@ -132,6 +134,8 @@ class BankState(NamedTuple):
     unexplained: Array
     spawned: Array
     count: Array
+    cache_mean: Array
+    cache_cov: Array
 
 
 def init(config: BankConfig) -> BankState:
@@ -141,9 +145,11 @@ def init(config: BankConfig) -> BankState:
     b = config.members
     empty = igmm.init(config.igmm)
     members = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (b,) + a.shape), empty)
+    mean, cov = jax.vmap(lambda m: igmm._predict(m, jnp.zeros(len(config.in_idx), jnp.float32), config.in_idx,
+                                                 config.out_idx))(members)
     return BankState(members, jnp.arange(b) == 0, jnp.zeros(b, jnp.float32), jnp.ones(b, bool),
                      jnp.zeros(b, jnp.float32), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
-                     jnp.zeros((), jnp.int32))
+                     jnp.zeros((), jnp.int32), mean, cov)
 
 
 def _member_predictions(state: BankState, s_in: Array, config: BankConfig) -> tuple[Array, Array]:
@@ -156,7 +162,12 @@ def scores(state: BankState, x: Array, config: BankConfig) -> Array:
     output dims given its input dims; +inf for inactive members (and where a predictive is degenerate)."""
     x = jnp.asarray(x, jnp.float32)
     mean, cov = _member_predictions(state, x[jnp.asarray(config.in_idx)], config)
-    r = x[jnp.asarray(config.out_idx)] - mean
+    return _nll(state, mean, cov, x[jnp.asarray(config.out_idx)])
+
+
+def _nll(state: BankState, mean: Array, cov: Array, f: Array) -> Array:
+    """−log N(f; mean_b, cov_b) (B,) of the output f (Do,); +inf for inactive members or a degenerate cov."""
+    r = f - mean
     chol = jnp.linalg.cholesky(cov)
     z = jax.scipy.linalg.solve_triangular(chol, r[..., None], lower=True)[..., 0]
     logdet = 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol, axis1=-2, axis2=-1)), -1)
@@ -191,8 +202,13 @@ def _spawn(state: BankState, winner: Array, config: BankConfig) -> BankState:
 
 def _update(state: BankState, x: Array, config: BankConfig, params: igmm.IGMMParams | None,
             context: Array | None = None) -> BankState:
+    return _learn(state, x, scores(state, x, config), config, params, context)
+
+
+def _learn(state: BankState, x: Array, ell: Array, config: BankConfig, params, context) -> BankState:
+    """The update given the datum's scores ell (B,): filter, maybe spawn, the responsible member learns."""
     alpha = 1.0 - math.exp(-1.0 / config.window)
-    ell = jnp.minimum(scores(state, x, config), config.cap)
+    ell = jnp.minimum(ell, config.cap)
     nll = jnp.where(state.active, jnp.where(state.fresh, ell, state.nll + alpha * (ell - state.nll)), 0.0)
     # without a cap, a degenerate score (inf) must not poison the filter: it counts as a large finite NLL
     nll = jnp.where(jnp.isfinite(nll), nll, jnp.float32(1e30))
@@ -269,8 +285,13 @@ def fit(state: BankState, xs: Array, config: BankConfig, params: igmm.IGMMParams
 
 
 def _predict(state: BankState, s_in: Array, config: BankConfig, context: Array | None = None) -> Prediction:
-    r = responsibilities(state, config) if context is None else jax.nn.one_hot(context, config.members)
     mean, cov = _member_predictions(state, s_in, config)
+    return _mix(state, mean, cov, config, context)
+
+
+def _mix(state: BankState, mean: Array, cov: Array, config: BankConfig, context) -> Prediction:
+    """The responsibility-weighted mixture of the members' moments mean (B, Do), cov (B, Do, Do)."""
+    r = responsibilities(state, config) if context is None else jax.nn.one_hot(context, config.members)
     mix = jnp.sum(r[:, None] * mean, 0)
     spread = jnp.sum(r[:, None] * (mean - mix) ** 2, 0)
     var = jnp.sum(r[:, None] * jnp.diagonal(cov, axis1=-2, axis2=-1), 0) + spread
@@ -291,3 +312,35 @@ def predict(state: BankState, s_in: Array, config: BankConfig, context: Array | 
     if context is not None:
         context = _check_context(context, config)
     return _predict_jit(state, jnp.asarray(s_in, jnp.float32), config, context)
+
+
+def _step(state: BankState, x: Array, s_next: Array, config: BankConfig, params, context, learn) -> tuple:
+    ell = _nll(state, state.cache_mean, state.cache_cov, x[jnp.asarray(config.out_idx)])
+    learned = _learn(state, x, ell, config, params, context)
+    state = jax.tree_util.tree_map(lambda n, o: jnp.where(learn, n, o), learned, state)
+    mean, cov = _member_predictions(state, s_next, config)
+    return state._replace(cache_mean=mean, cache_cov=cov), _mix(state, mean, cov, config, context)
+
+
+_step_jit = jax.jit(_step, static_argnames=("config",))
+
+
+def step(state: BankState, x: Array, s_next: Array, config: BankConfig, params: igmm.IGMMParams | None = None,
+         context: Array | int | None = None, learn: Array | bool = True) -> tuple[BankState, Prediction]:
+    """One control step: learn the datum x (D,) as `update` does, then predict at s_next (Din,) as `predict` does,
+    with one GMR per member instead of two: x is scored with the members' predictive cached by the previous
+    `step` (whose query was x's input part, S_{t-1}; at `init`, the empty members' own), and the new predictive
+    at s_next is cached for the next. So a run of `step`s equals `update` then `predict` at each datum, provided
+    each x's input part is the previous call's s_next (the controller's layout guarantees it). learn: False (may
+    be traced) leaves the members, filter and counts as they are and only predicts (the controller's first step).
+    Returns (state, Prediction (Do,) each)."""
+    _check(state, config)
+    if jnp.shape(x) != (config.igmm.dim,) or jnp.shape(s_next) != (len(config.in_idx),):
+        raise ValueError(f"x must have shape ({config.igmm.dim},) and s_next ({len(config.in_idx)},) (one step; vmap "
+                         f"for more), got {jnp.shape(x)}, {jnp.shape(s_next)}")
+    check_finite("x", x)
+    check_finite("s_next", s_next)
+    if context is not None:
+        context = _check_context(context, config)
+    return _step_jit(state, jnp.asarray(x, jnp.float32), jnp.asarray(s_next, jnp.float32), config, params, context,
+                     jnp.asarray(learn, bool))

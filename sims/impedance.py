@@ -390,18 +390,18 @@ def controller_step(
         abs_err = jnp.abs(f - state.f_pred) * motion
         alpha = 1.0 if config.error_tau == 0 else 1.0 - math.exp(-dt / config.error_tau)
         err = jnp.where(first, abs_err, state.err + alpha * (abs_err - state.err))
-        if config.learn:
-            u_datum = state.u_prev2 if config.efferent else None
-            datum = features.feature_vector(state.xdot_prev, state.f_prev, f, u_datum)
-            if config.bank is None:
-                new_model = igmm.update(model, datum, config.igmm, _igmm_params(config, params))
-            else:
-                new_model = igmm_bank.update(model, datum, config.bank, _igmm_params(config, params), config.context)
-            model = jax.tree_util.tree_map(lambda n, o: jnp.where(first, o, n), new_model, model)
         s_in = features.state_vector(xdot, f, state.u_prev if config.efferent else None)
         in_idx = features.IN_IDX_EFFERENT if config.efferent else features.IN_IDX
+        datum = features.feature_vector(state.xdot_prev, state.f_prev, f, state.u_prev2 if config.efferent else None)
         if config.bank is None:
+            if config.learn:
+                new_model = igmm.update(model, datum, config.igmm, _igmm_params(config, params))
+                model = jax.tree_util.tree_map(lambda n, o: jnp.where(first, o, n), new_model, model)
             f_next = igmm.predict(model, s_in, in_idx).mean
+        elif config.learn:  # datum's S_{t-1} is the last step's s_in: the bank scores it with its cached predictive
+            model, pred = igmm_bank.step(model, datum, s_in, config.bank, _igmm_params(config, params), config.context,
+                                         learn=~first)
+            f_next = pred.mean
         else:
             f_next = igmm_bank.predict(model, s_in, config.bank, config.context).mean
     else:

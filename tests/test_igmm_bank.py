@@ -177,3 +177,24 @@ def test_the_oracle_context_picks_the_member_that_learns_and_predicts():
                                np.asarray(igmm.predict(single, q, IN).mean), rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="context"):
         bank.update(state, a[0], config, context=2)
+
+
+def test_step_with_its_cached_predictive_equals_update_then_predict():
+    """`step` scores each datum with the predictive cached at the previous query: the same as `update` then
+    `predict` (a spawn included: A then B with spawning on), at one GMR per member instead of two."""
+    xs = sequence(("A", 150), ("B", 150))
+    run = jax.jit(lambda s, xs: jax.lax.scan(
+        lambda c, a: bank._step(c, a[0], a[1][:2], SPAWNING, None, None, jnp.bool_(True)), s, (xs[:-1], xs[1:])))
+    end, preds = run(bank.init(SPAWNING), xs)
+
+    def two(c, a):
+        c = bank._update(c, a[0], SPAWNING, None)
+        return c, bank._predict(c, a[1][:2], SPAWNING)
+
+    ref_end, ref = jax.jit(lambda s, xs: jax.lax.scan(two, s, (xs[:-1], xs[1:])))(bank.init(SPAWNING), xs)
+    assert int(ref_end.spawned) == 1 and int(end.spawned) == 1
+    np.testing.assert_allclose(np.asarray(preds.mean), np.asarray(ref.mean), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(end.nll), np.asarray(ref_end.nll), rtol=1e-4, atol=1e-4)
+    frozen, _ = bank.step(end, xs[0], xs[1, :2], SPAWNING, learn=False)  # learn=False: only the cache moves
+    np.testing.assert_array_equal(np.asarray(frozen.members.means), np.asarray(end.members.means))
+    assert int(frozen.count) == int(end.count)
