@@ -88,7 +88,7 @@ from jax import Array
 from dynamics import layers
 from dynamics.compile import cached
 from dynamics.encoding import Encoding, Normaliser, StateCoding, encoding_from_dict, encoding_to_dict, wrap_angle
-from dynamics.protocol import ForwardModel, Prediction, check_finite, check_last_dim
+from dynamics.protocol import ForwardModel, Prediction, check_finite, check_int, check_last_dim, check_real
 
 
 class MemberOutput(NamedTuple):
@@ -269,7 +269,7 @@ class EMDN:
 
     Args:
       state_dim, action_dim: dx, du.
-      members: M >= 1.  components: K >= 1 per member.  hidden: hidden layer widths.
+      members: M >= 1.  components: K >= 1 per member.  hidden: hidden layer widths (at least one layer, each >= 1).
       activation: the hidden layers' non-linearity, "tanh" or "silu" (`ACTIVATIONS`).
       residual: "none", or "linear": the networks learn what a least-squares affine map of the normalised
         features leaves of the normalised target, t ≈ [h, 1] A + s ⊙ r(h), A fitted in closed form before
@@ -279,12 +279,12 @@ class EMDN:
       prior_basis: basis b(p) of the head + randomized prior over the prior dims (module docstring):
         "auto" (default; resolved on construction: "spline" for at most 2 prior dims, else "additive"),
         "spline", "rbf", "additive", "fourier" or "none" (the plain ensemble).
-      prior_scale: β, scale of the randomized prior function in output-std units (0: no prior).
-      prior_nodes: spline nodes per prior dim (J = prior_nodes^P, at most 8192; "additive": its pair spline's).
-      rbf_centres: J, number of RBF centres (a scrambled Halton set over the data's box).
-      rbf_width: RBF width ℓ in units of the box side per centre, J^(−1/P) (ℓ = rbf_width · J^(−1/P)).
-      fourier_features: J of the Fourier basis.  prior_lengthscale: its lengthscale, state units.
-      prior_ridge: λ, ridge of the head's least-squares fit to −prior at the training positions, i.e. the
+      prior_scale: β >= 0 (finite), scale of the randomized prior function in output-std units (0: no prior).
+      prior_nodes: spline nodes per prior dim, >= 4 (J = prior_nodes^P, at most 8192; "additive": its pair spline's).
+      rbf_centres: J >= 1, number of RBF centres (a scrambled Halton set over the data's box).
+      rbf_width: > 0, RBF width ℓ in units of the box side per centre, J^(−1/P) (ℓ = rbf_width · J^(−1/P)).
+      fourier_features: J >= 1 of the Fourier basis.  prior_lengthscale: > 0, its lengthscale, state units.
+      prior_ridge: λ > 0, ridge of the head's least-squares fit to −prior at the training positions, i.e. the
         noise variance of the zero observations that condition the prior (smaller: cancelled more tightly).
       prior_perturb: perturb those zero targets by ε ~ N(0, λ), which makes each member's prior term an
         exact posterior sample (Osband et al.'s noise-perturbed targets); off by default, as it adds spread
@@ -294,7 +294,8 @@ class EMDN:
         the networks' alone and the prior adds only spread (eq. 3.5), wherever its conditioning leaves a residual.
       prior_dims: the P state entries the basis sees, an angle as its wrapped value (default: every entry with
         the default coding; an encoding's non-angle entries, e.g. the push position, with an encoding).
-      min_std, max_std: bounds of a component's σ in normalised output units (log σ is squashed).
+      min_std, max_std: finite, 0 < min_std < max_std: bounds of a component's σ in normalised output units (log σ
+        is squashed).
       encoding: None (default: `StateCoding(state_dim, action_dim, angle_dims)`) or an `Encoding` of the
         same dims (e.g. the push world's `sims.push.PushEncoding`), or its `encoding_to_dict` form; with
         angle_dims left at (), the encoding's are taken.
@@ -337,36 +338,7 @@ class EMDN:
                 object.__setattr__(self, "angle_dims", tuple(enc.angle_dims))
             if tuple(int(a) for a in self.angle_dims) != tuple(enc.angle_dims):
                 raise ValueError(f"angle_dims {tuple(self.angle_dims)} differ from the encoding's {tuple(enc.angle_dims)}")
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        object.__setattr__(self, "angle_dims", tuple(int(a) for a in self.angle_dims))
-        if self.members < 1:
-            raise ValueError(f"members must be >= 1, got {self.members}")
-        if self.components < 1:
-            raise ValueError(f"components must be >= 1, got {self.components}")
-        if any(h < 1 for h in self.hidden):
-            raise ValueError(f"hidden widths must be >= 1, got {self.hidden}")
-        if self.activation not in ACTIVATIONS:
-            raise ValueError(f"activation must be one of {tuple(ACTIVATIONS)}, got {self.activation!r}")
-        if self.residual not in RESIDUALS:
-            raise ValueError(f"residual must be one of {RESIDUALS}, got {self.residual!r}")
-        if self.prior_basis not in ("auto",) + PRIOR_BASES:
-            raise ValueError(f"prior_basis must be 'auto', 'spline', 'rbf', 'fourier' or 'none', got {self.prior_basis!r}")
-        if self.prior_scale < 0:
-            raise ValueError(f"prior_scale must be >= 0, got {self.prior_scale}")
-        if self.prior_nodes < 4:
-            raise ValueError(f"prior_nodes must be >= 4, got {self.prior_nodes}")
-        if self.rbf_centres < 1:
-            raise ValueError(f"rbf_centres must be >= 1, got {self.rbf_centres}")
-        if not self.rbf_width > 0:
-            raise ValueError(f"rbf_width must be > 0, got {self.rbf_width}")
-        if self.fourier_features < 1:
-            raise ValueError(f"fourier_features must be >= 1, got {self.fourier_features}")
-        if not self.prior_ridge > 0:
-            raise ValueError(f"prior_ridge must be > 0, got {self.prior_ridge}")
-        if self.prior_lengthscale <= 0:
-            raise ValueError(f"prior_lengthscale must be > 0, got {self.prior_lengthscale}")
-        if not 0 < self.min_std < self.max_std:
-            raise ValueError(f"need 0 < min_std < max_std, got {self.min_std}, {self.max_std}")
+        self._check_settings()
         coding = self.coding  # validates dims
         reads_angles = isinstance(coding, StateCoding)  # its features hold each angle's (cos, sin)
         if self.prior_dims is None:  # every state entry the features let the prior read
@@ -391,6 +363,37 @@ class EMDN:
             raise ValueError(f"prior_nodes ** {len(dims)} = {self.prior_nodes ** len(dims)} spline nodes is too many "
                              "(at most 8192: the prior is conditioned by a J x J solve); lower prior_nodes")
         object.__setattr__(self, "prior_dims", dims)
+
+    def _check_settings(self) -> None:
+        """Every size, scale and bound in its range (`dynamics.protocol.check_int` / `check_real`), choices among
+        theirs; ints and floats normalised. A degenerate value (σ bounds of inf, a NaN prior scale, no hidden
+        layer) would train to NaN or to nothing, so it is refused here rather than found in a checkpoint."""
+        try:
+            hidden = tuple(self.hidden)
+        except TypeError:
+            raise ValueError(f"hidden must be a tuple of layer widths, got {self.hidden!r}") from None
+        if not hidden:
+            raise ValueError("hidden must list at least one hidden layer width (e.g. (64, 64)), got none")
+        object.__setattr__(self, "hidden", tuple(check_int("hidden widths", h, 1) for h in hidden))
+        object.__setattr__(self, "angle_dims", tuple(check_int("angle_dims", a, 0) for a in self.angle_dims))
+        for name, low in (("members", 1), ("components", 1), ("prior_nodes", 4), ("rbf_centres", 1),
+                          ("fourier_features", 1)):
+            object.__setattr__(self, name, check_int(name, getattr(self, name), low))
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {tuple(ACTIVATIONS)}, got {self.activation!r}")
+        if self.residual not in RESIDUALS:
+            raise ValueError(f"residual must be one of {RESIDUALS}, got {self.residual!r}")
+        if self.prior_basis not in ("auto",) + PRIOR_BASES:
+            raise ValueError(f"prior_basis must be one of {('auto',) + PRIOR_BASES}, got {self.prior_basis!r}")
+        object.__setattr__(self, "prior_scale", check_real("prior_scale", self.prior_scale, 0.0))
+        for name in ("rbf_width", "prior_lengthscale", "prior_ridge", "min_std", "max_std"):
+            object.__setattr__(self, name, check_real(name, getattr(self, name), 0.0, low_open=True))
+        if not self.min_std < self.max_std:
+            raise ValueError(f"need 0 < min_std < max_std, got {self.min_std}, {self.max_std}")
+        for name in ("prior_perturb", "prior_centred"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))
 
     # ----------------------------------------------------------------------------------- structure
     @property

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array, lax
 
-from dynamics.protocol import Prediction, check_finite, predict_batch
+from dynamics.protocol import Prediction, check_finite, predict_batch, range_text
 from mppi.task import Task
 
 BIG_COST = 1e30  # cost given to a rollout whose cost is NaN/inf, so that it gets no weight and is no elite
@@ -94,10 +94,9 @@ def keep_plan(code: Array, planned: Any, held: Any) -> Any:
 
 
 def limit_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
-    """A `LIMITS` entry's range as an error message says it: "> 0", ">= 0" or "in [0, 1]"."""
-    if hi == float("inf"):
-        return f"{'>' if lo_open else '>='} {lo:g}"
-    return f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+    """A `LIMITS` entry's range as an error message says it: "> 0", ">= 0" or "in [0, 1]"
+    (`dynamics.protocol.range_text`)."""
+    return range_text(lo, hi, lo_open, hi_open)
 
 
 def task_bounds(task: Task) -> Bounds:

@@ -9,7 +9,8 @@ physics steps of the model's own timestep and integrator:
 Each `step` starts from a fresh `mjx.Data` (time 0, no applied forces, zero solver warm start), so the
 world is time-invariant and Markov in x. MuJoCo clamps ``ctrl`` to ``ctrlrange`` for actuators with
 ``ctrllimited``; `u_min` and `u_max` report those bounds (±inf where an actuator is unlimited).
-Models with actuator activation states (``na > 0``) are refused: their state is not qpos ‖ qvel.
+Models with actuator activation states (``na > 0``) are refused: their state is not qpos ‖ qvel; so are models
+without actuators (``nu = 0``: no action) or without degrees of freedom (``nv = 0``: no state that moves).
 
 `collect(world, key, n, ...)` draws random transitions (states from a sampler or a box, controls uniform in
 the bounds) for fitting forward models. On the CPU it steps smooth models (no constraint rows) with native
@@ -116,6 +117,12 @@ class MJXWorld:
                 f"models with actuator activation states are not supported (na = {m.na}): "
                 "the state x = qpos ‖ qvel would not hold them; use actuators without dynamics (dyntype none)"
             )
+        if m.nu == 0:
+            raise ValueError("the model has no actuators (nu = 0): a world's action u = ctrl would be empty, so no "
+                             "forward model could learn what an action does; add an <actuator> to the MJCF")
+        if m.nv == 0:
+            raise ValueError("the model has no degrees of freedom (nv = 0): its state qpos ‖ qvel never changes; "
+                             "give a body a joint")
         self.nq, self.nv, self.nu = int(m.nq), int(m.nv), int(m.nu)
         limited = np.asarray(m.actuator_ctrllimited, bool)
         rng = np.asarray(m.actuator_ctrlrange, np.float64).reshape(self.nu, 2)

@@ -50,9 +50,10 @@ import numpy as np
 from jax import Array
 from mujoco import mjx
 
+from dynamics.compile import cached, check_compiled_memory
 from dynamics.data import Dataset  # what `collect` returns; sims.push.Dataset stays an alias
 from dynamics.encoding import StateCoding, register_encoding, wrap_angle
-from dynamics.protocol import ForwardModel, Prediction, broadcast_single, check_finite, check_last_dim
+from dynamics.protocol import INT32_MAX, ForwardModel, Prediction, broadcast_single, check_finite, check_last_dim
 
 GRAVITY = 9.81
 SLIPPERY_FRICTION = 0.40  # a slippery patch's coefficient in the experiments' worlds
@@ -189,7 +190,8 @@ class PushConfig:
                     a push leaves it at <= 1.1 m/s and mu*g stops that in < 0.3 s). `step` returns the pose
                     after push_duration + settle_time.
     dt:             simulation step, s.
-    friction:       Coulomb coefficient of the table.
+    friction:       Coulomb coefficient of the table, >= 0 (collecting data needs > 0 and the box at rest
+                    by settle_time: `check_collectable`).
     regions:        `Patch`es of other friction (e.g. slippery), last match wins.
     holes:          regions the box must not enter.
     """
@@ -684,32 +686,57 @@ def _sample_starts(world: PushWorld, key: Array, n: int, lesions: Sequence[Regio
     return jnp.concatenate(chunks)[:n]
 
 
+def check_collectable(config: PushConfig) -> None:
+    """Refuse a world whose pushes give no transition to learn (ValueError): the pose is read settle_time after
+    the push and must be where the push left the box, at rest. With μ the lowest friction of the table and its
+    patches, a push of force F for T s leaves the box (mass m) at most at v = (F/m − μ g) T, which friction
+    stops within v / (μ g) s; that must not exceed settle_time, and μ = 0 never stops it."""
+    mu = min([config.friction, *(p.friction for p in config.regions)])
+    if not mu > 0:
+        raise ValueError(f"friction {mu:g} (of the table or a patch): a pushed box would slide for ever, so the pose "
+                         "read after settle_time is not where the push left it; give every friction > 0")
+    v = max(0.0, config.push_force / config.box_mass - mu * GRAVITY) * config.push_duration
+    stop = v / (mu * GRAVITY)
+    if stop > config.settle_time:
+        raise ValueError(f"at friction {mu:g} a pushed box slides up to {stop:.2f} s after the push, longer than "
+                         f"settle_time {config.settle_time:g} s: its pose would be read while it still moves; give "
+                         f"settle_time >= {stop:.2f} or more friction")
+
+
 def collect(world: PushWorld, key: Array, n: int, lesions: Sequence[Region] = ()) -> Dataset:
     """Collect n random pushes: starts uniform over the table outside `lesions` and holes, actions
     uniform in [0, 1]; all n pushes are simulated in one vmapped, jit-compiled MJX call.
 
-    The same key gives the same data. Returns a `Dataset` of float32 arrays.
+    The same key gives the same data. Returns a `Dataset` of float32 arrays. A world whose box does not come to
+    rest (`check_collectable`) and an n whose simulation would not fit the machine's memory
+    (`dynamics.compile.check_compiled_memory`) are refused before any push is simulated.
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
-        raise ValueError(f"n must be a positive integer, got {n!r}")
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 0 < n <= INT32_MAX:
+        raise ValueError(f"n must be a positive integer (at most {INT32_MAX}), got {n!r}")
+    n = int(n)
+    check_collectable(world.config)
     lesions = tuple(lesions)
     for r in lesions:
         if not isinstance(r, (Circle, Rect)):
             raise ValueError(f"lesions must hold Circle or Rect regions, got {r!r}")
     if free_space_fraction(world, lesions) == 0.0:
         raise ValueError("lesions and holes cover the whole table: no start pose is left to sample")
+    shapes = (jax.ShapeDtypeStruct((n, 3), jnp.float32), jax.ShapeDtypeStruct((n, 1), jnp.float32))
+    check_compiled_memory(f"simulating {n} pushes", _batched_jit(world), *shapes, hint="collect fewer pushes (n)")
     k_start, k_u = jax.random.split(key)
-    x = _sample_starts(world, k_start, int(n), lesions)
-    u = jax.random.uniform(k_u, (int(n), 1), jnp.float32)
+    x = _sample_starts(world, k_start, n, lesions)
+    u = jax.random.uniform(k_u, (n, 1), jnp.float32)
     x_next = batched_step(world)(x, u)
     return Dataset(x.astype(jnp.float32), u, x_next.astype(jnp.float32))
 
 
+def _batched_jit(world: PushWorld):
+    return cached(world, "batched_step", lambda: jax.jit(jax.vmap(world.step)))
+
+
 def batched_step(world: PushWorld):
     """A jit-compiled `vmap(world.step)`: x (n, 3), u (n, 1) -> (n, 3), kept in the compile cache per world."""
-    from dynamics.compile import cached
-
-    return _checked(cached(world, "batched_step", lambda: jax.jit(jax.vmap(world.step))))
+    return _checked(_batched_jit(world))
 
 
 def _checked(fn):

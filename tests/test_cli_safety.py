@@ -535,3 +535,207 @@ def test_emdn_refuses_too_few_distinct_rows_and_bad_fit_configs_and_keeps_flat_c
     # empty batches
     pred = model.predict(p, jnp.zeros((0, 2)), jnp.zeros((0, 1)))
     assert pred.mean.shape == pred.var.shape == pred.epistemic.shape == (0, 2)
+
+
+# ----------------------------------------------------------------------------- issue 30 class 3: degenerate settings
+def _refused(argv, capsys, message, *absent):
+    """`main(argv)` exits 2 (a returned 2, or argparse's SystemExit(2) for a flag it refuses) naming `message`,
+    within 10 s, and writes none of the `absent` paths."""
+    t0 = time.perf_counter()
+    try:
+        rc = main(argv)
+    except SystemExit as exit_:
+        rc = exit_.code
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert message in err, err
+    assert "Traceback" not in err
+    assert time.perf_counter() - t0 < 10.0
+    assert [p for p in absent if Path(p).exists()] == []
+    return err
+
+
+def _tiny_data(path, scale: float = 1.0):
+    """A 40-transition push-shaped dataset (x (40, 3), u (40, 1)) written by fmplan's saver."""
+    from dynamics.data import Dataset
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 1, (40, 3)).astype(np.float32)
+    u = rng.uniform(0, 1, (40, 1)).astype(np.float32)
+    return tdata.save_dataset(path, Dataset(scale * x, u, scale * (x + 0.1 * u)), {"seed": 0})
+
+
+@pytest.mark.parametrize("argv, message", [
+    # the issue's examples
+    (["train", "--emdn.max-std", "inf"], "max_std must be a finite number > 0, got inf"),
+    (["train", "--emdn.prior-scale", "nan"], "prior_scale must be a finite number >= 0, got nan"),
+    (["train", "--fit.max-epochs", "0"], "max_epochs must be >= 1 and an integer, got 0"),
+    (["train", "--emdn.hidden", ""], "hidden must list at least one hidden layer width"),
+    (["collect", "--world.friction", "0"], "friction 0 (of the table or a patch): a pushed box would slide for ever"),
+    (["collect", "--seed", "-1"], "seed must be >= 0 and at most 4294967295 (an integer), got -1"),
+    (["push", "--gp-points", "1"], "gp_points must be >= 2"),
+    # variants: σ bounds, a slippery patch, a box still sliding when its pose is read, the GP's subsample, a seed
+    (["train", "--emdn.min-std", "0"], "min_std must be a finite number > 0, got 0.0"),
+    (["train", "--emdn.members", "0"], "members must be >= 1 and at most 2147483647 (an integer), got 0"),
+    (["train", "--model", "gp", "--gp.max-points", "1"], "max_points must be >= 2 and at most 2147483647 (an integer), got 1"),
+    (["collect", "--slippery", "circle:5,5,1@0"], "friction 0 (of the table or a patch)"),
+    (["collect", "--world.settle-time", "0.01"], "slides up to 0.06 s after the push, longer than settle_time 0.01 s"),
+    (["push", "--world.friction", "0"], "a pushed box would slide for ever"),
+    (["two-link", "--seed", "4294967296"], "seed must be >= 0 and at most 4294967295 (an integer)"),
+])
+def test_degenerate_settings_are_refused_before_the_work_and_nothing_is_written(tmp_path, capsys, no_work, argv, message):
+    """Issue 30 (3): each setting was accepted (and `--emdn.max-std inf` trained to a NaN validation NLL and saved
+    the checkpoint); now every one is refused before the data are read or collected, and no output is written."""
+    data = _tiny_data(tmp_path / "d.npz")
+    out = tmp_path / ("m.ckpt" if argv[0] == "train" else "out.npz" if argv[0] == "collect" else "out")
+    extra = ["--data", str(data)] if argv[0] == "train" else []
+    _refused([*argv, *extra, "--out", str(out)], capsys, message, out, out.with_name(out.stem + ".config.toml"))
+
+
+def test_mjx_world_without_actuators_or_degrees_of_freedom_is_refused():
+    from sims.mjx_world import MJXWorld
+
+    no_actuator = "<mujoco><worldbody><body><joint type='hinge'/><geom size='0.1'/></body></worldbody></mujoco>"
+    with pytest.raises(ValueError, match=r"no actuators \(nu = 0\)"):
+        MJXWorld(no_actuator)
+    no_joint = "<mujoco><worldbody><body><geom size='0.1'/></body></worldbody><actuator/></mujoco>"
+    with pytest.raises(ValueError, match=r"no (actuators|degrees of freedom)"):
+        MJXWorld(no_joint)
+
+
+def test_fit_on_huge_values_and_a_diverging_fit_stop_with_a_message_and_write_nothing(tmp_path, capsys):
+    """In Python, `fit` on values whose squares overflow float32 returned non-finite parameters without a word;
+    now it says so before any epoch. A fit whose loss goes non-finite (Adam at lr 1e30) stops naming the epoch,
+    and `fmplan train` writes no checkpoint and no config."""
+    from dynamics.data import Dataset
+    from dynamics.emdn import EMDN
+    from train.emdn import FitConfig, fit
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 1, (40, 3)).astype(np.float32)
+    u = rng.uniform(0, 1, (40, 1)).astype(np.float32)
+    model = EMDN(3, 1, members=2, hidden=(8,), angle_dims=(2,))
+    for scale in (1e30, 1e20):  # the issue's, and one whose square is beyond float32
+        with pytest.raises(ValueError, match=r"not finite in float32 .* rescale the data"):
+            fit(model, Dataset(scale * x, u, scale * (x + u)), jax.random.key(0), FitConfig(max_epochs=2, progress=False))
+    data = _tiny_data(tmp_path / "d.npz")
+    out = tmp_path / "m.ckpt"
+    err = _refused(["train", "--data", str(data), "--out", str(out), "--emdn.members", "2", "--emdn.hidden", "8",
+                    "--fit.max-epochs", "20", "--lr", "1e30"], capsys, "the E-MDN fit diverged: its training NLL is "
+                   "not finite in epoch", out, tmp_path / "m.config.toml")
+    assert "--fit.learning-rate" in err
+
+
+# ----------------------------------------------------------------------------- issue 30 class 4: messages, not tracebacks
+def _tiny_gp_checkpoint(path):
+    from dynamics.gp import GP, Hyper, posterior
+    from train.checkpoint import save_model
+
+    rng = np.random.default_rng(0)
+    gp = GP(3, 1, (2,))
+    state = posterior(rng.normal(size=(8, 5)).astype(np.float32), rng.normal(size=(8, 3)).astype(np.float32),
+                      Hyper(np.ones(5), 1.0, 0.1))
+    return save_model(path, gp, gp.attach(state), {})
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["collect", "--n", "99999999999999999999999"], "is beyond the 32-bit integers of JAX, [-2147483648, 2147483647]"),
+    (["collect", "--seed", "18446744073709551617"], "seed must be >= 0 and at most 4294967295 (an integer)"),
+    (["sweep", "push", "--param", "gamma=0,1", "--episodes", "2147483648"], "beyond the 32-bit integers of JAX"),
+    (["train", "--data", "d.npz", "--fit.patience", "9223372036854775808"], "beyond the 32-bit integers of JAX"),
+])
+def test_integers_beyond_their_range_are_refused_up_front_naming_the_limit(tmp_path, capsys, no_work, argv, message,
+                                                                          monkeypatch):
+    """`--n 99999999999999999999999` failed deep in JAX's MLIR layer, `--seed 18446744073709551617` with an
+    OverflowError in JAX's PRNG; flags and config files now refuse integers beyond their range, naming it."""
+    monkeypatch.chdir(tmp_path)
+    _tiny_data(tmp_path / "d.npz")
+    _refused([*argv, "--out", str(tmp_path / "out")], capsys, message, tmp_path / "out")
+    (tmp_path / "c.toml").write_text("n = 99999999999999999999999\n")  # the same in a config file
+    _refused(["collect", "--config", str(tmp_path / "c.toml"), "--out", str(tmp_path / "o.npz")], capsys,
+             "n: 99999999999999999999999 is beyond the 32-bit integers of JAX", tmp_path / "o.npz")
+
+
+def test_a_heat_map_the_machine_cannot_hold_is_refused_with_the_estimate_and_the_limit(tmp_path, capsys, monkeypatch):
+    """`fmplan heatmap --grid 20000` tried to allocate terabytes and died out of memory; XLA's own estimate of the
+    compiled map is now checked against half the machine's RAM first. Variant: a GP fit whose kernel matrices
+    exceed a (lowered) limit."""
+    from dynamics import compile as dc
+
+    ckpt = _tiny_gp_checkpoint(tmp_path / "m.ckpt")
+    out = tmp_path / "map.png"
+    err = _refused(["heatmap", "--model", str(ckpt), "--grid", "20000", "--out", str(out)], capsys,
+                   "a 20000 x 20000 uncertainty map needs about", out, tmp_path / "map.config.toml")
+    assert "of this machine's" in err and "limit" in err and "use a smaller grid" in err
+    from train.gp import fit
+
+    monkeypatch.setattr(dc, "memory_limit", lambda: (10_000, "a test's limit"))
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match=r"fitting a GP on 50 points needs about .* more than the 10 kB limit "
+                                         r"\(a test's limit\); lower max_points"):
+        fit(rng.normal(size=(50, 2)), rng.normal(size=(50, 1)), jax.random.key(0), steps=10, progress=False)
+
+
+def test_a_folder_or_another_kind_of_file_is_named_never_a_traceback_or_unpickling_advice(tmp_path, capsys):
+    """`fmplan heatmap --model folder.npz` raised IsADirectoryError; `fmplan view model.ckpt` passed on numpy's
+    advice to load the file "unsafely" with allow_pickle. Both now say what the path is."""
+    folder = tmp_path / "some_folder.npz"
+    folder.mkdir()
+    ckpt = _tiny_gp_checkpoint(tmp_path / "model.ckpt")
+    _refused(["heatmap", "--model", str(folder), "--out", str(tmp_path / "h.png")], capsys,
+             "some_folder.npz is a folder, not a model checkpoint", tmp_path / "h.png")
+    err = _refused(["view", str(ckpt)], capsys, "model.ckpt: not an episode file")
+    assert "it is a model checkpoint (from fmplan train)" in err and "pickle" not in err
+    # variants: a folder as the dataset or the config file; an .npz of Python objects (numpy's pickle advice)
+    _refused(["train", "--data", str(folder), "--out", str(tmp_path / "m2.ckpt")], capsys, "is a folder, not",
+             tmp_path / "m2.ckpt")
+    _refused(["collect", "--config", str(folder), "--out", str(tmp_path / "d.npz")], capsys,
+             "is a folder, not a config file", tmp_path / "d.npz")
+    np.savez(tmp_path / "objects.npz", a=np.array([{"x": 1}], dtype=object))
+    err = _refused(["view", str(tmp_path / "objects.npz")], capsys, "objects.npz: not an episode file")
+    assert "never reads" in err and "allow_pickle" not in err and "unsafely" not in err
+
+
+# ----------------------------------------------------------------------------- issue 30 class 7: progress in a log
+def test_a_fit_off_a_terminal_logs_a_few_plain_lines_and_none_with_quiet(tmp_path, capsys):
+    """A fit with stderr not a TTY printed a tqdm redraw every few epochs (hundreds of '\\r' in a CI log); now it
+    logs the start, every 10 % and the end, and nothing at -q."""
+    data = _tiny_data(tmp_path / "d.npz")
+    argv = ["train", "--data", str(data), "--emdn.members", "2", "--emdn.hidden", "8", "--fit.max-epochs", "200",
+            "--patience", "1000"]
+    assert main([*argv, "--out", str(tmp_path / "a.ckpt")]) == 0
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if "fit E-MDN:" in line]
+    assert "\r" not in err
+    assert "fit E-MDN: 0/200 epochs" in lines[0] and "fit E-MDN: done, 200/200 epochs" in lines[-1]
+    assert 3 <= len(lines) <= 11, lines  # start, at most nine tenths, end
+    assert all("%" in line for line in lines[1:-1])
+    assert main(["-q", *argv, "--out", str(tmp_path / "b.ckpt")]) == 0
+    assert "fit E-MDN" not in capsys.readouterr().err
+
+
+def test_progress_is_a_bar_on_a_terminal_and_lines_elsewhere(monkeypatch, caplog):
+    """The one rule (`train.logs.progress`): a tqdm bar where stderr is a terminal, else `ProgressLines`; off when
+    the caller turns it off."""
+    import io
+    import logging
+
+    from train import logs
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    monkeypatch.setattr("sys.stderr", Terminal())
+    assert not isinstance(logs.progress(range(3), desc="x", enabled=True), logs.ProgressLines)
+    monkeypatch.setattr("sys.stderr", io.StringIO())
+    assert logs.progress(range(3), desc="x", enabled=False).disable  # tqdm's no-op bar
+    with caplog.at_level(logging.INFO, logger="train"):
+        with logs.progress(desc="steps", total=1000, unit="steps", enabled=True) as bar:
+            for _ in range(1000):
+                bar.update(1)
+            bar.set_postfix(loss="0.5")
+        assert [r.getMessage().split(",")[0] for r in caplog.records] == [
+            "steps: 0/1000 steps", *(f"steps: {k}00/1000 steps (" + f"{k}0 %)" for k in range(1, 10)),
+            "steps: done"]
+        assert caplog.records[-1].getMessage().endswith("loss 0.5")

@@ -95,9 +95,9 @@ def read_header(path: str | os.PathLike) -> dict:
 
 
 def _read(path, payload: bool = True):
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file")
+    from train.data import check_input_file
+
+    path = check_input_file(path, "a model checkpoint (from fmplan train)")
     data = path.read_bytes()
     if not data.startswith(MAGIC):
         raise ValueError(f"{path}: not an fmplan model checkpoint (no {MAGIC[:-1].decode()} signature)")
@@ -207,16 +207,14 @@ def load_model(path: str | os.PathLike, kind: str | None = None):
         raise ValueError(f"{path}: {err}") from None
 
 
-def _check_finite_arrays(tree, where: str, prefix: str = "") -> None:
+def _check_finite_arrays(tree, where: str) -> None:
     """Refuse NaN or inf in any floating array of a nested dict (the payload), naming the first one."""
-    if isinstance(tree, dict):
-        for k, v in tree.items():
-            _check_finite_arrays(v, where, f"{prefix}/{k}" if prefix else str(k))
-        return
-    a = np.asarray(tree)
-    if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
-        raise ValueError(f"{where}: parameter {prefix} holds NaN or inf ({int(np.sum(~np.isfinite(a)))} of {a.size} "
-                         "entries); a model with non-finite parameters predicts NaN")
+    from dynamics.protocol import nonfinite_leaf
+
+    bad = nonfinite_leaf(tree)
+    if bad is not None:
+        raise ValueError(f"{where}: parameter {bad[0]} holds NaN or inf ({bad[1]} of {bad[2]} entries); a model with "
+                         "non-finite parameters predicts NaN")
 
 
 def _check_config(path, cls, config: dict) -> None:

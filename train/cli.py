@@ -84,8 +84,9 @@ def main(argv: list[str] | None = None) -> int:
             logging.getLogger("fmplan").debug("fmplan %s: configuration values from --config and flags: %s",
                                               args.command, values)
         return int(args._run(args) or 0)
-    except (ValueError, FileNotFoundError, FileExistsError) as err:
-        print(f"fmplan {args.command}: error: {err}", file=sys.stderr)
+    except (ValueError, OSError) as err:  # OSError: a file or folder the system refused (permissions, a full disk)
+        text = f"{err.filename}: {err.strerror}" if isinstance(err, OSError) and err.strerror and err.filename else err
+        print(f"fmplan {args.command}: error: {text}", file=sys.stderr)
         return 2
 
 

@@ -150,10 +150,28 @@ def _load_bool(v):
     raise ValueError(f"expected true or false, got {v!r}")
 
 
-def _load_int(v):
+def _int32(v: int) -> int:
+    """Every integer setting is a size, count or index of JAX's 32-bit integers: one beyond them is refused here,
+    naming the limit, before it reaches a dataclass, numpy or XLA (a seed has its own range: `_seed_leaf`)."""
+    from dynamics.protocol import INT32_MAX
+
+    if not -INT32_MAX - 1 <= v <= INT32_MAX:
+        raise ValueError(f"{v} is beyond the 32-bit integers of JAX, [{-INT32_MAX - 1}, {INT32_MAX}]")
+    return v
+
+
+def _int_text(text: str) -> int:
+    return _int32(int(text))
+
+
+def _as_int(v) -> int:
     if isinstance(v, bool) or not isinstance(v, int):
         raise ValueError(f"expected an integer, got {v!r}")
     return v
+
+
+def _load_int(v):
+    return _int32(_as_int(v))
 
 
 def _load_float(v):
@@ -172,7 +190,7 @@ def _load_str(v):
 
 _SCALARS = {
     bool: (_bool_text, _load_bool, "BOOL"),
-    int: (int, _load_int, "INT"),
+    int: (_int_text, _load_int, "INT"),
     float: (float, _load_float, "FLOAT"),
     str: (str, _load_str, "TEXT"),
 }
@@ -307,13 +325,26 @@ def _walk(default, prefix: str, skip: Sequence[str], codecs) -> tuple[dict[str, 
             leaves.update(sub)
             tables |= subtables | {path}
             continue
+        help_text = f.metadata.get("help", docs.get(f.name, ""))
+        if tp is int and (f.name == "seed" or f.name.endswith("_seed")):
+            leaves[path] = (_seed_leaf(path, help_text), value)
+            continue
         try:
             parse, load, metavar, repeat = _converter(tp, codecs)
         except _Unsupported:
             continue  # a callable, an array: not configurable from text
         leaves[path] = (_Leaf(path, _parse_with_none(parse, tp, repeat), load, metavar, repeat, tp is bool,
-                              f.metadata.get("help", docs.get(f.name, ""))), value)
+                              help_text), value)
     return leaves, tables
+
+
+def _seed_leaf(path: str, help_text: str) -> _Leaf:
+    """A seed field (`seed`, `*_seed`): an integer in [0, `dynamics.protocol.SEED_MAX`], the range `--help` shows."""
+    from dynamics.protocol import SEED_MAX, check_seed
+
+    name = path.rsplit(".", 1)[-1]
+    return _Leaf(path, lambda text: check_seed(name, int(text)), lambda v: check_seed(name, _as_int(v)), "INT",
+                 help=" ".join(t for t in (help_text, f"(0 .. {SEED_MAX})") if t))
 
 
 def _parse_with_none(parse, tp, repeat):
@@ -546,9 +577,9 @@ def resolve_args(args: argparse.Namespace) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------------ files
 def read_config_file(path: str | Path) -> dict:
     """A config file as a dict: TOML (.toml), YAML (.yaml/.yml, if PyYAML is importable) or JSON (.json)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such config file")
+    from train.data import check_input_file
+
+    path = check_input_file(path, "a config file")
     suffix = path.suffix.lower()
     text = path.read_text("utf-8")
     try:

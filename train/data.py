@@ -388,16 +388,50 @@ def npz_bytes(arrays: dict[str, np.ndarray], header: dict[str, Any]) -> bytes:
     return buf.getvalue()
 
 
-def read_npz(path: str | os.PathLike, expected_format: str, max_version: int) -> tuple[dict[str, np.ndarray], dict]:
-    """Read an fmplan `.npz` file: its arrays and JSON header, refusing foreign, broken or newer files."""
+def check_input_file(path: str | os.PathLike, what: str) -> Path:
+    """`path` as a Path to an existing, readable file that a command reads as `what` ("a model checkpoint"):
+    FileNotFoundError where nothing is there, ValueError for a folder, another kind of entry or a file this
+    user may not read, each naming the path."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder, not {what}")
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
+    if not path.is_file():
+        raise ValueError(f"{path} is not a regular file ({what} expected)")
+    if not os.access(path, os.R_OK):
+        raise ValueError(f"{path} is not readable (permissions)")
+    return path
+
+
+def _kind_of_file(path: Path) -> str | None:
+    """What fmplan file another reader's file is, by its first bytes (for a message): a checkpoint or an .npz."""
+    with open(path, "rb") as f:
+        head = f.read(16)
+    if head.startswith(b"FMPLAN-MODEL\n"):
+        return "a model checkpoint (from fmplan train)"
+    return None
+
+
+def read_npz(path: str | os.PathLike, expected_format: str, max_version: int,
+             what: str | None = None) -> tuple[dict[str, np.ndarray], dict]:
+    """Read an fmplan `.npz` file: its arrays and JSON header, refusing foreign, broken or newer files, a folder,
+    and anything that is not a zip archive (never unpickled). what: the file's kind in messages ("an episode
+    file"; default: the format's name)."""
+    what = what or f"a {expected_format} file"
+    path = check_input_file(path, what)
+    with open(path, "rb") as f:
+        is_zip = f.read(4) == b"PK\x03\x04"
+    if not is_zip:
+        kind = _kind_of_file(path)
+        raise ValueError(f"{path}: not {what}" + (f": it is {kind}" if kind else ": truncated or not an .npz archive"))
     try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError) as err:
-        raise ValueError(f"{path}: not a readable fmplan file (truncated or not an .npz archive): {err}") from None
+        # numpy's ValueError for object arrays advises unpickling: not passed on
+        reason = "it holds Python objects, which fmplan never reads" if "pickle" in str(err) else str(err)
+        raise ValueError(f"{path}: not {what}: truncated or not an .npz archive fmplan reads ({reason})") from None
     if "header" not in arrays:
         raise ValueError(f"{path}: not an fmplan file (no header entry)")
     try:
@@ -406,7 +440,7 @@ def read_npz(path: str | os.PathLike, expected_format: str, max_version: int) ->
         raise ValueError(f"{path}: corrupt header: {err}") from None
     if not isinstance(header, dict) or header.get("format") != expected_format:
         found = header.get("format") if isinstance(header, dict) else type(header).__name__
-        raise ValueError(f"{path}: not a {expected_format} file (format is {found!r})")
+        raise ValueError(f"{path}: not {what} (its format is {found!r}, not {expected_format!r})")
     version = header.get("version")
     if not isinstance(version, int) or version < 1 or version > max_version:
         raise ValueError(f"{path}: {expected_format} version {version!r} is not supported (this fmplan reads <= {max_version})")

@@ -29,9 +29,9 @@ import numpy as np
 import optax
 from jax import Array
 
-from dynamics.compile import cached
+from dynamics.compile import cached, check_compiled_memory, check_memory
 from dynamics.emdn import EMDN
-from dynamics.protocol import check_finite
+from dynamics.protocol import INT32_MAX, check_finite
 
 
 LEGACY_FIT = {"val_prior": True, "batch_size": 250, "patience": 25}
@@ -69,7 +69,8 @@ class FitConfig:
     NLL weighted by stop_grad(σ²)^β (`member_losses`).  val_prior: score a member's validation NLL with its
     randomized-prior term added (its networks' fit plus the prior's residual between the data); False
     (default): without it, the networks' fit alone, as the prior is fixed and the ensemble's mean does not
-    depend on it (`EMDN.prior_centred`).  progress: show a tqdm bar.
+    depend on it (`EMDN.prior_centred`).  progress: show the fit's progress (`train.logs.progress`: a bar on a
+    terminal, a line every 10 % of max_epochs in a log).
     """
 
     learning_rate: float = 1e-2
@@ -91,6 +92,8 @@ class FitConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name} must be >= 1 and an integer, got {v!r}")
+            if v > INT32_MAX:  # epochs and rows are counted in JAX's int32
+                raise ValueError(f"{name} must be at most {INT32_MAX}, got {v}")
         for name in ("learning_rate", "min_delta", "val_fraction", "adversarial_eps", "beta_nll"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
@@ -297,6 +300,34 @@ def _build(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: bool
     return prepare, jax.jit(run_epochs), per_call
 
 
+_SMALLER = "use a smaller model (members, hidden, prior basis) or batch_size"
+
+
+def _check_prepared(params: dict, data: tuple) -> None:
+    """Refuse data that float32 cannot normalise: a non-finite mean or std of the inputs or targets (values so
+    large that their squares overflow), before any epoch runs."""
+    from dynamics.protocol import nonfinite_leaf
+
+    bad = nonfinite_leaf(params)
+    if bad is None:
+        return
+    largest = max(float(np.max(np.abs(a))) for a in data)
+    raise ValueError(f"the E-MDN cannot be fitted to these data: its {bad[0]} is not finite in float32 (the "
+                     f"largest |value| in x, u, x_next is {largest:.3g}); rescale the data (e.g. to SI units)")
+
+
+def _check_losses(train: np.ndarray, val: np.ndarray | None, first_epoch: int) -> None:
+    """Stop a fit whose training or validation NLL went NaN or inf (a diverged fit), naming the epoch:
+    (epochs, M) losses of the epochs from first_epoch."""
+    for name, losses in (("training", train), ("validation", val)):
+        if losses is None or np.all(np.isfinite(losses)):
+            continue
+        e = int(np.argmax(~np.all(np.isfinite(losses), axis=-1)))
+        raise ValueError(f"the E-MDN fit diverged: its {name} NLL is not finite in epoch {first_epoch + e + 1} "
+                         f"(members: {np.round(losses[e], 3).tolist()}); lower the learning rate (--fit.learning-rate), "
+                         "check the data's scale or the model's σ bounds (min_std, max_std)")
+
+
 def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tuple[dict, dict]:
     """Train all members of `model` on `dataset` (x (n, dx), u (n, du), x_next (n, dx)).
 
@@ -307,6 +338,10 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tu
 
     Fewer than 2 distinct (x, u) rows is refused (ValueError); a column that does not vary keeps its own
     units in the normalisation (`dynamics.encoding.Normaliser.fit`), so the model's σ stays honest there.
+    Data too large for float32's normalisation, and a fit whose loss goes NaN or inf, stop with a ValueError
+    (no parameters are returned, so nothing gets saved); so does a model or data set whose compiled preparation or
+    training would need more memory than the machine's limit (`dynamics.compile.check_compiled_memory`), before
+    it runs.
     """
     x, u, x_next = check_dataset(dataset, model.state_dim, model.action_dim)
     n = x.shape[0]
@@ -329,8 +364,11 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tu
     batch = min(config.batch_size, n_tr)
     steps = n_tr // batch
     prepare, epochs, per_call = _compiled(model, dataclasses.replace(config, progress=False), steps, batch, n_val > 0)
-    params, (h_tr, y_tr, h_va, y_va, g_tr, g_va) = prepare(k_init, k_prior, x[tr], u[tr], x_next[tr], x[va], u[va],
-                                                           x_next[va])
+    splits = (x[tr], u[tr], x_next[tr], x[va], u[va], x_next[va])
+    what = f"the E-MDN ({M} members, hidden {model.hidden}) on {n} transitions"
+    check_compiled_memory(f"preparing {what}", prepare, k_init, k_prior, *splits, hint=_SMALLER)
+    params, (h_tr, y_tr, h_va, y_va, g_tr, g_va) = prepare(k_init, k_prior, *splits)
+    _check_prepared(params, (x, u, x_next))
     norm = params["norm"]
     nll_offset = float(jnp.sum(jnp.log(norm["out_std"])))  # normalised -> state-change units
     if config.bootstrap:
@@ -344,27 +382,31 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tu
     carry = _Carry(net, optimizer(config, steps).init(net), net, jnp.full((M,), jnp.inf), jnp.zeros((M,), jnp.int32))
     history = {"train_nll": [], "val_nll": [], "val_nll_members": [], "n_train": n_tr, "n_val": n_val}
     best_epoch = np.zeros(M, int)
-    from tqdm.auto import tqdm
+    from train.logs import progress
 
-    bar = tqdm(total=config.max_epochs, desc="fit E-MDN", disable=not config.progress, leave=False)
     n_calls = math.ceil(config.max_epochs / per_call)
+    check_memory(f"drawing the keys of {config.max_epochs} epochs", 8 * n_calls * per_call, hint="lower max_epochs")
     epoch_keys = jax.random.split(k_train, (n_calls, per_call))  # works for typed and raw uint32 keys
-    for c in range(n_calls):
-        carry, (tr_loss, val, better, active) = epochs(carry, epoch_keys[c], c * per_call + jnp.arange(per_call), data)
-        todo = int(np.sum(np.asarray(active)))
-        tr_loss, val, better = np.asarray(tr_loss)[:todo], np.asarray(val)[:todo], np.asarray(better)[:todo]
-        if config.adversarial:
-            tr_loss = tr_loss / 2.0  # report the clean-plus-adversarial mean per example
-        for e in range(todo):
-            history["train_nll"].append(float(tr_loss[e].mean()) + nll_offset)
-            history["val_nll"].append(float(val[e].mean()) + nll_offset if n_val else math.nan)
-            history["val_nll_members"].append((val[e] + nll_offset).tolist() if n_val else [])
-            best_epoch[better[e]] = c * per_call + e
-        bar.update(todo)
-        bar.set_postfix(train=f"{history['train_nll'][-1]:.3f}", val=f"{history['val_nll'][-1]:.3f}")
-        if n_val and bool(np.all(np.asarray(carry.stall) >= config.patience)):
-            break
-    bar.close()
+    check_compiled_memory(f"training {what}", epochs, carry, epoch_keys[0], jnp.arange(per_call), data, hint=_SMALLER)
+    with progress(desc="fit E-MDN", total=config.max_epochs, unit="epochs", enabled=config.progress) as bar:
+        for c in range(n_calls):
+            carry, (tr_loss, val, better, active) = epochs(carry, epoch_keys[c], c * per_call + jnp.arange(per_call),
+                                                           data)
+            todo = int(np.sum(np.asarray(active)))
+            tr_loss, val, better = np.asarray(tr_loss)[:todo], np.asarray(val)[:todo], np.asarray(better)[:todo]
+            _check_losses(tr_loss, val if n_val else None, c * per_call)
+            if config.adversarial:
+                tr_loss = tr_loss / 2.0  # report the clean-plus-adversarial mean per example
+            for e in range(todo):
+                history["train_nll"].append(float(tr_loss[e].mean()) + nll_offset)
+                history["val_nll"].append(float(val[e].mean()) + nll_offset if n_val else math.nan)
+                history["val_nll_members"].append((val[e] + nll_offset).tolist() if n_val else [])
+                best_epoch[better[e]] = c * per_call + e
+            if todo:
+                bar.set_postfix(train=f"{history['train_nll'][-1]:.3f}", val=f"{history['val_nll'][-1]:.3f}")
+            bar.update(todo)
+            if n_val and bool(np.all(np.asarray(carry.stall) >= config.patience)):
+                break
     history["seconds"] = time.perf_counter() - t0
     history["epochs"] = len(history["train_nll"])
     history["best_epoch"] = best_epoch.tolist()

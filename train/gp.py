@@ -17,14 +17,29 @@ import numpy as np
 import optax
 from jax import Array
 
+from dynamics.compile import check_compiled_memory
 from dynamics.encoding import Normaliser
 from dynamics.gp import GP, DEFAULT_JITTER, GPState, Hyper, log_marginal_likelihood, posterior
 from dynamics.protocol import check_finite
 
 
+MIN_POINTS = 2
+"""The fewest training points a GP's hyperparameters can be fitted to (`fit`'s max_points)."""
+
+
 def _check_int(name: str, v, low: int) -> None:
     if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
         raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+
+
+def _check_fitted(gp: GPState, best: float) -> None:
+    """Refuse a fit that never had a finite loss, or whose posterior is not finite (data too large for float32)."""
+    from dynamics.protocol import nonfinite_leaf
+
+    bad = nonfinite_leaf(gp)
+    if not np.isfinite(best) or bad is not None:
+        where = f"its posterior's {bad[0]} is not finite" if bad is not None else "its loss was never finite"
+        raise ValueError(f"the GP fit diverged: {where}; check the data's scale (rescale to SI units) and min_noise")
 
 
 def fit(
@@ -43,7 +58,8 @@ def fit(
     A random subsample of max_points rows (all if n <= max_points) is used; Adam (optax) with
     `learning_rate` runs `steps` steps on the negative log marginal likelihood summed over outputs,
     over log ℓ, log s², log σ_n² (σ_n² floored at `min_noise`, normalised units). The returned state
-    is the posterior on the subsample with the hyperparameters of the best step. history: "nll"
+    is the posterior on the subsample with the hyperparameters of the best step (a fit without a finite step, or
+    with a non-finite posterior, is refused: ValueError). progress: `train.logs.progress`. history: "nll"
     (per step, nats per point, summed over outputs), "points", "seconds".
 
     Degenerate data: fewer than 2 distinct input rows is refused (ValueError); a column that does not vary
@@ -59,7 +75,7 @@ def fit(
     check_finite("x", x)
     check_finite("y", y)
     _check_int("steps", steps, 0)
-    _check_int("max_points", max_points, 2)
+    _check_int("max_points", max_points, MIN_POINTS)
     for name, v, low in (("learning_rate", learning_rate, 0.0), ("min_noise", min_noise, 0.0)):
         if not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > low):
             raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
@@ -102,30 +118,31 @@ def fit(
         "log_nv": jnp.full((dy,), float(np.log(0.1)), jnp.float32),
     }
     state = opt.init(p)
-    from tqdm.auto import tqdm
+    check_compiled_memory(f"fitting a GP on {z.shape[0]} points", chunk, p, state, hint="lower max_points")
+    from train import logs
 
     t0 = time.perf_counter()
     history = {"nll": [], "points": int(z.shape[0])}
     best, best_p = float(loss(p)), p
-    bar = tqdm(total=steps, desc="fit GP", disable=not progress, leave=False)
     done = 0
-    while done < steps:
-        (p, state), (vals, ps) = chunk(p, state)
-        vals = np.asarray(vals)[: steps - done]
-        history["nll"].extend(vals.tolist())
-        finite = np.isfinite(vals)
-        if finite.any():
-            i = int(np.nanargmin(np.where(finite, vals, np.nan)))
-            if vals[i] < best:
-                best, best_p = float(vals[i]), jax.tree_util.tree_map(lambda a: a[i], ps)
-        done += len(vals)
-        bar.update(len(vals))
-        bar.set_postfix(nll=f"{vals[-1]:.3f}")
-        if not finite.all():
-            break  # the factorisation failed (NaN); keep the best finite step
-    bar.close()
+    with logs.progress(desc="fit GP", total=steps, unit="steps", enabled=progress) as bar:
+        while done < steps:
+            (p, state), (vals, ps) = chunk(p, state)
+            vals = np.asarray(vals)[: steps - done]
+            history["nll"].extend(vals.tolist())
+            finite = np.isfinite(vals)
+            if finite.any():
+                i = int(np.nanargmin(np.where(finite, vals, np.nan)))
+                if not vals[i] >= best:  # also where the start's loss was NaN
+                    best, best_p = float(vals[i]), jax.tree_util.tree_map(lambda a: a[i], ps)
+            done += len(vals)
+            bar.set_postfix(nll=f"{vals[-1]:.3f}")
+            bar.update(len(vals))
+            if not finite.all():
+                break  # the factorisation failed (NaN); keep the best finite step
     history["seconds"] = time.perf_counter() - t0
     gp = posterior(x, y, unpack(best_p), in_norm=in_norm, out_norm=out_norm, jitter=jitter)
+    _check_fitted(gp, best)
     return gp, history
 
 

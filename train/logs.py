@@ -3,8 +3,10 @@
 Every module of `train/` logs to `logging.getLogger(__name__)`, under the "train" logger; the `fmplan` CLI
 calls `configure` (INFO to stderr by default, `-q` WARNING, `-v` DEBUG); a library user configures
 `logging` as usual. `stage` writes a start and an end line with the elapsed time round a long step;
-`progress` is a tqdm bar that `-q` (and a stderr that is not a terminal) turns off. Results tables stay on
-stdout; log lines and bars go to stderr, through `tqdm.write` so that a line never breaks a bar.
+`progress` shows a long loop's progress: a tqdm bar on a terminal; where stderr is no terminal (a CI log, a
+file) a few plain log lines instead (the start, every 10 %, the end: `ProgressLines`), as a bar's hundreds of
+`\r` redraws would fill a log; nothing with `-q`. Results tables stay on stdout; log lines and bars go to
+stderr, through `tqdm.write` so that a line never breaks a bar.
 """
 
 from __future__ import annotations
@@ -108,10 +110,82 @@ def bars_enabled(logger: logging.Logger | str | None = None) -> bool:
     return _logger(logger).isEnabledFor(logging.INFO)
 
 
+def interactive(stream=None) -> bool:
+    """True where a bar can redraw itself: `stream` (default sys.stderr) is a terminal, or a Jupyter kernel runs."""
+    stream = sys.stderr if stream is None else stream
+    try:
+        if stream.isatty():
+            return True
+    except (AttributeError, ValueError):  # no isatty, or a closed stream
+        pass
+    return "ipykernel" in sys.modules
+
+
+class ProgressLines:
+    """A progress report for a log: `desc: 0/total unit` at the start, a line each time another 10 % of `total`
+    is done, and `desc: done, n/total unit in s` at `close` ("stopped" where an exception ends a `with`), each an
+    INFO line of `logger` (so `-q` silences them). The part of tqdm's interface fmplan uses: iteration, `update`,
+    `set_postfix`, `set_postfix_str`, `close`, and `with`."""
+
+    STEPS = 10  # lines at 10 %, 20 %, ... 90 % (and the start and the end)
+
+    def __init__(self, iterable: Iterable | None, desc: str, total: int | None, unit: str, logger):
+        self.iterable, self.desc, self.unit, self.log = iterable, desc, unit, _logger(logger)
+        if total is None and iterable is not None and hasattr(iterable, "__len__"):
+            total = len(iterable)
+        self.total, self.n, self.postfix, self.closed = total, 0, "", False
+        self._reported = 0  # tenths already reported
+        self._t0 = time.perf_counter()
+        self.log.info("%s: 0%s %s", desc, f"/{total}" if total else "", unit)
+
+    def __iter__(self):
+        for item in self.iterable if self.iterable is not None else ():
+            yield item
+            self.update(1)
+        self.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        self.close(stopped=exc_type is not None)
+
+    def set_postfix(self, **values) -> None:
+        self.postfix = ", ".join(f"{k} {v}" for k, v in values.items())
+
+    def set_postfix_str(self, text: str) -> None:
+        self.postfix = str(text)
+
+    def _tail(self) -> str:
+        return f", {self.postfix}" if self.postfix else ""
+
+    def update(self, n: int = 1) -> None:
+        self.n += n
+        if not self.total or self.n >= self.total:  # the end: `close`'s line
+            return
+        tenths = min(self.STEPS - 1, self.n * self.STEPS // self.total)
+        if tenths > self._reported:
+            self._reported = tenths
+            self.log.info("%s: %d/%d %s (%d %%), %.1f s%s", self.desc, self.n, self.total, self.unit,
+                          100 * self.n // self.total, time.perf_counter() - self._t0, self._tail())
+
+    def close(self, stopped: bool = False) -> None:
+        """The end line (once): "done", or "stopped" where an exception leaves the `with` block."""
+        if not self.closed:
+            self.closed = True
+            self.log.info("%s: %s, %d%s %s in %.1f s%s", self.desc, "stopped" if stopped else "done", self.n,
+                          f"/{self.total}" if self.total else "", self.unit, time.perf_counter() - self._t0, self._tail())
+
+
 def progress(iterable: Iterable | None = None, *, desc: str, total: int | None = None, unit: str = "it",
-             logger: logging.Logger | str | None = None):
-    """A tqdm bar over `iterable` (or a manual one with `total`), off with -q and where stderr is no terminal."""
+             logger: logging.Logger | str | None = None, enabled: bool | None = None):
+    """The one rule for showing a loop's progress: a tqdm bar over `iterable` (or a manual one with `total`) where
+    stderr is a terminal (`interactive`); off one, `ProgressLines` (the start, every 10 %, the end) through
+    `logger`. enabled: the caller's switch (a fit's `progress`); None: on while `logger` logs info (not -q).
+    Off, it is tqdm's no-op bar (same interface)."""
     from tqdm.auto import tqdm
 
-    return tqdm(iterable, desc=desc, total=total, unit=unit, leave=False,
-                disable=None if bars_enabled(logger) else True, file=sys.stderr)
+    on = bars_enabled(logger) if enabled is None else bool(enabled)
+    if on and not interactive():
+        return ProgressLines(iterable, desc, total, unit, logger)
+    return tqdm(iterable, desc=desc, total=total, unit=unit, leave=False, disable=not on, file=sys.stderr)

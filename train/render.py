@@ -196,7 +196,8 @@ def load_episode(path: str | os.PathLike) -> Episode:
     """Read a file written by `save_episode`; anything else is refused with a message (ValueError)."""
     from train.data import read_npz
 
-    arrays, header = read_npz(path, EPISODE_FORMAT, EPISODE_VERSION)
+    arrays, header = read_npz(path, EPISODE_FORMAT, EPISODE_VERSION,
+                              what="an episode file (<name>.episode.npz, from fmplan demo)")
     if "states" not in arrays:
         raise ValueError(f"{path}: episode file lacks its states")
     if header.get("world") not in WORLDS:

@@ -37,11 +37,13 @@ def uncertainty_map(
     model_fn: ForwardModel over poses (x, y, θ) and actions, broadcasting over leading axes.
     grid: (nx, ny) cells.  table_size: (width, depth) in m.  actions (A, du), headings (H,): the
     pushes averaged over (defaults of `dynamics.uncertainty`).  dims: state entries in the score
-    (default all). One compiled call evaluates all nx·ny·H·A predictions.
+    (default all). One compiled call evaluates all nx·ny·H·A predictions; a grid whose call would need more
+    memory than the machine's limit is refused first (`dynamics.compile.check_compiled_memory`).
     """
     import jax
     import jax.numpy as jnp
 
+    from dynamics.compile import check_compiled_memory
     from dynamics.uncertainty import position_sigmas
 
     nx, ny = (int(g) for g in grid)
@@ -50,10 +52,12 @@ def uncertainty_map(
     w, d = (float(s) for s in table_size)
     if not (w > 0 and d > 0):
         raise ValueError(f"table_size must be positive, got {table_size}")
+    fn = jax.jit(lambda p: position_sigmas(model_fn, p, actions, headings, dims))
+    check_compiled_memory(f"a {nx} x {ny} uncertainty map", fn, jax.ShapeDtypeStruct((ny, nx, 2), jnp.float32),
+                          hint="use a smaller grid")
     xs = (np.arange(nx) + 0.5) / nx * w
     ys = (np.arange(ny) + 0.5) / ny * d
     xy = jnp.stack(jnp.meshgrid(jnp.asarray(xs, jnp.float32), jnp.asarray(ys, jnp.float32)), -1)  # (ny, nx, 2)
-    fn = jax.jit(lambda p: position_sigmas(model_fn, p, actions, headings, dims))
     total, epistemic = fn(xy)
     return UncertaintyMap(xs, ys, np.asarray(total), np.asarray(epistemic))
 

@@ -202,11 +202,13 @@ def join_cluster(coordinator: str, num_processes: int, process_id: int, timeout_
     `_ALL_DEVICES`). Raises ValueError on a bad address or id.
     """
     global _ALL_DEVICES
+    from dynamics.protocol import INT32_MAX
+
     host, sep, port = coordinator.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ValueError(f"coordinator must be host:port, got {coordinator!r}")
-    if isinstance(num_processes, bool) or not isinstance(num_processes, int) or num_processes < 1:
-        raise ValueError(f"num_processes must be an int >= 1, got {num_processes!r}")
+    if isinstance(num_processes, bool) or not isinstance(num_processes, int) or not 1 <= num_processes <= INT32_MAX:
+        raise ValueError(f"num_processes must be an int >= 1 (at most {INT32_MAX}), got {num_processes!r}")
     if isinstance(process_id, bool) or not isinstance(process_id, int) or not 0 <= process_id < num_processes:
         raise ValueError(f"process_id must be an int in [0, {num_processes}), got {process_id!r}")
     import jax

@@ -13,16 +13,18 @@ HELP = "collect random-push data in the MJX push world (with lesions) and save i
 class CollectRun:
     """What `fmplan collect` collects in the world (`--world.*`: `sims.push.PushConfig`)."""
 
-    n: int = field(default=2500, metadata={"help": "number of pushes (2500, as the thesis)"})
+    n: int = field(default=2500, metadata={"help": "number of pushes (2500, as the thesis), >= 1; one that the "
+                                                   "machine's memory cannot simulate at once is refused"})
     lesion: tuple[str, ...] = field(default=(), metadata={
         "help": "region left out of the data: circle:cx,cy,r or rect:x0,y0,x1,y1"})
     seed: int = 0
 
     def __post_init__(self):
+        from dynamics.protocol import check_int, check_seed
         from sims.push import parse_region
 
-        if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 1:
-            raise ValueError(f"n must be an int >= 1, got {self.n!r}")
+        object.__setattr__(self, "n", check_int("n", self.n, 1))
+        object.__setattr__(self, "seed", check_seed("seed", self.seed))
         for spec in self.lesion:
             parse_region(spec)
 
@@ -58,7 +60,7 @@ def run(args) -> int:
 
     import jax
 
-    from sims.push import PushConfig, PushWorld, collect
+    from sims.push import PushConfig, PushWorld, check_collectable, collect
     from train.config import build, config_path, write_config
     from train.data import save_dataset
     from train.logs import stage
@@ -67,6 +69,7 @@ def run(args) -> int:
     opts = build(CollectRun(), args.config_values)
     config = build(PushConfig(), args.config_values, "world")
     lesions = opts.lesions()
+    check_collectable(config)  # before the world is built
     world = PushWorld(config)
     with stage(f"collect {opts.n} random pushes (one vmapped MJX call, compilation included)", "train.commands"):
         ds = collect(world, jax.random.PRNGKey(opts.seed), opts.n, lesions)

@@ -16,15 +16,29 @@ class HeatmapRun:
     model: str | None = field(default=None, metadata={"help": "checkpoint from `fmplan train`; required"})
     data: str | None = field(default=None, metadata={"help": "dataset (.npz) whose pushes are drawn over the map"})
     kind: str = field(default="total", metadata={"help": "predictive σ* (total) or epistemic σ"})
-    grid: int = field(default=50, metadata={"help": "cells per table side"})
+    grid: int = field(default=50, metadata={"help": "cells per table side, >= 1 (a grid whose map would need more "
+                                                    "than half the machine's memory is refused)"})
     lesion: tuple[str, ...] = field(default=(), metadata={
         "help": "lesion to outline: circle:cx,cy,r or rect:x0,y0,x1,y1 (none given: those of the data)"})
+
+    def __post_init__(self):
+        from dynamics.protocol import check_int
+        from sims.push import parse_region
+
+        object.__setattr__(self, "grid", check_int("grid", self.grid, 1))
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        for spec in self.lesion:
+            parse_region(spec)
+
+
+KINDS = ("total", "epistemic")
 
 
 def schema():
     from train.config import Part, Schema
 
-    return Schema("heatmap", [Part("", HeatmapRun())], choices={"kind": ("total", "epistemic")})
+    return Schema("heatmap", [Part("", HeatmapRun())], choices={"kind": KINDS})
 
 
 def add_arguments(p) -> None:
@@ -39,9 +53,9 @@ def run(args) -> int:
 
     check_output_file(args.out, args.force, others=(args.model, args.data))
     check_output_file(config_path(args.out, folder=False), args.force, others=(args.out, args.model, args.data))
-    if args.grid < 1:
-        raise ValueError(f"grid must be >= 1, got {args.grid}")
+    from train.config import build
 
+    opts = build(HeatmapRun(), args.config_values)  # every field's range, before the model is read
     if not args.model:
         raise ValueError("give the model: --model CHECKPOINT (from `fmplan train`)")
     from sims.push import PushConfig, parse_region, region_from_json
@@ -71,7 +85,7 @@ def run(args) -> int:
         except ValueError:
             pass
     print(line)
-    from train.config import build, config_path, write_config
+    from train.config import write_config
 
-    write_config(config_path(args.out, folder=False), schema(), [build(HeatmapRun(), args.config_values)])
+    write_config(config_path(args.out, folder=False), schema(), [opts])
     return 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass, field
 
 from train.commands import add_force_flag
@@ -88,6 +89,9 @@ def run(args) -> int:
     cluster = (args.coordinator, args.num_processes, args.process_id)
     if args.processes < 1:
         raise ValueError(f"--processes must be >= 1, got {args.processes}")
+    cores = os.cpu_count() or 1
+    if args.processes > cores:  # each is one CPU device: more than the cores run no faster and can exhaust the host
+        raise ValueError(f"--processes must be at most this machine's {cores} CPU cores, got {args.processes}")
     if args.processes > 1 and any(v is not None for v in cluster):
         raise ValueError("give either --processes (this host) or --coordinator/--num-processes/--process-id")
     if any(v is not None for v in cluster) and any(v is None for v in cluster):

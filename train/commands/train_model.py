@@ -21,9 +21,14 @@ class TrainRun:
         "help": "the E-MDN's encoding: push (sims.push.PushEncoding: the push's world direction and offset in, the "
                 "change along and across the push out; the box from the dataset's world), state (the raw state and "
                 "action in, the world-frame change out), auto (push for a dataset of `fmplan collect`, else state)"})
-    progress: bool = field(default=True, metadata={"help": "progress bar of the fit"})
+    progress: bool = field(default=True, metadata={"help": "progress of the fit: a bar on a terminal, else a log "
+                                                           "line every 10 % of the epochs"})
 
     def __post_init__(self):
+        from dynamics.protocol import check_int, check_seed
+
+        object.__setattr__(self, "seed", check_seed("seed", self.seed))
+        object.__setattr__(self, "angle_dims", tuple(check_int("angle_dims", a, 0) for a in self.angle_dims))
         if self.model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
         if self.encoding not in ENCODINGS:
@@ -34,14 +39,15 @@ class TrainRun:
 class GPFit:
     """The GP's fit (`train.gp.fit_dynamics`)."""
 
-    steps: int = field(default=200, metadata={"help": "marginal-likelihood optimiser steps"})
-    max_points: int = field(default=500, metadata={"help": "training subsample for the O(N^3) GP"})
+    steps: int = field(default=200, metadata={"help": "marginal-likelihood optimiser steps, >= 1"})
+    max_points: int = field(default=500, metadata={"help": "training subsample for the O(N^3) GP, >= 2"})
 
     def __post_init__(self):
-        for name in ("steps", "max_points"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        from dynamics.protocol import check_int
+        from train.gp import MIN_POINTS
+
+        object.__setattr__(self, "steps", check_int("steps", self.steps, 1))
+        object.__setattr__(self, "max_points", check_int("max_points", self.max_points, MIN_POINTS))
 
 
 MODELS = ("emdn", "gp")
@@ -73,6 +79,15 @@ def _encoding(name: str, data_meta, dx: int, du: int):
     from sims.push import PushConfig, PushEncoding
 
     return PushEncoding.for_world(PushConfig.from_json(world) if isinstance(world, dict) else None)
+
+
+def check_emdn_settings(values: dict) -> None:
+    """Check the `--emdn.*` values that do not depend on the data's dims (sizes, scales, σ bounds), before the
+    dataset is read: on the `emdn_template`, without prior_dims and prior_basis (checked on the data's dims when
+    the model is built)."""
+    from train.config import build
+
+    build(emdn_template(), {k: v for k, v in values.items() if k not in ("emdn.prior_dims", "emdn.prior_basis")}, "emdn")
 
 
 def schema():
@@ -127,6 +142,7 @@ def run(args) -> int:
 
     fit_config = build(FitConfig(), values, "fit")
     gp_fit = build(GPFit(), values, "gp")
+    check_emdn_settings(values)
     ds, data_meta = load_dataset(opts.data)
     dx, du = int(ds.x.shape[-1]), int(ds.u.shape[-1])
     progress = opts.progress and logs.bars_enabled()

@@ -15,7 +15,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from sims.push import Circle, PushConfig, PushWorld
+from dynamics.protocol import INT32_MAX, check_seed
+from sims.push import Circle, PushConfig, PushWorld, check_collectable
+from train.gp import MIN_POINTS
 from train.tasks import PUSH_PRESETS, planner_config, push_task
 
 REALITIES = ("simplified", "contact")  # H2's reality: sims.push.PushWorld or sims.push_contact.PushContactWorld
@@ -74,8 +76,12 @@ class PushSetup:
             raise ValueError(f"h3_latency_episodes must be an int >= 0, got {self.h3_latency_episodes!r}")
         for name in ("episodes", "max_pushes", "n_data", "fit_epochs", "gp_points", "gp_steps", "waypoints", "h2_episodes"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-                raise ValueError(f"{name} must be an int > 0, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 < v <= INT32_MAX:
+                raise ValueError(f"{name} must be an int > 0 (at most {INT32_MAX}), got {v!r}")
+        if self.gp_points < MIN_POINTS:
+            raise ValueError(f"gp_points must be >= {MIN_POINTS} (a GP's hyperparameters need 2 points), got "
+                             f"{self.gp_points}")
+        object.__setattr__(self, "seed", check_seed("seed", self.seed))
         if not (isinstance(self.path_margin, (int, float)) and math.isfinite(self.path_margin) and self.path_margin >= 0):
             raise ValueError(f"path_margin must be a finite number >= 0, got {self.path_margin!r}")
         for name in ("pos_tol", "hole_radius", "pair_radius", "h2_friction", "h2_min_distance", "waypoint_tol"):
@@ -96,6 +102,9 @@ class PushSetup:
             raise ValueError(f"preset must be one of {PUSH_PRESETS}, got {self.preset!r}")
         if self.gamma is not None and not (self.gamma >= 0 and math.isfinite(self.gamma)):
             raise ValueError(f"gamma must be >= 0, got {self.gamma}")
+        check_collectable(self.world)  # the data's world, and H2's simplified reality at h2_friction
+        if self.reality == "simplified":
+            check_collectable(replace(self.world, friction=self.h2_friction))
 
     @classmethod
     def quick(cls, **kw) -> "PushSetup":

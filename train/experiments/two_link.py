@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dynamics.encoding import register_encoding
+from dynamics.protocol import INT32_MAX, check_seed
 from mppi import MPPI, MPPIConfig, run_episodes, summarize
 from sims import two_link
 from sims.mjx_world import collect
@@ -282,8 +283,9 @@ class TwoLinkSetup:
     def __post_init__(self):
         for name in ("episodes", "max_steps", "n_data", "fit_epochs"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-                raise ValueError(f"{name} must be an int > 0, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 < v <= INT32_MAX:
+                raise ValueError(f"{name} must be an int > 0 (at most {INT32_MAX}), got {v!r}")
+        object.__setattr__(self, "seed", check_seed("seed", self.seed))
         if not 0 < two_link.HAZARD.radius < self.lesion_radius < self.pair_radius:
             raise ValueError(f"need hazard radius < lesion_radius < pair_radius, got {two_link.HAZARD.radius}, "
                              f"{self.lesion_radius}, {self.pair_radius}")
