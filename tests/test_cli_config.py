@@ -61,10 +61,15 @@ def test_precedence_defaults_quick_file_flags(tmp_path):
 def test_impedance_flags_keep_the_old_conveniences():
     from train.commands import impedance
 
-    _, c = impedance.configure(parse(["impedance", "--task", "porridge", "--steps", "61", "--no-efferent"]))
+    _, c, _ = impedance.configure(parse(["impedance", "--task", "porridge", "--steps", "61", "--no-efferent"]))
     assert (c.task, c.steps, c.record_every, c.efferent) == ("porridge", 61, 1, False)
-    _, q = impedance.configure(parse(["impedance", "--quick", "--steps", "40", "--trials", "1"]))
+    _, q, _ = impedance.configure(parse(["impedance", "--quick", "--steps", "40", "--trials", "1"]))
     assert (q.trials, q.steps, q.pretrain_steps, q.record_every) == (1, 40, 40, 2)
+    # a switch task: the experiment's shared flags and its own --switch.* / --models (issue 29)
+    _, _, sw = impedance.configure(parse(["impedance", "--task", "spring-switch", "--trials", "3", "--models", "bank",
+                                          "--models", "single", "--switch.laps", "0,1,0", "--capacity", "4"]))
+    assert (sw.task, sw.trials, sw.models, sw.laps, sw.capacity) == ("spring-switch", 3, ("bank", "single"), (0, 1, 0), 4)
+    assert impedance.configure(parse(["impedance", "--task", "spring"]))[2] is None
 
 
 def test_bad_config_files_are_refused_with_a_message(tmp_path, capsys):
