@@ -130,7 +130,8 @@ def _push(args, config, rows):
             t0 = time.perf_counter()
             params, hist = fit(model, ds, jax.random.PRNGKey(1 + seed), config)
             fit_s = time.perf_counter() - t0
-            c = lesion_contrast(uncertainty_map(model.bind(params), grid=(50, 50)), [lesion], "epistemic")
+            # σ over all of (x, y, θ), as RESULTS.md measured it (the map's default is now the position's)
+            c = lesion_contrast(uncertainty_map(model.bind(params), grid=(50, 50), dims=None), [lesion], "epistemic")
             rows.append({"system": "push", "basis": name, "seed": seed, "n": n, "epochs": hist["epochs"],
                          "fit_s": fit_s, "val_nll": min(hist["val_nll"]), **c})
             print(benchtools.table(rows[-1:], COLUMNS).splitlines()[-1], flush=True)

@@ -128,7 +128,8 @@ def main(argv=None) -> int:
             jax.block_until_ready(params)
             seconds = time.perf_counter() - t0
             nll = -float(jnp.mean(jax.jit(model.log_prob)(params, test.x, test.u, test.x_next)))
-            umap = uncertainty_map(model.bind(params), grid=(50, 50))
+            # σ over all of (x, y, θ), as RESULTS.md measured it (the map's default is now the position's)
+            umap = uncertainty_map(model.bind(params), grid=(50, 50), dims=None)
             umap_xy = uncertainty_map(model.bind(params), grid=(50, 50), dims=(0, 1))
             c, cxy = lesion_contrast(umap, [lesion]), lesion_contrast(umap_xy, [lesion])
             runs.append({"seconds": seconds, "epochs": hist["epochs"], "heldout_nll": nll,

@@ -2,7 +2,9 @@
 
 The push world's state is the pose (x, y, θ). `position_uncertainty` scores a position by the model's
 σ averaged over a fixed set of headings θ and actions u, in one broadcast call of the model. The
-uncertainty map of `train.report` and the planners' uncertainty costs both use it.
+uncertainty map of `train.report` (the demo's, `fmplan heatmap`'s) and the planners' uncertainty costs all use
+it, with one definition: the σ of a position is √(σ_x² + σ_y²) of the predicted end position, in m
+(`POSITION_DIMS`, `SIGMA_LABEL`); θ (rad) is not mixed in unless `dims` asks for it.
 """
 
 from __future__ import annotations
@@ -11,6 +13,12 @@ import jax.numpy as jnp
 from jax import Array
 
 from dynamics.protocol import ForwardModel, check_last_dim
+
+POSITION_DIMS = (0, 1)
+"""The state entries of "the σ of a position": the pose's x and y (m)."""
+
+SIGMA_LABEL = "of the position (x, y), m"
+"""How plots and printed lines name that σ: "epistemic σ " + SIGMA_LABEL."""
 
 
 def default_actions(n: int = 8, action_dim: int = 1) -> Array:
@@ -29,7 +37,7 @@ def position_sigmas(
     xy: Array,
     actions: Array | None = None,
     headings: Array | None = None,
-    dims: tuple[int, ...] | None = None,
+    dims: tuple[int, ...] | None = POSITION_DIMS,
 ) -> tuple[Array, Array]:
     """Both scores of `position_uncertainty` from one model call: (total (...), epistemic (...))."""
     check_last_dim("xy", xy, 2)
@@ -66,7 +74,7 @@ def position_uncertainty(
     actions: Array | None = None,
     headings: Array | None = None,
     kind: str = "total",
-    dims: tuple[int, ...] | None = None,
+    dims: tuple[int, ...] | None = POSITION_DIMS,
 ) -> Array:
     """Mean predictive standard deviation of `model_fn` at positions xy over headings × actions.
 
@@ -74,8 +82,8 @@ def position_uncertainty(
     xy: (..., 2) positions (m).  actions: (A, du) (default `default_actions()`: 8 pushes spread over
     [0, 1)).  headings: (H,) rad (default `default_headings()`: 4 headings).
     kind: "total" (σ from Prediction.var, i.e. σ*) or "epistemic" (σ from Prediction.epistemic).
-    dims: state entries whose variances are summed before the square root (default: all three), so
-    the score is sqrt(Σ_d var_d) averaged over the H·A pushes (units: those of the state entries).
+    dims: state entries whose variances are summed before the square root (default `POSITION_DIMS`, x and y;
+    None: all three), so the score is sqrt(Σ_d var_d) averaged over the H·A pushes (m for the default).
     Returns (...) the score; pure and jittable, one call of model_fn on a (..., H, A) batch.
     """
     if kind not in ("total", "epistemic"):

@@ -24,7 +24,7 @@ def analytic_model(x, u):
 def test_position_uncertainty_is_the_mean_sigma_over_pushes():
     xy = jnp.asarray([[1.0, 2.0], [3.0, 0.5]])
     acts, heads = default_actions(4), default_headings(3)
-    got = position_uncertainty(analytic_model, xy, acts, heads, kind="total")
+    got = position_uncertainty(analytic_model, xy, acts, heads, kind="total", dims=None)  # all three entries
     want = [np.mean([np.sqrt(np.sum((1 + p[0]) ** 2 * np.arange(1, 4) * (1 + a))) for a in np.asarray(acts[:, 0])
                      for _ in range(3)]) for p in np.asarray(xy)]
     np.testing.assert_allclose(got, want, rtol=1e-5)
@@ -36,17 +36,29 @@ def test_position_uncertainty_is_the_mean_sigma_over_pushes():
         position_uncertainty(analytic_model, jnp.zeros((3,)))
 
 
+def test_one_sigma_of_a_position_for_the_map_the_heatmap_and_the_demo():
+    """The map's default score is the σ of the position (x, y) in m, not θ mixed in (issue 31): with epistemic
+    variance y² on every entry, √2·y; all three entries only when asked (√3·y)."""
+    from dynamics.uncertainty import POSITION_DIMS
+
+    umap = uncertainty_map(analytic_model, grid=(4, 3), table_size=(4.0, 3.0))
+    np.testing.assert_allclose(umap.epistemic, np.sqrt(2.0) * np.broadcast_to(umap.ys[:, None], (3, 4)), rtol=1e-5)
+    every = uncertainty_map(analytic_model, grid=(4, 3), table_size=(4.0, 3.0), dims=None)
+    np.testing.assert_allclose(every.epistemic, np.sqrt(1.5) * umap.epistemic, rtol=1e-5)
+    assert POSITION_DIMS == (0, 1)
+
+
 def test_uncertainty_map_grid_and_lesion_contrast():
     umap = uncertainty_map(analytic_model, grid=(10, 5), table_size=(10.0, 5.0))
     assert umap.total.shape == umap.epistemic.shape == (5, 10)
     np.testing.assert_allclose(umap.xs, np.arange(10) + 0.5)
     np.testing.assert_allclose(umap.ys, np.arange(5) + 0.5)
-    np.testing.assert_allclose(umap.epistemic, np.sqrt(3.0) * umap.ys[:, None] * np.ones((1, 10)), rtol=1e-5)
+    np.testing.assert_allclose(umap.epistemic, np.sqrt(2.0) * umap.ys[:, None] * np.ones((1, 10)), rtol=1e-5)
     from sims.push import Rect
 
     c = lesion_contrast(umap, [Rect((0.0, 3.0), (10.0, 5.0))], "epistemic")  # rows y = 3.5, 4.5
-    inside = np.sqrt(3.0) * np.mean([3.5, 4.5])
-    outside = np.sqrt(3.0) * np.mean([0.5, 1.5, 2.5])
+    inside = np.sqrt(2.0) * np.mean([3.5, 4.5])
+    outside = np.sqrt(2.0) * np.mean([0.5, 1.5, 2.5])
     assert c["inside"] == pytest.approx(inside, rel=1e-5)
     assert c["ratio"] == pytest.approx(inside / outside, rel=1e-5)
 
@@ -91,7 +103,7 @@ def test_cli_train_and_heatmap_end_to_end(tmp_path, capsys):
     png = tmp_path / "map.png"
     assert main(["heatmap", "--model", str(ck), "--out", str(png), "--data", str(data), "--grid", "8"]) == 0
     out = capsys.readouterr().out
-    assert "inside/outside lesions" in out and png.read_bytes()[:4] == b"\x89PNG"
+    assert "epistemic σ of the position (x, y), m inside/outside lesions" in out and png.read_bytes()[:4] == b"\x89PNG"
 
     gck = tmp_path / "g.ckpt"
     assert main(["train", "--model", "gp", "--data", str(data), "--out", str(gck), "--gp-steps", "5",

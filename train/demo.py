@@ -112,7 +112,7 @@ class Demo:
 
         f = self.model.forward()
         # dims (x, y): the σ that the planners and every other map of the report show (one quantity, one scale)
-        umap = uncertainty_map(f, grid=(30, 30) if self.sizes.quick else (50, 50), dims=(0, 1))
+        umap = uncertainty_map(f, grid=(30, 30) if self.sizes.quick else (50, 50))  # σ of the position, m
         lesion = lesion_region(self.setup)
         epi = lesion_contrast(umap, [lesion], "epistemic")
         tot = lesion_contrast(umap, [lesion], "total")

@@ -14,6 +14,8 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from dynamics.uncertainty import POSITION_DIMS, SIGMA_LABEL
+
 
 class UncertaintyMap(NamedTuple):
     """Cell-centre coordinates xs (nx,), ys (ny,) in m and the scores total, epistemic (ny, nx)."""
@@ -30,14 +32,14 @@ def uncertainty_map(
     table_size: tuple[float, float] = (10.0, 10.0),
     actions=None,
     headings=None,
-    dims: tuple[int, ...] | None = None,
+    dims: tuple[int, ...] | None = POSITION_DIMS,
 ) -> UncertaintyMap:
     """Mean predictive σ* and epistemic σ of `model_fn` at the centres of a grid over the table.
 
     model_fn: ForwardModel over poses (x, y, θ) and actions, broadcasting over leading axes.
     grid: (nx, ny) cells.  table_size: (width, depth) in m.  actions (A, du), headings (H,): the
-    pushes averaged over (defaults of `dynamics.uncertainty`).  dims: state entries in the score
-    (default all). One compiled call evaluates all nx·ny·H·A predictions; a grid whose call would need more
+    pushes averaged over (defaults of `dynamics.uncertainty`).  dims: state entries in the score (default
+    `dynamics.uncertainty.POSITION_DIMS`: the σ of the position (x, y), m; None: all). One compiled call evaluates all nx·ny·H·A predictions; a grid whose call would need more
     memory than the machine's limit is refused first (`dynamics.compile.check_compiled_memory`).
     """
     import jax
@@ -87,6 +89,11 @@ def lesion_contrast(umap: UncertaintyMap, lesions: Sequence, kind: str = "episte
     return {"inside": a, "outside": b, "ratio": a / b}
 
 
+def sigma_name(kind: str) -> str:
+    """The one name of a map's score on plots and printed lines: "epistemic σ of the position (x, y), m"."""
+    return f"{'predictive σ*' if kind == 'total' else 'epistemic σ'} {SIGMA_LABEL}"
+
+
 def plot_uncertainty_map(
     umap: UncertaintyMap,
     path: str | os.PathLike,
@@ -115,7 +122,7 @@ def plot_uncertainty_map(
     fig, ax = plt.subplots(figsize=(6.4, 6.2), layout="constrained")
     im = ax.imshow(score, origin="lower", extent=extent, cmap=SIGMA_CMAP, vmin=vmin, vmax=vmax,
                    interpolation="nearest", aspect="equal")
-    fig.colorbar(im, ax=ax, label=("predictive σ*" if kind == "total" else "epistemic σ") + " (mean over pushes)")
+    fig.colorbar(im, ax=ax, label=f"{sigma_name(kind)} (mean over pushes)")
     if config is not None:
         draw_regions(ax, [p.region for p in config.regions], "white", "slippery patch", alpha=0.3)
         draw_regions(ax, config.holes, "black", "hole", alpha=0.6)

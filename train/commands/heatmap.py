@@ -13,8 +13,9 @@ HELP = "draw a trained forward model's uncertainty over the table as a heat map 
 class HeatmapRun:
     """What `fmplan heatmap` draws."""
 
-    model: str | None = field(default=None, metadata={"help": "checkpoint from `fmplan train`; required"})
-    data: str | None = field(default=None, metadata={"help": "dataset (.npz) whose pushes are drawn over the map"})
+    model: str | None = field(default=None, metadata={"help": "checkpoint from `fmplan train`; required", "path": True})
+    data: str | None = field(default=None, metadata={"help": "dataset (.npz) whose pushes are drawn over the map",
+                                                      "path": True})
     kind: str = field(default="total", metadata={"help": "predictive σ* (total) or epistemic σ"})
     grid: int = field(default=50, metadata={"help": "cells per table side, >= 1 (a grid whose map would need more "
                                                     "than half the machine's memory is refused)"})
@@ -60,7 +61,7 @@ def run(args) -> int:
         raise ValueError("give the model: --model CHECKPOINT (from `fmplan train`)")
     from sims.push import PushConfig, parse_region, region_from_json
     from train.checkpoint import load_model, read_header
-    from train.report import lesion_contrast, plot_uncertainty_map, uncertainty_map
+    from train.report import lesion_contrast, plot_uncertainty_map, sigma_name, uncertainty_map
 
     header = read_header(args.model)
     model, params = load_model(args.model)
@@ -75,13 +76,15 @@ def run(args) -> int:
         lesions = tuple(region_from_json(r) for r in data_meta.get("lesions", []))
     config = PushConfig.from_json(data_meta["config"]) if "config" in data_meta else PushConfig()
     umap = uncertainty_map(model.bind(params), grid=(args.grid, args.grid), table_size=config.table_size)
-    title = f"{header['kind']}: {'predictive σ*' if args.kind == 'total' else 'epistemic σ'}"
+    title = f"{header['kind']}: {sigma_name(args.kind)}"
     plot_uncertainty_map(umap, args.out, args.kind, data=data, lesions=lesions, config=config, title=title)
-    line = f"heat map ({args.kind}) -> {args.out}; mean σ* {umap.total.mean():.4g}, epistemic σ {umap.epistemic.mean():.4g}"
+    line = (f"heat map ({args.kind}) -> {args.out}; mean {sigma_name('total')}: {umap.total.mean():.4g}, "
+            f"{sigma_name('epistemic')}: {umap.epistemic.mean():.4g}")
     if lesions:
         try:
             c = lesion_contrast(umap, lesions, "epistemic")
-            line += f"; epistemic σ inside/outside lesions {c['inside']:.4g}/{c['outside']:.4g} = {c['ratio']:.2f}"
+            line += f"; {sigma_name('epistemic')} inside/outside lesions {c['inside']:.4g}/{c['outside']:.4g} = " \
+                    f"{c['ratio']:.2f}"
         except ValueError:
             pass
     print(line)
