@@ -102,10 +102,28 @@ def test_a_sweep_of_cem_knobs_equals_separate_runs():
         assert row["success_rate"] == pytest.approx(s["success_rate"])
         assert row["failure_rate"] == pytest.approx(s["failure_rate"])
         succ = np.asarray(res.success)
-        assert row["steps_success_mean"] == pytest.approx(np.asarray(res.steps)[succ].mean() if succ.any() else 0.0)
+        if succ.any():
+            assert row["steps_success_mean"] == pytest.approx(np.asarray(res.steps)[succ].mean())
+        else:  # no success: no mean (issue 31: it read 0.0)
+            assert np.isnan(row["steps_success_mean"])
         steps.append(np.asarray(res.states))
     assert metrics["success_rate"].max() > 0
     assert not np.allclose(steps[0], steps[3])  # the knobs act
+
+
+def test_a_mean_over_no_success_is_written_empty_and_null(tmp_path):
+    """sweep.csv leaves steps_success_mean empty, and sweep.json null, where no episode succeeded (issue 31)."""
+    import csv
+    import json
+
+    from train.sweep import write_outputs
+
+    out = [{"gamma": 0.0, "success_rate": 0.0, "steps_success_mean": float("nan")},
+           {"gamma": 1.0, "success_rate": 0.5, "steps_success_mean": 12.0}]
+    paths = write_outputs(tmp_path, out, {"seed": 0}, ["gamma"], "success_rate")
+    table = list(csv.DictReader(open(paths["csv"])))
+    assert table[0]["steps_success_mean"] == "" and float(table[1]["steps_success_mean"]) == 12.0
+    assert [r["steps_success_mean"] for r in json.load(open(paths["json"]))["rows"]] == [None, 12.0]
 
 
 @pytest.fixture(scope="module")

@@ -270,7 +270,7 @@ def write_outputs(folder: str | Path, rows_: list[dict], meta: dict, param_names
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(rows_[0]))
     writer.writeheader()
-    writer.writerows(rows_)
+    writer.writerows([{k: "" if isinstance(v, float) and math.isnan(v) else v for k, v in r.items()} for r in rows_])
     atomic_write_text(folder / "sweep.csv", buf.getvalue())
     from train.provenance import provenance
 
@@ -328,6 +328,10 @@ PUSH_ALIASES = {"lambda": "temperature", "delta": "adapt", "noise": "noise_std"}
 PUSH_SHAPES = ("samples", "horizon")
 IMPEDANCE_PARAMS = {"k_free": "k_free", "k_max": "k_max", "slope": "slope", "centre": "centre", "novelty": "novelty_p"}
 IMPEDANCE_SHAPES = ("capacity",)
+PUSH_METRICS = ("success_rate", "failure_rate", "timeout_rate", "steps_success_mean", "fallback_rate", "invalid")
+"""The metrics of `push_target`'s rows."""
+IMPEDANCE_METRICS = ("rms_x", "rms_y", "rms_z", "rms_mean", "mean_stiffness", "force_prediction_rms")
+"""The metrics `impedance_target`'s rows may have (rms_<axis> for the task's reported axes only)."""
 
 
 @dataclass(frozen=True)
@@ -492,7 +496,8 @@ def episodes_fn(batch: Callable, params: Any, cost: Any, starts, goals, keys, na
     task's cost parameters (the defaults of what is not swept); starts, goals (E, dx), keys (E,): the
     episodes (the same for every configuration); names: {name: (pytree "planner" | "cost", field, "set" |
     "scale")} (`push_params`): a "set" value is broadcast to the field's shape, a "scale" multiplies it.
-    Metrics: success_rate, failure_rate, timeout_rate, steps_success_mean (steps over the successes);
+    Metrics: success_rate, failure_rate, timeout_rate, steps_success_mean (steps over the successes; NaN where
+    none succeeded, an empty cell in sweep.csv and null in sweep.json);
     fallback_rate (the fraction of applied decisions that fell back, `mppi.runner.EpisodeBatch.fallback`);
     invalid (1 where a decision fell back for the row's traced parameters, `mppi.core.FALLBACK_PARAMS`: the
     planner would refuse them, and the row's other metrics are those of its fallback actions, else 0)."""
@@ -514,7 +519,8 @@ def episodes_fn(batch: Callable, params: Any, cost: Any, starts, goals, keys, na
         fail = res.failed.astype(jnp.float32)
         return {"success_rate": jnp.mean(succ), "failure_rate": jnp.mean(fail),
                 "timeout_rate": 1.0 - jnp.mean(succ) - jnp.mean(fail),
-                "steps_success_mean": jnp.sum(res.steps * succ) / jnp.maximum(jnp.sum(succ), 1.0),
+                "steps_success_mean": jnp.where(jnp.sum(succ) > 0, jnp.sum(res.steps * succ) /
+                                                jnp.maximum(jnp.sum(succ), 1.0), jnp.nan),  # none: no mean
                 "fallback_rate": jnp.sum(res.fallback_steps) / jnp.maximum(jnp.sum(res.steps), 1),
                 "invalid": jnp.any(res.fallback == FALLBACK_PARAMS).astype(jnp.float32)}
 
