@@ -111,6 +111,14 @@ def test_a_sweep_of_cem_knobs_equals_separate_runs():
     assert not np.allclose(steps[0], steps[3])  # the knobs act
 
 
+def test_two_different_targets_are_refused_before_the_work(tmp_path, capsys):
+    """`sweep push --target impedance` swept impedance without a word (issue 31); now: exit 2, nothing written."""
+    from train.cli import main
+
+    assert main(["sweep", "push", "--target", "impedance", "--param", "gamma=0,1", "--out", str(tmp_path / "o")]) == 2
+    assert "two targets" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
 def test_a_mean_over_no_success_is_written_empty_and_null(tmp_path):
     """sweep.csv leaves steps_success_mean empty, and sweep.json null, where no episode succeeded (issue 31)."""
     import csv

@@ -50,12 +50,8 @@ def schema():
 
 
 def add_arguments(p) -> None:
-    import argparse
-
-    from train.config import DEST_PREFIX
-
-    p.add_argument(DEST_PREFIX + "target", nargs="?", metavar="{push,impedance}", default=argparse.SUPPRESS,
-                   help="what to sweep (or `target` in --config)")
+    p.add_argument("positional_target", nargs="?", metavar="{push,impedance}", default=None,
+                   help="what to sweep (or --target, or `target` in --config; two different ones are refused)")
     schema().add_arguments(p)
     p.add_argument("--out", default="sweep-out", help="folder for sweep.csv, sweep.json, sweep.png")
     add_force_flag(p, "the files it writes in --out")
@@ -82,9 +78,24 @@ def _without_processes(argv: list[str]) -> list[str]:
     return out
 
 
+def _target(args) -> None:
+    """Merge the positional target into args.target / config_values; a second, different one is refused (issue 31:
+    `sweep push --target impedance` swept impedance without a word)."""
+    pos = getattr(args, "positional_target", None)
+    if pos is None:
+        return
+    other = args.config_values.get("target")
+    if other is not None and other != pos:
+        raise ValueError(f"two targets: {pos!r} (positional) and {other!r} (--target or the config file's target); "
+                         "give one")
+    args.config_values["target"] = args.target = pos
+
+
 def run(args) -> int:
     """Join or launch the processes of the run (before JAX's first computation), run the sweep, wait for them."""
     from train.sweep import join_cluster, launch_local
+
+    _target(args)
 
     cluster = (args.coordinator, args.num_processes, args.process_id)
     if args.processes < 1:
@@ -127,9 +138,9 @@ def run(args) -> int:
 
 
 def _run(args, writes: bool = True) -> int:
-    from train.sweep import (IMPEDANCE_PARAMS, IMPEDANCE_SHAPES, PUSH_SHAPES, check_table, check_values, grid_table,
-                             impedance_defaults, impedance_target, parse_param, push_params, push_setup, push_target,
-                             random_table, rows, run_sweep, write_outputs)
+    from train.sweep import (IMPEDANCE_METRICS, IMPEDANCE_PARAMS, IMPEDANCE_SHAPES, PUSH_METRICS, PUSH_SHAPES,
+                             check_table, check_values, grid_table, impedance_defaults, impedance_target, parse_param,
+                             push_params, push_setup, push_target, random_table, rows, run_sweep, write_outputs)
 
     if args.target not in TARGETS:
         raise ValueError(f"give what to sweep: fmplan sweep {{{','.join(TARGETS)}}} (or target in --config), "
@@ -138,6 +149,14 @@ def _run(args, writes: bool = True) -> int:
     if not push and args.planner != "mppi":
         raise ValueError(f"--planner is the push sweep's; the impedance sweep has no planner, got {args.planner!r}")
     known, shape_names = (push_params(args.planner), PUSH_SHAPES) if push else (IMPEDANCE_PARAMS, IMPEDANCE_SHAPES)
+    metrics = PUSH_METRICS if push else IMPEDANCE_METRICS
+    if args.metric is not None and args.metric not in metrics:  # plotted after the sweep: a typo would cost it all
+        raise ValueError(f"--metric must be one of the {args.target} sweep's metrics {metrics}, got {args.metric!r}")
+    if not push:
+        from train.experiments.impedance import TASK_NAMES
+
+        if args.task not in TASK_NAMES:
+            raise ValueError(f"--task must be one of the impedance tasks {TASK_NAMES}, got {args.task!r}")
     specs = [parse_param(s, list(known)) for s in args.param]
     shapes = [parse_param(s, list(shape_names)) for s in args.shape]
     if not specs:
