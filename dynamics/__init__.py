@@ -12,11 +12,14 @@ import importlib
 from typing import TYPE_CHECKING
 
 from dynamics._version import __version__
-from dynamics.data import Dataset
-from dynamics.protocol import ForwardModel, Prediction, as_prediction
 
-# public name -> the module that defines it (imported on first access)
+# public name -> the module that defines it (imported on first access: `import dynamics` imports no JAX, so
+# `fmplan --version` and `--help` start fast)
 _LAZY = {
+    "Dataset": "dynamics.data",
+    "ForwardModel": "dynamics.protocol",
+    "Prediction": "dynamics.protocol",
+    "as_prediction": "dynamics.protocol",
     "EMDN": "dynamics.emdn",
     "GP": "dynamics.gp",
     "IGMMConfig": "dynamics.igmm",
@@ -29,6 +32,8 @@ __all__ = ["__version__", "Dataset", "EMDN", "ForwardModel", "GP", "IGMMConfig",
            "igmm_bank"]
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time __getattr__ loads these on demand
+    from dynamics.data import Dataset
+    from dynamics.protocol import ForwardModel, Prediction, as_prediction
     from dynamics import igmm, igmm_bank
     from dynamics.emdn import EMDN
     from dynamics.gp import GP

@@ -9,12 +9,13 @@ import logging
 import subprocess
 import sys
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from train.cli import build_parser, main
-from train.config import Part, Schema, build, resolve_args, to_toml, write_config
+from train.config import Part, Schema, build, relative_to_folder, resolve_args, to_toml, write_config
 
 
 def parse(argv):
@@ -214,3 +215,82 @@ def test_train_and_load_dataset_import_no_mujoco(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
+# ------------------------------------------------------------------------------------------------ issue 30 (6)
+def test_paths_in_a_config_file_are_relative_to_its_folder_and_flags_to_the_working_directory(tmp_path, monkeypatch):
+    """Issue 30 (6): a config naming `data = "good.npz"` failed with "no such file" when run from another folder."""
+    elsewhere, here = tmp_path / "elsewhere", tmp_path / "here"
+    elsewhere.mkdir()
+    here.mkdir()
+    (elsewhere / "config.toml").write_text('data = "good.npz"\n[emdn]\nmembers = 2\n')
+    (here / "good.npz").write_bytes(b"")
+    monkeypatch.chdir(here)
+    args = parse(["train", "--config", str(elsewhere / "config.toml")])
+    assert args.config_values["data"] == str(elsewhere / "good.npz") and args.data == str(elsewhere / "good.npz")
+    args = parse(["train", "--config", str(elsewhere / "config.toml"), "--data", "good.npz"])
+    assert args.data == "good.npz"  # a flag: the working directory's
+    (elsewhere / "abs.json").write_text(json.dumps({"model": str(here / "m.ckpt"), "data": "../here/good.npz"}))
+    args = parse(["heatmap", "--config", str(elsewhere / "abs.json")])
+    assert args.model == str(here / "m.ckpt") and Path(args.data).resolve() == (here / "good.npz").resolve()
+    monkeypatch.chdir(elsewhere)  # a relative --config: relative to its own (relative) folder
+    assert parse(["train", "--config", "config.toml"]).data == "good.npz"
+    (elsewhere / "empty.toml").write_text('data = ""\n')
+    with pytest.raises(ValueError, match="data: an empty file name"):
+        parse(["train", "--config", "empty.toml"])
+    assert "Paths in it (data) are relative to its folder" in _help("train")
+    assert "Paths in it (model, data) are relative to its folder" in _help("heatmap")
+
+
+def _help(command):
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf), pytest.raises(SystemExit):
+        main([command, "--help"])
+    return " ".join(buf.getvalue().split())
+
+
+def test_the_written_config_stores_paths_relative_to_its_folder_and_replays_from_elsewhere(tmp_path, monkeypatch):
+    """`fmplan train --data good.npz --out runs/m.ckpt` writes `data = "../good.npz"` in runs/m.config.toml (and
+    says so in its header); `fmplan train --config runs/m.config.toml` then finds the data from any folder."""
+    from train.checkpoint import load_model
+
+    monkeypatch.chdir(tmp_path)
+    _tiny_dataset(tmp_path / "good.npz")
+    argv = ["--emdn.members", "2", "--components", "1", "--emdn.hidden", "4", "--epochs", "2",
+            "--emdn.prior-basis", "none", "--fit.batch-size", "16"]
+    assert main(["-q", "train", "--data", "good.npz", "--out", "runs/m.ckpt", *argv]) == 0
+    text = (tmp_path / "runs" / "m.config.toml").read_text()
+    assert tomllib.loads(text)["data"] == "../good.npz"
+    assert "Paths (data) are relative to this file's folder" in " ".join(text.replace("#", " ").split())
+    other = tmp_path / "other"
+    other.mkdir()
+    monkeypatch.chdir(other)
+    assert main(["-q", "train", "--config", str(tmp_path / "runs" / "m.config.toml"), "--out", "again.ckpt"]) == 0
+    assert tomllib.loads((other / "again.config.toml").read_text())["data"] == "../good.npz"
+    (m1, p1), (m2, p2) = load_model(tmp_path / "runs" / "m.ckpt"), load_model(other / "again.ckpt")
+    assert m1 == m2
+    import jax
+
+    for a, b in zip(jax.tree_util.tree_leaves(p1), jax.tree_util.tree_leaves(p2)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert "relative to its folder, those of flags to the working directory" in _help("train")
+    assert Path(relative_to_folder(tmp_path / "good.npz", tmp_path / "a" / "b")).as_posix() == "../../good.npz"
+
+
+def test_version_and_top_level_help_import_no_jax():
+    """`fmplan --version` and `fmplan --help` start without JAX (issue 31: every command took ~3 s to start; now
+    ~0.2 s for these two on this CPU); a subprocess, so that this test process's imports do not count."""
+    import subprocess
+    import sys
+
+    code = ("import sys, contextlib, io\nfrom train.cli import main\n"
+            "for argv in (['--version'], ['--help']):\n"
+            "    with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"
+            "        main(argv)\n"
+            "print('jax' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "False"
