@@ -45,10 +45,10 @@ class StateCoding:
     angle_dims: tuple[int, ...] = ()
 
     def __post_init__(self):
-        if self.state_dim < 1:
-            raise ValueError(f"state_dim must be >= 1, got {self.state_dim}")
-        if self.action_dim < 0:
-            raise ValueError(f"action_dim must be >= 0, got {self.action_dim}")
+        from dynamics.protocol import check_int
+
+        object.__setattr__(self, "state_dim", check_int("state_dim", self.state_dim, 1))
+        object.__setattr__(self, "action_dim", check_int("action_dim", self.action_dim, 0))
         object.__setattr__(self, "angle_dims", tuple(int(a) for a in self.angle_dims))
         for a in self.angle_dims:
             if not 0 <= a < self.state_dim:

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
 
-from dynamics.protocol import check_finite, check_last_dim, is_concrete
+from dynamics.protocol import INT32_MAX, check_finite, check_last_dim, is_concrete
 from mppi import core
 from mppi.task import Task
 
@@ -99,6 +99,9 @@ class MPPIConfig:
                 raise ValueError(f"{name} must be an int > 0, got {v!r}")
         if isinstance(self.patience, bool) or not isinstance(self.patience, int) or self.patience < 0:
             raise ValueError(f"patience must be an int >= 0, got {self.patience!r}")
+        for name in ("samples", "horizon", "iterations", "rollouts", "unroll", "patience"):
+            if getattr(self, name) > INT32_MAX:  # JAX's integers and shapes are 32-bit
+                raise ValueError(f"{name} must be at most {INT32_MAX} (JAX's 32-bit integers), got {getattr(self, name)}")
         if self.include_nominal and self.samples < 2:
             raise ValueError(f"samples must be >= 2 with include_nominal, got {self.samples}")
         for name in ("temperature", "noise_rho", "noise_dt"):

@@ -215,8 +215,81 @@ def test_a_checkpoint_from_before_the_new_emdn_fields_loads_with_their_old_value
     header = json.loads(data[len(MAGIC) + 8:len(MAGIC) + 8 + n])
     for key in ("activation", "residual", "prior_centred"):
         del header["config"][key]
+    del header["content_sha256"]  # nor the content hash, which came later still
     head = json.dumps(header).encode()
     path.write_bytes(MAGIC + struct.pack("<Q", len(head)) + head + data[len(MAGIC) + 8 + n:])
     old, p2 = load_model(path, kind="emdn")
     assert old == model
     np.testing.assert_array_equal(old.predict(p2, x, u).mean, model.predict(p, x, u).mean)
+
+
+# ------------------------------------------------------------------------------------------------ issue 30 (5)
+def _header_and_body(path):
+    import json
+    import struct
+
+    data = path.read_bytes()
+    (n,) = struct.unpack("<Q", data[len(MAGIC):len(MAGIC) + 8])
+    return json.loads(data[len(MAGIC) + 8:len(MAGIC) + 8 + n]), data[len(MAGIC) + 8 + n:]
+
+
+@pytest.mark.parametrize("edit", [
+    lambda h: h["config"].update(prior_scale=h["config"]["prior_scale"] + 1.0),  # a prior setting
+    lambda h: h["config"]["encoding"]["config"].update(box_size=[0.8, 0.4]),  # an encoding field
+    lambda h: h["meta"].update(note="edited"),
+])
+def test_a_header_edited_by_hand_is_refused_by_its_content_hash(tmp_path, emdn, edit):
+    """Issue 30 (5): a checkpoint whose header was edited (the payload's own checksum still valid) loaded without
+    a word and predicted other values; the content hash over header and parameters refuses it."""
+    from sims.push import PushEncoding
+
+    _, _, x, u = emdn
+    model = EMDN(3, 1, members=2, hidden=(8,), prior_nodes=6, encoding=PushEncoding((0.4, 0.2), heading=False))
+    p = model.with_normalisation(model.init(jax.random.PRNGKey(0)), x, u, x + 0.1)
+    path = save_model(tmp_path / "m.ckpt", model, p)
+    header = read_header(path)
+    assert len(header["content_sha256"]) == 64
+    edited = _rewrite(path, tmp_path / "m2.ckpt", edit_header=edit)
+    with pytest.raises(ValueError, match=r"m2.ckpt was changed after fmplan wrote it \(content hash mismatch\)"):
+        load_model(edited)
+    with pytest.raises(ValueError, match="content hash mismatch"):
+        read_header(edited)
+    from train.data import written_by_fmplan
+
+    assert written_by_fmplan(path) and not written_by_fmplan(edited)  # edited: the user's now (--force replaces it)
+
+
+def test_edited_parameters_are_refused_and_a_checkpoint_without_a_hash_loads_with_a_warning(tmp_path, emdn, caplog):
+    import logging
+
+    from flax import serialization
+
+    model, p, x, u = emdn
+    path = save_model(tmp_path / "m.ckpt", model, p)
+    arrays = jax.tree_util.tree_map(np.asarray, serialization.to_state_dict(p))
+    arrays["norm"]["out_mean"] = arrays["norm"]["out_mean"] + 1.0  # payload rewritten with a valid payload checksum
+    with pytest.raises(ValueError, match="content hash mismatch"):
+        load_model(_rewrite(path, tmp_path / "p.ckpt", arrays=arrays))
+    old = _rewrite(path, tmp_path / "old.ckpt", edit_header=lambda h: h.pop("content_sha256"))  # before the hash
+    with caplog.at_level(logging.WARNING, logger="train.data"):
+        model2, p2 = load_model(old)
+    assert any("written before fmplan kept content hashes" in r.getMessage() for r in caplog.records)
+    np.testing.assert_array_equal(model2.predict(p2, x, u).mean, model.predict(p, x, u).mean)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="train.data"):
+        load_model(path)  # a checked file: no warning
+    assert not caplog.records
+
+
+def test_the_content_hash_covers_names_dtypes_shapes_and_bytes():
+    from train.data import content_hash
+
+    h = {"format": "fmplan.x", "version": 1}
+    base = content_hash(h, {"a": np.zeros(4, np.float32)})
+    assert content_hash({**h, "content_sha256": "ignored"}, {"a": np.zeros(4, np.float32)}) == base
+    others = [content_hash(h, {"b": np.zeros(4, np.float32)}), content_hash(h, {"a": np.zeros(4, np.float64)}),
+              content_hash(h, {"a": np.zeros((2, 2), np.float32)}), content_hash(h, {"a": np.ones(4, np.float32)}),
+              content_hash({**h, "version": 2}, {"a": np.zeros(4, np.float32)}),
+              content_hash(h, {"a": np.zeros(4, np.float32), "b": np.zeros(0)})]
+    assert base not in others and len(set(others)) == len(others)
+    assert content_hash(h, {"a": np.zeros(4, ">f4")}) == base  # byte order is not content

@@ -294,3 +294,28 @@ def test_version_and_top_level_help_import_no_jax():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_what_the_bad_input_run_found_in_the_config_layer(tmp_path, capsys):
+    """tests/test_bad_inputs.py found these: a TOML syntax error reported without the file's name, an empty
+    `--config ""` ignored, a fixed-length value of the wrong length raising IndexError, floats beyond float32
+    accepted (1e39 is inf where JAX computes) and NaN or inf in a field whose dataclass does not check it."""
+    broken = tmp_path / "broken.toml"
+    broken.write_text("n = = 1\n")
+    assert main(["collect", "--config", str(broken)]) == 2
+    assert f"{broken}: not a readable config file: Invalid value" in capsys.readouterr().err
+    assert main(["collect", "--config", "", "--out", str(tmp_path / "d.npz")]) == 2
+    assert "an empty file name, not a config file" in capsys.readouterr().err
+    for flag, message in (("--world.table-size=1,1,1", "expected 2 values, got 3"),
+                          ("--world.friction=1e39", "1e+39 is beyond the float32 range of JAX"),
+                          ("--world.friction=1e-50", "below the smallest float32 of JAX")):
+        with pytest.raises(SystemExit):
+            main(["collect", flag, "--out", str(tmp_path / "d.npz")])
+        assert message in capsys.readouterr().err
+    (tmp_path / "big.json").write_text('{"world": {"friction": ' + "9" * 400 + "}}")
+    assert main(["collect", "--config", str(tmp_path / "big.json"), "--out", str(tmp_path / "d.npz")]) == 2
+    assert "beyond the float32 range" in capsys.readouterr().err
+    # a field its dataclass lets NaN through (ExperimentConfig.start_noise): refused by `build`, naming it
+    assert main(["impedance", "--start-noise", "nan", "--out", str(tmp_path / "o")]) == 2
+    assert "start_noise must be finite, got nan" in capsys.readouterr().err
+    assert not (tmp_path / "d.npz").exists() and not (tmp_path / "o").exists()

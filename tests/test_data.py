@@ -103,3 +103,61 @@ def test_fmplan_collect_rejects_bad_lesion(tmp_path, capsys):
     assert rc == 2
     assert "expected circle:cx,cy,r" in capsys.readouterr().err
     assert not (tmp_path / "d.npz").exists()
+
+
+# ------------------------------------------------------------------------------------------------ issue 30 (5)
+def _rewrite_npz(path, out, edit_header=None, edit_arrays=None):
+    """A copy of an fmplan .npz with its header and/or arrays edited (what a hand-edited file looks like)."""
+    with np.load(path, allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    header = json.loads(arrays.pop("header").tobytes())
+    if edit_header is not None:
+        edit_header(header)
+    if edit_arrays is not None:
+        edit_arrays(arrays)
+    np.savez(out, header=np.frombuffer(json.dumps(header).encode(), np.uint8), **arrays)
+    return out
+
+
+@pytest.mark.parametrize("edit_header, edit_arrays", [
+    (lambda h: h["meta"].update(seed=4), None),
+    (lambda h: h["meta"]["lesions"].clear(), None),
+    (None, lambda a: a.update(u=a["u"] * 2)),
+    (None, lambda a: a.update(x=a["x"].astype(np.float64))),
+    (None, lambda a: a.update(extra=np.zeros(3))),
+])
+def test_an_edited_dataset_is_refused_by_its_content_hash(tmp_path, edit_header, edit_arrays):
+    path = save_dataset(tmp_path / "d.npz", _dataset(), {"seed": 3, "lesions": [{"circle": [5, 5, 1.5]}]})
+    with np.load(path) as npz:
+        assert len(json.loads(npz["header"].tobytes())["content_sha256"]) == 64
+    edited = _rewrite_npz(path, tmp_path / "e.npz", edit_header, edit_arrays)
+    with pytest.raises(ValueError, match=r"e.npz was changed after fmplan wrote it \(content hash mismatch\)"):
+        load_dataset(edited)
+
+
+def test_an_edited_episode_is_refused_and_files_from_before_the_hash_load(tmp_path, caplog):
+    import logging
+
+    from train import render
+
+    ep = render.Episode("push", np.zeros((3, 3), np.float32), {"label": "a"}, {"goal": np.array([1.0, 2.0])})
+    path = render.save_episode(tmp_path / "a.episode.npz", ep)
+    edited = _rewrite_npz(path, tmp_path / "b.episode.npz", lambda h: h["meta"].update(label="b"))
+    with pytest.raises(ValueError, match="content hash mismatch"):
+        render.load_episode(edited)
+    old = _rewrite_npz(path, tmp_path / "old.episode.npz", lambda h: h.pop("content_sha256"))
+    with caplog.at_level(logging.WARNING, logger="train.data"):
+        assert render.load_episode(old).meta == {"label": "a"}
+    assert any("written before fmplan kept content hashes" in r.getMessage() for r in caplog.records)
+    ds_old = _rewrite_npz(save_dataset(tmp_path / "d.npz", _dataset(), {"seed": 1}), tmp_path / "dold.npz",
+                          lambda h: h.pop("content_sha256"))
+    assert load_dataset(ds_old)[1] == {"seed": 1}
+
+
+def test_dataset_headers_are_strict_json_and_object_arrays_are_never_written(tmp_path):
+    from train.data import npz_bytes
+
+    path = save_dataset(tmp_path / "d.npz", _dataset(), {"loss": float("nan"), "t": (1, 2)})
+    assert load_dataset(path)[1] == {"loss": None, "t": [1, 2]}
+    with pytest.raises(ValueError, match="Python objects"):
+        npz_bytes({"a": np.array([{"x": 1}], dtype=object)}, {"format": "fmplan.x", "version": 1})

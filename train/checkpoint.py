@@ -3,11 +3,16 @@
 Layout: the magic line `FMPLAN-MODEL\\n`, an 8-byte little-endian header length, a UTF-8 JSON header
 ({"format", "version", "kind", "config", "meta", "payload_sha256", "payload_bytes"}), then the
 parameters as a `flax.serialization` msgpack payload (arrays only: never pickle). The header is strict
-JSON (a NaN in `meta` is written as null). `save_model` refuses parameters holding NaN or inf, and replacing
+JSON (a NaN in `meta` is written as null) and carries the content hash of header and parameters
+(`train.data.CONTENT_HASH`: SHA-256 over the canonical header JSON without it and each parameter array's
+"a/b" name, dtype, shape and bytes). `save_model` refuses parameters holding NaN or inf, and replacing
 a file that fmplan did not write unless `force`. `load_model` refuses a file without the magic line, of
 another format, a newer version, a damaged payload (hash), when `kind` is given another kind of model, a
 header whose config has unknown, missing or wrongly typed keys (named), parameters of another shape or member
-count than the config's, and non-finite parameters, each with a ValueError saying so.
+count than the config's, and non-finite parameters, each with a ValueError saying so; last, a file whose header
+or parameters were edited after fmplan wrote it (a prior setting, an encoding field: it would load and predict
+other values without a word), by its content hash. A checkpoint written before the content hash loads with a
+warning.
 """
 
 from __future__ import annotations
@@ -68,7 +73,7 @@ def save_model(path: str | os.PathLike, model, params, meta: dict[str, Any] | No
     """
     from flax import serialization
 
-    from train.data import atomic_write_bytes, check_output_file, to_json
+    from train.data import atomic_write_bytes, check_output_file, flat_arrays, to_json, with_content_hash
 
     check_output_file(path, force)
     kind = _kind_of(model)
@@ -85,13 +90,39 @@ def save_model(path: str | os.PathLike, model, params, meta: dict[str, Any] | No
         "payload_bytes": len(payload),
         "payload_sha256": hashlib.sha256(payload).hexdigest(),
     }
-    head = to_json(header).encode("utf-8")  # strict: NaN/inf in meta become null
+    header = with_content_hash(header, flat_arrays(arrays))  # over the header as strict JSON: NaN/inf in meta null
+    head = to_json(header).encode("utf-8")
     return atomic_write_bytes(path, MAGIC + struct.pack("<Q", len(head)) + head + payload)
 
 
 def read_header(path: str | os.PathLike) -> dict:
-    """The JSON header of a model file (validated as in `load_model`, payload not read)."""
-    return _read(path, payload=False)[0]
+    """The JSON header of a model file, validated as in `load_model` and checked against the content hash of
+    header and parameters (`train.data.check_content_hash`: an edited file is refused)."""
+    from train.data import check_content_hash, flat_arrays
+
+    header, arrays = read_checkpoint(path)
+    check_content_hash(path, header, flat_arrays(arrays))
+    return header
+
+
+def read_checkpoint(path: str | os.PathLike) -> tuple[dict, dict]:
+    """(header, payload as a nested dict of arrays) of a model file: the header validated and the payload's size
+    and checksum checked as in `load_model`; the content hash is not checked (the caller does:
+    `train.data.check_content_hash` or `content_intact`)."""
+    header, body = _read(path)
+    return header, _restore(path, body)
+
+
+def _restore(path, body: bytes) -> dict:
+    from flax import serialization
+
+    try:
+        arrays = serialization.msgpack_restore(body)
+    except Exception as err:  # msgpack raises several types on bad bytes
+        raise ValueError(f"{path}: checkpoint payload is not readable: {err}") from None
+    if not isinstance(arrays, dict):
+        raise ValueError(f"{path}: checkpoint payload has an unexpected structure ({type(arrays).__name__})")
+    return arrays
 
 
 def _read(path, payload: bool = True):
@@ -135,11 +166,11 @@ def _read(path, payload: bool = True):
 def load_model(path: str | os.PathLike, kind: str | None = None):
     """Read a checkpoint -> (model, params): (EMDN, params dict) or (GP, GPState bound to the GP).
 
-    kind: "emdn" or "gp" to insist on one kind (a ValueError names the kind found otherwise).
+    kind: "emdn" or "gp" to insist on one kind (a ValueError names the kind found otherwise). The file's
+    structure, config and parameters are checked first (a message names what is wrong), then its content hash
+    (`train.data.check_content_hash`): a file edited after fmplan wrote it is refused.
     """
-    import jax
-    import jax.numpy as jnp
-    from flax import serialization
+    from train.data import check_content_hash, flat_arrays
 
     if kind is not None and kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
@@ -147,11 +178,18 @@ def load_model(path: str | os.PathLike, kind: str | None = None):
     found = header["kind"]
     if kind is not None and found != kind:
         raise ValueError(f"{path}: checkpoint holds a {found!r} model, expected {kind!r}")
-    try:
-        arrays = serialization.msgpack_restore(body)
-    except Exception as err:  # msgpack raises several types on bad bytes
-        raise ValueError(f"{path}: checkpoint payload is not readable: {err}") from None
-    config = header["config"]
+    arrays = _restore(path, body)
+    model, params = _rebuild(path, found, header["config"], arrays)
+    check_content_hash(path, header, flat_arrays(arrays))
+    return model, params
+
+
+def _rebuild(path, found: str, config: dict, arrays: dict):
+    """(model, params) of a checkpoint's kind, config and restored payload; a ValueError names what does not fit."""
+    import jax
+    import jax.numpy as jnp
+    from flax import serialization
+
     _check_finite_arrays(arrays, str(path))
     encoding = config.get("encoding") if isinstance(config, dict) else None
     if isinstance(encoding, dict) and encoding.get("name") in ENCODING_MODULES:

@@ -17,6 +17,11 @@ optional field's None; tuples of numbers comma-separated (`--emdn.hidden 64,64`)
 regions by repeating the flag (`--lesions circle:5,5,1.5 --lesions rect:0,0,1,1`; `none` alone: empty).
 In files the keys are the dataclass field names; TOML has no null, so None is written as "none".
 
+Paths: a field whose metadata says `{"path": True}` (`fmplan train --data`, `fmplan heatmap --model`) holds a
+file name. On the command line it is relative to the working directory; in a config file, to the folder of
+that file, so that a written config replays from anywhere (`write_config` stores such a path relative to
+the config's folder, or absolute where no relative path leads there, e.g. another drive).
+
 Why not tyro or jsonargparse: both would replace the argparse registry of `train.cli` (and its lazy
 imports) for their own parser, bring 3-4 dependencies, and tyro reads no config files; what fmplan needs
 (flat and dotted flags, defaults in `--help`, a strict file format with unknown keys refused) is this module.
@@ -80,6 +85,12 @@ class _Leaf:
     repeat: bool = False
     is_bool: bool = False
     help: str = ""
+    is_path: bool = False  # a file name: relative to a config file's folder when it comes from one
+
+
+PATH_KEY = "path"
+"""The field metadata key that marks a path-valued field (`field(metadata={"path": True})`): see the module's
+docstring."""
 
 
 class _Unsupported(TypeError):
@@ -164,6 +175,28 @@ def _int_text(text: str) -> int:
     return _int32(int(text))
 
 
+FLOAT32_MAX = 3.4028234663852886e38
+"""The largest float32: JAX computes in float32 (x64 off), where a larger setting would be inf."""
+
+
+def _float32(v: float) -> float:
+    """Every float setting reaches JAX's float32: a finite one beyond its range (it would be inf there) or a
+    nonzero one that it rounds to 0 is refused here, as `_int32` refuses integers. NaN and ±inf pass on to the
+    dataclass, whose check names the field's range (and `build` refuses one that it lets through)."""
+    import struct
+
+    if math.isfinite(v):
+        if abs(v) > FLOAT32_MAX:
+            raise ValueError(f"{v!r} is beyond the float32 range of JAX (|x| <= {FLOAT32_MAX:.4g}): it would be inf")
+        if v != 0 and struct.unpack("<f", struct.pack("<f", v))[0] == 0:
+            raise ValueError(f"{v!r} is below the smallest float32 of JAX (about 1.4e-45): it would be 0")
+    return v
+
+
+def _float_text(text: str) -> float:
+    return _float32(float(text))
+
+
 def _as_int(v) -> int:
     if isinstance(v, bool) or not isinstance(v, int):
         raise ValueError(f"expected an integer, got {v!r}")
@@ -179,7 +212,10 @@ def _load_float(v):
         return float(v)
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ValueError(f"expected a number, got {v!r}")
-    return float(v)
+    try:
+        return _float32(float(v))
+    except OverflowError:  # an integer beyond any float
+        raise ValueError(f"{v} is beyond the float32 range of JAX (|x| <= {FLOAT32_MAX:.4g})") from None
 
 
 def _load_str(v):
@@ -191,7 +227,7 @@ def _load_str(v):
 _SCALARS = {
     bool: (_bool_text, _load_bool, "BOOL"),
     int: (_int_text, _load_int, "INT"),
-    float: (float, _load_float, "FLOAT"),
+    float: (_float_text, _load_float, "FLOAT"),
     str: (str, _load_str, "TEXT"),
 }
 
@@ -252,12 +288,12 @@ def _converter(tp, codecs) -> tuple[Callable, Callable, str, bool]:
                 return parse(v)
             if not isinstance(v, (list, tuple)):
                 raise ValueError(f"expected a list, got {v!r}")
-            return tuple(check_len([elem(i)[1](x) for i, x in enumerate(v)]))
+            return tuple(elem(i)[1](x) for i, x in enumerate(check_len(list(v))))
 
         if numeric:
             def parse(text: str):
                 parts = [t for t in text.replace(" ", "").split(",") if t != ""]
-                return tuple(check_len([elem(i)[0](t) for i, t in enumerate(parts)]))
+                return tuple(elem(i)[0](t) for i, t in enumerate(check_len(parts)))
 
             name = convs[0][2] if variadic else ",".join(c[2] for c in convs)
             return parse, load, f"{name},..." if variadic else name, False
@@ -333,8 +369,13 @@ def _walk(default, prefix: str, skip: Sequence[str], codecs) -> tuple[dict[str, 
             parse, load, metavar, repeat = _converter(tp, codecs)
         except _Unsupported:
             continue  # a callable, an array: not configurable from text
+        is_path = bool(f.metadata.get(PATH_KEY))
+        if is_path:
+            if repeat or metavar not in ("TEXT", "TEXT|none"):
+                raise TypeError(f"{type(default).__name__}.{f.name}: a path field is a str or str | None, got {tp}")
+            parse, metavar = _path_text(parse), "FILE" + metavar[len("TEXT"):]
         leaves[path] = (_Leaf(path, _parse_with_none(parse, tp, repeat), load, metavar, repeat, tp is bool,
-                              help_text), value)
+                              help_text, is_path), value)
     return leaves, tables
 
 
@@ -345,6 +386,15 @@ def _seed_leaf(path: str, help_text: str) -> _Leaf:
     name = path.rsplit(".", 1)[-1]
     return _Leaf(path, lambda text: check_seed(name, int(text)), lambda v: check_seed(name, _as_int(v)), "INT",
                  help=" ".join(t for t in (help_text, f"(0 .. {SEED_MAX})") if t))
+
+
+def _path_text(parse):
+    """A path field's flag parser: an empty file name refused (it would name the working directory)."""
+    def convert(text: str):
+        if not text.strip():
+            raise ValueError("an empty file name")
+        return parse(text)
+    return convert
 
 
 def _parse_with_none(parse, tp, repeat):
@@ -393,9 +443,12 @@ class Schema:
     # --------------------------------------------------------------------------------------- flags
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
         """`--config FILE` and one flag per leaf (default SUPPRESS: only what is typed reaches args)."""
+        paths = [p for p, leaf in self.leaves.items() if leaf.is_path]
         parser.add_argument("--config", metavar="FILE", default=None,
                             help="run configuration (TOML, YAML or JSON; e.g. the config.toml a run wrote); "
-                                 "flags override it")
+                                 "flags override it" + (
+                                     f". Paths in it ({', '.join(paths)}) are relative to its folder, those of "
+                                     "flags to the working directory" if paths else ""))
         aliases: dict[str, list[str]] = {}
         for flag, path in self.aliases.items():
             aliases.setdefault(path, []).append(flag)
@@ -472,11 +525,15 @@ class Schema:
             raise ValueError(f"{where}: {path}: {err}") from None
         if path in self.choices and value not in self.choices[path]:
             raise ValueError(f"{where}: {path} must be one of {self.choices[path]}, got {value!r}")
+        if leaf.is_path and isinstance(value, str):
+            if not value.strip():
+                raise ValueError(f"{where}: {path}: an empty file name")
+            value = str(Path(where).parent / value)  # an absolute value stays as it is
         return value
 
     def values(self, args: argparse.Namespace) -> dict[str, Any]:
         """File values overridden by explicit flags, {path: value} (defaults not included)."""
-        merged = self.load_file(args.config) if getattr(args, "config", None) else {}
+        merged = self.load_file(args.config) if getattr(args, "config", None) is not None else {}
         merged.update(self.explicit(args))
         return merged
 
@@ -546,9 +603,15 @@ def _flag_type(leaf: _Leaf):
 # ------------------------------------------------------------------------------------------------ build
 def build(base, values: Mapping[str, Any], prefix: str = ""):
     """`base` (a dataclass instance) with the values under `prefix` set, nested dataclasses rebuilt the same
-    way; the dataclass validates the result (ValueError). values: {dotted path: value}."""
+    way; the dataclass validates the result (ValueError). values: {dotted path: value}.
+
+    A NaN or ±inf among the values (a number or a tuple's entry) that the dataclass let through is refused
+    after its own check (whose message names the field's range comes first): no setting of fmplan's is NaN
+    or infinite (None stands for "unset").
+    """
     hints = _hints(type(base))
     changes = {}
+    given = []
     for f in dataclasses.fields(base):
         if not f.init:
             continue
@@ -556,9 +619,15 @@ def build(base, values: Mapping[str, Any], prefix: str = ""):
         current = getattr(base, f.name)
         if path in values:
             changes[f.name] = values[path]
+            given.append(path)
         elif _is_nested(hints.get(f.name), current) and any(p.startswith(path + ".") for p in values):
             changes[f.name] = build(current, values, path)
-    return dataclasses.replace(base, **changes) if changes else base
+    made = dataclasses.replace(base, **changes) if changes else base
+    for path in given:
+        v = values[path]
+        if any(isinstance(x, float) and not math.isfinite(x) for x in (v if isinstance(v, tuple) else (v,))):
+            raise ValueError(f"{path} must be finite, got {v!r} (no setting is NaN or infinite)")
+    return made
 
 
 def resolve_args(args: argparse.Namespace) -> dict[str, Any]:
@@ -581,25 +650,24 @@ def read_config_file(path: str | Path) -> dict:
 
     path = check_input_file(path, "a config file")
     suffix = path.suffix.lower()
-    text = path.read_text("utf-8")
+    if suffix not in (".toml", ".yaml", ".yml", ".json"):
+        raise ValueError(f"{path}: a config file is .toml, .yaml/.yml or .json, got {suffix or 'no suffix'!r}")
+    if suffix in (".yaml", ".yml"):
+        try:
+            import yaml
+        except ImportError:
+            raise ValueError(f"{path}: reading YAML needs PyYAML (pip install pyyaml); or give a .toml file") from None
     try:
+        text = path.read_text("utf-8")
         if suffix == ".toml":
             import tomllib
 
             doc = tomllib.loads(text)
-        elif suffix in (".yaml", ".yml"):
-            try:
-                import yaml
-            except ImportError:
-                raise ValueError(f"{path}: reading YAML needs PyYAML (pip install pyyaml); or give a .toml file") from None
-            doc = yaml.safe_load(text)
         elif suffix == ".json":
             doc = json.loads(text)
         else:
-            raise ValueError(f"{path}: a config file is .toml, .yaml/.yml or .json, got {suffix or 'no suffix'!r}")
-    except ValueError:
-        raise
-    except Exception as err:  # noqa: BLE001 - tomllib/yaml parse errors
+            doc = yaml.safe_load(text)
+    except Exception as err:  # noqa: BLE001 - not UTF-8, or tomllib/json/yaml parse errors (some are ValueErrors)
         raise ValueError(f"{path}: not a readable config file: {err}") from None
     if doc is None:
         doc = {}
@@ -660,15 +728,38 @@ def write_config(path: str | Path, schema: Schema, instances: Sequence[Any],
     from train.data import atomic_write_text
 
     doc = schema.document(instances, extra)
+    paths = [p for p, leaf in schema.leaves.items() if leaf.is_path]
+    for p in paths:
+        *heads, last = p.split(".")
+        table = doc
+        for h in heads:
+            table = table.get(h, {})
+        if isinstance(table.get(last), str) and table[last]:
+            table[last] = relative_to_folder(table[last], Path(path).parent)
     doc[META_KEY] = {"command": schema.command, "version": __version__}
     header = (f"fmplan {schema.command}: the resolved configuration of a run (dataclass defaults < --config file "
               f"< flags).\nRepeat it: fmplan {schema.command} --config {Path(path).name} [--out ANOTHER]. "
               "\"none\" stands for None (TOML has no null).")
+    if paths:
+        header += (f"\nPaths ({', '.join(paths)}) are relative to this file's folder (or absolute), as fmplan reads "
+                   "them from a config file; on the command line they are relative to the working directory.")
     text = to_toml(doc, header)
     import tomllib
 
     tomllib.loads(text)  # what we write, we can read
     return atomic_write_text(path, text)
+
+
+def relative_to_folder(path: str | Path, folder: str | Path) -> str:
+    """path (relative to the working directory, or absolute) as a path relative to `folder` ("/" separated), or
+    absolute where none leads there (another drive)."""
+    import os
+
+    target = os.path.abspath(path)
+    try:
+        return Path(os.path.relpath(target, os.path.abspath(folder))).as_posix()
+    except ValueError:  # Windows: another drive
+        return target
 
 
 def config_path(out: str | Path, folder: bool) -> Path:

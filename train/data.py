@@ -6,6 +6,12 @@ lesions and the seed. Files are written to a temporary name beside the target an
 so a crash never leaves half a file; they are read with `allow_pickle=False`, and anything that is not
 an fmplan dataset of a known version is refused with a message saying why.
 
+Every `.npz` of fmplan's (datasets, episodes: `npz_bytes`) and every checkpoint (`train.checkpoint`) carries a
+content hash in its header (`CONTENT_HASH`: SHA-256 over the canonical header JSON without that field and each
+array's name, dtype, shape and bytes, `content_hash`); a file whose header or arrays were changed after fmplan
+wrote it is refused (`check_content_hash`), as its values can no longer be trusted. Files written before the
+hash existed load with a warning.
+
 Outputs are checked before the work (`check_output_file`, `check_output_dir`): an existing file is replaced
 only when fmplan wrote it (`written_by_fmplan`, which reads the mark each format carries: a JSON header or
 provenance, a TOML `[fmplan]` table, figure metadata, a GIF comment) or with `--force`.
@@ -18,6 +24,7 @@ import dataclasses
 import hashlib
 import io
 import json
+import logging
 import math
 import os
 import re
@@ -144,8 +151,10 @@ def software_tag() -> str:
 def written_by_fmplan(path: str | os.PathLike) -> bool:
     """Whether the file at path is one that fmplan wrote, recognised by its content (no list of files is kept):
 
-    - a model checkpoint (`train.checkpoint.read_header` reads its header);
+    - a model checkpoint (`train.checkpoint.read_checkpoint` reads its header);
     - an `.npz` whose `header` entry (`npz_bytes`) has a format "fmplan.*" (datasets, episodes);
+    - for both, only while its content hash (`CONTENT_HASH`) matches: a file edited since is the user's (as a
+      sweep.csv edited since sweep.json listed its SHA-256);
     - a JSON object with a format "fmplan.*" or a `provenance` naming fmplan's version (`train.provenance`);
     - a TOML starting with the comment line and holding the `[fmplan]` table of `train.config.write_config`;
     - a PNG whose Software text, a PDF, PostScript or SVG whose Creator, a GIF whose comment starts with
@@ -166,15 +175,19 @@ _READ_LIMIT = 256 << 20  # bytes: a larger file of no known binary format is not
 
 def _marked(path: Path) -> bool:
     """The file carries fmplan's mark (see `written_by_fmplan`); may raise on a malformed file."""
-    from train.checkpoint import MAGIC, read_header
+    from train.checkpoint import MAGIC, read_checkpoint
 
     with open(path, "rb") as f:
         head = f.read(16)
     if head.startswith(MAGIC):
-        return _names_fmplan(read_header(path))
+        header, payload = read_checkpoint(path)
+        return _names_fmplan(header) and content_intact(header, flat_arrays(payload))
     if head.startswith(b"PK\x03\x04"):
         with np.load(path, allow_pickle=False) as npz:
-            return "header" in npz.files and _names_fmplan(json.loads(npz["header"].tobytes().decode("utf-8")))
+            if "header" not in npz.files:
+                return False
+            header = json.loads(npz["header"].tobytes().decode("utf-8"))
+            return _names_fmplan(header) and content_intact(header, {k: npz[k] for k in npz.files if k != "header"})
     if head.startswith((b"\x89PNG", b"GIF8")):
         from PIL import Image
 
@@ -223,6 +236,13 @@ def _vouched_for(path: Path) -> bool:
     return isinstance(listed, dict) and listed.get(path.name) == hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _output_name(path: str | os.PathLike) -> Path:
+    """path as a Path; an empty name (`--out ""`, which Path reads as the working directory) is refused."""
+    if not str(path).strip():
+        raise ValueError("an empty output name; give a file or folder name")
+    return Path(path)
+
+
 def check_output_file(path: str | os.PathLike, force: bool = False, others: tuple = ()) -> Path:
     """Refuse, before any work, an output file that could not be written at the end, or should not be.
 
@@ -231,7 +251,7 @@ def check_output_file(path: str | os.PathLike, force: bool = False, others: tupl
     unless `force` — one that fmplan wrote is replaced without it; a parent that is a file or not writable.
     Raises ValueError or FileExistsError (exit code 2 in `fmplan`); returns path.
     """
-    path = Path(path)
+    path = _output_name(path)
     if path.is_dir():
         raise ValueError(f"output {path} is an existing folder; give a file name")
     for other in others:
@@ -273,7 +293,7 @@ def check_output_dir(path: str | os.PathLike, force: bool = False, files: tuple 
     run wrote; anything else is named in the refusal and nothing is removed.
     Raises ValueError or FileExistsError (exit code 2 in `fmplan`); returns path.
     """
-    path = Path(path)
+    path = _output_name(path)
     if path.exists() and not path.is_dir():
         raise FileExistsError(f"output folder {path} is an existing file")
     if not path.exists():
@@ -379,11 +399,99 @@ def atomic_save_figure(fig, path: str | os.PathLike, **kwargs) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
+# ------------------------------------------------------------------------------------------------
+# Content hashes: a file edited after fmplan wrote it is refused, not read with silently wrong values
+# ------------------------------------------------------------------------------------------------
+CONTENT_HASH = "content_sha256"
+"""The header field of every `.npz` written by `npz_bytes` and of every checkpoint (`train.checkpoint`) that
+holds `content_hash(header, arrays)`. A file without it was written before fmplan kept one: it loads, with a
+warning that it cannot be checked."""
+
+_log = logging.getLogger(__name__)
+
+
+def canonical_json(doc: Any) -> bytes:
+    """The one byte form of a JSON document that content hashes are computed over: keys sorted, no spaces,
+    ASCII (NaN would be written as NaN, so a header edited from null to NaN does not hash alike)."""
+    return json.dumps(doc, sort_keys=True, separators=(",", ":"), ensure_ascii=True).encode("ascii")
+
+
+def content_hash(header: dict, arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 (hex) of a file's content: `canonical_json` of the header without its `CONTENT_HASH` field, then
+    each array in name order as its name, dtype (little-endian), shape and bytes (C order), each record
+    length-prefixed so that no two contents give the same byte stream. arrays: {name: array} ("a/b" names for a
+    nested payload: `flat_arrays`)."""
+    h = hashlib.sha256()
+
+    def record(data: bytes) -> None:
+        h.update(len(data).to_bytes(8, "little"))
+        h.update(data)
+
+    record(canonical_json({k: v for k, v in header.items() if k != CONTENT_HASH}))
+    for name in sorted(arrays):
+        a = np.asarray(arrays[name])
+        if a.dtype.byteorder == ">":
+            a = a.astype(a.dtype.newbyteorder("<"))
+        a = np.ascontiguousarray(a)
+        record(canonical_json([name, a.dtype.str, list(a.shape)]))
+        record(a.tobytes())
+    return h.hexdigest()
+
+
+def flat_arrays(tree: Any, prefix: str = "") -> dict[str, np.ndarray]:
+    """A nested dict of arrays (a checkpoint's payload) as {"a/b/c": array}; lists and tuples by index."""
+    if isinstance(tree, dict):
+        items = tree.items()
+    elif isinstance(tree, (list, tuple)):
+        items = enumerate(tree)
+    else:
+        return {prefix: np.asarray(tree)}
+    out: dict[str, np.ndarray] = {}
+    for k, v in items:
+        out.update(flat_arrays(v, f"{prefix}/{k}" if prefix else str(k)))
+    return out
+
+
+def with_content_hash(header: dict, arrays: dict[str, np.ndarray]) -> dict:
+    """header (as strict JSON data: NaN and inf as null, tuples as lists) with its `CONTENT_HASH` field set."""
+    doc = _strict({k: v for k, v in header.items() if k != CONTENT_HASH})
+    doc[CONTENT_HASH] = content_hash(doc, arrays)
+    return doc
+
+
+def content_intact(header: dict, arrays: dict[str, np.ndarray]) -> bool:
+    """Whether header and arrays are those fmplan wrote: their `content_hash` is the header's `CONTENT_HASH`, or the
+    header has none (a file from before content hashes, which cannot be checked)."""
+    stored = header.get(CONTENT_HASH)
+    return stored is None or (isinstance(stored, str) and stored == content_hash(header, arrays))
+
+
+def check_content_hash(path: str | os.PathLike, header: dict, arrays: dict[str, np.ndarray]) -> None:
+    """Refuse a file whose header and arrays are not those fmplan wrote (`content_intact`): a ValueError saying that
+    the file was changed. A file without the field (written before fmplan kept content hashes) passes with a
+    warning."""
+    if header.get(CONTENT_HASH) is None:
+        _log.warning("%s: written before fmplan kept content hashes; it cannot be checked for later edits "
+                     "(writing it again with this fmplan adds one)", path)
+        return
+    if not content_intact(header, arrays):
+        raise ValueError(f"{path} was changed after fmplan wrote it (content hash mismatch); fmplan does not read "
+                         "an edited file, whose values it cannot trust: write it again with fmplan (or restore the "
+                         "original)")
+
+
 def npz_bytes(arrays: dict[str, np.ndarray], header: dict[str, Any]) -> bytes:
-    """An `.npz` archive of `arrays` plus `header` as a JSON entry named `header`."""
+    """An `.npz` archive of `arrays` plus `header` as a strict JSON entry named `header`, which carries the
+    content hash of both (`CONTENT_HASH`, `content_hash`; `read_npz` checks it)."""
     buf = io.BytesIO()
-    payload = dict(arrays)
-    payload["header"] = np.frombuffer(json.dumps(header, sort_keys=True).encode("utf-8"), np.uint8)
+    payload = {k: np.asarray(v) for k, v in arrays.items()}
+    if "header" in payload:
+        raise ValueError("an array may not be named 'header' (the name of the JSON header entry)")
+    objects = [k for k, v in payload.items() if v.dtype.kind == "O"]
+    if objects:
+        raise ValueError(f"arrays {objects} hold Python objects, which fmplan never writes (they would be pickled)")
+    doc = with_content_hash(header, payload)
+    payload["header"] = np.frombuffer(json.dumps(doc, sort_keys=True, allow_nan=False).encode("utf-8"), np.uint8)
     np.savez(buf, **payload)
     return buf.getvalue()
 
@@ -391,7 +499,9 @@ def npz_bytes(arrays: dict[str, np.ndarray], header: dict[str, Any]) -> bytes:
 def check_input_file(path: str | os.PathLike, what: str) -> Path:
     """`path` as a Path to an existing, readable file that a command reads as `what` ("a model checkpoint"):
     FileNotFoundError where nothing is there, ValueError for a folder, another kind of entry or a file this
-    user may not read, each naming the path."""
+    user may not read, each naming the path; an empty name (which Path reads as the working directory) too."""
+    if not str(path).strip():
+        raise ValueError(f"an empty file name, not {what}")
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"{path} is a folder, not {what}")
@@ -444,6 +554,7 @@ def read_npz(path: str | os.PathLike, expected_format: str, max_version: int,
     version = header.get("version")
     if not isinstance(version, int) or version < 1 or version > max_version:
         raise ValueError(f"{path}: {expected_format} version {version!r} is not supported (this fmplan reads <= {max_version})")
+    check_content_hash(path, header, arrays)
     return arrays, header
 
 

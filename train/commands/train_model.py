@@ -14,7 +14,8 @@ class TrainRun:
     """What `fmplan train` trains on; the model and its fit are the `--emdn.*`, `--fit.*` and `--gp.*` flags."""
 
     model: str = field(default="emdn", metadata={"help": "model kind: emdn (E-MDN ensemble) or gp"})
-    data: str | None = field(default=None, metadata={"help": "dataset file from `fmplan collect` (.npz); required"})
+    data: str | None = field(default=None, metadata={"help": "dataset file from `fmplan collect` (.npz); required",
+                                                      "path": True})
     seed: int = 0
     angle_dims: tuple[int, ...] = field(default=(2,), metadata={"help": "state entries that are angles (the pose's θ)"})
     encoding: str = field(default="auto", metadata={

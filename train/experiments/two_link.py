@@ -303,6 +303,9 @@ class TwoLinkSetup:
             raise ValueError(f"planner must be an MPPIConfig, got {type(self.planner).__name__}")
         if self.prior_dims is not None:
             object.__setattr__(self, "prior_dims", tuple(int(d) for d in self.prior_dims))
+            from dynamics.emdn import EMDN, LEGACY
+
+            EMDN(4, 2, **{**LEGACY, "prior_dims": self.prior_dims})  # the model's own check (state (q, q̇): 4, τ: 2)
 
     @classmethod
     def quick(cls, **kw) -> "TwoLinkSetup":
