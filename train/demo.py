@@ -15,6 +15,9 @@ shown), the dataset, each experiment's own JSON and PNGs, the GIFs and each show
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -277,10 +280,34 @@ def _plain(v):
 
 def run_demo(out: str | Path = "fmplan-report", quick: bool = False, force: bool = False, seed: int = 0) -> Path:
     """Run every stage and write the report into the folder `out` (see `prepare_folder` for `force`; every file
-    written is listed in its manifest as it is written); returns the path of index.html."""
-    manifest = prepare_folder(out, force)
-    with manifest:
-        return _run(manifest.folder, quick, seed)
+    written is listed in its manifest as it is written); returns the path of index.html.
+
+    Replacing an earlier report (`force`), the new one is built in a hidden folder beside `out` and swapped in
+    only when it is complete (`_swap_in`): a run stopped or failed half-way leaves the old report as it was."""
+    from train.data import check_output_dir
+
+    out = check_output_dir(out, force, fresh=True)
+    if not (out.is_dir() and any(out.iterdir())):
+        with prepare_folder(out, force) as manifest:
+            return _run(manifest.folder, quick, seed)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.fmplan-new-", dir=out.parent))
+    try:
+        with prepare_folder(staging, False) as manifest:
+            _run(manifest.folder, quick, seed)
+        return _swap_in(staging, out, force) / "index.html"
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _swap_in(staging: Path, out: Path, force: bool) -> Path:
+    """Remove what fmplan wrote in `out` (`prepare_folder`: listed files only), then move the complete report in
+    `staging` into it file by file (same file system: renames)."""
+    prepare_folder(out, force)
+    for f in sorted(p for p in staging.rglob("*") if p.is_file()):
+        dest = out / f.relative_to(staging)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(f, dest)
+    return out
 
 
 def config_schema():
