@@ -243,10 +243,8 @@ ALLOWED: dict[str, set[str]] = {
     },
 }
 LEFT_ALONE: dict[str, set[str]] = {
-    # accepted and out of range, but their checks belong in train/experiments/impedance.py's ExperimentConfig,
-    # which this change does not touch: reported, not asserted
-    "negative": {"impedance:slope", "impedance:centre"},
-    "zero": {"impedance:slope"},
+    # accepted and out of range, known and not yet fixed: reported, not asserted (none now: the impedance
+    # experiment's slope and centre were the last)
 }
 
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -110,6 +111,10 @@ class ExperimentConfig:
             raise ValueError(f"start_noise and sensor_noise must be >= 0, got {self.start_noise}, {self.sensor_noise}")
         if not 0 < self.k_free <= self.k_max:
             raise ValueError(f"need 0 < k_free <= k_max (stiffness bounds reversed?), got {self.k_free}, {self.k_max}")
+        if not (math.isfinite(self.slope) and self.slope > 0):
+            raise ValueError(f"slope (of the stiffness law's logistic) must be > 0 (1/N), got {self.slope}")
+        if not (math.isfinite(self.centre) and self.centre >= 0):
+            raise ValueError(f"centre (of the stiffness law's logistic) must be >= 0 (N), got {self.centre}")
 
     @classmethod
     def quick(cls, task: str = "spring", **changes) -> "ExperimentConfig":
