@@ -134,7 +134,7 @@ def adversarial_inputs(loss_fn, h: Array, step: Array) -> Array:
 
 def member_losses(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: Array, beta: float = 0.0,
                   prior: Array | None = None) -> Array:
-    """Each member's mean mixture negative log-likelihood on its own mini-batch (normalised units).
+    r"""Each member's mean mixture negative log-likelihood on its own mini-batch (normalised units).
 
     Args:
       model: the ensemble (its K, prior and σ bounds).
@@ -183,7 +183,7 @@ def member_losses(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: 
 def training_loss(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: Array,
                   adversarial_step: Array | None = None, beta: float = 0.0,
                   prior: Array | None = None) -> tuple[Array, Array]:
-    """The E-MDN training objective: the sum over members of each member's mean mixture NLL.
+    r"""The E-MDN training objective: the sum over members of each member's mean mixture NLL.
 
     Args:
       model, net, fixed, norm, h (M, B, F), y (M, B, dx): as in `member_losses`.
