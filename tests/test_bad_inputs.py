@@ -174,6 +174,7 @@ def ws(tmp_path_factory) -> Workspace:
     (root / "sub").mkdir()
     cwd = root / "cwd"
     cwd.mkdir()
+    (root / "out").mkdir()  # outputs go in here (fmplan makes no parent folders)
     return Workspace(root, root / "out", cwd, f)
 
 
@@ -529,6 +530,7 @@ def run_case(case: Case, ws: Workspace, capsys, limit_s: float | None = 1.0) -> 
     changed = sorted(k for k in before if k not in after or (before[k] != after[k] and before[k] != ("dir",)))
     created = sorted(k for k in after if k not in before)
     shutil.rmtree(ws.out, ignore_errors=True)
+    ws.out.mkdir()
     for p in ws.cwd.iterdir():
         created.append(f"cwd/{p.name}")
         shutil.rmtree(p) if p.is_dir() else p.unlink()
@@ -706,6 +708,7 @@ def test_python_entry_points_refuse_bad_inputs_with_a_clean_exception(ws, capsys
             outcome, detail = "defect", f"{type(err).__name__}: {err}"
         results.append(Result(Case([label], REFUSE, label), outcome, detail, time.perf_counter() - t0))
         shutil.rmtree(ws.out, ignore_errors=True)
+        ws.out.mkdir()
     _print(capsys, _report("Python API", results, "with a clean exception"))
     _dump(results)
     after = _snapshot(ws.root)

@@ -185,10 +185,12 @@ def test_an_unwritable_parent_is_refused_first(tmp_path, capsys, no_work, monkey
     monkeypatch.setattr(tdata.os, "access", lambda p, mode: False if str(p) == str(locked) else real(p, mode))
     data = tmp_path / "data.npz"
     data.write_bytes(b"not read")
-    _fails_fast(["train", "--data", str(data), "--out", str(locked / "new" / "m.ckpt")], capsys, "is not writable")
+    _fails_fast(["train", "--data", str(data), "--out", str(locked / "m.ckpt")], capsys, "is not writable")
     _fails_fast(["push", "--out", str(locked)], capsys, "is not writable")
     _fails_fast(["demo", "--out", str(locked / "report")], capsys, "is not writable")
-    assert check_output_file(tmp_path / "ok" / "x.json") == tmp_path / "ok" / "x.json"  # missing folders are made
+    with pytest.raises(ValueError, match="does not exist"):  # issue 31: no parent folder is made
+        check_output_file(tmp_path / "ok" / "x.json")
+    assert check_output_file(tmp_path / "x.json") == tmp_path / "x.json"
 
 
 # ----------------------------------------------------------------------------- 2b. a user's files are not replaced
@@ -739,3 +741,17 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_elsewhere(monkeypatch, caplog
             "steps: 0/1000 steps", *(f"steps: {k}00/1000 steps (" + f"{k}0 %)" for k in range(1, 10)),
             "steps: done"]
         assert caplog.records[-1].getMessage().endswith("loss 0.5")
+
+
+def test_collect_refuses_a_plot_format_and_a_missing_parent_before_the_work(tmp_path, capsys):
+    """issue 31: `collect --plot p.xyz` was refused after d.npz was written; `--out /nonexistent/x.npz` created
+    /nonexistent. Both are refused now before anything is simulated or written."""
+    from train.cli import main
+
+    assert main(["collect", "--n", "10", "--out", str(tmp_path / "d.npz"), "--plot", str(tmp_path / "p.xyz")]) == 2
+    assert "matplotlib cannot write .xyz" in capsys.readouterr().err and not any(tmp_path.iterdir())
+    missing = tmp_path / "no" / "such"
+    assert main(["collect", "--n", "10", "--out", str(missing / "x.npz")]) == 2
+    assert "does not exist" in capsys.readouterr().err and not (tmp_path / "no").exists()
+    assert main(["push", "--quick", "--out", str(missing / "push_out")]) == 2  # a folder output's parent too
+    assert not (tmp_path / "no").exists()

@@ -186,3 +186,14 @@ def test_cli_impedance_sweep_writes_csv_json_and_plot(tmp_path):
     csv_lines = (out / "sweep.csv").read_text().strip().splitlines()
     assert len(csv_lines) == 5 and "rms_mean" in csv_lines[0]
     assert (out / "sweep.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_sweep_that_cannot_fit_is_refused_before_it_runs(spring_target, monkeypatch):
+    """XLA's own plan of the one call against the memory limit (issue 31: `--param gamma=0:1:100000` died out of
+    memory with a traceback); here the limit is lowered to 1 kB so that 4 configurations exceed it."""
+    import dynamics.compile as dc
+
+    monkeypatch.setattr(dc, "memory_limit", lambda: (1000, "a test's limit"))
+    table = grid_table([parse_param("k_free=100,400", ["k_free", "slope"]), parse_param("slope=0.5,3", ["k_free", "slope"])])
+    with pytest.raises(ValueError, match=r"a sweep of 4 configurations in one call needs about .* more than the 1 kB limit"):
+        run_sweep(spring_target.fn, table, spring_target.key)

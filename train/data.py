@@ -131,10 +131,12 @@ def read_manifest(folder: str | os.PathLike) -> list[str] | None:
 
 
 def _check_parent_writable(path: Path) -> None:
-    """The nearest existing ancestor of path must be a writable folder (fmplan creates the rest)."""
+    """path's folder must exist and be writable: fmplan creates the output folder a user names (`check_output_dir`),
+    never the folders above it (issue 31: `--out /nonexistent/x.npz` created /nonexistent)."""
     parent = path.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
+    if not parent.exists():
+        raise ValueError(f"cannot write {path}: folder {parent} does not exist (fmplan creates no parent folders); "
+                         "create it first or choose another path")
     if not parent.is_dir():
         raise ValueError(f"cannot write {path}: {parent} is a file, not a folder")
     if not os.access(parent, os.W_OK | os.X_OK):
@@ -297,7 +299,7 @@ def check_output_dir(path: str | os.PathLike, force: bool = False, files: tuple 
     if path.exists() and not path.is_dir():
         raise FileExistsError(f"output folder {path} is an existing file")
     if not path.exists():
-        _check_parent_writable(path / "x")
+        _check_parent_writable(path)  # the folder itself is made; the one it goes in must exist
         return path
     if not os.access(path, os.W_OK | os.X_OK):
         raise ValueError(f"output folder {path} is not writable")

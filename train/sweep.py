@@ -127,6 +127,18 @@ def table_size(table: Mapping[str, np.ndarray]) -> int:
     return sizes.pop()
 
 
+def _check_sweep_memory(compiled, configs: int) -> None:
+    """Refuse, after its compile and before it runs, a sweep whose one call XLA plans to need more memory than the
+    machine's limit (`dynamics.compile.check_memory`; issue 31: `--param gamma=0:1:100000` ran out of memory)."""
+    from dynamics.compile import check_memory
+
+    a = compiled.memory_analysis()
+    if a is not None:
+        check_memory(f"a sweep of {configs} configurations in one call",
+                     int(a.argument_size_in_bytes + a.output_size_in_bytes + a.temp_size_in_bytes),
+                     hint="sweep fewer values, or fewer episodes (--episodes) or trials per configuration")
+
+
 def run_sweep(
     fn: Callable[[dict, Any], Mapping[str, Any]],
     table: Mapping[str, np.ndarray],
@@ -162,6 +174,7 @@ def run_sweep(
     t0 = time.perf_counter()
     with stage(f"sweep: compile {per} of {P} configurations in one call", _log):
         compiled = batched.lower(args, key).compile()
+    _check_sweep_memory(compiled, per)
     t1 = time.perf_counter()
     with stage(f"sweep: run {per} configurations on {n_dev} device(s) (process {rank} of {processes})", _log):
         out = {k: np.asarray(v) for k, v in jax.block_until_ready(compiled(args, key)).items()}

@@ -57,6 +57,7 @@ def run(args) -> int:
     check_output_file(config_path(args.out, folder=False), args.force, others=(args.out,))
     if args.plot:
         check_output_file(args.plot, args.force, others=(args.out, config_path(args.out, folder=False)))
+        _check_figure_format(args.plot)
 
     import jax
 
@@ -85,3 +86,17 @@ def run(args) -> int:
         plot_dataset(ds, config, lesions, args.plot)
         print(f"plot -> {args.plot}")
     return 0
+
+
+def _check_figure_format(path) -> None:
+    """Refuse, before the work, a --plot whose extension matplotlib cannot write (issue 31: `--plot p.xyz` was
+    refused after the data were written)."""
+    from pathlib import Path
+
+    from matplotlib.figure import Figure
+
+    formats = Figure().canvas.get_supported_filetypes()
+    suffix = Path(path).suffix.lstrip(".").lower()
+    if suffix not in formats:
+        what = f".{suffix} files" if suffix else "a file without an extension"
+        raise ValueError(f"--plot {path}: matplotlib cannot write {what}; use one of {', '.join(sorted(formats))}")
