@@ -261,6 +261,7 @@ def test_the_written_config_stores_paths_relative_to_its_folder_and_replays_from
     _tiny_dataset(tmp_path / "good.npz")
     argv = ["--emdn.members", "2", "--components", "1", "--emdn.hidden", "4", "--epochs", "2",
             "--emdn.prior-basis", "none", "--fit.batch-size", "16"]
+    (tmp_path / "runs").mkdir()  # fmplan makes no parent folders of an output file
     assert main(["-q", "train", "--data", "good.npz", "--out", "runs/m.ckpt", *argv]) == 0
     text = (tmp_path / "runs" / "m.config.toml").read_text()
     assert tomllib.loads(text)["data"] == "../good.npz"
