@@ -71,6 +71,8 @@ def test_impedance_flags_keep_the_old_conveniences():
                                           "--models", "single", "--switch.laps", "0,1,0", "--capacity", "4"]))
     assert (sw.task, sw.trials, sw.models, sw.laps, sw.capacity) == ("spring-switch", 3, ("bank", "single"), (0, 1, 0), 4)
     assert impedance.configure(parse(["impedance", "--task", "spring"]))[2] is None
+    with pytest.raises(ValueError, match="apply to the switch tasks"):  # not ignored without a word
+        impedance.configure(parse(["impedance", "--task", "spring", "--models", "bank"]))
 
 
 def test_bad_config_files_are_refused_with_a_message(tmp_path, capsys):

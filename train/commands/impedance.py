@@ -55,6 +55,15 @@ def configure(args):
         values.pop("task")
         _, exp, _ = configure_experiment(opts, values)
         return opts, exp, build(SwitchConfig(task=task, **{f: getattr(exp, f) for f in SHARED}), values, "switch")
+    defaults = SwitchConfig()
+    def same(v, d):  # a config file's list is the dataclass's tuple
+        return (tuple(v) if isinstance(v, list) else v) == d
+
+    changed = sorted(k for k, v in values.items() if k.startswith("switch.") and
+                     not same(v, getattr(defaults, k[len("switch."):])))  # a written config.toml holds the defaults
+    if changed:
+        raise ValueError(f"{', '.join('--' + k.replace('_', '-') for k in changed)} apply to the switch tasks "
+                         f"({', '.join(SWITCH_TASKS)}) only; --task is {task!r}")
     return configure_experiment(opts, values)
 
 
