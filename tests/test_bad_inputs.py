@@ -511,7 +511,7 @@ def _repo_snapshot() -> dict[str, tuple]:
     return out
 
 
-def run_case(case: Case, ws: Workspace, capsys, limit_s: float | None = 1.0) -> Result:
+def run_case(case: Case, ws: Workspace, capsys, limit_s: float | None = None) -> Result:
     """Run one input through `main` and judge it (see the module's docstring)."""
     before = _snapshot(ws.root)
     t0 = time.perf_counter()

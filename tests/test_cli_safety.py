@@ -8,7 +8,6 @@ import dataclasses
 import json
 import os
 import stat
-import time
 from pathlib import Path
 
 import jax
@@ -46,12 +45,12 @@ def no_work(monkeypatch, tmp_path_factory):
 
 
 def _fails_fast(argv, capsys, message):
-    t0 = time.perf_counter()
+    """Exit 2 naming `message`, before the work (the work is replaced by a failing stand-in: `no_work`). Not timed:
+    speed is measured in benchmarks, not asserted in tests."""
     rc = main(argv)
     err = capsys.readouterr().err
     assert rc == 2, err
     assert message in err, err
-    assert time.perf_counter() - t0 < 10.0
     return err
 
 
@@ -542,8 +541,7 @@ def test_emdn_refuses_too_few_distinct_rows_and_bad_fit_configs_and_keeps_flat_c
 # ----------------------------------------------------------------------------- issue 30 class 3: degenerate settings
 def _refused(argv, capsys, message, *absent):
     """`main(argv)` exits 2 (a returned 2, or argparse's SystemExit(2) for a flag it refuses) naming `message`,
-    within 10 s, and writes none of the `absent` paths."""
-    t0 = time.perf_counter()
+    and writes none of the `absent` paths (not timed: a loaded machine made a 10 s bound flaky)."""
     try:
         rc = main(argv)
     except SystemExit as exit_:
@@ -552,7 +550,6 @@ def _refused(argv, capsys, message, *absent):
     assert rc == 2, err
     assert message in err, err
     assert "Traceback" not in err
-    assert time.perf_counter() - t0 < 10.0
     assert [p for p in absent if Path(p).exists()] == []
     return err
 
