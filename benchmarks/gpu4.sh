@@ -8,6 +8,11 @@
 #                                   push world's kernels per step and its throughput at 8192 against native MuJoCo
 #                                   on the host's threads; the contact push world, native against MJX.
 #   bash benchmarks/gpu4.sh short   the sweep and the push world only (when little device time is left).
+#   bash benchmarks/gpu4.sh problems decisions per second of N = 1 .. 65536 independent planning problems in one call
+#                                   (K = 256, T = 20, 5 iterations), mlp and E-MDN, the knee.
+#   bash benchmarks/gpu4.sh torch   fmplan against pytorch_mppi on CUDA, the user-written ensemble, K = 1024 .. 65536
+#                                   (.whl/ must hold pytorch_mppi, arm_pytorch_utilities and pytorch_seed).
+#   bash benchmarks/gpu4.sh more    problems, torch and fused in one call.
 #   bash benchmarks/gpu4.sh h3      `fmplan push --experiment h3 --reality contact` (all four arms) on one machine.
 # Run from the repo root on the device machine with .whl/ carried (../shared/tools/device-wheels.sh).
 # Writes JSON and logs under $OUT.
@@ -18,12 +23,26 @@ OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm,clocks.max.sm --format=csv | tee "$OUT/gpu.txt"
 python3 -c "import jax; print(jax.__version__, jax.devices())" | tee -a "$OUT/gpu.txt"
 run() { local name=$1 limit=$2; shift 2; echo "== $name $*"; timeout "$limit" python3 "benchmarks/$name.py" "$@" 2>&1 | grep -v -i warp | tail -${TAIL:-16}; }
-case "${1:-speed}" in
-fused)
-  echo "== mppi fused"; timeout 120 python3 benchmarks/mppi.py --model mlp --samples 1024 --horizon 20 --iterations 5 \
+problems() {
+  echo "== mppi problems"; timeout 240 python3 benchmarks/mppi.py --model mlp emdn --samples 256 --horizon 20 \
+    --iterations 5 --problems 1 4 16 64 256 1024 4096 16384 65536 --repeats 5 --out "$OUT/mppi_problems.json" 2>&1 \
+    | grep -v -i warp | tee "$OUT/mppi_problems.log" | tail -24
+}
+torchpeer() {
+  echo "== mppi_vs_torch cuda"; timeout 200 python3 benchmarks/mppi_vs_torch.py --problems user --torch-device cuda \
+    --samples 1024 4096 16384 65536 --out "$OUT/mppi_vs_torch.json" 2>&1 | grep -v -i warp \
+    | tee "$OUT/mppi_vs_torch.log" | tail -16
+}
+fused() {
+  echo "== mppi fused"; timeout 110 python3 benchmarks/mppi.py --model mlp --samples 1024 --horizon 20 --iterations 5 \
     --fused 16 32 64 128 --closed-loop --repeats 50 --out "$OUT/mppi_fused.json" 2>&1 | grep -v -i warp \
     | tee "$OUT/mppi_fused.log" | tail -24
-  ;;
+}
+case "${1:-speed}" in
+problems) problems ;;
+torch) torchpeer ;;
+more) problems; torchpeer; fused ;;
+fused) fused ;;
 mppi)
   run mppi 90 --model emdn mlp --samples 1024 --horizon 20 --iterations 5 --unroll 1 4 20 --closed-loop --repeats 30 --out "$OUT/mppi.json"
   ;;

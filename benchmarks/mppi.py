@@ -20,9 +20,15 @@ horizon step of the compiled decision (`train.benchtools.body_kernels` of the ho
 unroll; on a GPU every kernel is a launch). `--closed-loop` adds, per row, a closed-loop decision: one
 jitted call of a 1-iteration decision and the push world's step on its action (the plan executed), and the
 same through the public `planner.step` (validation included) followed by `world.step`.
+`--problems N …` replaces the rows above by a throughput curve: N independent planning problems (N start poses,
+each its own planner state and key, as episodes × parameter rows are in a sweep) decided in one compiled call of
+the decision vmapped over N, at the first `--samples` K; "decisions_per_s" = N / the call's time. An N whose
+compiled call XLA plans beyond the device's memory is recorded as skipped. The knee is the smallest N that reaches
+half the curve's best rate.
 
     python benchmarks/mppi.py [--quick] [--model mlp emdn] [--samples 256 1024 ...] [--unroll 1 20]
-                              [--closed-loop] [--fused 16 64] [--num-warps 4] [--out results.json]
+                              [--closed-loop] [--fused 16 64] [--num-warps 4] [--problems 1 16 256 ...]
+                              [--out results.json]
 """
 
 from __future__ import annotations
@@ -211,6 +217,52 @@ def bench_one(model_name: str, K: int, T: int, iterations: int, repeats: int, un
     return row
 
 
+def problems_curve(model_name: str, K: int, T: int, iterations: int, Ns: list[int], repeats: int) -> list[dict]:
+    """Rows of decisions per second against N: N independent decisions of `iterations` iterations at K, T in one
+    jitted call (`planner.step_pure` vmapped over the N start poses and planner states)."""
+    import jax
+    import jax.numpy as jnp
+
+    from dynamics.compile import check_compiled_memory
+    from mppi.mppi import MPPI, MPPIConfig
+    from mppi.task import QuadraticTask
+
+    model = mlp_ensemble(jax.random.key(0)) if model_name == "mlp" else emdn_model(jax.random.key(0))
+    task = QuadraticTask(state_dim=3, action_dim=1, u_min=(0.0,), u_max=(1.0,), u_init=(0.5,), angle_dims=(2,),
+                         q=(1.0, 1.0, 0.1), r=(0.17,), gamma=115.0)
+    cfg = MPPIConfig(samples=K, horizon=T, iterations=iterations, temperature=1.0, adapt=0.1, noise_std=0.2)
+    planner = MPPI(model, task, cfg)
+    goal = jnp.array([6.5, 0.5, 0.0], jnp.float32)
+    params = planner.default_params()
+    decide = jax.jit(jax.vmap(planner.step_pure, in_axes=(0, 0, None)))
+    rows = []
+    for N in Ns:
+        row = {"model": model_name, "K": K, "T": T, "P": iterations, "N": N}
+        states = jax.vmap(lambda k: planner.init(k, goal=goal))(jax.random.split(jax.random.key(1), N))
+        x0 = jax.random.uniform(jax.random.key(2), (N, 3), jnp.float32) * jnp.array([4.0, 8.0, 1.0]) + 1.0
+        t0 = time.perf_counter()
+        try:
+            check_compiled_memory(f"{N} problems", decide, states, x0, params)
+        except (ValueError, MemoryError) as e:
+            print(f"{model_name} N={N}: skipped ({e})", flush=True)
+            rows.append(row | {"skipped": str(e)[:500]})
+            continue
+        benchtools.block(decide(states, x0, params))
+        row["compile_s"] = time.perf_counter() - t0
+        t = benchtools.timed(lambda: benchtools.block(decide(states, x0, params)), repeats=repeats)
+        row |= {"call_ms": 1e3 * t["median_s"], "call_ms_min": 1e3 * t["min_s"],
+                "decisions_per_s": N / t["median_s"], "us_per_decision": 1e6 * t["median_s"] / N}
+        print(f"{model_name} N={N:6d} K={K}: {row['call_ms']:9.3f} ms a call, {row['decisions_per_s']:12.0f} "
+              f"decisions/s", flush=True)
+        rows.append(row)
+    rates = [r["decisions_per_s"] for r in rows if "decisions_per_s" in r]
+    if rates:
+        knee = next(r["N"] for r in rows if r.get("decisions_per_s", 0.0) >= 0.5 * max(rates))
+        for r in rows:
+            r["knee_N"] = knee
+    return rows
+
+
 def main(argv=None) -> int:
     p = benchtools.parser(__doc__.splitlines()[0])
     p.add_argument("--model", nargs="+", default=["mlp", "emdn"], choices=("mlp", "emdn"))
@@ -223,8 +275,21 @@ def main(argv=None) -> int:
                    help="also the mlp model as a dynamics.fused.TanhEnsemble (its horizon one Pallas kernel), a row "
                         "per block size (default 64)")
     p.add_argument("--num-warps", nargs="+", type=int, default=[4], help="Triton warps per program of --fused")
+    p.add_argument("--problems", nargs="+", type=int, default=None, metavar="N",
+                   help="instead: decisions per second of N independent problems in one call, a row per N")
     p.set_defaults(repeats=10)
     args = p.parse_args(argv)
+    if args.problems is not None:
+        if min(args.problems) < 1:
+            p.error("--problems values must be >= 1")
+        Ns, K = ([1, 4], 16) if args.quick else (args.problems, (args.samples or [256])[0])
+        T, P = (4, 2) if args.quick else (args.horizon, args.iterations)
+        rows = [r for name in args.model for r in problems_curve(name, K, T, P, Ns, 2 if args.quick else args.repeats)]
+        print(benchtools.table(rows, ["model", "N", "K", "T", "P", "call_ms", "us_per_decision", "decisions_per_s",
+                                      "compile_s", "knee_N"]))
+        path = benchtools.write("mppi_problems", args.out, {"rows": rows, "notes": __doc__})
+        print(f"wrote {path}")
+        return 0
     if args.quick:
         Ks, T, P, repeats = [64], 4, 2, 2
     else:
