@@ -199,6 +199,37 @@ def encoding_from_dict(d: dict[str, Any]) -> Encoding:
     return cls(**config)
 
 
+def resolve_encoding(encoding, state_dim: int, action_dim: int, angle_dims, *,
+                     cast_int: bool) -> tuple[Encoding | None, tuple]:
+    """A model's `encoding` and `angle_dims` arguments resolved and checked against each other.
+
+    Args:
+      encoding: None, an `Encoding`, or its `encoding_to_dict` form (rebuilt by `encoding_from_dict`).
+      state_dim, action_dim: the model's dx, du; an encoding must have the same.
+      angle_dims: the model's angle entries; left at (), the encoding's are taken.
+      cast_int: return angle_dims with each entry cast by `int` (the GP), or as given (the E-MDN, which
+        checks them with `check_int` later).
+
+    Returns:
+      (the `Encoding` or None, angle_dims as a tuple). `ValueError` if `encoding` is not an `Encoding`, has
+      other dims, or has angle dims other than angle_dims (compared as ints).
+    """
+    if isinstance(encoding, dict):
+        encoding = encoding_from_dict(encoding)
+    if encoding is not None:
+        if not isinstance(encoding, Encoding):
+            raise ValueError(f"encoding must be a dynamics.encoding.Encoding or None, got {type(encoding).__name__}")
+        if (encoding.state_dim, encoding.action_dim) != (state_dim, action_dim):
+            raise ValueError(f"encoding is for state_dim {encoding.state_dim}, action_dim {encoding.action_dim}; "
+                             f"the model has {state_dim}, {action_dim}")
+        if tuple(angle_dims) == ():
+            angle_dims = tuple(encoding.angle_dims)
+    angle_dims = tuple(int(a) for a in angle_dims) if cast_int else tuple(angle_dims)
+    if encoding is not None and tuple(int(a) for a in angle_dims) != tuple(encoding.angle_dims):
+        raise ValueError(f"angle_dims {angle_dims} differ from the encoding's {tuple(encoding.angle_dims)}")
+    return encoding, angle_dims
+
+
 class Normaliser(NamedTuple):
     """Per-feature affine normalisation z = (v − mean) / std; mean, std: (d,)."""
 

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from flax import struct
 from jax import Array
 
-from dynamics.encoding import Encoding, Normaliser, StateCoding, encoding_from_dict, encoding_to_dict
+from dynamics.encoding import Encoding, Normaliser, StateCoding, encoding_to_dict, resolve_encoding
 from dynamics.protocol import ForwardModel, Prediction, check_finite, check_last_dim, is_concrete
 
 DEFAULT_JITTER = 1e-6
@@ -248,20 +248,9 @@ class GP:
     encoding: Encoding | None = None
 
     def __post_init__(self):
-        if isinstance(self.encoding, dict):
-            object.__setattr__(self, "encoding", encoding_from_dict(self.encoding))
-        enc = self.encoding
-        if enc is not None:
-            if not isinstance(enc, Encoding):
-                raise ValueError(f"encoding must be a dynamics.encoding.Encoding or None, got {type(enc).__name__}")
-            if (enc.state_dim, enc.action_dim) != (self.state_dim, self.action_dim):
-                raise ValueError(f"encoding is for state_dim {enc.state_dim}, action_dim {enc.action_dim}; "
-                                 f"the model has {self.state_dim}, {self.action_dim}")
-            if tuple(self.angle_dims) == ():
-                object.__setattr__(self, "angle_dims", tuple(enc.angle_dims))
-        object.__setattr__(self, "angle_dims", tuple(int(a) for a in self.angle_dims))
-        if enc is not None and self.angle_dims != tuple(enc.angle_dims):
-            raise ValueError(f"angle_dims {self.angle_dims} differ from the encoding's {tuple(enc.angle_dims)}")
+        enc, angles = resolve_encoding(self.encoding, self.state_dim, self.action_dim, self.angle_dims, cast_int=True)
+        object.__setattr__(self, "encoding", enc)
+        object.__setattr__(self, "angle_dims", angles)
         StateCoding(self.state_dim, self.action_dim, self.angle_dims)  # validates
 
     @property

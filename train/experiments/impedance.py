@@ -314,14 +314,18 @@ def _run_stages(exp: ExperimentConfig, runner: "_Runner") -> dict[str, Any]:
 # ----------------------------------------------------------------------------------------------
 # Summaries
 # ----------------------------------------------------------------------------------------------
+def _third(n: int, part: str) -> slice:
+    """The first (`part` "first") or else the last third of n logged steps, at least one step."""
+    m = max(n // 3, 1)
+    return slice(0, m) if part == "first" else slice(n - m, n)
+
+
 def _segment_rms(log, axes, part: str) -> np.ndarray | None:
     """RMS tracking error over the first or last third of the logged trials: (trials, len(axes))."""
     if log is None:
         return None
     err = (log.x_ref - log.x)[..., list(axes)]  # (B, T', A)
-    n = err.shape[1]
-    sl = slice(0, max(n // 3, 1)) if part == "first" else slice(n - max(n // 3, 1), n)
-    return np.sqrt(np.mean(err[:, sl] ** 2, axis=1))
+    return np.sqrt(np.mean(err[:, _third(err.shape[1], part)] ** 2, axis=1))
 
 
 def summarise(result: dict[str, Any]) -> dict[str, Any]:
@@ -408,29 +412,27 @@ def format_table(summary: dict[str, Any]) -> str:
 # ----------------------------------------------------------------------------------------------
 def save_experiment(result: dict[str, Any], out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
     """Write ``impedance_<task>.json`` (config, table, orderings, timing) and PNG plots into out_dir."""
-    from train.data import write_json
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     exp: ExperimentConfig = result["config"]
     summary = summarise(result)
-    from train.provenance import provenance
-
-    doc = {
-        "format": RESULT_FORMAT,
-        "version": RESULT_VERSION,
-        "provenance": provenance(exp.seed),
-        "experiment": exp,
-        "task_config": result["task"],
-        "dt": result["dt"],
-        "table": summary["rows"],
-        "orderings": summary["orderings"],
-        "timing_s": result["timing"],
-    }
-    paths = {"json": write_json(out_dir / f"impedance_{exp.task}.json", doc)}
+    fields = {"task_config": result["task"], "dt": result["dt"], "table": summary["rows"],
+              "orderings": summary["orderings"], "timing_s": result["timing"]}
+    paths = {"json": _write_result(out_dir, exp, RESULT_FORMAT, RESULT_VERSION, fields)}
     if plots:
         paths.update(plot_experiment(result, out_dir))
     return paths
+
+
+def _write_result(out_dir: Path, config, result_format: str, version: int, fields: dict[str, Any]) -> Path:
+    """Write ``impedance_<config.task>.json`` into out_dir atomically (`train.data.write_json`): the format,
+    version, provenance of config.seed and the config as "experiment", then `fields` in their order."""
+    from train.data import write_json
+    from train.provenance import provenance
+
+    doc = {"format": result_format, "version": version, "provenance": provenance(config.seed),
+           "experiment": config, **fields}
+    return write_json(out_dir / f"impedance_{config.task}.json", doc)
 
 
 def load_experiment_json(path: str | Path) -> dict[str, Any]:

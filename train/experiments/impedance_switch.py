@@ -32,7 +32,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from train.experiments.impedance import AXES, ExperimentConfig, _Runner, _segment_rms, _to_numpy, controller_config
+from train.experiments.impedance import (AXES, ExperimentConfig, _Runner, _segment_rms, _third, _to_numpy, _write_result,
+                                         controller_config)
 
 SWITCH_TASKS = ("polishing-switch", "spring-switch")
 SHARED = ("trials", "steps", "ee", "seed", "capacity", "record_every", "chunk", "k_free", "k_max", "slope", "centre",
@@ -88,23 +89,25 @@ class SwitchConfig:
     start_noise: float = 0.005
 
     def __post_init__(self):
+        from dynamics.protocol import check_int, check_real  # here, so that importing this module needs no JAX
+
         if self.task not in SWITCH_TASKS:
             raise ValueError(f"task must be one of {SWITCH_TASKS}, got {self.task!r}")
         object.__setattr__(self, "models", tuple(self.models))
         bad = [m for m in self.models if m not in MODELS]
         if not self.models or bad or len(set(self.models)) != len(self.models):
             raise ValueError(f"models must be distinct names of {MODELS}, got {self.models}")
-        object.__setattr__(self, "laps", tuple(int(c) for c in self.laps))
-        if len(self.laps) < 2 or any(c not in (0, 1) for c in self.laps):
+        object.__setattr__(self, "laps", tuple(check_int("laps", c, 0, 1) for c in self.laps))
+        if len(self.laps) < 2:
             raise ValueError(f"laps must be at least two contexts, each 0 or 1, got {self.laps}")
         for name in ("members", "capacity"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+            object.__setattr__(self, name, check_int(name, getattr(self, name), 1))
         if self.capacity % self.members:
             raise ValueError(f"capacity ({self.capacity}) must be a multiple of members ({self.members}): equal capacity")
-        if len(self.spring_stiffness) != 2 or not all(k > 0 for k in self.spring_stiffness):
+        if len(self.spring_stiffness) != 2:
             raise ValueError(f"spring_stiffness must be two values > 0 N/m, got {self.spring_stiffness}")
+        object.__setattr__(self, "spring_stiffness",
+                           tuple(check_real("spring_stiffness", k, 0.0, low_open=True) for k in self.spring_stiffness))
         self.base()  # ExperimentConfig's checks of the shared fields
         self.bank_config()  # BankConfig's checks of the bank's
 
@@ -227,9 +230,7 @@ def _segment_k(log, axes, part: str) -> float | None:
     if log is None:
         return None
     k = log.stiffness[..., axes]
-    n = k.shape[1]
-    sl = slice(0, max(n // 3, 1)) if part == "first" else slice(n - max(n // 3, 1), n)
-    return float(k[:, sl].mean())
+    return float(k[:, _third(k.shape[1], part)].mean())
 
 
 def format_table(summary: dict[str, Any]) -> str:
@@ -253,16 +254,12 @@ def format_table(summary: dict[str, Any]) -> str:
 
 def save_switch(result: dict[str, Any], out_dir: str | Path, plots: bool = True) -> dict[str, Path]:
     """Write ``impedance_<task>.json`` (config, tables, timing, provenance) and the plot into out_dir."""
-    from train.data import write_json
-    from train.provenance import provenance
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     config: SwitchConfig = result["config"]
     summary = summarise(result)
-    doc = {"format": RESULT_FORMAT, "version": RESULT_VERSION, "provenance": provenance(config.seed),
-           "experiment": config, "rows": summary["rows"], "returns": summary["returns"], "timing_s": result["timing"]}
-    paths = {"json": write_json(out_dir / f"impedance_{config.task}.json", doc)}
+    fields = {"rows": summary["rows"], "returns": summary["returns"], "timing_s": result["timing"]}
+    paths = {"json": _write_result(out_dir, config, RESULT_FORMAT, RESULT_VERSION, fields)}
     if plots:
         paths["plot"] = plot_switch(result, out_dir / f"impedance_{config.task}.png")
     return paths
