@@ -216,16 +216,22 @@ def make_episode_batch(world_step: Callable, planner: Planner, max_steps: int | 
     return batch
 
 
-def _run_timed(planner: Planner, key: tuple, build: Callable, args: tuple) -> tuple[object, float, float]:
+def _run_timed(planner: Planner, key: tuple, build: Callable, args: tuple, log: Callable | None = None,
+               what: str = "the episodes") -> tuple[object, float, float]:
     """Compile `build()` for these argument shapes (once; kept in the compile cache under the planner) and
-    run it; returns (out, compile_s, run_s)."""
+    run it; returns (out, compile_s, run_s). log(text): called before the compile, before the run and after it."""
+    log = log or (lambda text: None)
     sig = key + tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves(args))
     t0 = time.perf_counter()
+    log(f"{what}: compiling ...")
     exe = cached(planner, sig, lambda: build().lower(*args).compile())
     compile_s = time.perf_counter() - t0
+    log(f"{what}: compiled in {compile_s:.1f} s; running ...")
     t0 = time.perf_counter()
     out = jax.block_until_ready(exe(*args))
-    return out, compile_s, time.perf_counter() - t0
+    run_s = time.perf_counter() - t0
+    log(f"{what}: ran in {run_s:.1f} s")
+    return out, compile_s, run_s
 
 
 def check_states(name: str, v: Array, planner: Planner) -> None:
@@ -258,6 +264,7 @@ def run_episodes(
     waypoint_tol: float = 0.3,
     measure_planning: bool = True,
     max_pushes: int | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> EpisodeResult:
     """Run E closed-loop episodes in one compiled call and time them.
 
@@ -267,7 +274,8 @@ def run_episodes(
     params, cost)` run alone); max_steps M (alias max_pushes). params: the planner's traced parameters
     (default the planner's); cost: the task's cost parameters (default the task's; the goal is each episode's).
     uncertainty_fn + path_config: Algorithm-2 mode (see module doc). Starts and goals must lie within the
-    task's position bounds. measure_planning: also time the decisions alone (see `EpisodeResult`).
+    task's position bounds. measure_planning: also time the decisions alone (see `EpisodeResult`). log(text):
+    told where the call is (compiling, running, replaying: a line before and after each), e.g. a logger's info.
     """
     check_planner(planner)
     M = _steps(max_steps, max_pushes)
@@ -289,11 +297,12 @@ def run_episodes(
     fn = make_episode_batch(world_step, planner, M, **kwargs)  # validates the settings with clear errors
     tag = ("episodes", world_step, M, tuple(sorted(kwargs.items(), key=lambda kv: kv[0])))
     out, compile_s, wall_s = _run_timed(planner, tag, lambda: jax.jit(lambda s, g, k, p, c: fn(s, g, k, p, c)),
-                                        (starts, goals, keys, params, cost))
+                                        (starts, goals, keys, params, cost), log, f"{E} episodes")
     plan_s = float("nan")
     if measure_planning:
         _, _, plan_s = _run_timed(planner, tag + ("replay",), lambda: jax.jit(fn),
-                                  (starts, goals, keys, params, cost, out.states))
+                                  (starts, goals, keys, params, cost, out.states), log,
+                                  "their decisions replayed (the planning time)")
     return EpisodeResult(out, compile_time_s=compile_s, wall_time_s=wall_s, planning_time_s=plan_s,
                          planning_time_per_step_s=plan_s / (E * M))
 

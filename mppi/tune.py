@@ -256,3 +256,15 @@ def make_planner(name: str, model: Callable, task, base, **overrides):
         common.update(temperature=base.temperature, adapt=base.adapt, interpolation="cubic",
                       knots=min(KMPPI_KNOTS, base.horizon) if base.horizon >= 2 else None)
     return cls(model, task, cls.Config(**{**common, **overrides}))
+
+
+def planner_for_checks(name: str, task, base, **overrides):
+    """`make_planner(name, model, task, base, **overrides)` with a model that is never called: the planner's
+    configuration checked against the task (sizes, ranges, the noise's length against action_dim) before any
+    model exists, so a command refuses a bad flag before it collects data and fits (`check_space` can take the
+    planner returned; its parameter and cost names do not depend on the model)."""
+
+    def never_called(x, u):
+        raise RuntimeError("planner_for_checks's planner is for checks only: it has no model")
+
+    return make_planner(name, never_called, task, base, **overrides)

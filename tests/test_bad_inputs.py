@@ -478,7 +478,8 @@ def _install_sentinels(monkeypatch, ws: Workspace) -> None:
     (bench / "fake.py").write_text("import sys\n\n\ndef main(argv):\n    raise sys.modules['fmplan_bad_inputs'].WorkStarted\n")
     monkeypatch.setitem(sys.modules, "fmplan_bad_inputs", sys.modules[__name__])
     monkeypatch.setattr("train.commands.bench.benchmarks_dir", lambda: bench)
-    for obj, name in ((sims.push, "collect"), (sims.push, "PushWorld"), (train.emdn, "fit"), (train.gp, "fit_dynamics"),
+    # building a PushWorld is no work (0.02 s): the planner checks build one before the work to check flags on its task
+    for obj, name in ((sims.push, "collect"), (train.emdn, "fit"), (train.gp, "fit_dynamics"),
                       (train.report, "uncertainty_map"), (pe, "run_experiments"), (pe, "lesion_model"), (tl, "h1"),
                       (ie, "run_experiment"), (isw, "run_switch"), (sw, "run_sweep"), (sw, "push_target"),
                       (sw, "impedance_target"), (sw, "launch_local"), (tune, "build_system"), (jax.distributed, "initialize"),

@@ -18,7 +18,7 @@ def test_crossing_pairs_cross_the_hole_centre():
     setup = X.PushSetup(episodes=32)
     starts, goals = X.crossing_pairs(setup, jax.random.key(0))
     assert starts.shape == goals.shape == (32, 3) and starts.dtype == np.float32
-    c = np.array(setup.lesion[:2])
+    c = np.array(setup.lesion.center)
     for s, g in zip(starts[:, :2], goals[:, :2]):
         # distance of the centre from the line s -> g
         d = abs(np.cross(g - s, c - s)) / np.linalg.norm(g - s)

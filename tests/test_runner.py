@@ -185,3 +185,13 @@ def test_bad_input_fails_clearly(planner, episodes):
         run_episodes(world, planner, starts, goals, key, 5, max_pushes=6)
     with pytest.raises(ValueError, match="needs both"):
         run_episodes(world, planner, starts, goals, key, 5, uncertainty_fn=sigma_at)
+
+
+def test_run_episodes_tells_its_log_where_it_is_and_the_log_changes_nothing(planner, episodes, averse):
+    """Issue 31: a long batch of episodes says when it compiles, runs and replays (a line before and after each)."""
+    starts, goals = episodes
+    lines = []
+    res = run_episodes(world, planner, starts, goals, jax.random.key(0), MAX_PUSHES, log=lines.append)
+    assert [line.split(":")[0] for line in lines] == ["3 episodes"] * 3 + ["their decisions replayed (the planning time)"] * 3
+    assert lines[0].endswith("compiling ...") and "compiled in" in lines[1] and "ran in" in lines[2]
+    np.testing.assert_array_equal(np.asarray(res.states), np.asarray(averse.states))

@@ -61,8 +61,21 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         module = importlib.import_module(module_name)
         p = sub.add_parser(name, help=module.HELP, description=module.HELP, parents=[_VERBOSITY])
         module.add_arguments(p)
+        _show_defaults(p)
         p.set_defaults(_run=module.run)
     return parser
+
+
+def _show_defaults(parser: argparse.ArgumentParser) -> None:
+    """Append "(default: X)" to every option's help that does not state its default (`--out`, `--processes`):
+    the value shown is the one argparse uses. Flags, none-defaults and suppressed options are left as they are."""
+    for action in parser._actions:
+        d = action.default
+        if (action.help in (None, argparse.SUPPRESS) or "(default" in action.help or d is None or d is False
+                or d is argparse.SUPPRESS or action.nargs == 0):
+            continue
+        shown = ",".join(map(str, d)) if isinstance(d, (list, tuple)) else d
+        action.help = f"{action.help} (default: {shown})"
 
 
 def main(argv: list[str] | None = None) -> int:

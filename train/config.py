@@ -110,7 +110,11 @@ def _codecs() -> dict[type, _Codec]:
         return f"rect:{r.lo[0]!r},{r.lo[1]!r},{r.hi[0]!r},{r.hi[1]!r}"
 
     def load_region(v):
-        return push.parse_region(v) if isinstance(v, str) else push.region_from_json(v)
+        if isinstance(v, str):
+            return push.parse_region(v)
+        if isinstance(v, (list, tuple)) and len(v) == 3:  # [cx, cy, r]: a lesion as older config files wrote it
+            return push.Circle((_load_float(v[0]), _load_float(v[1])), _load_float(v[2]))
+        return push.region_from_json(v)
 
     def parse_patch(text: str):
         region, sep, friction = text.rpartition("@")
@@ -311,30 +315,44 @@ def _hints(cls) -> dict[str, Any]:
 
 
 def _field_docs(cls) -> dict[str, str]:
-    """Best-effort one-line help per field from the class docstring: its sentences or `;`-separated clauses
-    that start with field names (`name: text`, `a, b: text`, `a/b: text`, `name (unit): text`, `name text`)."""
+    """One help sentence per field from the class docstring: its sentences or `;`-separated clauses that start
+    with field names (`name: text`, `a, b: text`, `a/b: text`, `name (unit): text`, `name text`). A long entry
+    keeps its first sentence (never cut inside one); a unit in parentheses after the name ends the text."""
     import inspect
     import re
 
     names = {f.name for f in dataclasses.fields(cls)}
     doc = " ".join((inspect.getdoc(cls) or "").split())
     doc = re.sub(r"\b(Args|Arguments|Attributes|Fields|Parameters):\s", ". ", doc)
-    entries: list[tuple[list[str], str]] = []
+    entries: list[tuple[list[str], str, str]] = []
     for seg in re.split(r"(?<=[;.])\s+", doc):
         m = re.match(r"((?:\w+(?:, |/))*\w+)(\s*\([^)]*\))?(:\s|\s)", seg)
         heads = re.split(r", |/", m.group(1)) if m else []
         if heads and set(heads) <= names:
-            entries.append((heads, seg[m.end():] if m.group(3).startswith(":") else seg))
+            unit = m.group(2).strip()[1:-1] if m.group(2) and m.group(3).startswith(":") else ""
+            entries.append((heads, seg[m.end():] if m.group(3).startswith(":") else seg, unit))
         elif entries:
-            entries[-1] = (entries[-1][0], f"{entries[-1][1]} {seg}")
+            entries[-1] = (entries[-1][0], f"{entries[-1][1]} {seg}", entries[-1][2])
     out: dict[str, str] = {}
-    for heads, text in entries:
+    for heads, text, unit in entries:
         text = text.strip().rstrip(";.").strip()
         if len(text) > 110:
-            text = text[:107].rsplit(" ", 1)[0] + " ..."
+            text = _first_sentence(text)
+        if unit:
+            text = f"{text} ({unit})"
         for name in heads:
             out.setdefault(name, text)
     return out
+
+
+def _first_sentence(text: str) -> str:
+    """text up to its first ". " or "; " outside parentheses (not after "e.g." / "i.e."), or all of it."""
+    depth = 0
+    for i, ch in enumerate(text):
+        depth += (ch == "(") - (ch == ")")
+        if depth == 0 and ch in ".;" and text[i + 1 : i + 2] == " " and not text[max(0, i - 3) : i + 1] in ("e.g.", "i.e."):
+            return text[:i]
+    return text
 
 
 def _is_nested(tp, value) -> bool:
@@ -374,6 +392,7 @@ def _walk(default, prefix: str, skip: Sequence[str], codecs) -> tuple[dict[str, 
             if repeat or metavar not in ("TEXT", "TEXT|none"):
                 raise TypeError(f"{type(default).__name__}.{f.name}: a path field is a str or str | None, got {tp}")
             parse, metavar = _path_text(parse), "FILE" + metavar[len("TEXT"):]
+        metavar = f.metadata.get("metavar", metavar)  # how the text reads (a lesion: circle:cx,cy,r|rect:...)
         leaves[path] = (_Leaf(path, _parse_with_none(parse, tp, repeat), load, metavar, repeat, tp is bool,
                               help_text, is_path), value)
     return leaves, tables

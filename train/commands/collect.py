@@ -16,7 +16,7 @@ class CollectRun:
     n: int = field(default=2500, metadata={"help": "number of pushes (2500, as the thesis), >= 1; one that the "
                                                    "machine's memory cannot simulate at once is refused"})
     lesion: tuple[str, ...] = field(default=(), metadata={
-        "help": "region left out of the data: circle:cx,cy,r or rect:x0,y0,x1,y1"})
+        "help": "region left out of the data (m), as every lesion", "metavar": "circle:cx,cy,r|rect:x0,y0,x1,y1"})
     seed: int = 0
 
     def __post_init__(self):

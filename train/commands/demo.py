@@ -9,7 +9,7 @@ def add_arguments(p) -> None:
     from train.demo import config_schema
 
     config_schema().add_arguments(p)  # --quick: small sizes (about 2 minutes on 2 cores); --seed
-    p.add_argument("--out", default="fmplan-report", help="report folder (default fmplan-report/)")
+    p.add_argument("--out", default="fmplan-report", help="report folder")
     p.add_argument("--force", action="store_true", help="replace the report folder if it exists")
 
 

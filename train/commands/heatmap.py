@@ -20,7 +20,7 @@ class HeatmapRun:
     grid: int = field(default=50, metadata={"help": "cells per table side, >= 1 (a grid whose map would need more "
                                                     "than half the machine's memory is refused)"})
     lesion: tuple[str, ...] = field(default=(), metadata={
-        "help": "lesion to outline: circle:cx,cy,r or rect:x0,y0,x1,y1 (none given: those of the data)"})
+        "help": "lesion to outline (m; none given: those of the data)", "metavar": "circle:cx,cy,r|rect:x0,y0,x1,y1"})
 
     def __post_init__(self):
         from dynamics.protocol import check_int
@@ -44,7 +44,7 @@ def schema():
 
 def add_arguments(p) -> None:
     schema().add_arguments(p)
-    p.add_argument("--out", default="map.png", help="image to write (default map.png)")
+    p.add_argument("--out", default="map.png", help="image to write")
     add_force_flag(p, "--out and its .config.toml beside it")
 
 

@@ -35,7 +35,7 @@ def schema():
 def add_arguments(p) -> None:
     schema().add_arguments(p)
     p.add_argument("--no-plots", action="store_true", help="write the JSON only")
-    p.add_argument("--out", default="impedance_out", help="output folder (default impedance_out)")
+    p.add_argument("--out", default="impedance_out", help="output folder")
     add_force_flag(p, "the files it writes in --out")
 
 

@@ -34,13 +34,14 @@ def schema():
              title="planner (mppi.MPPIConfig; defaults: the tuned preset's, --preset thesis changes them; H2 plans "
                    "with sigma_at=input, H3 with its early stop: patience 2, tol 0.01, atol 0.1, iterations 10; "
                    "with --reality contact patience 3, the thesis preset's)"),
-    ], choices={"experiment": EXPERIMENT_CHOICES, "preset": PUSH_PRESETS, "planner.sigma_at": ("predicted", "input"),
-                "reality": REALITIES})
+    ], aliases={"--hole": "world.holes", "--slippery": "world.regions", "--friction": "world.friction"},  # collect's
+        choices={"experiment": EXPERIMENT_CHOICES, "preset": PUSH_PRESETS, "planner.sigma_at": ("predicted", "input"),
+                 "reality": REALITIES})
 
 
 def add_arguments(p) -> None:
     schema().add_arguments(p)
-    p.add_argument("--out", default="push_out", help="output folder (default push_out)")
+    p.add_argument("--out", default="push_out", help="output folder")
     add_force_flag(p, "the files it writes in --out")
 
 
@@ -87,6 +88,10 @@ def run(args) -> int:
 
     opts, setup = configure(args)
     names = ["h1", "h2", "h3"] if args.experiment == "all" else [args.experiment]
+    from mppi.tune import planner_for_checks
+    from train.experiments.push_scenario import h1_world
+
+    planner_for_checks("mppi", setup.task(h1_world(setup)), setup.planner())  # before the data are collected
     check_output_dir(args.out, args.force, files=(*output_files(names, setup.reality), "config.toml"))
 
     from train import logs

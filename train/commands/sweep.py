@@ -24,12 +24,13 @@ class SweepConfig:
     planner: str = field(default="mppi", metadata={"help": "push: the planner (mppi, kmppi, cem, icem, ps, smppi; "
                                                            "as fmplan tune's --planner)"})
     param: tuple[str, ...] = field(default=(), metadata={
-        "help": "name=lo:hi:n, name=v1,v2,... (grid = Cartesian product). push: gamma, q_scale, r_scale and the "
-                "planner's traced params (mppi: temperature|lambda, adapt|delta, noise|noise_std; cem: noise_std, "
-                "smoothing, elite_fraction; icem: those and beta; smppi: temperature, noise_std, smoothness; ...); "
-                "impedance: k_free, k_max, slope, centre, novelty"})
+        "help": "name=lo:hi:n or name=v1,v2 (grid = Cartesian product). push: gamma, q_scale, r_scale and the "
+                "planner's traced params (mppi, kmppi: temperature|lambda, adapt|delta, noise|noise_std; cem: "
+                "noise_std, smoothing, elite_fraction; icem: those and beta; smppi: temperature|lambda, noise_std, "
+                "smoothness; ps: noise_std); impedance: k_free, k_max, slope, centre, novelty"})
     shape: tuple[str, ...] = field(default=(), metadata={
-        "help": "shape parameter, one compilation per value: push samples=..., horizon=...; impedance capacity=..."})
+        "help": "shape parameter name=v1,v2, one compilation per value: push samples or horizon; impedance "
+                "capacity"})
     random: int | None = field(default=None, metadata={"help": "N uniform draws instead of the grid"})
     episodes: int = field(default=64, metadata={"help": "push: episodes per configuration"})
     trials: int = field(default=16, metadata={"help": "impedance: trials per configuration"})
@@ -38,6 +39,12 @@ class SweepConfig:
                                                                "experiment's)"})
     metric: str | None = field(default=None, metadata={"help": "metric to plot (none: success_rate / rms_mean)"})
     quick: bool = field(default=False, metadata={"help": "small experiment sizes"})
+    model: str | None = field(default=None, metadata={
+        "help": "push: a model checkpoint (fmplan train: E-MDN or GP of the push pose) instead of collecting and "
+                "fitting 2500 pushes", "path": True})
+    data: str | None = field(default=None, metadata={
+        "help": "push: a data set (fmplan collect): the E-MDN is fitted to it instead of 2500 collected pushes "
+                "(with --model: not refitted)", "path": True})
     seed: int = 0
 
 
@@ -56,7 +63,7 @@ def add_arguments(p) -> None:
     p.add_argument("--out", default="sweep-out", help="folder for sweep.csv, sweep.json, sweep.png")
     add_force_flag(p, "the files it writes in --out")
     g = p.add_argument_group("processes", "one sweep over several processes (train/sweep.py: jax.distributed)")
-    g.add_argument("--processes", type=int, default=1, help="start this many processes on this host (CPU: one "
+    g.add_argument("--processes", type=int, default=1, metavar="N", help="start this many processes on this host (CPU: one "
                    "device each, gloo collectives) and shard the configurations over all of them")
     g.add_argument("--coordinator", default=None, help="host:port of process 0, for a run over several hosts "
                    "(each host: the same command with --num-processes and its --process-id)")
@@ -138,6 +145,8 @@ def run(args) -> int:
 
 
 def _run(args, writes: bool = True) -> int:
+    import itertools
+
     from train.sweep import (IMPEDANCE_METRICS, IMPEDANCE_PARAMS, IMPEDANCE_SHAPES, PUSH_METRICS, PUSH_SHAPES,
                              check_table, check_values, grid_table, impedance_defaults, impedance_target, parse_param,
                              push_params, push_setup, push_target, random_table, rows, run_sweep, write_outputs)
@@ -146,6 +155,8 @@ def _run(args, writes: bool = True) -> int:
         raise ValueError(f"give what to sweep: fmplan sweep {{{','.join(TARGETS)}}} (or target in --config), "
                          f"got {args.target!r}")
     push = args.target == "push"
+    if not push and (args.model or args.data):
+        raise ValueError("--model / --data are the push sweep's; the impedance sweep learns online")
     if not push and args.planner != "mppi":
         raise ValueError(f"--planner is the push sweep's; the impedance sweep has no planner, got {args.planner!r}")
     known, shape_names = (push_params(args.planner), PUSH_SHAPES) if push else (IMPEDANCE_PARAMS, IMPEDANCE_SHAPES)
@@ -180,18 +191,28 @@ def _run(args, writes: bool = True) -> int:
         check_table(table, "impedance", defaults, k_bounds)
         if args.steps is not None and args.steps < 1:
             raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    if push:  # the planner of every shape, before the model is fitted (issue 31: samples=1 was refused after 34 s)
+        from mppi.tune import planner_for_checks
+        from train.experiments.push_scenario import h1_world
+
+        setup = push_setup(args.episodes, args.quick, args.seed)
+        for shape_values in itertools.product(*(s.values for s in shapes)):
+            planner_for_checks(args.planner, setup.task(h1_world(setup)),
+                          setup.planner(**{s.name: int(v) for s, v in zip(shapes, shape_values)}))
     from train.data import check_output_dir
 
     check_output_dir(args.out, args.force, files=("sweep.csv", "sweep.json", "sweep.png", "config.toml"))
     metric = args.metric or ("success_rate" if push else "rms_mean")
-
-    import itertools
 
     from train.config import build, config_path, write_config
     from train.logs import progress
 
     config = build(SweepConfig(), args.config_values)
     all_rows, timings, model = [], [], None
+    if push and (args.model or args.data):
+        from train.experiments.push_scenario import given_model
+
+        model = given_model(push_setup(args.episodes, args.quick, args.seed), args.model, args.data)
     shape_grid = list(itertools.product(*(s.values for s in shapes))) or [()]
     for shape_values in progress(shape_grid, desc="sweep shapes", unit="shape"):
         shape = {s.name: int(v) for s, v in zip(shapes, shape_values)}
@@ -210,7 +231,8 @@ def _run(args, writes: bool = True) -> int:
         all_rows += [{**shape, **r} for r in rows(table, metrics)]
         _log.info("%s: %d configurations in %.1f s (+ %.1f s compile) on %d device(s)", shape or "sweep",
                   timing["configs"], timing["run_s"], timing["compile_s"], timing["devices"])
-    meta = {**target.meta, "params": [s.name for s in specs], "shapes": [s.name for s in shapes],
+    meta = {**target.meta, "model_file": args.model, "data_file": args.data, "params": [s.name for s in specs],
+            "shapes": [s.name for s in shapes],
             "timings": timings, "random": args.random, "seed": args.seed}
     if not writes:  # another process of a multi-process run: process 0 writes the outputs
         return 0

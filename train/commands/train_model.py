@@ -112,7 +112,7 @@ def schema():
 
 def add_arguments(p) -> None:
     schema().add_arguments(p)
-    p.add_argument("--out", default="model.ckpt", help="checkpoint to write (default model.ckpt)")
+    p.add_argument("--out", default="model.ckpt", help="checkpoint to write")
     add_force_flag(p, "--out and its .config.toml beside it")
 
 

@@ -34,6 +34,12 @@ class TuneConfig:
     population: int = field(default=8, metadata={"help": "cmaes: parameter sets per generation"})
     episodes: int = field(default=32, metadata={"help": "tuning episodes per parameter set"})
     held_out: int = field(default=64, metadata={"help": "held-out episodes for the final score (other pairs and keys)"})
+    model: str | None = field(default=None, metadata={
+        "help": "push: a model checkpoint (fmplan train: E-MDN or GP of the push pose) instead of collecting and "
+                "fitting 2500 pushes; needs --data (its pushes bound the score)", "path": True})
+    data: str | None = field(default=None, metadata={
+        "help": "push: a data set (fmplan collect): the E-MDN is fitted to it instead of 2500 collected pushes",
+        "path": True})
     seed: int = 0
 
 
@@ -68,18 +74,21 @@ class System(NamedTuple):
     meta: dict
 
 
-def push_system(episodes: int = 64, held_out: int = 64, seed: int = 0, quick: bool = False) -> System:
+def push_system(episodes: int = 64, held_out: int = 64, seed: int = 0, quick: bool = False, model=None) -> System:
     """H1 on the push world: the experiments' lesioned push E-MDN (`train.experiments.push_scenario`), the
     tuned preset's task (γ = 200) and shapes, pairs across the hole. Lower bound: ceil((‖goal − start‖ −
     pos_tol) / the longest single push in the model's 2500 training pushes). quick: 300 pushes, 20 epochs
-    (a smoke test, not the experiment's model)."""
+    (a smoke test, not the experiment's model). model: a `push_scenario.LesionModel` with its `dataset`
+    (`push_scenario.given_model`) instead of collecting and fitting."""
     import jax
     import numpy as np
 
     from train.experiments import push_scenario as ps
 
     setup = ps.PushSetup(episodes=episodes, seed=seed, progress=False, **(QUICK if quick else {}))
-    model = ps.lesion_model(setup)
+    if model is not None and model.dataset is None:
+        raise ValueError("the push system's score needs the model's pushes: give the data set too")
+    model = ps.lesion_model(setup) if model is None else model
     world = ps.h1_world(setup)
     key = jax.random.key(seed)
     starts, goals = ps.crossing_pairs(setup, jax.random.fold_in(key, 2))
@@ -92,7 +101,7 @@ def push_system(episodes: int = 64, held_out: int = 64, seed: int = 0, quick: bo
         return np.maximum(0.0, np.ceil((d - setup.pos_tol) / longest))
 
     meta = {"system": "push", "max_steps": setup.max_pushes, "longest_push_m": longest, "pos_tol": setup.pos_tol,
-            "n_data": setup.n_data, "gamma": float(setup.task(world).gamma), "preset": setup.preset}
+            "n_data": int(ds.x.shape[0]), "gamma": float(setup.task(world).gamma), "preset": setup.preset}
     return System(world.step, model.forward(), setup.task(world), setup.planner(), starts, goals, hs, hg,
                   setup.max_pushes, lower_bound, meta)
 
@@ -130,11 +139,15 @@ def two_link_system(episodes: int = 64, held_out: int = 64, seed: int = 0, quick
                   lower_bound, meta)
 
 
-def build_system(name: str, episodes: int, held_out: int, seed: int, quick: bool = False) -> System:
-    """`push_system` or `two_link_system` by name."""
+def build_system(name: str, episodes: int, held_out: int, seed: int, quick: bool = False, model=None) -> System:
+    """`push_system` or `two_link_system` by name (model: push only, as `push_system` takes it)."""
     if name not in SYSTEMS:
         raise ValueError(f"system must be one of {SYSTEMS}, got {name!r}")
-    return (push_system if name == "push" else two_link_system)(episodes, held_out, seed, quick)
+    if name == "push":
+        return push_system(episodes, held_out, seed, quick, model=model)
+    if model is not None:
+        raise ValueError("a given model is for the push system; two-link fits its own")
+    return two_link_system(episodes, held_out, seed, quick)
 
 
 def parse_space(specs, planner: str) -> dict:
@@ -180,6 +193,11 @@ def run(args) -> int:
     if cfg.population < 4:
         raise ValueError(f"--population must be >= 4, got {cfg.population}")
     space = parse_space(cfg.param, cfg.planner)
+    if (cfg.model or cfg.data) and cfg.system != "push":
+        raise ValueError(f"--model / --data are for --system push (two-link fits its own model), got {cfg.system!r}")
+    if cfg.model and not cfg.data:
+        raise ValueError("--model needs --data too: the held-out score's lower bound is the longest of its pushes")
+    check_space_early(cfg.system, cfg.planner, space)
     check_output_dir(args.out, args.force, files=("tune.json", "config.toml"))
 
     import jax
@@ -188,7 +206,12 @@ def run(args) -> int:
     from train.provenance import provenance
     from train.sweep import run_sweep
 
-    system = build_system(cfg.system, cfg.episodes, cfg.held_out, cfg.seed)
+    given = None
+    if cfg.model or cfg.data:
+        from train.experiments.push_scenario import PushSetup, given_model
+
+        given = given_model(PushSetup(seed=cfg.seed, progress=False), cfg.model, cfg.data)
+    system = build_system(cfg.system, cfg.episodes, cfg.held_out, cfg.seed, model=given)
     planner = make_planner(cfg.planner, system.model, system.task, system.base)
     key = jax.random.key(cfg.seed)
     objective = episodes_objective(system.world_step, planner, system.starts, system.goals, jax.random.fold_in(key, 3),
@@ -213,6 +236,25 @@ def run(args) -> int:
           f"hazard {d['failure_rate']:.1%}")
     print(f"  -> {args.out}/tune.json")
     return 0
+
+
+def check_space_early(system: str, planner: str, space: dict) -> None:
+    """`mppi.tune.check_space` before the system's data are collected and its model fitted (issue 31: a bad
+    --param was refused after 25-33 s), on the planner of the system's task and preset shapes
+    (`mppi.tune.planner_for_checks`: the names and ranges do not depend on the model)."""
+    from mppi.tune import check_space, planner_for_checks
+
+    if system == "push":
+        from train.experiments import push_scenario as ps
+
+        setup = ps.PushSetup(progress=False)
+        task, base = setup.task(ps.h1_world(setup)), setup.planner()
+    else:
+        from train.experiments.two_link import TwoLinkSetup
+        from train.tasks import two_link_task
+
+        task, base = two_link_task(gamma=1.0), TwoLinkSetup().planner  # γ's value: the fitted model's, later
+    check_space(planner_for_checks(planner, task, base), space)
 
 
 def _defaults(planner, names) -> dict:

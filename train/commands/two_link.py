@@ -29,7 +29,7 @@ def schema():
 
 def add_arguments(p) -> None:
     schema().add_arguments(p)
-    p.add_argument("--out", default="two_link_out", help="output folder (default two_link_out)")
+    p.add_argument("--out", default="two_link_out", help="output folder")
     add_force_flag(p, "the files it writes in --out")
 
 

@@ -8,15 +8,16 @@ the worlds, the pairs, the lesioned E-MDN (`lesion_model`), the GP, the push tas
 
 from __future__ import annotations
 
+import logging
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 import numpy as np
 
 from dynamics.protocol import INT32_MAX, check_seed
-from sims.push import Circle, PushConfig, PushWorld, check_collectable
+from sims.push import Circle, PushConfig, PushWorld, check_collectable, parse_region
 from train.gp import MIN_POINTS
 from train.tasks import PUSH_PRESETS, planner_config, push_task
 
@@ -27,29 +28,32 @@ REALITIES = ("simplified", "contact")  # H2's reality: sims.push.PushWorld or si
 class PushSetup:
     """Sizes and scenario of the push experiments (SI units: m, rad).
 
-    episodes: start/goal pairs per setting; max_pushes per episode; pos_tol: success radius (heading not
-    tested). lesion (cx, cy, r): the disc left out of the training data; hole_radius: the hole at its
-    centre (H1/H3). pair_radius: H1/H3 starts and goals lie on this circle round the lesion, opposite
-    each other. n_data: training pushes; fit_epochs: E-MDN epoch cap; gp_points/gp_steps: the GP's
-    subsample and optimiser steps. h2_friction: reality's table friction in H2 (the physics model keeps
-    `PushConfig().friction`); h2_min_distance: H2 start–goal distance at least this; h2_episodes: H2's
-    pairs (fewer: the physics model simulates ~130 MJX steps per prediction); h3_latency_episodes: H3
-    episodes also timed one at a time (0: skip). reality: H2's reality, "simplified" (`sims.push.PushWorld`
-    with `h2_friction`) or "contact" (`sims.push_contact.PushContactWorld`: a pusher body and MuJoCo contacts,
-    table friction `sims.push_contact.CONTACT_FRICTION`; its physics models are then the simplified world with
-    the default friction and with its friction fitted to reality's mean travel); "contact" also moves H3 there
-    (`train.experiments.push.h3_contact`: H2's models and pairs). preset/gamma:
-    planner preset and its γ (None: the preset's). waypoints/waypoint_tol: Algorithm 2's path;
-    path_margin (m): the σ map that Algorithm 2 optimises over is blurred by a Gaussian of this std, the
-    follower's tracking error (a push moves the box 0.16-1 m), so the path keeps off the lesion's edge.
-    seed: everything random derives from it. progress: progress bars. world: the push world's config
+    episodes: start/goal pairs per setting; max_pushes: pushes per episode at most; pos_tol (m): success radius, heading not
+    tested. lesion: the disc left out of the training data, circle:cx,cy,r in m as every lesion (a
+    `sims.push.Circle`; a tuple (cx, cy, r) is taken too). hole_radius (m): the hole at its centre (H1/H3).
+    pair_radius (m): H1/H3 starts and goals lie on this circle round the lesion, opposite each other. n_data:
+    training pushes; fit_epochs: E-MDN epoch cap; gp_points: the GP's training subsample; gp_steps: the GP's
+    optimiser steps.
+    h2_friction: reality's table friction in H2 (the physics model keeps `PushConfig().friction`);
+    h2_min_distance (m): H2 start–goal distance at least this; h2_episodes: H2's pairs (fewer: the physics
+    model simulates ~130 MJX steps per prediction); h3_latency_episodes: H3 episodes also timed one at a time
+    (0: skip). reality: H2's reality, "simplified" (`sims.push.PushWorld` with `h2_friction`) or "contact"
+    (`sims.push_contact.PushContactWorld`: a pusher body and MuJoCo contacts, table friction
+    `sims.push_contact.CONTACT_FRICTION`; its physics models are then the simplified world with the default
+    friction and with its friction fitted to reality's mean travel); "contact" also moves H3 there
+    (`train.experiments.push.h3_contact`: H2's models and pairs). preset: the planner preset; gamma: the planner's γ
+    (None: the preset's). waypoints: Algorithm 2's path points; waypoint_tol (m): the distance at which the
+    follower moves on to the next waypoint. path_margin (m): the σ map that Algorithm 2 optimises over is
+    blurred by a Gaussian of this std, the follower's tracking error (a push moves the box 0.16-1 m), so the
+    path keeps off the lesion's edge. seed: everything random derives from it. progress: progress bars. world:
+    the push world's config
     (its table holds every position; H1's holes and H2's friction are set on copies of it).
     """
 
     episodes: int = 64
     max_pushes: int = 40
     pos_tol: float = 0.3
-    lesion: tuple[float, float, float] = (5.0, 5.0, 1.5)
+    lesion: Circle = field(default=Circle((5.0, 5.0), 1.5), metadata={"metavar": "circle:cx,cy,r"})
     hole_radius: float = 1.0
     pair_radius: float = 3.2
     n_data: int = 2500
@@ -88,8 +92,16 @@ class PushSetup:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        cx, cy, r = (float(v) for v in self.lesion)
-        object.__setattr__(self, "lesion", (cx, cy, r))
+        lesion = self.lesion
+        if isinstance(lesion, str):
+            lesion = parse_region(lesion)
+        elif isinstance(lesion, (tuple, list)) and len(lesion) == 3:
+            lesion = Circle((float(lesion[0]), float(lesion[1])), float(lesion[2]))
+        if not isinstance(lesion, Circle):
+            raise ValueError(f"lesion must be a disc, circle:cx,cy,r (H1's pairs sit on a circle round it), got "
+                             f"{self.lesion!r}")
+        object.__setattr__(self, "lesion", lesion)
+        (cx, cy), r = lesion.center, lesion.radius
         if not self.hole_radius < r:
             raise ValueError(f"hole_radius ({self.hole_radius}) must be smaller than the lesion's radius ({r})")
         w, d = self.world.table_size
@@ -131,13 +143,12 @@ class PushSetup:
 # ----------------------------------------------------------------------------------------------- parts
 def lesion_region(setup: PushSetup):
     """The disc left out of the training data."""
-    cx, cy, r = setup.lesion
-    return Circle((cx, cy), r)
+    return setup.lesion
 
 
 def h1_world(setup: PushSetup):
     """Reality of H1/H3: the setup's push world with a hole at the lesion's centre."""
-    cx, cy, _ = setup.lesion
+    cx, cy = setup.lesion.center
     return PushWorld(replace(setup.world, holes=(Circle((cx, cy), setup.hole_radius),)))
 
 
@@ -147,7 +158,7 @@ def crossing_pairs(setup: PushSetup, key) -> tuple[np.ndarray, np.ndarray]:
     -> starts, goals (E, 3) float32."""
     rng = np.random.default_rng(np.asarray(_key_data(key)).astype(np.uint32))
     E = setup.episodes
-    cx, cy, _ = setup.lesion
+    cx, cy = setup.lesion.center
     phi = rng.uniform(0.0, 2 * np.pi, E)
     r = setup.pair_radius
     starts = np.stack([cx + r * np.cos(phi), cy + r * np.sin(phi), rng.uniform(-np.pi, np.pi, E)], -1)
@@ -347,7 +358,7 @@ def run_batch(world, planner, setup: PushSetup, starts, goals, key, cost=None, u
 
     from mppi.runner import run_episodes
 
-    kw = dict(measure_planning=measure_planning, cost=cost)
+    kw = dict(measure_planning=measure_planning, cost=cost, log=logging.getLogger("train.experiments").info)
     if uncertainty_fn is not None:
         kw.update(uncertainty_fn=uncertainty_fn, path_config=path_config(setup), waypoint_tol=setup.waypoint_tol)
     return run_episodes(world.step, planner, jnp.asarray(starts), jnp.asarray(goals), key, setup.max_pushes, **kw)
@@ -365,6 +376,42 @@ class LesionModel:
 
     def forward(self):
         return self.model.bind(self.params)
+
+
+def given_model(setup: PushSetup, model_path=None, data_path=None, key=None) -> LesionModel:
+    """The H1 model from files instead of `lesion_model`'s collection and fit (`fmplan sweep` / `tune --model
+    --data`): the checkpoint `model_path` (`fmplan train`: an E-MDN or GP of the push pose, 3 states and 1
+    action), or, without one, `push_emdn` fitted here to the data set `data_path` (`fmplan collect`) as
+    `lesion_model` fits it. The data, when given, are the model's `dataset` (fit_s 0 and epochs -1 for a
+    loaded checkpoint). Files are read and checked before any work; ValueError names what is wrong."""
+    import jax
+
+    from train.data import load_dataset
+    from train.logs import stage
+
+    if model_path is None and data_path is None:
+        raise ValueError("give a model checkpoint, a data set or both")
+    ds = None
+    if data_path is not None:
+        ds, _ = load_dataset(data_path)
+        if (ds.x.shape[1], ds.u.shape[1]) != (3, 1):
+            raise ValueError(f"{data_path}: push data have 3 states (x, y, θ) and 1 action; this data set has "
+                             f"{ds.x.shape[1]} and {ds.u.shape[1]}")
+    if model_path is not None:
+        from train.checkpoint import load_model
+
+        model, params = load_model(model_path)
+        if (model.state_dim, model.action_dim) != (3, 1):
+            raise ValueError(f"{model_path}: a push model has 3 states (x, y, θ) and 1 action; this checkpoint's "
+                             f"has {model.state_dim} and {model.action_dim}")
+        return LesionModel(model, params, 0.0, -1, ds)
+    key = jax.random.key(setup.seed) if key is None else key
+    t0 = time.perf_counter()
+    with stage(f"fit the E-MDN to {data_path} ({ds.x.shape[0]} pushes, {setup.fit_epochs} epochs at most)",
+               "train.experiments") as info:
+        model, params, hist = train_emdn(ds, setup, jax.random.fold_in(key, 1))
+        info["epochs"] = hist.get("epochs")
+    return LesionModel(model, params, time.perf_counter() - t0, int(hist.get("epochs", -1)), ds)
 
 
 def lesion_model(setup: PushSetup, key=None) -> LesionModel:

@@ -16,6 +16,7 @@ the comments at the numbers. `fmplan two-link` runs it.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -367,14 +368,19 @@ def fit_model(setup: TwoLinkSetup, key, progress: bool = False):
     from dynamics.emdn import EMDN, LEGACY
     from train.emdn import fit
 
+    from train.logs import stage
+
     world = two_link.two_link_world()
     k_data, k_fit = jax.random.split(key)
-    data = collect_data(setup, k_data, world)
+    with stage(f"collect {setup.n_data} random arm transitions outside the lesion", "train.experiments"):
+        data = collect_data(setup, k_data, world)
     kw = dict(LEGACY) if setup.prior_dims is None else {**LEGACY, "prior_dims": setup.prior_dims}
     if setup.encoding == "arm":
         kw["encoding"] = ArmEncoding.fitted(data, **ACCURATE_ENCODING)
     model = EMDN(world.state_dim, world.action_dim, **kw)
-    params, history = fit(model, data, k_fit, setup.fit_config(progress))
+    with stage(f"fit the arm's E-MDN ({setup.fit_epochs} epochs at most)", "train.experiments") as info:
+        params, history = fit(model, data, k_fit, setup.fit_config(progress))
+        info["epochs"] = history.get("epochs")
     return world, data, model, params, history
 
 
@@ -437,7 +443,8 @@ def run_arm(setup: TwoLinkSetup, world, model_fn, starts, goals, key, gamma: flo
     task = two_link_task(gamma=float(gamma))
     planner = MPPI(model_fn, task, setup.planner) if planner is None else planner
     cost = planner.task.default_params()._replace(gamma=jnp.asarray(gamma, jnp.float32))
-    return run_episodes(world.step, planner, starts, goals, key, setup.max_steps, cost=cost, measure_planning=False)
+    return run_episodes(world.step, planner, starts, goals, key, setup.max_steps, cost=cost, measure_planning=False,
+                        log=logging.getLogger("train.experiments").info)
 
 
 def _stats(label: str, gamma: float, res) -> dict:
@@ -458,23 +465,27 @@ def h1(setup: TwoLinkSetup = TwoLinkSetup(), out: str | Path | None = None, key=
     "lesion_contrast" (`lesion_contrast`), "one_step" (`one_step_error`), "wall_s". Given `out`, also
     writes `out/two_link_h1.json`.
     """
+    from train.logs import bars_enabled, stage
+
     t0 = time.perf_counter()
     key = jax.random.key(setup.seed) if key is None else key
     k_model, k_pairs, k_ep, k_eval = (jax.random.fold_in(key, i) for i in range(4))
-    world, data, model, params, history = fit_model(setup, k_model)
+    world, data, model, params, history = fit_model(setup, k_model, progress=bars_enabled("train.experiments"))
     f = model.bind(params)
     gamma, contrast = resolve_gamma(setup, f, k_eval)
     starts, goals = crossing_pairs(setup, k_pairs)
     task = two_link_task(gamma=gamma)
     planner = MPPI(f, task, setup.planner)  # both arms: one compiled batch, γ is traced
-    arms = {"averse": _stats(f"MPPI on the E-MDN, γ = {gamma:.4g}", gamma,
-                             run_arm(setup, world, f, starts, goals, k_ep, gamma, planner)),
-            "no_uncertainty_cost": _stats("MPPI on the E-MDN, γ = 0", 0.0,
-                                          run_arm(setup, world, f, starts, goals, k_ep, 0.0, planner))}
+    runs = [("averse", f"MPPI on the E-MDN, γ = {gamma:.4g}", gamma, f, planner),
+            ("no_uncertainty_cost", "MPPI on the E-MDN, γ = 0", 0.0, f, planner)]
     if setup.physics_arm:
-        arms["physics_no_uncertainty_cost"] = _stats(
-            "MPPI on the true physics, γ = 0", 0.0,
-            run_arm(setup, world, world.forward_model(), starts, goals, k_ep, 0.0))
+        runs.append(("physics_no_uncertainty_cost", "MPPI on the true physics, γ = 0", 0.0, world.forward_model(),
+                     None))
+    arms = {}
+    for name, label, g, model_fn, plan in runs:
+        with stage(f"{label}: {setup.episodes} episodes of {setup.max_steps} steps at most", "train.experiments") as info:
+            arms[name] = _stats(label, g, run_arm(setup, world, model_fn, starts, goals, k_ep, g, plan))
+            info["success"] = f"{arms[name]['success_rate']:.0%}"
     from train.provenance import provenance
 
     result = {
