@@ -5,7 +5,7 @@ T steps and P iterations, so the same K·R·(T + 1)·P model calls per decision 
 knobs are the planners' defaults (CEM: 1/8 elites, α = 0; iCEM: β = 2, 30 % of the elites kept; SMPPI:
 λ = the preset's, no smoothness cost; KMPPI: MPPI's update on 4 natural-cubic knots, λ₀ and δ the preset's). Per planner, over the same episodes (pairs across the hole or
 hazard, the same keys): success, hazard (failure) and time-out rates with 95 % Wilson intervals
-(`train.stats`), steps to goal over the successes against a lower bound (`train.commands.tune`'s
+(`train.stats`), steps to goal over the successes against a lower bound (`train.experiments.systems`'s
 systems: push — straight line less the tolerance over the longest single push of the data; arm — tip
 distance less the tolerance over the longest one-step tip travel of the data), and planning ms per
 decision (`mppi.runner.run_episodes`' replay timing). Extra arms: MPPI at 4× K on the push task (does
@@ -116,7 +116,7 @@ def main(argv=None) -> int:
 
     import jax
 
-    from train.commands.tune import build_system
+    from train.experiments.systems import build_system
 
     E = args.episodes or (4 if args.quick else 64)
     payload = {"seed": args.seed, "episodes": E, "quick": args.quick, "systems": {}}

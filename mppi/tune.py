@@ -223,6 +223,16 @@ def tune(objective: Callable, space: Mapping[str, tuple[float, float]], key, *, 
 KMPPI_KNOTS = 4  # make_planner's "kmppi": this many knots (at most T), natural-cubic, unless overridden
 
 
+DEFAULT_SPACE = {  # planner -> {name: (lo, hi)}: what `fmplan tune` searches when no --param is given
+    "mppi": {"noise_std": (0.05, 1.0), "temperature": (0.1, 10.0)},
+    "kmppi": {"noise_std": (0.05, 1.0), "temperature": (0.1, 10.0)},
+    "cem": {"noise_std": (0.05, 1.0), "smoothing": (0.0, 0.9)},
+    "icem": {"noise_std": (0.05, 1.0), "beta": (0.0, 4.0)},
+    "ps": {"noise_std": (0.05, 1.0)},
+    "smppi": {"noise_std": (0.05, 1.0), "temperature": (0.1, 10.0)},
+}
+
+
 def planner_classes() -> dict:
     """{name: planner class} of the family (the CLI's --planner): mppi, kmppi, cem, icem, ps (predictive sampling), smppi."""
     from mppi.cem import CEM
@@ -268,3 +278,15 @@ def planner_for_checks(name: str, task, base, **overrides):
         raise RuntimeError("planner_for_checks's planner is for checks only: it has no model")
 
     return make_planner(name, never_called, task, base, **overrides)
+
+
+def default_values(planner, names) -> dict:
+    """{name: the planner's (or its task's cost) default value} of the tunable `names` (the first entry of a
+    vector field): the point a search's result is compared with."""
+    p, c = planner.default_params(), planner.default_cost()
+    out = {}
+    for n in names:
+        tree = p if n in p._fields else (c if n in getattr(c, "_fields", ()) else None)
+        if tree is not None:
+            out[n] = float(np.ravel(np.asarray(getattr(tree, n)))[0])
+    return out

@@ -458,7 +458,7 @@ def _install_sentinels(monkeypatch, ws: Workspace) -> None:
     import jax
 
     import sims.push
-    import train.commands.tune as tune
+    import train.experiments.systems as systems
     import train.commands.view as view
     import train.emdn
     import train.experiments.impedance as ie
@@ -482,7 +482,7 @@ def _install_sentinels(monkeypatch, ws: Workspace) -> None:
     for obj, name in ((sims.push, "collect"), (train.emdn, "fit"), (train.gp, "fit_dynamics"),
                       (train.report, "uncertainty_map"), (pe, "run_experiments"), (pe, "lesion_model"), (tl, "h1"),
                       (ie, "run_experiment"), (isw, "run_switch"), (sw, "run_sweep"), (sw, "push_target"),
-                      (sw, "impedance_target"), (sw, "launch_local"), (tune, "build_system"), (jax.distributed, "initialize"),
+                      (sw, "impedance_target"), (sw, "launch_local"), (systems, "build_system"), (jax.distributed, "initialize"),
                       (train.render, "render_video"), (view, "replay")):
         monkeypatch.setattr(obj, name, sentinel)
     monkeypatch.setattr("train.demo._run", sentinel)

@@ -141,7 +141,7 @@ def test_push_takes_the_lesion_as_collect_and_heatmap_do_and_their_aliases(tmp_p
 @pytest.fixture
 def no_model_work(monkeypatch):
     """Collecting data, fitting the push model and running any experiment fail the test if reached."""
-    import train.commands.tune as tune
+    import train.experiments.systems as systems
     import train.experiments.push as pe
     import train.experiments.push_scenario as ps
     import train.sweep as sw
@@ -149,7 +149,7 @@ def no_model_work(monkeypatch):
     def boom(*a, **k):
         raise AssertionError("the work started before the flags were checked")
 
-    for obj, name in ((ps, "lesion_model"), (pe, "lesion_model"), (pe, "run_experiments"), (tune, "build_system"),
+    for obj, name in ((ps, "lesion_model"), (pe, "lesion_model"), (pe, "run_experiments"), (systems, "build_system"),
                       (sw, "push_target"), (sw, "run_sweep"), (ps, "collect_data")):
         monkeypatch.setattr(obj, name, boom)
 

@@ -79,7 +79,7 @@ def test_make_planner_keeps_the_presets_shapes(cem):
 def test_make_planner_gives_kmppi_the_presets_mppi_knobs_on_four_cubic_knots():
     from mppi import KMPPIConfig
     from mppi.tune import planner_classes
-    from train.commands.tune import PLANNERS
+    from train.commands import PLANNERS
 
     assert PLANNERS == tuple(planner_classes())  # one spelling for fmplan tune, fmplan sweep and make_planner
     k = make_planner("kmppi", integrator, TASK, MPPIConfig(samples=16, horizon=6, iterations=2, noise_std=0.3,
@@ -135,7 +135,7 @@ def test_bad_methods_and_sizes_are_refused():
     (["--out", "FILE"], "is an existing file"),
 ])
 def test_fmplan_tune_refuses_bad_settings_before_the_work(tmp_path, capsys, monkeypatch, argv, message):
-    import train.commands.tune as cmd
+    import train.experiments.systems as cmd
     from train.cli import main
 
     def boom(*a, **k):

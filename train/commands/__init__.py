@@ -3,6 +3,8 @@
 Heavy imports (jax, mujoco) happen inside run(), so that `fmplan --help` is instant.
 """
 
+PLANNERS = ("mppi", "kmppi", "cem", "icem", "ps", "smppi")  # `mppi.tune.planner_classes`: fmplan tune's and sweep's
+
 
 def add_force_flag(p, what: str) -> None:
     """`--force`: replace the command's existing output files (`what`) that fmplan did not write; those it wrote

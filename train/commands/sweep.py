@@ -49,9 +49,8 @@ class SweepConfig:
 
 
 def schema():
+    from train.commands import PLANNERS
     from train.config import Part, Schema
-
-    from train.commands.tune import PLANNERS
 
     return Schema("sweep", [Part("", SweepConfig())], choices={"target": TARGETS, "planner": PLANNERS})
 
