@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax import Array
-from mujoco import mjx
+from sims._mjx import device, mjx
 
 from sims.mjx_world import constraint_rows
 
@@ -155,7 +155,7 @@ def make_plant(spec: mujoco.MjSpec, config: EEConfig, home_qpos: np.ndarray | No
     home_qpos = np.asarray(home_qpos, dtype=np.float64)
     if home_qpos.shape != (mj_model.nq,):
         raise ValueError(f"home_qpos must have shape ({mj_model.nq},), got {home_qpos.shape}")
-    model = mjx.put_model(mj_model)
+    model = mjx.put_model(mj_model, device=device())
     # MJX allocates constraint rows statically (contact pairs, limits, friction loss); the solver runs only
     # when there are some, as in `mjx.forward`.
     has_constraints = constraint_rows(model) > 0

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax import Array
-from mujoco import mjx
+from sims._mjx import device, mjx
 
 from dynamics.compile import cached
 from dynamics.protocol import ForwardModel, Prediction, broadcast_single, check_finite, check_last_dim
@@ -72,7 +72,7 @@ def constraint_rows(model: mjx.Model) -> int:
 
     MJX allocates them statically, so this is known before any step; with none, `mjx.step` runs no solver.
     """
-    return int(mjx.make_data(model)._impl.efc_J.shape[0])
+    return int(mjx.make_data(model, device=device())._impl.efc_J.shape[0])
 
 
 def substep_scan(model: mjx.Model, data: mjx.Data, substeps: int) -> mjx.Data:
@@ -128,8 +128,8 @@ class MJXWorld:
         rng = np.asarray(m.actuator_ctrlrange, np.float64).reshape(self.nu, 2)
         self.u_min = np.where(limited, rng[:, 0], -np.inf).astype(np.float32)
         self.u_max = np.where(limited, rng[:, 1], np.inf).astype(np.float32)
-        self.model = mjx.put_model(m)
-        self._data0 = mjx.make_data(self.model)
+        self.model = mjx.put_model(m, device=device())
+        self._data0 = mjx.make_data(self.model, device=device())
         self.constraint_rows = constraint_rows(self.model)
         # The validated public `step`/`trajectory` call these jitted cores, so an eager call compiles once
         # (an eager `lax.scan` would compile its body on every call); under an outer jit/vmap they inline.

@@ -48,7 +48,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax import Array
-from mujoco import mjx
+from sims._mjx import device, mjx
 
 from dynamics.compile import cached, check_compiled_memory
 from dynamics.data import Dataset  # what `collect` returns; sims.push.Dataset stays an alias
@@ -384,8 +384,8 @@ class PushWorld(PushWorldBase):
         mass_matrix = np.zeros((3, 3))
         mujoco.mj_fullM(self.mj_model, data, mass_matrix)
         self.mass = jnp.asarray(np.diag(mass_matrix), jnp.float32)  # (m, m, I_zz)
-        self.model = mjx.put_model(self.mj_model)
-        self._data0 = mjx.make_data(self.model)
+        self.model = mjx.put_model(self.mj_model, device=device())
+        self._data0 = mjx.make_data(self.model, device=device())
         lx, ly = (s / 2 for s in config.box_size)
         self._torsion_radius = _mean_patch_radius(lx, ly)
 

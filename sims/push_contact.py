@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax import Array
-from mujoco import mjx
+from sims._mjx import device, mjx
 
 from sims.push import PushConfig, PushResult, PushWorldBase, _check_item, wrap_pose
 
@@ -127,7 +127,7 @@ class PushContactWorld(PushWorldBase):
     @property
     def model(self) -> mjx.Model:
         if self._model is None:
-            self._model = mjx.put_model(self.mj_model)
+            self._model = mjx.put_model(self.mj_model, device=device())
         return self._model
 
     # -- initial state -------------------------------------------------------------------------------

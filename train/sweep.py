@@ -15,9 +15,9 @@ compiles once per shape.
 Scale-out: with several devices, the P axis is sharded over all of them (`jax.sharding.Mesh` +
 `NamedSharding`; P padded to a multiple of the device count); the numbers equal the one-device run.
 Across processes (several hosts, or several processes of one host), every process runs the same
-program after `join_cluster` (`jax.distributed.initialize`; on CPUs with gloo collectives):
-`jax.devices()` then lists every process's devices, the same mesh shards the P axis over all of them,
-and every process gets all the rows back (`process_allgather`). `fmplan sweep --processes N` starts N
+program after `join_cluster` (`jax.distributed.initialize`; on CPUs with gloo collectives): each
+evaluates its block of the rows on its own devices (`jax.local_devices()`), and every process gets all the
+rows back (`process_allgather`). `fmplan sweep --processes N` starts N
 processes on this host (`launch_local`); on several hosts run, on host i of N,
 
     fmplan sweep push ... --coordinator HOST0:PORT --num-processes N --process-id i
@@ -148,7 +148,7 @@ def run_sweep(
     """Evaluate `fn(params: {name: ()}, key) -> {metric: ()}` for every row of `table` in one compiled call.
 
     table: {name: (P,)}; returns ({metric: (P,)}, timing {"compile_s", "run_s", "devices", "processes",
-    "configs"}). With more than one device (default: all of `jax.devices()`), the P axis is sharded over
+    "configs"}). With more than one device (default: all of this process's, `jax.local_devices()`), the P axis is sharded over
     them. In a multi-process run (`join_cluster`, devices None) every process evaluates its block of the
     rows on its own devices and all the rows are gathered onto every process; each process must have as
     many devices as the others.
@@ -159,7 +159,7 @@ def run_sweep(
 
     P = table_size(table)
     processes, rank = (jax.process_count(), jax.process_index()) if devices is None else (1, 0)
-    devices = list(jax.devices() if devices is None else devices)  # this process's own under join_cluster
+    devices = list(jax.local_devices() if devices is None else devices)  # this process's own
     n_dev = len(devices)
     per = -(-P // (processes * n_dev)) * n_dev  # rows per process: a multiple of its devices
     pad = per * processes - P
@@ -186,24 +186,12 @@ def run_sweep(
                      "configs": P}
 
 
-# jax.devices of a multi-process run. MJX (3.17) puts every model and data on jax.devices()[0], which in a
-# process other than 0 is another process's device: after `join_cluster`, `jax.devices` lists this process's
-# own devices (as in a one-process run), and only `_gather_rows` sees them all.
-_ALL_DEVICES: Callable | None = None
-
-
 def _gather_rows(out: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Concatenate every process's block of rows, in process order, onto every process (a gloo all-gather
     on CPUs). out: {metric: (per,)} -> {metric: (per * processes,)}."""
-    import jax
     from jax.experimental import multihost_utils
 
-    local = jax.devices
-    jax.devices = _ALL_DEVICES
-    try:
-        return {k: np.asarray(v) for k, v in multihost_utils.process_allgather(out, tiled=True).items()}
-    finally:
-        jax.devices = local
+    return {k: np.asarray(v) for k, v in multihost_utils.process_allgather(out, tiled=True).items()}
 
 
 def join_cluster(coordinator: str, num_processes: int, process_id: int, timeout_s: int = 120) -> None:
@@ -211,10 +199,9 @@ def join_cluster(coordinator: str, num_processes: int, process_id: int, timeout_
 
     coordinator: "host:port" of process 0 (which listens there). Call it before JAX's first computation;
     on CPUs the processes exchange data over gloo. Afterwards `run_sweep` splits its rows over the
-    processes and gathers them; everything else in this process sees only its own devices (see
-    `_ALL_DEVICES`). Raises ValueError on a bad address or id.
+    processes and gathers them. Each process computes on its own devices (`jax.local_devices()`; the worlds of
+    `sims` put their MJX models there, `sims._mjx.device`). Raises ValueError on a bad address or id.
     """
-    global _ALL_DEVICES
     from dynamics.protocol import INT32_MAX
 
     host, sep, port = coordinator.rpartition(":")
@@ -228,11 +215,8 @@ def join_cluster(coordinator: str, num_processes: int, process_id: int, timeout_
 
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator, num_processes, process_id, initialization_timeout=timeout_s)
-    if _ALL_DEVICES is None:
-        _ALL_DEVICES = jax.devices
-        jax.devices = lambda backend=None: jax.local_devices(backend=backend)
     _log.info("sweep: process %d of %d (coordinator %s), %d of %d device(s) here", process_id, num_processes,
-              coordinator, jax.local_device_count(), len(_ALL_DEVICES()))
+              coordinator, jax.local_device_count(), jax.device_count())
 
 
 def free_port() -> int:
