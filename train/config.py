@@ -98,11 +98,10 @@ class _Unsupported(TypeError):
 
 
 # ------------------------------------------------------------------------------------------------ types
-def _codecs() -> dict[type, _Codec]:
-    """Codecs of the push world's regions, where `sims.push` is loaded (a dataclass that names them is)."""
-    push = sys.modules.get("sims.push")
-    if push is None:
-        return {}
+def _region_codecs() -> dict[type, _Codec]:
+    """Codecs of the push world's region types (`sims.push.Circle`, `Rect`, `Patch`): their text and file forms,
+    the one kind of non-dataclass leaf a configuration holds."""
+    import sims.push as push
 
     def dump_region(r):
         if isinstance(r, push.Circle):
@@ -139,11 +138,14 @@ def _union_args(tp) -> tuple | None:
     return None
 
 
-def _codec_of(tp, codecs) -> _Codec | None:
-    if tp in codecs:
-        return codecs[tp]
-    args = _union_args(tp)
-    if args and all(a in codecs for a in args) and len({id(codecs[a]) for a in args}) == 1:
+def _codec_of(tp) -> _Codec | None:
+    """The codec of a `sims.push` region type or a union of them (sims.push is imported only for such a type, so
+    `fmplan train` loads no simulator); None for any other type."""
+    args = _union_args(tp) or (tp,)
+    if not all(getattr(a, "__module__", None) == "sims.push" for a in args):
+        return None
+    codecs = _region_codecs()
+    if all(a in codecs for a in args) and len({id(codecs[a]) for a in args}) == 1:
         return codecs[args[0]]
     return None
 
@@ -236,11 +238,11 @@ _SCALARS = {
 }
 
 
-def _converter(tp, codecs) -> tuple[Callable, Callable, str, bool]:
+def _converter(tp) -> tuple[Callable, Callable, str, bool]:
     """(parse text, load file value, metavar, repeat) of a leaf type; raises _Unsupported."""
     if tp is Any:
         raise _Unsupported(tp)
-    codec = _codec_of(tp, codecs)
+    codec = _codec_of(tp)
     if codec is not None:
         return codec.parse, codec.load, codec.metavar, False
     if tp in _SCALARS:
@@ -249,7 +251,7 @@ def _converter(tp, codecs) -> tuple[Callable, Callable, str, bool]:
     if args is not None:
         optional = type(None) in args
         rest = [a for a in args if a is not type(None)]
-        convs = [_converter(a, codecs) for a in rest]
+        convs = [_converter(a) for a in rest]
         if any(c[3] for c in convs) and len(convs) > 1:
             raise _Unsupported(tp)
 
@@ -274,7 +276,7 @@ def _converter(tp, codecs) -> tuple[Callable, Callable, str, bool]:
             raise _Unsupported(tp)
         variadic = len(items) == 2 and items[1] is Ellipsis
         elems = [items[0]] if variadic else list(items)
-        convs = [_converter(e, codecs) for e in elems]
+        convs = [_converter(e) for e in elems]
         if any(c[3] for c in convs):
             raise _Unsupported(tp)
         numeric = all(e in (int, float) for e in elems)
@@ -363,7 +365,7 @@ def _join(prefix: str, name: str) -> str:
     return f"{prefix}.{name}" if prefix else name
 
 
-def _walk(default, prefix: str, skip: Sequence[str], codecs) -> tuple[dict[str, tuple[_Leaf, Any]], set[str]]:
+def _walk(default, prefix: str, skip: Sequence[str]) -> tuple[dict[str, tuple[_Leaf, Any]], set[str]]:
     """Leaves {path: (leaf, default value)} and the nested-table paths of a dataclass instance."""
     leaves: dict[str, tuple[_Leaf, Any]] = {}
     tables: set[str] = set()
@@ -374,8 +376,8 @@ def _walk(default, prefix: str, skip: Sequence[str], codecs) -> tuple[dict[str, 
             continue
         path = _join(prefix, f.name)
         tp, value = hints.get(f.name, Any), getattr(default, f.name)
-        if _is_nested(tp, value) and _codec_of(tp, codecs) is None:
-            sub, subtables = _walk(value, path, (), codecs)
+        if _is_nested(tp, value) and _codec_of(tp) is None:
+            sub, subtables = _walk(value, path, ())
             leaves.update(sub)
             tables |= subtables | {path}
             continue
@@ -384,7 +386,7 @@ def _walk(default, prefix: str, skip: Sequence[str], codecs) -> tuple[dict[str, 
             leaves[path] = (_seed_leaf(path, help_text), value)
             continue
         try:
-            parse, load, metavar, repeat = _converter(tp, codecs)
+            parse, load, metavar, repeat = _converter(tp)
         except _Unsupported:
             continue  # a callable, an array: not configurable from text
         is_path = bool(f.metadata.get(PATH_KEY))
@@ -437,13 +439,12 @@ class Schema:
         self.command, self.parts = command, tuple(parts)
         self.aliases = dict(aliases or {})
         self.choices = {k: tuple(v) for k, v in (choices or {}).items()}
-        codecs = _codecs()
         self.leaves: dict[str, _Leaf] = {}
         self.defaults: dict[str, Any] = {}
         self.tables: set[str] = set()
         self.part_paths: list[list[str]] = []
         for part in self.parts:
-            leaves, tables = _walk(part.default, part.key, part.skip, codecs)
+            leaves, tables = _walk(part.default, part.key, part.skip)
             if part.key:
                 tables.add(part.key)
             for path, (leaf, value) in leaves.items():
@@ -588,7 +589,7 @@ def _plain(v):
     """A leaf value as TOML/JSON data: tuples as lists, regions as their spec text, None kept."""
     if v is None or isinstance(v, (bool, int, float, str)):
         return v
-    codec = _codec_of(type(v), _codecs())
+    codec = _codec_of(type(v))
     if codec is not None:
         return codec.dump(v)
     if isinstance(v, (list, tuple)):
