@@ -295,3 +295,57 @@ class QuadraticTask(Task):
 
     def without_uncertainty(self, params: CostParams) -> CostParams:
         return params._replace(gamma=jnp.zeros_like(params.gamma))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ExploreTask(Task):
+    """A task's costs with an exploration bonus where it is safe: running(x, u, σ) = base.running(x, u, σ) −
+    β·σ·safe(x). Where `safe(x)` holds (outside a hazard's margin) a β above the base's γ makes the planner seek
+    the model's σ, i.e. the states its data do not cover; near the hazard the base's +γσ keeps it averse. The
+    explore half of an explore/exploit schedule (`train.loop`); success, failure and the terminal cost are the
+    base's. Build it with `ExploreTask.of(base, beta, safe)`.
+
+    Args (beyond `Task`'s, which are the base's): base: the task explored; beta: β ≥ 0, cost per unit σ
+    taken off where safe; safe: x (dx,) -> () bool.
+    """
+
+    base: Task | None = None
+    beta: float = 0.0
+    safe: Callable | None = None
+
+    @classmethod
+    def of(cls, base: Task, beta: float, safe: Callable) -> "ExploreTask":
+        common = {f.name: getattr(base, f.name) for f in dataclasses.fields(Task)}
+        return cls(**common, base=base, beta=beta, safe=safe)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not isinstance(self.base, Task):
+            raise ValueError(f"base must be a Task, got {type(self.base).__name__}")
+        if not (math.isfinite(float(self.beta)) and float(self.beta) >= 0):
+            raise ValueError(f"beta must be >= 0 and finite, got {self.beta}")
+        if not callable(self.safe):
+            raise ValueError(f"safe must be callable x -> bool, got {type(self.safe).__name__}")
+        object.__setattr__(self, "beta", float(self.beta))
+
+    def default_params(self):
+        return self.base.default_params()
+
+    def running_cost(self, x, u, sigma, params):
+        bonus = self.beta * sigma * jnp.asarray(self.safe(x), sigma.dtype)
+        return self.base.running_cost(x, u, sigma, params) - bonus
+
+    def terminal_cost(self, x, params):
+        return self.base.terminal_cost(x, params)
+
+    def reached(self, x, goal):
+        return self.base.reached(x, goal)
+
+    def failed(self, x):
+        return self.base.failed(x)
+
+    def without_uncertainty(self, params):
+        return self.base.without_uncertainty(params)
+
+    def with_goal(self, params, goal):
+        return self.base.with_goal(params, goal)

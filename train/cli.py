@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     "bench": "train.commands.bench",
     "push": "train.commands.push",
     "two-link": "train.commands.two_link",
+    "learn": "train.commands.learn",
     "view": "train.commands.view",
 }
 

@@ -328,8 +328,22 @@ def _check_losses(train: np.ndarray, val: np.ndarray | None, first_epoch: int) -
                          "check the data's scale or the model's σ bounds (min_std, max_std)")
 
 
-def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tuple[dict, dict]:
+def _warm_net(fresh: dict, init) -> dict:
+    """init["net"] where it has fresh's structure and shapes (the same model's params); ValueError otherwise."""
+    net = init.get("net") if isinstance(init, dict) else None
+    same = net is not None and jax.tree_util.tree_structure(net) == jax.tree_util.tree_structure(fresh) and all(
+        jnp.shape(a) == jnp.shape(b) for a, b in zip(jax.tree_util.tree_leaves(net), jax.tree_util.tree_leaves(fresh)))
+    if not same:
+        raise ValueError("init must be the params of an earlier fit of this model (the same members and layers)")
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), net)
+
+
+def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig(),
+        init: dict | None = None) -> tuple[dict, dict]:
     """Train all members of `model` on `dataset` (x (n, dx), u (n, du), x_next (n, dx)).
+
+    init: a warm start, the params of an earlier fit of this model (`train.loop` refits after each round): its
+    networks are the start instead of fresh ones; the normalisation and the prior are the new data's.
 
     Returns (params, history): params are each member's best-validation parameters (with the data's
     normalisation); history has per-epoch lists "train_nll" and "val_nll" (mean over members, nats per
@@ -369,6 +383,8 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig()) -> tu
     check_compiled_memory(f"preparing {what}", prepare, k_init, k_prior, *splits, hint=_SMALLER)
     params, (h_tr, y_tr, h_va, y_va, g_tr, g_va) = prepare(k_init, k_prior, *splits)
     _check_prepared(params, (x, u, x_next))
+    if init is not None:
+        params = {**params, "net": _warm_net(params["net"], init)}
     norm = params["norm"]
     nll_offset = float(jnp.sum(jnp.log(norm["out_std"])))  # normalised -> state-change units
     if config.bootstrap:

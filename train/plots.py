@@ -75,3 +75,38 @@ def plot_dataset(ds, config, lesions: Sequence = (), path: str | os.PathLike = "
     atomic_save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path
+
+
+ARM_COLOURS = {"random": "#7f7f7f", "pets": "#d62728", "averse": "#1f77b4", "explore": "#2ca02c"}
+
+
+def plot_learning(result: dict, path: str | os.PathLike = "learn.png"):
+    """`train.loop.run_loop`'s learning curves: each arm's test success (with its 95 % interval) against its data
+    set's transitions, the offline model's success and transitions as dashed lines; and each round's hazard
+    incidents while learning."""
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
+    off = result.get("offline")
+    for arm, rows in result["arms"].items():
+        c = ARM_COLOURS.get(arm)
+        n = [r["transitions"] for r in rows]
+        s = [r["success_rate"] for r in rows]
+        lo = [r["success_ci95"][0] for r in rows]
+        hi = [r["success_ci95"][1] for r in rows]
+        ax.plot(n, s, "o-", color=c, label=arm, ms=3)
+        ax.fill_between(n, lo, hi, color=c, alpha=0.12)
+        bx.plot([r["round"] for r in rows[1:]], [r["hazard_incidents"] for r in rows[1:]], "o-", color=c, label=arm,
+                ms=3)
+    if off:
+        ax.axhline(off["success_rate"], color="black", ls="--", lw=1,
+                   label=f"offline model ({off['transitions']} transitions)")
+        ax.axvline(off["transitions"] / 2, color="black", ls=":", lw=1, label="half its transitions")
+    ax.set(xlabel="transitions in the data set", ylabel="test success rate", ylim=(-0.02, 1.02),
+           title=f"{result['system']['name']}: test success ({result['arms'][next(iter(result['arms']))][0]['episodes']} episodes)")
+    bx.set(xlabel="round", ylabel="hazard incidents while learning",
+           title=f"of {result['config']['episodes']} learning episodes a round")
+    ax.legend(fontsize=8)
+    bx.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_save_figure(fig, path, dpi=110)
+    plt.close(fig)
+    return path
