@@ -300,39 +300,42 @@ class QuadraticTask(Task):
 @dataclasses.dataclass(frozen=True, eq=False)
 class ExploreTask(Task):
     """A task's costs with an exploration bonus where it is safe: running(x, u, σ) = base.running(x, u, σ) −
-    β·σ·safe(x). Where `safe(x)` holds (outside a hazard's margin) a β above the base's γ makes the planner seek
-    the model's σ, i.e. the states its data do not cover; near the hazard the base's +γσ keeps it averse. The
-    explore half of an explore/exploit schedule (`train.loop`); success, failure and the terminal cost are the
-    base's. Build it with `ExploreTask.of(base, beta, safe)`.
+    factor·γ·σ·safe(x), γ the base's traced uncertainty weight (`params.gamma`). Where `safe(x)` holds (outside
+    a hazard's margin) the σ weight is (1 − factor)·γ, so a factor above 1 makes the planner seek the model's σ,
+    the states its data do not cover; near the hazard the base's +γσ keeps it averse. The explore half of an
+    explore/exploit schedule (`train.loop`); success, failure and the terminal cost are the base's, and γ stays
+    a traced parameter. Build it with `ExploreTask.of(base, factor, safe)`.
 
-    Args (beyond `Task`'s, which are the base's): base: the task explored; beta: β ≥ 0, cost per unit σ
-    taken off where safe; safe: x (dx,) -> () bool.
+    Args (beyond `Task`'s, which are the base's): base: the task explored (its params have a `gamma`); factor:
+    ≥ 0; safe: x (dx,) -> () bool.
     """
 
     base: Task | None = None
-    beta: float = 0.0
+    factor: float = 0.0
     safe: Callable | None = None
 
     @classmethod
-    def of(cls, base: Task, beta: float, safe: Callable) -> "ExploreTask":
+    def of(cls, base: Task, factor: float, safe: Callable) -> "ExploreTask":
         common = {f.name: getattr(base, f.name) for f in dataclasses.fields(Task)}
-        return cls(**common, base=base, beta=beta, safe=safe)
+        return cls(**common, base=base, factor=factor, safe=safe)
 
     def __post_init__(self):
         super().__post_init__()
         if not isinstance(self.base, Task):
             raise ValueError(f"base must be a Task, got {type(self.base).__name__}")
-        if not (math.isfinite(float(self.beta)) and float(self.beta) >= 0):
-            raise ValueError(f"beta must be >= 0 and finite, got {self.beta}")
+        if "gamma" not in getattr(self.base.default_params(), "_fields", ()):
+            raise ValueError(f"the base task's params have no gamma to scale ({type(self.base).__name__})")
+        if not (math.isfinite(float(self.factor)) and float(self.factor) >= 0):
+            raise ValueError(f"factor must be >= 0 and finite, got {self.factor}")
         if not callable(self.safe):
             raise ValueError(f"safe must be callable x -> bool, got {type(self.safe).__name__}")
-        object.__setattr__(self, "beta", float(self.beta))
+        object.__setattr__(self, "factor", float(self.factor))
 
     def default_params(self):
         return self.base.default_params()
 
     def running_cost(self, x, u, sigma, params):
-        bonus = self.beta * sigma * jnp.asarray(self.safe(x), sigma.dtype)
+        bonus = self.factor * params.gamma * sigma * jnp.asarray(self.safe(x), sigma.dtype)
         return self.base.running_cost(x, u, sigma, params) - bonus
 
     def terminal_cost(self, x, params):

@@ -99,18 +99,18 @@ def test_a_warm_started_refit_reaches_a_cold_fits_loss_and_starts_below_it():
         fit(EMDN(2, 1, members=3, hidden=(16, 16)), full, jax.random.key(3), cfg(10), init=p_small)
 
 
-def test_the_explore_task_takes_beta_sigma_off_where_it_is_safe():
+def test_the_explore_task_takes_factor_gamma_sigma_off_where_it_is_safe():
     from mppi.task import ExploreTask, QuadraticTask
 
     base = QuadraticTask(state_dim=2, action_dim=1, q=(1.0, 2.0), r=(0.5,), gamma=3.0)
-    task = ExploreTask.of(base, 10.0, lambda x: x[0] > 0)
-    p = base.with_goal(base.default_params(), jnp.array([1.0, -1.0]))
+    task = ExploreTask.of(base, 4.0, lambda x: x[0] > 0)
+    p = base.with_goal(base.default_params(), jnp.array([1.0, -1.0]))._replace(gamma=jnp.float32(2.5))
     u, sigma = jnp.array([0.4]), jnp.float32(0.2)
     for x, safe in ((jnp.array([0.5, 0.0]), 1.0), (jnp.array([-0.5, 0.0]), 0.0)):
-        expect = 3.0 * 0.2 + (x[0] - 1.0) ** 2 + 2.0 * (x[1] + 1.0) ** 2 + 0.5 * 0.4 ** 2 - 10.0 * 0.2 * safe
+        expect = 2.5 * 0.2 + (x[0] - 1.0) ** 2 + 2.0 * (x[1] + 1.0) ** 2 + 0.5 * 0.4 ** 2 - 4.0 * 2.5 * 0.2 * safe
         np.testing.assert_allclose(task.running_cost(x, u, sigma, p), expect, rtol=1e-6)
     assert task.state_dim == 2 and task.failed(jnp.zeros(2)) == base.failed(jnp.zeros(2))
-    with pytest.raises(ValueError, match="beta must be >= 0"):
+    with pytest.raises(ValueError, match="factor must be >= 0"):
         ExploreTask.of(base, -1.0, lambda x: True)
 
 

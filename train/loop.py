@@ -51,8 +51,11 @@ class LearnConfig:
     arms: which of `ARMS` run. rounds: act-add-refit rounds. episodes: learning episodes per round and arm.
     test_episodes: held-out episodes per test point. initial: lesioned random transitions every arm starts from.
     sample: rows a refit trains on (a resample of the whole data set, with replacement). first_epochs: epochs of
-    the first (cold) fit. refit_epochs: epochs of each warm-started refit. beta_factor: the explore arm's
-    β = beta_factor × γ. explore_rounds: rounds the explore arm explores before it exploits (None: half the
+    the first (cold) fit. refit_epochs: epochs of each warm-started refit. explore_factor: the explore arm's
+    σ bonus outside the margin, in units of γ (`mppi.task.ExploreTask`: σ weight (1 − factor)·γ there).
+    rescale_gamma: each round, γ = γ₀σ̄₀ / σ̄ with σ̄ the current model's mean σ inside the lesion (the first
+    model's γ₀σ̄₀ kept as the cost of a step there, as `TwoLinkSetup.sigma_cost` sets γ once); False: γ₀ in
+    every round, although σ shrinks as the data grow. explore_rounds: rounds the explore arm explores before it exploits (None: half the
     rounds). margin (m): the explore arm seeks σ only farther than this from the hazard's edge. offline: also fit
     and test the experiment's offline model. seed: everything random derives from it.
     """
@@ -66,7 +69,8 @@ class LearnConfig:
     sample: int = 2000
     first_epochs: int = 300
     refit_epochs: int = 100
-    beta_factor: float = 3.0
+    explore_factor: float = 3.0
+    rescale_gamma: bool = True
     explore_rounds: int | None = None
     margin: float = 0.1
     offline: bool = True
@@ -83,7 +87,7 @@ class LearnConfig:
         for name, low in (("rounds", 1), ("episodes", 1), ("test_episodes", 1), ("initial", 2), ("sample", 2),
                           ("first_epochs", 1), ("refit_epochs", 1)):
             set_(name, check_int(name, getattr(self, name), low))
-        set_("beta_factor", check_real("beta_factor", self.beta_factor, 0.0))
+        set_("explore_factor", check_real("explore_factor", self.explore_factor, 0.0))
         set_("margin", check_real("margin", self.margin, 0.0))
         if self.explore_rounds is None:
             set_("explore_rounds", max(1, self.rounds // 2))
@@ -100,7 +104,8 @@ class LoopSystem(NamedTuple):
     model: the E-MDN (one object for every fit, so its compiled fit is shared); fit_config: its FitConfig
     (epochs replaced per fit); initial: the lesioned data set every arm starts from; params0: the first fit's
     params; pairs(n, key) -> starts, goals (n, dx) across the hazard; safe: x -> bool, outside the hazard's
-    margin; offline: () -> (params, transitions) of the experiment's offline model."""
+    margin; lesion_x: (n, dx) states inside the lesion (where σ̄ is measured); offline: () -> (model, params,
+    transitions, γ) of the experiment's offline model and the γ its experiment plans with."""
 
     name: str
     world_step: Callable
@@ -114,6 +119,7 @@ class LoopSystem(NamedTuple):
     params0: dict
     pairs: Callable
     safe: Callable
+    lesion_x: Any
     offline: Callable
 
 
@@ -151,13 +157,15 @@ def two_link_system(cfg: LearnConfig, key) -> LoopSystem:
     def pairs(n, k):
         return tl.crossing_pairs(setup.replace(episodes=n), k)
 
-    def offline():
+    def offline():  # the experiment's model and its own γ rule (sigma_cost / σ̄ inside the lesion)
         _, data, m, params, _ = tl.fit_model(setup, k_off)
-        return m, params, int(data.x.shape[0])
+        return m, params, int(data.x.shape[0]), tl.resolve_gamma(setup, m.bind(params), k_gamma)[0]
 
+    xs = two_link.sample_states(jax.random.fold_in(k_gamma, 1), 8192)
+    inside = np.asarray(tl.lesion(setup).contains(two_link.end_effector(xs)))
     return LoopSystem("two-link", world.step, two_link_task(gamma=gamma), gamma, setup.planner, setup.max_steps,
                       model, fit_config, data0, params0, pairs,
-                      lambda x: jnp.linalg.norm(two_link.end_effector(x) - c) > r, offline)
+                      lambda x: jnp.linalg.norm(two_link.end_effector(x) - c) > r, np.asarray(xs)[inside], offline)
 
 
 def push_system(cfg: LearnConfig, key) -> LoopSystem:
@@ -184,12 +192,16 @@ def push_system(cfg: LearnConfig, key) -> LoopSystem:
     def pairs(n, k):
         return ps.crossing_pairs(setup.replace(episodes=n), k)
 
-    def offline():
+    def offline():  # H1's model and γ
         m = ps.lesion_model(setup, k_off)
-        return m.model, m.params, int(m.dataset.x.shape[0])
+        return m.model, m.params, int(m.dataset.x.shape[0]), float(task.gamma)
 
+    rng = np.random.default_rng(cfg.seed)
+    rho, phi = setup.lesion.radius * np.sqrt(rng.uniform(size=2048)), rng.uniform(0, 2 * np.pi, 2048)
+    lesion_x = np.stack([setup.lesion.center[0] + rho * np.cos(phi), setup.lesion.center[1] + rho * np.sin(phi),
+                         rng.uniform(-np.pi, np.pi, 2048)], -1).astype(np.float32)
     return LoopSystem("push", reality.step, task, float(task.gamma), setup.planner(), setup.max_pushes, model,
-                      fit_config, data0, params0, pairs, lambda x: jnp.linalg.norm(x[:2] - c) > r, offline)
+                      fit_config, data0, params0, pairs, lambda x: jnp.linalg.norm(x[:2] - c) > r, lesion_x, offline)
 
 
 def build_system(cfg: LearnConfig, key) -> LoopSystem:
@@ -306,17 +318,33 @@ def run_loop(cfg: LearnConfig, key=None, on_round: Callable | None = None) -> di
     test_starts, test_goals = (jnp.asarray(a) for a in system.pairs(cfg.test_episodes, jax.random.fold_in(k_test, 0)))
     test_keys = jax.random.split(jax.random.fold_in(k_test, 1), cfg.test_episodes)
     averse_run = planner_episodes(system, system.task)
-    beta = cfg.beta_factor * system.gamma
-    explore_run = planner_episodes(system, ExploreTask.of(system.task, beta, system.safe)) \
+    explore_run = planner_episodes(system, ExploreTask.of(system.task, cfg.explore_factor, system.safe)) \
         if "explore" in cfg.arms else None
     random_run = random_episodes(system) if "random" in cfg.arms else None
     sigma_fn = jax.jit(lambda p, x, u: system.task.sigma(system.model.predict(p, x, u)))
-    cost = {"averse": system.task.default_params(), "pets": system.task.without_uncertainty(system.task.default_params())}
+    lesion_x = jnp.asarray(system.lesion_x)
+    task = system.task
+    lesion_u = jax.random.uniform(jax.random.fold_in(k_test, 2), (lesion_x.shape[0], task.action_dim), jnp.float32,
+                                  jnp.asarray(task.u_min), jnp.asarray(task.u_max))
+
+    def sigma_inside(params) -> float:
+        return float(jnp.mean(sigma_fn(params, lesion_x, lesion_u)))
+
+    sigma0 = sigma_inside(system.params0)
+    sigma_cost = system.gamma * sigma0  # γ₀σ̄₀: what a step inside the lesion costs under the first model
+
+    def cost_of(params, arm):
+        """(the task's cost params for this arm's policy, γ): γ = 0 for pets; γ₀σ̄₀ / σ̄ with rescale_gamma."""
+        p = task.default_params()
+        if arm == "pets":
+            return task.without_uncertainty(p), 0.0
+        gamma = sigma_cost / max(sigma_inside(params), 1e-12) if cfg.rescale_gamma else system.gamma
+        return p._replace(gamma=jnp.asarray(gamma, jnp.float32)), float(gamma)
 
     def test(params, arm):
-        c = cost["pets" if arm == "pets" else "averse"]
+        c, gamma = cost_of(params, arm)
         ep = averse_run(params, test_starts, test_goals, test_keys, c)
-        return _rates(ep.success, ep.failed)
+        return {**_rates(ep.success, ep.failed), "gamma": gamma, "sigma_inside": sigma_inside(params)}
 
     out = {"arms": {}}
     for a_i, arm in enumerate(cfg.arms):
@@ -332,12 +360,13 @@ def run_loop(cfg: LearnConfig, key=None, on_round: Callable | None = None) -> di
             starts, goals = (jnp.asarray(a) for a in system.pairs(cfg.episodes, jax.random.fold_in(k_round, 0)))
             keys = jax.random.split(jax.random.fold_in(k_round, 1), cfg.episodes)
             t0 = time.perf_counter()
+            c, _ = cost_of(params, arm)
             if arm == "random":
                 ep = random_run(starts, keys)
             elif arm == "explore" and r <= cfg.explore_rounds:
-                ep = explore_run(params, starts, goals, keys, cost["averse"])
+                ep = explore_run(params, starts, goals, keys, c)
             else:
-                ep = averse_run(params, starts, goals, keys, cost["pets" if arm == "pets" else "averse"])
+                ep = averse_run(params, starts, goals, keys, c)
             x, u, xn = transitions(ep)
             act_s = time.perf_counter() - t0
             sigma = _added_sigma(sigma_fn, params, ep)
@@ -359,11 +388,13 @@ def run_loop(cfg: LearnConfig, key=None, on_round: Callable | None = None) -> di
         out["arms"][arm] = rows
     if cfg.offline:
         t0 = time.perf_counter()
-        model, params, n = system.offline()
-        ep = planner_episodes(system._replace(model=model), system.task)(params, test_starts, test_goals, test_keys,
-                                                                         cost["averse"])
-        out["offline"] = {"transitions": n, **_rates(ep.success, ep.failed), "seconds": time.perf_counter() - t0}
-    out["system"] = {"name": system.name, "gamma": system.gamma, "beta": beta, "max_steps": system.max_steps,
+        model, params, n, gamma = system.offline()
+        ep = planner_episodes(system._replace(model=model), task)(
+            params, test_starts, test_goals, test_keys, task.default_params()._replace(gamma=jnp.float32(gamma)))
+        out["offline"] = {"transitions": n, "gamma": gamma, **_rates(ep.success, ep.failed),
+                          "seconds": time.perf_counter() - t0}
+    out["system"] = {"name": system.name, "gamma": system.gamma, "sigma_inside_first": sigma0,
+                     "sigma_cost": sigma_cost, "max_steps": system.max_steps,
                      "initial": int(system.initial.x.shape[0]), "samples": system.planner.samples,
                      "horizon": system.planner.horizon}
     out["config"] = dataclasses.asdict(cfg)
