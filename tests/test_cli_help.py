@@ -51,7 +51,8 @@ def _parse_shown(leaf, text: str):
     if text == "none":
         return () if leaf.repeat else None
     if leaf.repeat:
-        return tuple(leaf.parse(t) for t in text.split(",") if t) if "," in text and ":" not in text else (leaf.parse(text),)
+        items = text.split(",") if "," in text and ":" not in text else [text]
+        return tuple(leaf.parse(t) for t in items if t)
     return leaf.parse(text)
 
 

@@ -9,8 +9,9 @@ system's lesion out: the hole or hazard the data do not cover) and the same firs
    - "random": uniform random actions (as the thesis collects its data);
    - "pets": MPPI on the current model with γ = 0 (the PETS loop: exploration through sampling alone);
    - "averse": MPPI with the uncertainty cost γσ (Algorithm 1);
-   - "explore": for the first `explore_rounds` rounds MPPI on `mppi.task.ExploreTask` (cost −β·σ outside the
-     hazard's margin, +γσ inside it: it seeks the model's σ where that is safe), then as "averse";
+   - "explore": for the first `explore_rounds` rounds MPPI on `mppi.task.ExploreTask` (σ weight (1 − f)·γ
+     outside the hazard's margin, f = `explore_factor`, +γσ inside it: it seeks the model's σ where that is
+     safe), then as "averse";
 2. **add** every applied transition to the arm's data set; an episode that enters the hazard is a *hazard
    incident* (it ends there);
 3. **refit** the arm's E-MDN, warm-started from its last parameters (`train.emdn.fit(init=...)`), for
@@ -55,9 +56,10 @@ class LearnConfig:
     σ bonus outside the margin, in units of γ (`mppi.task.ExploreTask`: σ weight (1 − factor)·γ there).
     rescale_gamma: each round, γ = γ₀σ̄₀ / σ̄ with σ̄ the current model's mean σ inside the lesion (the first
     model's γ₀σ̄₀ kept as the cost of a step there, as `TwoLinkSetup.sigma_cost` sets γ once); False: γ₀ in
-    every round, although σ shrinks as the data grow. explore_rounds: rounds the explore arm explores before it exploits (None: half the
-    rounds). margin (m): the explore arm seeks σ only farther than this from the hazard's edge. offline: also fit
-    and test the experiment's offline model. seed: everything random derives from it.
+    every round, although σ shrinks as the data grow. explore_rounds: rounds the explore arm explores before
+    it exploits (None: half the rounds). margin (m): the explore arm seeks σ only farther than this from the
+    hazard's edge. offline: also fit and test the experiment's offline model. seed: everything random derives
+    from it.
     """
 
     system: str = "two-link"
@@ -89,10 +91,14 @@ class LearnConfig:
             set_(name, check_int(name, getattr(self, name), low))
         set_("explore_factor", check_real("explore_factor", self.explore_factor, 0.0))
         set_("margin", check_real("margin", self.margin, 0.0))
-        if self.explore_rounds is None:
-            set_("explore_rounds", max(1, self.rounds // 2))
-        set_("explore_rounds", check_int("explore_rounds", self.explore_rounds, 0, self.rounds))
+        if self.explore_rounds is not None:
+            set_("explore_rounds", check_int("explore_rounds", self.explore_rounds, 0, self.rounds))
         set_("seed", check_seed("seed", self.seed))
+
+    @property
+    def exploring(self) -> int:
+        """The rounds the explore arm explores: `explore_rounds`, or half the rounds (at least 1) where None."""
+        return max(1, self.rounds // 2) if self.explore_rounds is None else self.explore_rounds
 
     def replace(self, **kw) -> "LearnConfig":
         return dataclasses.replace(self, **kw)
@@ -363,7 +369,7 @@ def run_loop(cfg: LearnConfig, key=None, on_round: Callable | None = None) -> di
             c, _ = cost_of(params, arm)
             if arm == "random":
                 ep = random_run(starts, keys)
-            elif arm == "explore" and r <= cfg.explore_rounds:
+            elif arm == "explore" and r <= cfg.exploring:
                 ep = explore_run(params, starts, goals, keys, c)
             else:
                 ep = averse_run(params, starts, goals, keys, c)
@@ -380,7 +386,7 @@ def run_loop(cfg: LearnConfig, key=None, on_round: Callable | None = None) -> di
             rows.append({"round": r, "transitions": int(data.x.shape[0]), "added": int(x.shape[0]),
                          "hazard_incidents": int(np.sum(np.asarray(ep.failed))), "learn_episodes": cfg.episodes,
                          "learn_success_rate": float(np.mean(np.asarray(ep.success))), "added_sigma": sigma,
-                         "exploring": arm == "explore" and r <= cfg.explore_rounds, **test(params, arm),
+                         "exploring": arm == "explore" and r <= cfg.exploring, **test(params, arm),
                          "fit_nll": hist["train_nll"][-1], "act_s": act_s, "fit_s": fit_s,
                          "test_s": time.perf_counter() - t0})
             if on_round:
@@ -413,7 +419,8 @@ def summary(result: dict) -> dict:
     off = result.get("offline")
     out = {}
     for arm, rows in result["arms"].items():
-        s = {"hazard_incidents": sum(r["hazard_incidents"] for r in rows), "final_success_rate": rows[-1]["success_rate"],
+        s = {"hazard_incidents": sum(r["hazard_incidents"] for r in rows),
+             "final_success_rate": rows[-1]["success_rate"],
              "final_transitions": rows[-1]["transitions"]}
         if off:
             hit = first_reaching(rows, off["success_rate"])

@@ -101,7 +101,8 @@ def plot_learning(result: dict, path: str | os.PathLike = "learn.png"):
                    label=f"offline model ({off['transitions']} transitions)")
         ax.axvline(off["transitions"] / 2, color="black", ls=":", lw=1, label="half its transitions")
     ax.set(xlabel="transitions in the data set", ylabel="test success rate", ylim=(-0.02, 1.02),
-           title=f"{result['system']['name']}: test success ({result['arms'][next(iter(result['arms']))][0]['episodes']} episodes)")
+           title=f"{result['system']['name']}: test success ({next(iter(result['arms'].values()))[0]['episodes']} "
+                 "episodes)")
     bx.set(xlabel="round", ylabel="hazard incidents while learning",
            title=f"of {result['config']['episodes']} learning episodes a round")
     ax.legend(fontsize=8)
