@@ -143,6 +143,7 @@ def test_push_takes_the_lesion_as_collect_and_heatmap_do_and_their_aliases(tmp_p
 def no_model_work(monkeypatch):
     """Collecting data, fitting the push model and running any experiment fail the test if reached."""
     import train.experiments.systems as systems
+    import train.experiments.two_link as tl
     import train.experiments.push as pe
     import train.experiments.push_scenario as ps
     import train.sweep as sw
@@ -151,7 +152,7 @@ def no_model_work(monkeypatch):
         raise AssertionError("the work started before the flags were checked")
 
     for obj, name in ((ps, "lesion_model"), (pe, "lesion_model"), (pe, "run_experiments"), (systems, "build_system"),
-                      (sw, "push_target"), (sw, "run_sweep"), (ps, "collect_data")):
+                      (sw, "push_target"), (sw, "run_sweep"), (ps, "collect_data"), (tl, "h1")):
         monkeypatch.setattr(obj, name, boom)
 
 
@@ -164,6 +165,7 @@ def no_model_work(monkeypatch):
     (["sweep", "push", "--param", "gamma=0,1", "--shape", "samples=1"], "samples must be >= 2"),
     (["sweep", "impedance", "--param", "k_free=100,200", "--data", "d.npz"], "the push sweep's"),
     (["push", "--planner.noise-std", "1,2"], "noise_std must have 1 entries"),
+    (["two-link", "--planner.noise-std", "1,2,3"], "noise_std must have 2 entries"),
 ])
 def test_bad_flags_are_refused_before_any_data_or_fit(argv, message, tmp_path, capsys, monkeypatch, no_model_work):
     monkeypatch.chdir(tmp_path)

@@ -53,6 +53,10 @@ def run(args) -> int:
 
     opts = build(TwoLinkRun(), args.config_values)
     setup = build(TwoLinkSetup.quick() if opts.quick else TwoLinkSetup(), args.config_values)
+    from mppi.tune import planner_for_checks
+    from train.tasks import two_link_task
+
+    planner_for_checks("mppi", two_link_task(gamma=1.0), setup.planner)  # before the data are collected and fitted
     r = h1(setup, args.out)
     write_config(config_path(args.out, folder=True), schema(), [opts, setup])
     print(f"two-link h1 ({setup.episodes} episodes, {r['model']['n_data']} lesioned transitions, "
