@@ -233,8 +233,9 @@ def _compiled(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: b
     """The compiled pieces of `fit` for one model, config and batch layout, kept in `dynamics.compile`
     (so that a second fit of the same shapes — another seed, a test — does not compile again).
 
-    Returns (prepare, epochs, per_call): prepare(k_init, k_prior, x_tr, u_tr, xn_tr, x_va, u_va, xn_va)
-    -> (params, (h_tr, y_tr, h_va, y_va, g_tr, g_va)), g the members' prior terms (M, n, dx);
+    Returns (prepare, prepare_warm, epochs, per_call): prepare(k_init, k_prior, x_tr, u_tr, xn_tr, x_va, u_va, xn_va)
+    -> (params, (h_tr, y_tr, h_va, y_va, g_tr, g_va)), g the members' prior terms (M, n, dx); prepare_warm(init,
+    k_prior, ...) the same from an earlier fit's params (its prior re-conditioned on these data);
     epochs(carry, keys, indices, data) runs per_call epochs.
     """
     return cached(model, ("fit", config, steps, batch, has_val), lambda: _build(model, config, steps, batch, has_val))
@@ -244,17 +245,24 @@ def _build(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: bool
     M = model.members
     opt = optimizer(config, steps)
 
+    def encoded(params, x_tr, u_tr, xn_tr, x_va, u_va, xn_va):
+        h_tr, h_va = model.encode(params, x_tr, u_tr), model.encode(params, x_va, u_va)
+        # the prior terms are fixed functions of the inputs: evaluated once here, gathered at every step
+        return (h_tr, model.encode_target(params, x_tr, xn_tr, u_tr), h_va,
+                model.encode_target(params, x_va, xn_va, u_va), model.offsets(params, h_tr),
+                model.offsets(params, h_va, prior=config.val_prior))
+
     @jax.jit
     def prepare(k_init, k_prior, x_tr, u_tr, xn_tr, x_va, u_va, xn_va):  # one call, not dozens of eager ops
         params = model.init(k_init)
         params = model.with_normalisation(params, x_tr, u_tr, xn_tr)
         params = model.condition_prior(params, x_tr, k_prior)
-        h_tr, h_va = model.encode(params, x_tr, u_tr), model.encode(params, x_va, u_va)
-        # the prior terms are fixed functions of the inputs: evaluated once here, gathered at every step
-        encoded = (h_tr, model.encode_target(params, x_tr, xn_tr, u_tr), h_va,
-                   model.encode_target(params, x_va, xn_va, u_va), model.offsets(params, h_tr),
-                   model.offsets(params, h_va, prior=config.val_prior))
-        return params, encoded
+        return params, encoded(params, x_tr, u_tr, xn_tr, x_va, u_va, xn_va)
+
+    @jax.jit
+    def prepare_warm(init, k_prior, x_tr, u_tr, xn_tr, x_va, u_va, xn_va):  # a warm start: init's nets, norm, prior
+        params = model.condition_prior(init, x_tr, k_prior)
+        return params, encoded(params, x_tr, u_tr, xn_tr, x_va, u_va, xn_va)
 
     def run_epochs(carry: _Carry, keys, indices, data):
         h_tr, y_tr, h_va, y_va, g_tr, g_va, pools, adv_step, fixed, norm = data
@@ -297,7 +305,7 @@ def _build(model: EMDN, config: FitConfig, steps: int, batch: int, has_val: bool
 
     # several epochs per compiled call when an epoch is short, so Python runs rarely
     per_call = int(min(50, max(1, math.ceil(5000 / (steps * batch)))))
-    return prepare, jax.jit(run_epochs), per_call
+    return prepare, prepare_warm, jax.jit(run_epochs), per_call
 
 
 _SMALLER = "use a smaller model (members, hidden, prior basis) or batch_size"
@@ -328,14 +336,15 @@ def _check_losses(train: np.ndarray, val: np.ndarray | None, first_epoch: int) -
                          "check the data's scale or the model's σ bounds (min_std, max_std)")
 
 
-def _warm_net(fresh: dict, init) -> dict:
-    """init["net"] where it has fresh's structure and shapes (the same model's params); ValueError otherwise."""
-    net = init.get("net") if isinstance(init, dict) else None
-    same = net is not None and jax.tree_util.tree_structure(net) == jax.tree_util.tree_structure(fresh) and all(
-        jnp.shape(a) == jnp.shape(b) for a, b in zip(jax.tree_util.tree_leaves(net), jax.tree_util.tree_leaves(fresh)))
+def _warm_params(fresh: dict, init) -> dict:
+    """init (an earlier fit's params) as float32 arrays where it has fresh's structure and shapes (the same model's
+    params); ValueError otherwise."""
+    leaves = lambda t: jax.tree_util.tree_leaves(t)  # noqa: E731
+    same = isinstance(init, dict) and jax.tree_util.tree_structure(init) == jax.tree_util.tree_structure(fresh) and all(
+        jnp.shape(a) == jnp.shape(b) for a, b in zip(leaves(init), leaves(fresh)))
     if not same:
         raise ValueError("init must be the params of an earlier fit of this model (the same members and layers)")
-    return jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), net)
+    return jax.tree_util.tree_map(lambda a, b: jnp.asarray(a, jnp.asarray(b).dtype), init, fresh)
 
 
 def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig(),
@@ -343,7 +352,8 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig(),
     """Train all members of `model` on `dataset` (x (n, dx), u (n, du), x_next (n, dx)).
 
     init: a warm start, the params of an earlier fit of this model (`train.loop` refits after each round): its
-    networks are the start instead of fresh ones; the normalisation and the prior are the new data's.
+    networks, normalisation and randomized prior are kept, and the prior is re-conditioned on the new data
+    (`EMDN.condition_prior`), so σ shrinks where the new data are and the networks stay valid.
 
     Returns (params, history): params are each member's best-validation parameters (with the data's
     normalisation); history has per-epoch lists "train_nll" and "val_nll" (mean over members, nats per
@@ -377,14 +387,15 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig(),
     M = model.members
     batch = min(config.batch_size, n_tr)
     steps = n_tr // batch
-    prepare, epochs, per_call = _compiled(model, dataclasses.replace(config, progress=False), steps, batch, n_val > 0)
+    prepare, prepare_warm, epochs, per_call = _compiled(model, dataclasses.replace(config, progress=False), steps,
+                                                        batch, n_val > 0)
     splits = (x[tr], u[tr], x_next[tr], x[va], u[va], x_next[va])
     what = f"the E-MDN ({M} members, hidden {model.hidden}) on {n} transitions"
     check_compiled_memory(f"preparing {what}", prepare, k_init, k_prior, *splits, hint=_SMALLER)
     params, (h_tr, y_tr, h_va, y_va, g_tr, g_va) = prepare(k_init, k_prior, *splits)
+    if init is not None:  # the same networks, normalisation and random prior as the earlier fit
+        params, (h_tr, y_tr, h_va, y_va, g_tr, g_va) = prepare_warm(_warm_params(params, init), k_prior, *splits)
     _check_prepared(params, (x, u, x_next))
-    if init is not None:
-        params = {**params, "net": _warm_net(params["net"], init)}
     norm = params["norm"]
     nll_offset = float(jnp.sum(jnp.log(norm["out_std"])))  # normalised -> state-change units
     if config.bootstrap:
