@@ -52,7 +52,9 @@ class LearnConfig:
     arms: which of `ARMS` run. rounds: act-add-refit rounds. episodes: learning episodes per round and arm.
     test_episodes: held-out episodes per test point. initial: lesioned random transitions every arm starts from.
     sample: rows a refit trains on (a resample of the whole data set, with replacement). first_epochs: epochs of
-    the first (cold) fit. refit_epochs: epochs of each warm-started refit. explore_factor: the explore arm's
+    the first (cold) fit. refit_epochs: epochs of each warm-started refit. refit_learning_rate: Adam's step size in
+    a refit (None: the system's fit setting, as the first fit; at the push fit's 1e-2 the test success swung
+    from 90 % to 8 % between rounds, at 1e-3 it climbed: benchmarks/RESULTS.md). explore_factor: the explore arm's
     σ bonus outside the margin, in units of γ (`mppi.task.ExploreTask`: σ weight (1 − factor)·γ there).
     rescale_gamma: each round, γ = γ₀σ̄₀ / σ̄ with σ̄ the current model's mean σ inside the lesion (the first
     model's γ₀σ̄₀ kept as the cost of a step there, as `TwoLinkSetup.sigma_cost` sets γ once); False: γ₀ in
@@ -71,6 +73,7 @@ class LearnConfig:
     sample: int = 2000
     first_epochs: int = 300
     refit_epochs: int = 100
+    refit_learning_rate: float | None = 1e-3
     explore_factor: float = 3.0
     rescale_gamma: bool = True
     explore_rounds: int | None = None
@@ -90,6 +93,8 @@ class LearnConfig:
                           ("first_epochs", 1), ("refit_epochs", 1)):
             set_(name, check_int(name, getattr(self, name), low))
         set_("explore_factor", check_real("explore_factor", self.explore_factor, 0.0))
+        if self.refit_learning_rate is not None:
+            set_("refit_learning_rate", check_real("refit_learning_rate", self.refit_learning_rate, 0.0, low_open=True))
         set_("margin", check_real("margin", self.margin, 0.0))
         if self.explore_rounds is not None:
             set_("explore_rounds", check_int("explore_rounds", self.explore_rounds, 0, self.rounds))
@@ -130,11 +135,13 @@ class LoopSystem(NamedTuple):
 
 
 # ----------------------------------------------------------------------------------------------- systems
-def _fit(model, data, key, config, epochs: int, init=None):
-    """`train.emdn.fit` for `epochs` epochs without validation (a fixed cost a round), warm-started from init."""
+def _fit(model, data, key, config, epochs: int, init=None, learning_rate: float | None = None):
+    """`train.emdn.fit` for `epochs` epochs without validation (a fixed cost a round), warm-started from init,
+    at `learning_rate` (None: config's)."""
     from train.emdn import fit
 
-    cfg = dataclasses.replace(config, max_epochs=epochs, patience=epochs, val_fraction=0.0, progress=False)
+    cfg = dataclasses.replace(config, max_epochs=epochs, patience=epochs, val_fraction=0.0, progress=False,
+                              learning_rate=config.learning_rate if learning_rate is None else learning_rate)
     return fit(model, data, key, cfg, init=init)
 
 
@@ -380,7 +387,7 @@ def run_loop(cfg: LearnConfig, key=None, on_round: Callable | None = None) -> di
             t0 = time.perf_counter()
             sample = resample(data, cfg.sample, jax.random.fold_in(k_round, 2))
             params, hist = _fit(system.model, sample, jax.random.fold_in(k_round, 3), system.fit_config,
-                                cfg.refit_epochs, init=params)
+                                cfg.refit_epochs, init=params, learning_rate=cfg.refit_learning_rate)
             fit_s = time.perf_counter() - t0
             t0 = time.perf_counter()
             rows.append({"round": r, "transitions": int(data.x.shape[0]), "added": int(x.shape[0]),
