@@ -13,6 +13,8 @@
 #   bash benchmarks/gpu4.sh torch   fmplan against pytorch_mppi on CUDA, the user-written ensemble, K = 1024 .. 65536
 #                                   (.whl/ must hold pytorch_mppi, arm_pytorch_utilities and pytorch_seed).
 #   bash benchmarks/gpu4.sh more    problems, torch and fused in one call.
+#   bash benchmarks/gpu4.sh physunroll the push world at batch 8192 with its 100-step scan unrolled 1 / 2 / 5 / 10 / 20:
+#                                   kernels per simulated step and steps/s against native MuJoCo (goal 2's 50x).
 #   bash benchmarks/gpu4.sh h3      `fmplan push --experiment h3 --reality contact` (all four arms) on one machine.
 # Run from the repo root on the device machine with .whl/ carried (../shared/tools/device-wheels.sh).
 # Writes JSON and logs under $OUT.
@@ -55,6 +57,10 @@ speed)
   echo "== hlo profile"; timeout 40 python3 benchmarks/_hlo_profile.py --batch 8192 --unroll 1 2>&1 | grep -v -i warp | tee "$OUT/hlo_profile.txt"
   run physics 80 --worlds push --batches 8192 --repeats 3 --out "$OUT/physics.json"
   run push_contact 80 --sizes 256 4096 --repeats 3 --out "$OUT/push_contact.json"
+  ;;
+physunroll)
+  echo "== hlo profile"; timeout 120 python3 benchmarks/_hlo_profile.py --batch 8192 --unroll 1 2 5 10 20 2>&1 | grep -v -i warp | tee "$OUT/hlo_profile_unroll.txt"
+  run physics 240 --worlds push --batches 8192 --unroll 1 2 5 10 20 --repeats 3 --out "$OUT/physics_unroll.json"
   ;;
 h3)
   timeout 540 python3 -m train.cli push --experiment h3 --reality contact --h2-episodes 32 --no-progress --out "$OUT/h3c" 2>&1 \
