@@ -9,7 +9,7 @@ epistemic_i) at states uniform in the lesion (random actions) over the mean at h
 training distribution ("ratio"; "ratio_core": at states in the ball of half the radius, which in
 6-D holds 1/64 of the lesion's volume — most of a 6-D ball lies near its surface; "ratio_deep": at states
 deeper in the lesion than the data's mean nearest-neighbour distance). `--push` adds the push world (2500 MJX pushes around a circle r = 1.5 m at (5, 5),
-`EMDN(3, 1, components=3, angle_dims=(2,))`, the README's `train.report.lesion_contrast` on a 50 × 50 map).
+`EMDN(3, 1, components=3, angle_dims=(2,))`, the README's `train.viz.report.lesion_contrast` on a 50 × 50 map).
 `--two-link` adds the two-link arm of `train.experiments.two_link` (its 4000 lesioned transitions and fit for
 each seed, `EMDN(4, 2, prior_basis=...)`, 300 epochs; `two_link.lesion_contrast` and the held-out one-step
 end-effector error `two_link.one_step_error`, as its H1 result reports them).
@@ -115,8 +115,8 @@ def _push(args, config, rows):
 
     from dynamics.emdn import EMDN
     from sims.push import Circle, PushConfig, PushWorld, collect
-    from train.emdn import fit
-    from train.report import lesion_contrast, uncertainty_map
+    from train.fitting.emdn import fit
+    from train.viz.report import lesion_contrast, uncertainty_map
 
     n = 300 if args.quick else 2500
     lesion = Circle((5.0, 5.0), 1.5)
@@ -141,7 +141,7 @@ def _two_link(args, rows):
     import jax
 
     from dynamics.emdn import EMDN
-    from train.emdn import FitConfig, fit
+    from train.fitting.emdn import FitConfig, fit
     from train.experiments import two_link as tl
 
     setup = tl.TwoLinkSetup(n_data=300 if args.quick else 4000, fit_epochs=3 if args.quick else 300)
@@ -189,7 +189,7 @@ def main(argv=None) -> int:
     import jax
 
     from dynamics.emdn import EMDN
-    from train.emdn import FitConfig, fit
+    from train.fitting.emdn import FitConfig, fit
 
     args.centres = args.centres or [EMDN.rbf_centres]  # the dataclass defaults
     args.widths = args.widths or [EMDN.rbf_width]

@@ -5,10 +5,10 @@ action and with `PushEncoding`, a 5-link chain), each with `--n` random transiti
 on and `--n-test` held out from the same distribution (`sims.zoo.zoo_data`).
 
 Models, each as a user would build it:
-- "emdn": `EMDN(dx, du, angle_dims=..., encoding=...)` with `train.emdn.FitConfig()`'s defaults;
-- "emdn-legacy": the same with the settings before issue 25 (`dynamics.emdn.LEGACY`, `train.emdn.LEGACY_FIT`),
+- "emdn": `EMDN(dx, du, angle_dims=..., encoding=...)` with `train.fitting.emdn.FitConfig()`'s defaults;
+- "emdn-legacy": the same with the settings before issue 25 (`dynamics.emdn.LEGACY`, `train.fitting.emdn.LEGACY_FIT`),
   the "before" of the defaults;
-- "gp": `GP(dx, du, angle_dims=..., encoding=...)`, `train.gp.fit_dynamics` (500 points, 200 steps);
+- "gp": `GP(dx, du, angle_dims=..., encoding=...)`, `train.fitting.gp.fit_dynamics` (500 points, 200 steps);
 - "pets": mbrl-lib's PETS ensemble and trainer written in JAX (`benchmarks/pets.py`; 5 × 4 × 200 SiLU,
   learned log-variance bounds, Adam 1e-3, batch 32, a bootstrap per member, early stopping on validation MSE),
   on the default coding's features (an encoding is fmplan's, not mbrl-lib's);
@@ -89,8 +89,8 @@ def fit_model(name: str, zsys, train, key, quick: bool):
     from dynamics import EMDN, GP
     from dynamics.emdn import LEGACY
     from dynamics.encoding import StateCoding
-    from train.emdn import LEGACY_FIT, FitConfig, fit
-    from train.gp import fit_dynamics
+    from train.fitting.emdn import LEGACY_FIT, FitConfig, fit
+    from train.fitting.gp import fit_dynamics
 
     dx, du = zsys.state_dim, zsys.action_dim
     t0 = time.perf_counter()

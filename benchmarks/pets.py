@@ -310,7 +310,7 @@ def fit_pets(x, u, x_next, key: Array, config: PETSConfig = PETSConfig(),
     "best_epoch" (0-based epoch of the weights returned; None when no epoch improved on the initial
     weights, whose final state is then returned), "n_train", "n_val". The same key gives the same result.
     """
-    from train.emdn import check_dataset
+    from train.fitting.emdn import check_dataset
 
     t0 = time.perf_counter()
     x, u, x_next = check_dataset(Dataset(x, u, x_next))

@@ -8,7 +8,7 @@ mixture; with the push encoding its across-the-push output, 1.7 µm spread, cont
 
 Rows: the E-MDN as the push experiments build it (`push_scenario.push_emdn`: the push encoding), fitted
 with `FitConfig(max_epochs=--epochs)` for each `--seeds` key; without heading input; with the default
-`StateCoding` (raw u); the GP (`train.gp.fit_dynamics`, 500 points, 200 steps); 10-nearest neighbours on
+`StateCoding` (raw u); the GP (`train.fitting.gp.fit_dynamics`, 500 points, 200 steps); 10-nearest neighbours on
 (cos θ, sin θ, u) and on the push offset in the push frame; the physics model at the true friction and
 at H2's mis-specified 0.45.
 
@@ -136,9 +136,9 @@ def two_link(args) -> int:
     from dynamics.emdn import EMDN
     from dynamics.encoding import StateCoding
     from dynamics.gp import GP, as_forward_model
-    from train.emdn import FitConfig, fit
+    from train.fitting.emdn import FitConfig, fit
     from train.experiments import two_link as tl
-    from train.gp import fit_dynamics
+    from train.fitting.gp import fit_dynamics
 
     setup = tl.TwoLinkSetup(n_data=300, fit_epochs=3) if args.quick else tl.TwoLinkSetup()
     names = ["experiment"] if args.quick else args.variants
@@ -225,9 +225,9 @@ def main(argv=None) -> int:
     from dynamics.emdn import EMDN
     from dynamics.gp import GP, as_forward_model
     from sims.push import PushConfig, PushEncoding, PushWorld, batched_step, collect
-    from train.emdn import FitConfig, fit
+    from train.fitting.emdn import FitConfig, fit
     from train.experiments.push_scenario import push_emdn
-    from train.gp import fit_dynamics
+    from train.fitting.gp import fit_dynamics
 
     n, n_test = (100, 28) if args.quick else (args.n, 500)
     hidden = {"hidden": (8,)} if args.quick else {}

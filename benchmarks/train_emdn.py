@@ -92,8 +92,8 @@ def main(argv=None) -> int:
     from dynamics.emdn import EMDN
     from dynamics.encoding import StateCoding
     from sims.push import Circle, PushConfig, PushWorld, collect
-    from train.emdn import FitConfig, fit
-    from train.report import lesion_contrast, uncertainty_map
+    from train.fitting.emdn import FitConfig, fit
+    from train.viz.report import lesion_contrast, uncertainty_map
 
     quick = args.quick
     n_train, n_test = (300, 100) if quick else (2500, 500)

@@ -1,6 +1,6 @@
 """Transition data sets: the `Dataset(x, u, x_next)` that collectors return and learned models fit.
 
-A plain container with no MuJoCo or file I/O behind it, so that reading a data file (`train.data`) or
+A plain container with no MuJoCo or file I/O behind it, so that reading a data file (`train.io.data`) or
 fitting a model needs no simulator.
 """
 

@@ -676,7 +676,7 @@ class EMDN:
     def offsets(self, params: dict, h: Array, prior: bool = True) -> Array:
         """The fixed part of every member's component means at features h: (..., F) -> (M, ..., dx): the
         randomized prior β g_m (`prior_means`; not with prior=False) plus the linear part (`linear_part`). No
-        trainable parameter: `train.emdn.fit` evaluates it once per training and validation point."""
+        trainable parameter: `train.fitting.emdn.fit` evaluates it once per training and validation point."""
         if not prior:
             zero = jnp.zeros((self.members,) + h.shape[:-1] + (self.state_dim,), jnp.float32)
             return zero + self.linear_part(params["norm"], h)
@@ -716,7 +716,7 @@ class EMDN:
     def prior_means(self, params: dict, h: Array) -> Array:
         """Every member's randomized-prior term β g_m at shared normalised features h: (..., F) -> (M, ..., dx),
         normalised output units (zeros without a prior). A function of the prior dims' positions alone, no
-        trainable parameter in it: `train.emdn.fit` evaluates it once per training point.
+        trainable parameter in it: `train.fitting.emdn.fit` evaluates it once per training point.
 
         The spline prior's basis is evaluated once and all members' tables are gathered together.
         """

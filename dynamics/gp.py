@@ -7,7 +7,7 @@ returns the mean and the variance *of a new observation* (latent variance + σ_n
 
 Cost: the posterior is O(N³) time and O(N²) memory per output (N training points), a prediction
 O(N) per query for the mean and O(N²) for the variance — why the thesis found GPs do not scale to its
-data, and why `train.gp.fit` subsamples to `max_points`.
+data, and why `train.fitting.gp.fit` subsamples to `max_points`.
 
 As a forward model (`GP`), the GP uses the same encoding as the E-MDN (`dynamics.encoding`): by default
 inputs are (x, u) with angles as (cos, sin), normalised by the training data; outputs are the state

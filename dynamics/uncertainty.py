@@ -2,7 +2,7 @@
 
 The push world's state is the pose (x, y, θ). `position_uncertainty` scores a position by the model's
 σ averaged over a fixed set of headings θ and actions u, in one broadcast call of the model. The
-uncertainty map of `train.report` (the demo's, `fmplan heatmap`'s) and the planners' uncertainty costs all use
+uncertainty map of `train.viz.report` (the demo's, `fmplan heatmap`'s) and the planners' uncertainty costs all use
 it, with one definition: the σ of a position is √(σ_x² + σ_y²) of the predicted end position, in m
 (`POSITION_DIMS`, `SIGMA_LABEL`); θ (rad) is not mixed in unless `dims` asks for it.
 """

@@ -12,11 +12,11 @@ gradients reach them like any other traced argument (γ, Q, R, goal).
 
 Write a task in one of three ways:
 - `QuadraticTask(...)`: the thesis's cost γ·σ + eᵀQe + uᵀRu with a goal tolerance and a hazard; the push
-  task (`train.tasks.push_task`) is one;
+  task (`train.experiments.tasks.push_task`) is one;
 - `Task.from_costs(running_cost, terminal_cost, state_dim=, action_dim=, ...)`: plain callables
   `running_cost(x, u, sigma) -> ()` and `terminal_cost(x) -> ()`, as pytorch_mppi users write them;
 - a subclass that overrides `running_cost`, `terminal_cost`, `reached`, `failed`, `default_params` (and
-  `without_uncertainty` for Algorithm 2), as `train.tasks.ReachTask` does for the two-link arm.
+  `without_uncertainty` for Algorithm 2), as `train.experiments.tasks.ReachTask` does for the two-link arm.
 """
 
 from __future__ import annotations
@@ -303,7 +303,7 @@ class ExploreTask(Task):
     factor·γ·σ·safe(x), γ the base's traced uncertainty weight (`params.gamma`). Where `safe(x)` holds (outside
     a hazard's margin) the σ weight is (1 − factor)·γ, so a factor above 1 makes the planner seek the model's σ,
     the states its data do not cover; near the hazard the base's +γσ keeps it averse. The explore half of an
-    explore/exploit schedule (`train.loop`); success, failure and the terminal cost are the base's, and γ stays
+    explore/exploit schedule (`train.experiments.learn`); success, failure and the terminal cost are the base's, and γ stays
     a traced parameter. Build it with `ExploreTask.of(base, factor, safe)`.
 
     Args (beyond `Task`'s, which are the base's): base: the task explored (its params have a `gamma`); factor:

@@ -36,7 +36,7 @@ README's). The push box is the table's start area (`sims.push.start_bounds`) × 
 
 Δ is non-linear but learnable. On 4000 box transitions a least-squares linear fit in (x, u, 1) leaves this
 fraction of each Δ entry's variance: pendulum (0.01, 0.34), acrobot (0.03, 0.03, 0.63, 0.62), two_link
-0.004-0.05, three_link 0.005-0.08, chain 0.007-0.18. A 500-point GP (`train.gp.fit_dynamics`, 200 steps) on
+0.004-0.05, three_link 0.005-0.08, chain 0.007-0.18. A 500-point GP (`train.fitting.gp.fit_dynamics`, 200 steps) on
 2000 of them has a held-out RMS error of 0.001 (pendulum q̇), 0.02 (acrobot q̇), 0.004 (two_link),
 0.014-0.08 (three_link) and 0.09-0.28 (chain) of each entry's std, against the linear fit's 0.06-0.8.
 

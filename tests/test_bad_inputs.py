@@ -1,6 +1,6 @@
 """Issue 30: a run over bad inputs across the command line and a few Python entry points.
 
-The inputs are generated, not listed: for every command, every field of its configuration (`train.config.Schema`:
+The inputs are generated, not listed: for every command, every field of its configuration (`train.cli.config.Schema`:
 one flag per dataclass field, and the same key in a config file) and its other flags, the values that field's
 type cannot take or should not (a word for a number, 1.5 for an integer, NaN, ±inf, -1, 0, 10**30 and 2**31
 for an integer, 1e39 for a float32, an empty string, a choice that is not one), and, for path inputs, missing,
@@ -85,7 +85,7 @@ class Workspace:
 
 def _tiny_dataset(path, rows=40):
     from dynamics.data import Dataset
-    from train.data import save_dataset
+    from train.io.data import save_dataset
 
     rng = np.random.default_rng(0)
     x = rng.uniform(0, 1, (rows, 3)).astype(np.float32)
@@ -95,7 +95,7 @@ def _tiny_dataset(path, rows=40):
 
 def _tiny_checkpoint(path):
     from dynamics.gp import GP, Hyper, posterior
-    from train.checkpoint import save_model
+    from train.io.checkpoint import save_model
 
     rng = np.random.default_rng(0)
     gp = GP(3, 1, (2,))
@@ -119,7 +119,7 @@ def _edited_npz(src, dst, drop_hash=False):
 def _edited_checkpoint(src, dst):
     import struct
 
-    from train.checkpoint import MAGIC
+    from train.io.checkpoint import MAGIC
 
     data = src.read_bytes()
     (n,) = struct.unpack("<Q", data[len(MAGIC):len(MAGIC) + 8])
@@ -131,7 +131,7 @@ def _edited_checkpoint(src, dst):
 
 @pytest.fixture(scope="module")
 def ws(tmp_path_factory) -> Workspace:
-    from train import render
+    from train.viz import render
 
     root = tmp_path_factory.mktemp("bad_inputs")
     f: dict[str, Path] = {}
@@ -215,8 +215,8 @@ def _base(ws: Workspace, command: str, path: str = "") -> list[str]:
 
 
 def _schemas() -> dict[str, Any]:
-    from train.commands import collect, heatmap, impedance, push, sweep, train_model, tune, two_link
-    from train.demo import config_schema
+    from train.cli.commands import collect, heatmap, impedance, push, sweep, train_model, tune, two_link
+    from train.experiments.demo import config_schema
 
     return {"collect": collect.schema(), "train": train_model.schema(), "heatmap": heatmap.schema(),
             "sweep": sweep.schema(), "tune": tune.schema(), "push": push.schema(), "two-link": two_link.schema(),
@@ -459,15 +459,15 @@ def _install_sentinels(monkeypatch, ws: Workspace) -> None:
 
     import sims.push
     import train.experiments.systems as systems
-    import train.commands.view as view
-    import train.emdn
+    import train.cli.commands.view as view
+    import train.fitting.emdn
     import train.experiments.impedance as ie
     import train.experiments.impedance_switch as isw
     import train.experiments.push as pe
     import train.experiments.two_link as tl
-    import train.gp
-    import train.render
-    import train.report
+    import train.fitting.gp
+    import train.viz.render
+    import train.viz.report
     import train.sweep as sw
 
     def sentinel(*a, **k):
@@ -477,15 +477,15 @@ def _install_sentinels(monkeypatch, ws: Workspace) -> None:
     bench.mkdir(exist_ok=True)
     (bench / "fake.py").write_text("import sys\n\n\ndef main(argv):\n    raise sys.modules['fmplan_bad_inputs'].WorkStarted\n")
     monkeypatch.setitem(sys.modules, "fmplan_bad_inputs", sys.modules[__name__])
-    monkeypatch.setattr("train.commands.bench.benchmarks_dir", lambda: bench)
+    monkeypatch.setattr("train.cli.commands.bench.benchmarks_dir", lambda: bench)
     # building a PushWorld is no work (0.02 s): the planner checks build one before the work to check flags on its task
-    for obj, name in ((sims.push, "collect"), (train.emdn, "fit"), (train.gp, "fit_dynamics"),
-                      (train.report, "uncertainty_map"), (pe, "run_experiments"), (pe, "lesion_model"), (tl, "h1"),
+    for obj, name in ((sims.push, "collect"), (train.fitting.emdn, "fit"), (train.fitting.gp, "fit_dynamics"),
+                      (train.viz.report, "uncertainty_map"), (pe, "run_experiments"), (pe, "lesion_model"), (tl, "h1"),
                       (ie, "run_experiment"), (isw, "run_switch"), (sw, "run_sweep"), (sw, "push_target"),
                       (sw, "impedance_target"), (sw, "launch_local"), (systems, "build_system"), (jax.distributed, "initialize"),
-                      (train.render, "render_video"), (view, "replay")):
+                      (train.viz.render, "render_video"), (view, "replay")):
         monkeypatch.setattr(obj, name, sentinel)
-    monkeypatch.setattr("train.demo._run", sentinel)
+    monkeypatch.setattr("train.experiments.demo._run", sentinel)
 
 
 def _snapshot(root: Path) -> dict[str, tuple]:
@@ -631,11 +631,11 @@ def api_cases(ws: Workspace) -> list[tuple[str, Callable[[], Any]]]:
     from dynamics.igmm import IGMMConfig
     from mppi.mppi import MPPIConfig
     from sims.push import PushConfig, parse_region
-    from train import render
-    from train.checkpoint import load_model, read_header, save_model
-    from train.config import read_config_file
-    from train.data import check_output_dir, check_output_file, load_dataset, save_dataset
-    from train.emdn import FitConfig
+    from train.viz import render
+    from train.io.checkpoint import load_model, read_header, save_model
+    from train.cli.config import read_config_file
+    from train.io.data import check_output_dir, check_output_file, load_dataset, save_dataset
+    from train.fitting.emdn import FitConfig
     from train.sweep import parse_param
 
     f, o = ws.files, ws.out
@@ -738,7 +738,7 @@ def test_inputs_refused_inside_the_work_are_refused_with_a_message(ws, capsys, m
     (XLA's memory estimate, the fit's data checks, a diverging fit), for real, refused with exit 2 and nothing
     written."""
     from dynamics.data import Dataset
-    from train.data import save_dataset
+    from train.io.data import save_dataset
 
     monkeypatch.chdir(ws.cwd)
     rng = np.random.default_rng(0)

@@ -12,7 +12,7 @@ import os
 import pytest
 
 from train.cli import main
-from train.commands.bench import available
+from train.cli.commands.bench import available
 
 NAMES = sorted(available())
 CHEAP = ["igmm", "emdn_lesion", "model_zoo"]  # end to end in CI: ~36 s together (push_world: 16 s more; in SMOKE=all)

@@ -11,7 +11,7 @@ import pytest
 
 from dynamics.emdn import EMDN
 from dynamics.gp import GP, Hyper, posterior
-from train.checkpoint import MAGIC, load_model, read_header, save_model
+from train.io.checkpoint import MAGIC, load_model, read_header, save_model
 
 
 @pytest.fixture(scope="module")
@@ -254,7 +254,7 @@ def test_a_header_edited_by_hand_is_refused_by_its_content_hash(tmp_path, emdn, 
         load_model(edited)
     with pytest.raises(ValueError, match="content hash mismatch"):
         read_header(edited)
-    from train.data import written_by_fmplan
+    from train.io.data import written_by_fmplan
 
     assert written_by_fmplan(path) and not written_by_fmplan(edited)  # edited: the user's now (--force replaces it)
 
@@ -271,18 +271,18 @@ def test_edited_parameters_are_refused_and_a_checkpoint_without_a_hash_loads_wit
     with pytest.raises(ValueError, match="content hash mismatch"):
         load_model(_rewrite(path, tmp_path / "p.ckpt", arrays=arrays))
     old = _rewrite(path, tmp_path / "old.ckpt", edit_header=lambda h: h.pop("content_sha256"))  # before the hash
-    with caplog.at_level(logging.WARNING, logger="train.data"):
+    with caplog.at_level(logging.WARNING, logger="train.io.data"):
         model2, p2 = load_model(old)
     assert any("written before fmplan kept content hashes" in r.getMessage() for r in caplog.records)
     np.testing.assert_array_equal(model2.predict(p2, x, u).mean, model.predict(p, x, u).mean)
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="train.data"):
+    with caplog.at_level(logging.WARNING, logger="train.io.data"):
         load_model(path)  # a checked file: no warning
     assert not caplog.records
 
 
 def test_the_content_hash_covers_names_dtypes_shapes_and_bytes():
-    from train.data import content_hash
+    from train.io.data import content_hash
 
     h = {"format": "fmplan.x", "version": 1}
     base = content_hash(h, {"a": np.zeros(4, np.float32)})

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from train.cli import build_parser, main
-from train.config import Part, Schema, build, relative_to_folder, resolve_args, to_toml, write_config
+from train.cli.config import Part, Schema, build, relative_to_folder, resolve_args, to_toml, write_config
 
 
 def parse(argv):
@@ -27,7 +27,7 @@ def parse(argv):
 # ------------------------------------------------------------------------------------------------ flags
 def test_every_planner_and_setup_field_is_a_flag_with_its_default_in_help(capsys):
     from mppi.mppi import MPPIConfig
-    from train.commands import push
+    from train.cli.commands import push
     from train.experiments.push_scenario import PushSetup
 
     schema = push.schema()
@@ -42,7 +42,7 @@ def test_every_planner_and_setup_field_is_a_flag_with_its_default_in_help(capsys
 
 
 def test_precedence_defaults_quick_file_flags(tmp_path):
-    from train.commands import push
+    from train.cli.commands import push
 
     cfg = tmp_path / "run.toml"
     cfg.write_text('episodes = 5\ngamma = 150.0\n[planner]\nsamples = 16\nhorizon = 3\nnoise_std = [0.1]\n'
@@ -60,7 +60,7 @@ def test_precedence_defaults_quick_file_flags(tmp_path):
 
 
 def test_impedance_flags_keep_the_old_conveniences():
-    from train.commands import impedance
+    from train.cli.commands import impedance
 
     _, c, _ = impedance.configure(parse(["impedance", "--task", "porridge", "--steps", "61", "--no-efferent"]))
     assert (c.task, c.steps, c.record_every, c.efferent) == ("porridge", 61, 1, False)
@@ -122,7 +122,7 @@ def test_toml_writer_round_trips_values_tomllib_reads():
 # ------------------------------------------------------------------------------------------------ replay
 def _tiny_dataset(path):
     from dynamics.data import Dataset
-    from train.data import save_dataset
+    from train.io.data import save_dataset
 
     rng = np.random.default_rng(0)
     x = np.concatenate([rng.uniform(0, 10, (48, 2)), rng.uniform(-3, 3, (48, 1))], 1).astype(np.float32)
@@ -131,7 +131,7 @@ def _tiny_dataset(path):
 
 
 def test_the_written_config_replays_the_run_and_logs_its_stages(tmp_path, caplog):
-    from train.checkpoint import load_model
+    from train.io.checkpoint import load_model
 
     _tiny_dataset(tmp_path / "d.npz")
     first = tmp_path / "a.ckpt"
@@ -161,7 +161,7 @@ def test_the_written_config_replays_the_run_and_logs_its_stages(tmp_path, caplog
 
 
 def test_demo_writes_config_and_provenance_and_replays_its_sizes(tmp_path, monkeypatch):
-    from train import demo
+    from train.experiments import demo
 
     for stage in ("data_and_model", "heatmap", "h1", "h3", "impedance", "videos"):
         if hasattr(demo.Demo, stage):
@@ -175,8 +175,8 @@ def test_demo_writes_config_and_provenance_and_replays_its_sizes(tmp_path, monke
 
 # ------------------------------------------------------------------------------------------------ provenance
 def test_provenance_names_versions_devices_commit_seed_and_command(tmp_path):
-    from train.data import to_json
-    from train.provenance import git_state, provenance, set_command
+    from train.io.data import to_json
+    from train.io.provenance import git_state, provenance, set_command
 
     set_command(["fmplan", "push", "--quick"])
     try:
@@ -211,7 +211,7 @@ def test_train_and_load_dataset_import_no_mujoco(tmp_path):
             "from train.cli import main\n"
             "with contextlib.redirect_stdout(io.StringIO()):\n"
             "    try:\n        main(['train', '--help'])\n    except SystemExit:\n        pass\n"
-            "from train.data import load_dataset\n"
+            "from train.io.data import load_dataset\n"
             f"load_dataset({str(tmp_path / 'd.npz')!r})\n"
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('mujoco', 'sims')))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -257,7 +257,7 @@ def _help(command):
 def test_the_written_config_stores_paths_relative_to_its_folder_and_replays_from_elsewhere(tmp_path, monkeypatch):
     """`fmplan train --data good.npz --out runs/m.ckpt` writes `data = "../good.npz"` in runs/m.config.toml (and
     says so in its header); `fmplan train --config runs/m.config.toml` then finds the data from any folder."""
-    from train.checkpoint import load_model
+    from train.io.checkpoint import load_model
 
     monkeypatch.chdir(tmp_path)
     _tiny_dataset(tmp_path / "good.npz")

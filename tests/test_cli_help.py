@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from train.cli import COMMANDS, build_parser, main
-from train.config import resolve_args
+from train.cli.config import resolve_args
 
 
 def _subparser(name: str) -> argparse.ArgumentParser:
@@ -31,7 +31,7 @@ def _library_default(command: str, part, sub: str):
     """The default the library itself declares for the field `sub` of the part's class (its dataclass field's
     default, as a user calling the class gets it; the push commands' planner: the tuned preset's, as their help
     title says)."""
-    from train.tasks import planner_config
+    from train.experiments.tasks import planner_config
 
     if part.key == "planner" and command in ("push", "tune", "sweep"):
         obj = planner_config("tuned")
@@ -71,7 +71,7 @@ SCHEMA_COMMANDS = [n for n, m in COMMANDS.items() if hasattr(importlib.import_mo
 def test_every_help_default_is_the_one_the_library_uses(command):
     """Each flag's "(default: X)" read back through its parser equals the library class's own default for
     that field, and a run without flags builds exactly the shown defaults."""
-    from train.config import build
+    from train.cli.config import build
 
     schema = importlib.import_module(COMMANDS[command]).schema()
     helps = _help_of(_subparser(command))
@@ -114,7 +114,7 @@ def test_push_lengths_have_units():
 
 # --------------------------------------------------------------------------------------------- one spelling
 def _push_setup(argv):
-    from train.commands.push import configure
+    from train.cli.commands.push import configure
 
     args = build_parser(["push", *argv]).parse_args(["push", *argv])
     resolve_args(args)
@@ -177,7 +177,7 @@ def test_bad_flags_are_refused_before_any_data_or_fit(argv, message, tmp_path, c
 
 def test_given_model_checks_its_files_and_keeps_the_data(tmp_path):
     from dynamics.data import Dataset
-    from train.data import save_dataset
+    from train.io.data import save_dataset
     from train.experiments.push_scenario import PushSetup, given_model
 
     rng = np.random.default_rng(0)

@@ -15,9 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import train.data as tdata
+import train.io.data as tdata
 from train.cli import main
-from train.data import MANIFEST_NAME, Manifest, check_output_dir, check_output_file, prepare_output_dir, write_json
+from train.io.data import MANIFEST_NAME, Manifest, check_output_dir, check_output_file, prepare_output_dir, write_json
 
 
 def _boom(*a, **k):
@@ -29,9 +29,9 @@ def no_work(monkeypatch, tmp_path_factory):
     """Every command's expensive first step (collect, fit, load, run) made to fail the test if reached."""
     bench = tmp_path_factory.mktemp("benchmarks")
     (bench / "fake.py").write_text("def main(argv):\n    raise AssertionError('a benchmark ran before the output check')\n")
-    monkeypatch.setattr("train.commands.bench.benchmarks_dir", lambda: bench)
+    monkeypatch.setattr("train.cli.commands.bench.benchmarks_dir", lambda: bench)
     import sims.push
-    import train.checkpoint
+    import train.io.checkpoint
     import train.experiments.two_link as tl
     import train.experiments.impedance as ie
     import train.experiments.push as pe
@@ -39,9 +39,9 @@ def no_work(monkeypatch, tmp_path_factory):
 
     for obj, name in ((sims.push, "collect"), (tl, "h1"), (pe, "run_experiments"), (pe, "lesion_model"), (ie, "run_experiment"),
                       (sw, "run_sweep"), (sw, "push_target"), (sw, "impedance_target"), (tdata, "load_dataset"),
-                      (train.checkpoint, "load_model"), (train.checkpoint, "read_header")):
+                      (train.io.checkpoint, "load_model"), (train.io.checkpoint, "read_header")):
         monkeypatch.setattr(obj, name, _boom)
-    monkeypatch.setattr("train.demo._run", _boom)
+    monkeypatch.setattr("train.experiments.demo._run", _boom)
 
 
 def _fails_fast(argv, capsys, message):
@@ -56,14 +56,14 @@ def _fails_fast(argv, capsys, message):
 
 # ----------------------------------------------------------------------------- 1. --force removes only ours
 def _fake_demo(monkeypatch, names=("results.json", "index.html", "sub/h1.json")):
-    """train.demo._run replaced by one that writes `names` through the atomic writer (as the stages do)."""
+    """train.experiments.demo._run replaced by one that writes `names` through the atomic writer (as the stages do)."""
 
     def run(folder, quick, seed):
         for n in names:
             write_json(folder / n, {"n": n})
         return folder / "index.html"
 
-    monkeypatch.setattr("train.demo._run", run)
+    monkeypatch.setattr("train.experiments.demo._run", run)
 
 
 def test_force_replaces_only_listed_files_and_refuses_a_folder_with_a_user_file(tmp_path, monkeypatch, capsys):
@@ -85,7 +85,7 @@ def test_force_replaces_only_listed_files_and_refuses_a_folder_with_a_user_file(
     (out / "notes.txt").write_text("mine")
     (out / "mine").mkdir()
     (out / "mine" / "data.csv").write_text("1,2")
-    monkeypatch.setattr("train.demo._run", _boom)
+    monkeypatch.setattr("train.experiments.demo._run", _boom)
     err = _fails_fast(["demo", "--out", str(out), "--force"], capsys, "notes.txt")
     assert "mine/data.csv" in err and "did not write" in err
     assert (out / "notes.txt").read_text() == "mine" and (out / "mine" / "data.csv").read_text() == "1,2"
@@ -168,7 +168,7 @@ def test_every_command_checks_its_outputs_before_the_work(tmp_path, capsys, no_w
         folder = tmp_path / f"out_{argv[0]}"
         (folder / sub).mkdir(parents=True)
         cases.append(([*argv, "--out", str(folder)], "is an existing folder"))
-    # the resolved config written beside the results (train.config.config_path) is an output too
+    # the resolved config written beside the results (train.cli.config.config_path) is an output too
     (tmp_path / "c.config.toml").mkdir()
     cases.append((["collect", "--out", str(tmp_path / "c.npz")], "c.config.toml is an existing folder"))
     (tmp_path / "out_push2" / "config.toml").mkdir(parents=True)
@@ -235,7 +235,7 @@ def test_collect_refuses_to_replace_a_file_fmplan_did_not_write(tmp_path, capsys
 
 
 def test_collect_force_replaces_a_users_files_and_its_own_are_replaced_without(tmp_path, capsys, monkeypatch):
-    from train.data import load_dataset, written_by_fmplan
+    from train.io.data import load_dataset, written_by_fmplan
 
     _fake_collect(monkeypatch)
     out, config, plot = _foreign(tmp_path / "mine.npz", tmp_path / "mine.config.toml", tmp_path / "mine.png")
@@ -280,7 +280,7 @@ def test_folder_commands_refuse_a_users_file_at_one_of_their_names_and_leave_oth
 
 
 def test_push_force_replaces_a_users_file_in_its_folder_and_a_rerun_replaces_its_own(tmp_path, capsys, monkeypatch):
-    from train.data import written_by_fmplan
+    from train.io.data import written_by_fmplan
     from train.experiments import push as pe
 
     runs = []
@@ -301,12 +301,12 @@ def test_push_force_replaces_a_users_file_in_its_folder_and_a_rerun_replaces_its
 
 
 def test_savers_refuse_a_users_file_unless_forced_and_replace_their_own(tmp_path):
-    """The Python API: train.checkpoint.save_model, train.data.save_dataset, train.render.save_episode, write_gif."""
+    """The Python API: train.io.checkpoint.save_model, train.io.data.save_dataset, train.viz.render.save_episode, write_gif."""
     from dynamics.data import Dataset
     from dynamics.gp import GP, Hyper, posterior
-    from train import render
-    from train.checkpoint import read_header, save_model
-    from train.data import load_dataset, save_dataset, written_by_fmplan
+    from train.viz import render
+    from train.io.checkpoint import read_header, save_model
+    from train.io.data import load_dataset, save_dataset, written_by_fmplan
 
     rng = np.random.default_rng(0)
     gp = GP(3, 1, (2,))
@@ -340,7 +340,7 @@ def test_written_by_fmplan_knows_each_format_it_writes_and_nothing_else(tmp_path
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from train.data import atomic_save_figure, written_by_fmplan
+    from train.io.data import atomic_save_figure, written_by_fmplan
     from train.sweep import write_outputs
 
     fig = plt.figure()
@@ -460,7 +460,7 @@ def test_files_follow_the_umask_and_json_is_strict(tmp_path):
 # ----------------------------------------------------------------------------- 4. degenerate data, empty batches
 def test_gp_refuses_too_few_distinct_points_and_keeps_a_constant_output_honest():
     from dynamics.gp import GP, predict
-    from train.gp import fit
+    from train.fitting.gp import fit
 
     rng = np.random.default_rng(0)
     gp = GP(2, 1)
@@ -504,7 +504,7 @@ def test_emdn_refuses_too_few_distinct_rows_and_bad_fit_configs_and_keeps_flat_c
     from dynamics.data import Dataset
     from dynamics.emdn import EMDN
     from dynamics.encoding import Normaliser
-    from train.emdn import FitConfig, fit
+    from train.fitting.emdn import FitConfig, fit
 
     for field, value, message in (("max_epochs", float("inf"), "max_epochs must be >= 1 and an integer, got inf"),
                                   ("max_epochs", 10.0, "max_epochs must be >= 1 and an integer"),
@@ -608,7 +608,7 @@ def test_fit_on_huge_values_and_a_diverging_fit_stop_with_a_message_and_write_no
     and `fmplan train` writes no checkpoint and no config."""
     from dynamics.data import Dataset
     from dynamics.emdn import EMDN
-    from train.emdn import FitConfig, fit
+    from train.fitting.emdn import FitConfig, fit
 
     rng = np.random.default_rng(0)
     x = rng.uniform(0, 1, (40, 3)).astype(np.float32)
@@ -628,7 +628,7 @@ def test_fit_on_huge_values_and_a_diverging_fit_stop_with_a_message_and_write_no
 # ----------------------------------------------------------------------------- issue 30 class 4: messages, not tracebacks
 def _tiny_gp_checkpoint(path):
     from dynamics.gp import GP, Hyper, posterior
-    from train.checkpoint import save_model
+    from train.io.checkpoint import save_model
 
     rng = np.random.default_rng(0)
     gp = GP(3, 1, (2,))
@@ -666,7 +666,7 @@ def test_a_heat_map_the_machine_cannot_hold_is_refused_with_the_estimate_and_the
     err = _refused(["heatmap", "--model", str(ckpt), "--grid", "20000", "--out", str(out)], capsys,
                    "a 20000 x 20000 uncertainty map needs about", out, tmp_path / "map.config.toml")
     assert "of this machine's" in err and "limit" in err and "use a smaller grid" in err
-    from train.gp import fit
+    from train.fitting.gp import fit
 
     monkeypatch.setattr(dc, "memory_limit", lambda: (10_000, "a test's limit"))
     rng = np.random.default_rng(0)

@@ -8,7 +8,7 @@ import pytest
 
 from sims.push import Dataset
 from train.cli import main
-from train.data import load_dataset, save_dataset
+from train.io.data import load_dataset, save_dataset
 
 
 def _dataset(n=7):
@@ -33,7 +33,7 @@ def test_round_trip_keeps_arrays_and_meta(tmp_path):
 
 
 def test_reading_a_dataset_needs_no_mujoco(tmp_path):
-    """A 4-D system's data round-trips through train.data in a fresh interpreter that never imports mujoco."""
+    """A 4-D system's data round-trips through train.io.data in a fresh interpreter that never imports mujoco."""
     import subprocess
     import sys
 
@@ -44,10 +44,10 @@ def test_reading_a_dataset_needs_no_mujoco(tmp_path):
     ds = Home(*(rng.normal(size=s).astype(np.float32) for s in ((5, 4), (5, 2), (5, 4))))
     path = save_dataset(tmp_path / "d4.npz", ds, {"system": "4-D"})
     code = (
-        "import sys, train.data\n"
-        f"ds, meta = train.data.load_dataset({str(path)!r})\n"
+        "import sys, train.io.data\n"
+        f"ds, meta = train.io.data.load_dataset({str(path)!r})\n"
         "assert ds.x.shape == (5, 4) and ds.u.shape == (5, 2) and meta == {'system': '4-D'}\n"
-        "train.data.save_dataset(sys.argv[1], ds)\n"
+        "train.io.data.save_dataset(sys.argv[1], ds)\n"
         "assert 'mujoco' not in sys.modules, sorted(m for m in sys.modules if 'mujoco' in m)\n"
     )
     subprocess.run([sys.executable, "-c", code, str(tmp_path / "again.npz")], check=True, timeout=120)
@@ -138,7 +138,7 @@ def test_an_edited_dataset_is_refused_by_its_content_hash(tmp_path, edit_header,
 def test_an_edited_episode_is_refused_and_files_from_before_the_hash_load(tmp_path, caplog):
     import logging
 
-    from train import render
+    from train.viz import render
 
     ep = render.Episode("push", np.zeros((3, 3), np.float32), {"label": "a"}, {"goal": np.array([1.0, 2.0])})
     path = render.save_episode(tmp_path / "a.episode.npz", ep)
@@ -146,7 +146,7 @@ def test_an_edited_episode_is_refused_and_files_from_before_the_hash_load(tmp_pa
     with pytest.raises(ValueError, match="content hash mismatch"):
         render.load_episode(edited)
     old = _rewrite_npz(path, tmp_path / "old.episode.npz", lambda h: h.pop("content_sha256"))
-    with caplog.at_level(logging.WARNING, logger="train.data"):
+    with caplog.at_level(logging.WARNING, logger="train.io.data"):
         assert render.load_episode(old).meta == {"label": "a"}
     assert any("written before fmplan kept content hashes" in r.getMessage() for r in caplog.records)
     ds_old = _rewrite_npz(save_dataset(tmp_path / "d.npz", _dataset(), {"seed": 1}), tmp_path / "dold.npz",
@@ -155,7 +155,7 @@ def test_an_edited_episode_is_refused_and_files_from_before_the_hash_load(tmp_pa
 
 
 def test_dataset_headers_are_strict_json_and_object_arrays_are_never_written(tmp_path):
-    from train.data import npz_bytes
+    from train.io.data import npz_bytes
 
     path = save_dataset(tmp_path / "d.npz", _dataset(), {"loss": float("nan"), "t": (1, 2)})
     assert load_dataset(path)[1] == {"loss": None, "t": [1, 2]}

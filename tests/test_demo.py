@@ -60,7 +60,7 @@ def test_h1_json_is_consistent_with_its_episodes(report):
     per-arm figures are those of its own episodes."""
     from train.experiments import push as X
     from train.stats import wilson_interval
-    from train.tasks import push_preset
+    from train.experiments.tasks import push_preset
 
     saved = json.loads((report / "h1.json").read_text())
     assert saved["format"] == X.RESULT_FORMAT and saved["experiment"] == "h1"
@@ -88,7 +88,7 @@ def test_report_shows_the_episode_videos(report):
     """The videos exist, have frames, are referenced by index.html and index.md, and show what they say."""
     from PIL import Image
 
-    from train.render import load_episode
+    from train.viz.render import load_episode
 
     r = json.loads((report / "results.json").read_text())
     html, md = (report / "index.html").read_text(), (report / "index.md").read_text()
@@ -121,8 +121,8 @@ def test_existing_folder_needs_force(report, capsys):
 
 def test_the_manifest_lists_every_file_of_the_report(report):
     """Every file the demo wrote went through the atomic writer inside the folder's manifest, so that
-    `--force` may replace all of it (train.data.check_output_dir names any file it did not write)."""
-    from train.data import MANIFEST_NAME, check_output_dir, read_manifest
+    `--force` may replace all of it (train.io.data.check_output_dir names any file it did not write)."""
+    from train.io.data import MANIFEST_NAME, check_output_dir, read_manifest
 
     listed = read_manifest(report)
     files = sorted(p.relative_to(report).as_posix() for p in report.rglob("*") if p.is_file())
@@ -143,8 +143,8 @@ def test_the_demos_emdn_is_the_thesis_setting_and_predicts_held_out_pushes(repor
 
     from dynamics.encoding import StateCoding
     from sims.push import PushWorld, collect
-    from train.checkpoint import load_model
-    from train.data import load_dataset
+    from train.io.checkpoint import load_model
+    from train.io.data import load_dataset
     from train.experiments.push_scenario import PushSetup, lesion_region
 
     model, params = load_model(report / "model.ckpt", kind="emdn")

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-import train.demo as demo
-from train.data import MANIFEST_NAME, atomic_write_text, read_manifest
+import train.experiments.demo as demo
+from train.io.data import MANIFEST_NAME, atomic_write_text, read_manifest
 
 
 def _writer(text: str, fail: bool = False):

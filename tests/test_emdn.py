@@ -13,7 +13,7 @@ from scipy import stats
 
 from dynamics.emdn import HOLE_FRACTION, EMDN, ensemble_moments, hole_pair, mixture_moments, mixture_nll
 from dynamics.encoding import StateCoding, wrap_angle
-from train.emdn import FINAL_LR_FRACTION, FitConfig, adversarial_inputs, fit, member_losses, optimizer, training_loss
+from train.fitting.emdn import FINAL_LR_FRACTION, FitConfig, adversarial_inputs, fit, member_losses, optimizer, training_loss
 
 
 class Data:

@@ -12,7 +12,7 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
 from dynamics.gp import GP, Hyper, as_forward_model, log_marginal_likelihood, posterior, predict
-from train.gp import fit, fit_dynamics
+from train.fitting.gp import fit, fit_dynamics
 
 LS, SV, NV, JITTER = np.array([0.7, 1.3, 2.0]), 1.7, 0.05, 1e-6
 
@@ -128,7 +128,7 @@ def test_gp_on_an_encoding_predicts_in_its_output_frame():
     """GP(encoding=PushEncoding()): regression on the encoding's features and local targets δ = to_local(x, u, Δ),
     and a prediction whose moments are from_local's of the GP's own (the same GP fitted on those arrays by hand)."""
     from sims import PushEncoding
-    from train.gp import fit as gp_fit
+    from train.fitting.gp import fit as gp_fit
 
     rng = np.random.default_rng(3)
     n = 120

@@ -2,7 +2,7 @@
 
 All checks run in float32 (fmplan's default dtype, which the library casts to throughout); the step sizes
 h are chosen per quantity so that central differences are accurate to well below the 1e-2 tolerance
-(rounding error ~ eps·|f|/h against truncation error ~ h²·|f'''|). Also the helpers of `train.gradtools`
+(rounding error ~ eps·|f|/h against truncation error ~ h²·|f'''|). Also the helpers of `train.experiments.gradtools`
 against analytic oracles.
 """
 
@@ -19,7 +19,7 @@ import pytest
 from dynamics.emdn import EMDN
 from mppi.mppi import MPPI, MPPIConfig
 from mppi.task import QuadraticTask
-from train import gradtools as gt
+from train.experiments import gradtools as gt
 
 RTOL = 1e-2
 # the push-shaped task of these checks: pose (x, y, θ), u ∈ [0, 1] clipped, success tested nowhere

@@ -17,7 +17,7 @@ from train.cli import main
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     """`fmplan learn --quick` on the two-link arm with all four arms, compile events counted per arm and round."""
-    import train.loop as loop
+    import train.experiments.learn as loop
 
     out = tmp_path_factory.mktemp("learn") / "o"
     compiles: list[tuple] = []
@@ -84,7 +84,7 @@ def _toy(n, key):
 
 def test_a_warm_started_refit_reaches_a_cold_fits_loss_and_starts_below_it():
     from dynamics.emdn import EMDN
-    from train.emdn import FitConfig, fit
+    from train.fitting.emdn import FitConfig, fit
 
     model = EMDN(2, 1, members=2, hidden=(16, 16))
     cfg = lambda epochs: FitConfig(max_epochs=epochs, patience=epochs, val_fraction=0.0, progress=False)  # noqa: E731
@@ -115,7 +115,7 @@ def test_the_explore_task_takes_factor_gamma_sigma_off_where_it_is_safe():
 
 
 def test_learn_config_refuses_bad_values():
-    from train.loop import LearnConfig
+    from train.experiments.learn import LearnConfig
 
     with pytest.raises(ValueError, match="system must be one of"):
         LearnConfig(system="contact")

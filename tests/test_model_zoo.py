@@ -19,7 +19,7 @@ import pytest
 from dynamics import EMDN
 from dynamics.encoding import StateCoding
 from sims import zoo
-from train.emdn import FitConfig, fit
+from train.fitting.emdn import FitConfig, fit
 
 
 def _zoo_bench():

@@ -11,7 +11,7 @@ import scipy.stats
 
 from train.experiments import push as X
 from train.stats import wilson_interval, with_intervals
-from train.tasks import planner_config, push_preset, push_task
+from train.experiments.tasks import planner_config, push_preset, push_task
 
 
 def test_crossing_pairs_cross_the_hole_centre():
@@ -103,7 +103,7 @@ def test_contact_h3_arms_and_iterations_within_the_early_stop(monkeypatch):
     # early stop's invariant, from MPPI.step_pure's while_loop: a decision stops when `patience` consecutive
     # iterations after the first changed the best cost by <= tol·|prev| + atol, or at the cap P, so every
     # decision (applied or not) runs between min(patience + 1, P) and P iterations
-    from train.tasks import thesis_preset
+    from train.experiments.tasks import thesis_preset
 
     setup = X.PushSetup.quick(reality="contact", h2_episodes=2, max_pushes=3, n_data=200, fit_epochs=2, gp_points=30,
                               gp_steps=5, h3_latency_episodes=0)

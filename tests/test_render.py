@@ -1,4 +1,4 @@
-"""Episode pictures (`train.render`) and `fmplan view`: the top-down fallback always, MuJoCo's renderer where
+"""Episode pictures (`train.viz.render`) and `fmplan view`: the top-down fallback always, MuJoCo's renderer where
 OpenGL can be had, saved episodes, and the viewer's message where there is no display. Small frames, no JAX
 compilation: a few seconds in all."""
 
@@ -9,7 +9,7 @@ import pytest
 from PIL import Image
 
 from sims.push import Circle, PushConfig
-from train import render
+from train.viz import render
 from train.cli import main
 
 

@@ -8,7 +8,7 @@ import pytest
 
 from dynamics.protocol import Prediction
 from dynamics.uncertainty import default_actions, default_headings, position_uncertainty
-from train.report import lesion_contrast, plot_uncertainty_map, uncertainty_map
+from train.viz.report import lesion_contrast, plot_uncertainty_map, uncertainty_map
 
 
 def analytic_model(x, u):
@@ -77,9 +77,9 @@ def test_heat_map_png_with_data_and_lesions(tmp_path):
 
 def test_cli_train_and_heatmap_end_to_end(tmp_path, capsys):
     from sims.push import Circle, Dataset
-    from train.checkpoint import load_model
+    from train.io.checkpoint import load_model
     from train.cli import main
-    from train.data import save_dataset
+    from train.io.data import save_dataset
 
     rng = np.random.default_rng(1)
     n = 80

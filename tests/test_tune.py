@@ -79,7 +79,7 @@ def test_make_planner_keeps_the_presets_shapes(cem):
 def test_make_planner_gives_kmppi_the_presets_mppi_knobs_on_four_cubic_knots():
     from mppi import KMPPIConfig
     from mppi.tune import planner_classes
-    from train.commands import PLANNERS
+    from train.cli.commands import PLANNERS
 
     assert PLANNERS == tuple(planner_classes())  # one spelling for fmplan tune, fmplan sweep and make_planner
     k = make_planner("kmppi", integrator, TASK, MPPIConfig(samples=16, horizon=6, iterations=2, noise_std=0.3,

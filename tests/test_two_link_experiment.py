@@ -53,7 +53,7 @@ def test_setup_validation():
                         ({"sigma_cost": 0.0}, "sigma_cost must be > 0"), ({"encoding": "push"}, "encoding must be")):
         with pytest.raises(ValueError, match=message):
             tl.TwoLinkSetup(**kw)
-    from train.emdn import LEGACY_FIT, FitConfig
+    from train.fitting.emdn import LEGACY_FIT, FitConfig
 
     old = tl.TwoLinkSetup(encoding="none", fit_epochs=300, gamma=800.0)  # the model and γ before issue 18
     assert old.fit_config() == FitConfig(max_epochs=300, progress=False, **LEGACY_FIT)

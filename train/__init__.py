@@ -14,32 +14,32 @@ from dynamics._version import __version__
 
 # public name -> the module that defines it (imported on first access)
 _LAZY = {
-    "fit": "train.emdn",
-    "FitConfig": "train.emdn",
-    "training_loss": "train.emdn",
-    "fit_dynamics": "train.gp",
-    "push_task": "train.tasks",
-    "planner_config": "train.tasks",
-    "push_preset": "train.tasks",
-    "two_link_task": "train.tasks",
-    "ReachTask": "train.tasks",
-    "load_dataset": "train.data",
-    "save_dataset": "train.data",
-    "write_json": "train.data",
-    "uncertainty_map": "train.report",
-    "lesion_contrast": "train.report",
+    "fit": "train.fitting.emdn",
+    "FitConfig": "train.fitting.emdn",
+    "training_loss": "train.fitting.emdn",
+    "fit_dynamics": "train.fitting.gp",
+    "push_task": "train.experiments.tasks",
+    "planner_config": "train.experiments.tasks",
+    "push_preset": "train.experiments.tasks",
+    "two_link_task": "train.experiments.tasks",
+    "ReachTask": "train.experiments.tasks",
+    "load_dataset": "train.io.data",
+    "save_dataset": "train.io.data",
+    "write_json": "train.io.data",
+    "uncertainty_map": "train.viz.report",
+    "lesion_contrast": "train.viz.report",
     "wilson_interval": "train.stats",
 }
 
 __all__ = ["__version__", *_LAZY]
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time __getattr__ loads these on demand
-    from train.data import load_dataset, save_dataset, write_json
-    from train.emdn import FitConfig, fit, training_loss
-    from train.gp import fit_dynamics
-    from train.report import lesion_contrast, uncertainty_map
+    from train.io.data import load_dataset, save_dataset, write_json
+    from train.fitting.emdn import FitConfig, fit, training_loss
+    from train.fitting.gp import fit_dynamics
+    from train.viz.report import lesion_contrast, uncertainty_map
     from train.stats import wilson_interval
-    from train.tasks import ReachTask, planner_config, push_preset, push_task, two_link_task
+    from train.experiments.tasks import ReachTask, planner_config, push_preset, push_task, two_link_task
 
 
 def __getattr__(name: str):

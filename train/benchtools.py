@@ -97,9 +97,9 @@ def table(rows: list[dict], columns: list[str]) -> str:
 def write(name: str, out: str | None, payload: dict) -> Path:
     """Write the benchmark's JSON (atomically) and return its path."""
     path = Path(out) if out else Path(__file__).resolve().parents[1] / "benchmarks" / "results" / f"{name}.json"
-    from train.data import write_json
+    from train.io.data import write_json
 
-    from train.provenance import provenance
+    from train.io.provenance import provenance
 
     return write_json(path, {"benchmark": name, "machine": machine(), "provenance": provenance(payload.get("seed")),
                              **payload})

@@ -257,10 +257,10 @@ def rows(table: Mapping[str, np.ndarray], metrics: Mapping[str, np.ndarray]) -> 
 
 def write_outputs(folder: str | Path, rows_: list[dict], meta: dict, param_names: Sequence[str], metric: str) -> dict:
     """Write sweep.csv, sweep.json (pandas-free: {"meta", "rows"}, and the CSV's SHA-256, by which
-    `train.data.written_by_fmplan` knows the CSV for fmplan's) and sweep.png (metric vs 1 or 2 params)."""
+    `train.io.data.written_by_fmplan` knows the CSV for fmplan's) and sweep.png (metric vs 1 or 2 params)."""
     import hashlib
 
-    from train.data import atomic_write_text, write_json
+    from train.io.data import atomic_write_text, write_json
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -269,7 +269,7 @@ def write_outputs(folder: str | Path, rows_: list[dict], meta: dict, param_names
     writer.writeheader()
     writer.writerows([{k: "" if isinstance(v, float) and math.isnan(v) else v for k, v in r.items()} for r in rows_])
     atomic_write_text(folder / "sweep.csv", buf.getvalue())
-    from train.provenance import provenance
+    from train.io.provenance import provenance
 
     sha = {"sweep.csv": hashlib.sha256(buf.getvalue().encode("utf-8")).hexdigest()}
     write_json(folder / "sweep.json", {"meta": meta, "provenance": provenance(meta.get("seed")), "rows": rows_,
@@ -282,7 +282,7 @@ def plot_sweep(rows_: list[dict], param_names: Sequence[str], metric: str, path:
     """A metric against one parameter (line; other parameters' rows averaged) or two (heat map)."""
     import matplotlib.pyplot as plt
 
-    from train.data import atomic_save_figure
+    from train.io.data import atomic_save_figure
 
     if metric not in rows_[0]:
         raise ValueError(f"unknown metric {metric!r}; have {sorted(rows_[0])}")

@@ -425,10 +425,10 @@ def save_experiment(result: dict[str, Any], out_dir: str | Path, plots: bool = T
 
 
 def _write_result(out_dir: Path, config, result_format: str, version: int, fields: dict[str, Any]) -> Path:
-    """Write ``impedance_<config.task>.json`` into out_dir atomically (`train.data.write_json`): the format,
+    """Write ``impedance_<config.task>.json`` into out_dir atomically (`train.io.data.write_json`): the format,
     version, provenance of config.seed and the config as "experiment", then `fields` in their order."""
-    from train.data import write_json
-    from train.provenance import provenance
+    from train.io.data import write_json
+    from train.io.provenance import provenance
 
     doc = {"format": result_format, "version": version, "provenance": provenance(config.seed),
            "experiment": config, **fields}
@@ -466,7 +466,7 @@ def plot_experiment(result: dict[str, Any], out_dir: str | Path) -> dict[str, Pa
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from train.data import atomic_save_figure
+    from train.io.data import atomic_save_figure
 
     out_dir = Path(out_dir)
     exp: ExperimentConfig = result["config"]

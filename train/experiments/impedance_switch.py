@@ -273,7 +273,7 @@ def plot_switch(result: dict[str, Any], path: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from train.data import atomic_save_figure
+    from train.io.data import atomic_save_figure
 
     axes = list(result["report_axes"])
     config: SwitchConfig = result["config"]

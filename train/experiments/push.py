@@ -19,7 +19,7 @@ Each experiment returns a JSON-able dict and, given a folder, writes `<name>.jso
 (`train.experiments.push_plots`). All episodes of one setting run in one compiled call
 (`mppi.runner.run_episodes`). The scenario — sizes, worlds, pairs, models, planners — is
 `train.experiments.push_scenario`; the task and the planner presets ("tuned", "thesis") are
-`train.tasks`.
+`train.experiments.tasks`.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def _stats(label: str, res) -> dict:
 
 
 def _header(name: str, setup: PushSetup, planner_cfg, task) -> dict:
-    from train.provenance import provenance
+    from train.io.provenance import provenance
 
     cost = {k: getattr(task, k) for k in ("gamma", "q", "r", "uncertainty", "uncertainty_dims", "reach_tol")}
     return {"format": RESULT_FORMAT, "version": RESULT_VERSION, "experiment": name, "setup": asdict(setup),
@@ -93,7 +93,7 @@ def _arm(name: str, label: str, setup: PushSetup, episodes: int | None = None):
 def write_result(folder: Path | None, name: str, result: dict) -> dict:
     """Write `<name>.json` (strict JSON) into folder (if given); returns result unchanged."""
     if folder is not None:
-        from train.data import write_json
+        from train.io.data import write_json
 
         folder.mkdir(parents=True, exist_ok=True)
         write_json(folder / f"{name}.json", result)
@@ -154,13 +154,13 @@ def h1(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
 # H3's early stop of a decision. The thesis's Algorithm 1 breaks its iteration loop "if ΔS no change for some
 # iterations together" and gives no count, tolerance or cap; these are fmplan's. The simple-world H3 stops
 # after 2 iterations within 1 % + 0.1 of the previous best cost (cap 10); the contact H3 takes the patience
-# of the thesis preset (`train.tasks.thesis_preset`: 3, itself fmplan's reading of "some iterations").
+# of the thesis preset (`train.experiments.tasks.thesis_preset`: 3, itself fmplan's reading of "some iterations").
 H3_EARLY_STOP = dict(patience=2, tol=0.01, atol=0.1, iterations=10)
 
 
 def h3_contact_early_stop() -> dict:
     """The contact H3's early stop: `H3_EARLY_STOP` with the thesis preset's patience and iteration cap."""
-    from train.tasks import thesis_preset
+    from train.experiments.tasks import thesis_preset
 
     thesis = thesis_preset().config
     return H3_EARLY_STOP | {"patience": thesis.patience, "iterations": thesis.iterations}

@@ -48,8 +48,8 @@ def plot_episodes(path, grid, results: list[tuple[str, Any]], world, lesion=None
     from matplotlib.patches import Circle as CirclePatch
     from matplotlib.patches import Patch
 
-    from train.data import atomic_save_figure
-    from train.plots import OUTCOME_COLOURS, OUTCOME_LABELS, SIGMA_CMAP, legend_below, outline, plt
+    from train.io.data import atomic_save_figure
+    from train.viz.plots import OUTCOME_COLOURS, OUTCOME_LABELS, SIGMA_CMAP, legend_below, outline, plt
 
     xs, ys, sig = grid
     vmin, vmax = sigma_range if sigma_range is not None else (float(np.min(sig)), float(np.max(sig)))

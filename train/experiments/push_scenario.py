@@ -3,7 +3,7 @@
 `PushSetup` holds the sizes and the scenario of H1–H3 (`train.experiments.push`): the lesion, the hole at
 its centre, the pairs round it, the data and fits. The pieces here build each experiment's parts from it:
 the worlds, the pairs, the lesioned E-MDN (`lesion_model`), the GP, the push task and planner
-(`train.tasks`), and one setting's batch of episodes (`run_batch`, `episode_batch_fn`).
+(`train.experiments.tasks`), and one setting's batch of episodes (`run_batch`, `episode_batch_fn`).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import numpy as np
 
 from dynamics.protocol import INT32_MAX, check_seed
 from sims.push import Circle, PushConfig, PushWorld, check_collectable, parse_region
-from train.gp import MIN_POINTS
-from train.tasks import PUSH_PRESETS, planner_config, push_task
+from train.fitting.gp import MIN_POINTS
+from train.experiments.tasks import PUSH_PRESETS, planner_config, push_task
 
 REALITIES = ("simplified", "contact")  # H2's reality: sims.push.PushWorld or sims.push_contact.PushContactWorld
 
@@ -281,9 +281,9 @@ def push_emdn(world: PushConfig | None = None) -> "EMDN":
 
 
 def train_emdn(ds, setup: PushSetup, key):
-    """`push_emdn` for the setup's world, fitted to `ds` (`fit_epochs` at most, `train.emdn.LEGACY_FIT`'s settings);
+    """`push_emdn` for the setup's world, fitted to `ds` (`fit_epochs` at most, `train.fitting.emdn.LEGACY_FIT`'s settings);
     returns (model, params, history)."""
-    from train.emdn import LEGACY_FIT, FitConfig, fit
+    from train.fitting.emdn import LEGACY_FIT, FitConfig, fit
 
     model = push_emdn(setup.world)
     params, history = fit(model, ds, key, FitConfig(max_epochs=setup.fit_epochs, progress=setup.progress,
@@ -294,7 +294,7 @@ def train_emdn(ds, setup: PushSetup, key):
 def train_gp(ds, setup: PushSetup, key):
     """A GP forward model fitted to a subsample of `ds`; returns (forward model, history)."""
     from dynamics.gp import GP, as_forward_model
-    from train.gp import fit_dynamics
+    from train.fitting.gp import fit_dynamics
 
     model = GP(3, 1, angle_dims=(2,))
     state, history = fit_dynamics(model, ds, key, steps=setup.gp_steps, max_points=setup.gp_points,
@@ -386,7 +386,7 @@ def given_model(setup: PushSetup, model_path=None, data_path=None, key=None) -> 
     loaded checkpoint). Files are read and checked before any work; ValueError names what is wrong."""
     import jax
 
-    from train.data import load_dataset
+    from train.io.data import load_dataset
     from train.logs import stage
 
     if model_path is None and data_path is None:
@@ -398,7 +398,7 @@ def given_model(setup: PushSetup, model_path=None, data_path=None, key=None) -> 
             raise ValueError(f"{data_path}: push data have 3 states (x, y, θ) and 1 action; this data set has "
                              f"{ds.x.shape[1]} and {ds.u.shape[1]}")
     if model_path is not None:
-        from train.checkpoint import load_model
+        from train.io.checkpoint import load_model
 
         model, params = load_model(model_path)
         if (model.state_dim, model.action_dim) != (3, 1):

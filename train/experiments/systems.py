@@ -72,7 +72,7 @@ def two_link_system(episodes: int = 64, held_out: int = 64, seed: int = 0, quick
 
     from sims import two_link
     from train.experiments import two_link as tl
-    from train.tasks import two_link_task
+    from train.experiments.tasks import two_link_task
 
     setup = tl.TwoLinkSetup(episodes=episodes, seed=seed, **(QUICK if quick else {}))
     key = jax.random.key(seed)
@@ -122,7 +122,7 @@ def check_space_on(system: str, planner: str, space: dict) -> None:
         task, base = setup.task(ps.h1_world(setup)), setup.planner()
     else:
         from train.experiments.two_link import TwoLinkSetup
-        from train.tasks import two_link_task
+        from train.experiments.tasks import two_link_task
 
         task, base = two_link_task(gamma=1.0), TwoLinkSetup().planner  # γ's value: the fitted model's, later
     check_space(planner_for_checks(planner, task, base), space)

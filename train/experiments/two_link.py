@@ -3,7 +3,7 @@
 The arm (`sims.two_link`, MJCF in `sims/assets/two_link.xml`) is stepped by MJX (`sims.MJXWorld`, 0.1 s a
 step); the E-MDN (on `ArmEncoding`: the step as a residual of its known structure) is fitted to random
 transitions with a *lesion* — no data where the end-effector is within `lesion_radius` of the hazard's centre —
-and MPPI plans on the reaching task (`train.tasks.two_link_task`) with γ > 0 (by default γ = `sigma_cost` / the
+and MPPI plans on the reaching task (`train.experiments.tasks.two_link_task`) with γ > 0 (by default γ = `sigma_cost` / the
 model's σ inside the lesion) and with γ = 0 on start/goal pairs whose straight line crosses the hazard. The
 hazard is in no cost: the planner meets it only through the model's uncertainty where the data are missing. As in the
 push world's H1: success (end-effector within the task's `reach_tol` = 5 cm of the goal's) and hazard
@@ -33,14 +33,14 @@ from sims import two_link
 from sims.mjx_world import collect
 from sims.push import Circle
 from train.stats import with_intervals
-from train.tasks import two_link_task
+from train.experiments.tasks import two_link_task
 
 RESULT_FORMAT = "fmplan.two-link-experiment"
 RESULT_VERSION = 1
 RESULT_FILE = "two_link_h1.json"
 
 ACCURATE_FIT = {"max_epochs": 1000, "patience": 1000, "schedule": "cosine", "batch_size": 100, "beta_nll": 0.5}
-"""`train.emdn.FitConfig` arguments of the most accurate two-link fit measured (issue 18): Adam at 1e-2 cosine-decayed
+"""`train.fitting.emdn.FitConfig` arguments of the most accurate two-link fit measured (issue 18): Adam at 1e-2 cosine-decayed
 over 1000 epochs, no early stop (each member's best-validation parameters kept), batch 100, β-NLL 0.5."""
 
 ARM_BASES = ("none", "linear", "physics")
@@ -142,7 +142,7 @@ class ArmEncoding:
         enc = cls(**{**kw, "basis": "none"})
         if not (np.isfinite(ridge) and ridge >= 0):
             raise ValueError(f"ridge must be >= 0 and finite, got {ridge}")
-        from train.emdn import check_dataset
+        from train.fitting.emdn import check_dataset
 
         x, u, xn = check_dataset(data, 4, 2)  # float32 (n, 4), (n, 2), (n, 4), finite, n >= 1
         basis = kw.get("basis", "none")
@@ -317,10 +317,10 @@ class TwoLinkSetup:
         return replace(self, **kw)
 
     def fit_config(self, progress: bool = False):
-        """The E-MDN's `train.emdn.FitConfig`: "arm": `ACCURATE_FIT` over `fit_epochs` epochs (cosine decay, no
-        early stop); "none": at most `fit_epochs` epochs; both with `train.emdn.LEGACY_FIT`, every other setting
+        """The E-MDN's `train.fitting.emdn.FitConfig`: "arm": `ACCURATE_FIT` over `fit_epochs` epochs (cosine decay, no
+        early stop); "none": at most `fit_epochs` epochs; both with `train.fitting.emdn.LEGACY_FIT`, every other setting
         the default."""
-        from train.emdn import LEGACY_FIT, FitConfig
+        from train.fitting.emdn import LEGACY_FIT, FitConfig
 
         if self.encoding == "arm":
             return FitConfig(**{**LEGACY_FIT, **ACCURATE_FIT, "max_epochs": self.fit_epochs,
@@ -363,10 +363,10 @@ def fit_model(setup: TwoLinkSetup, key, progress: bool = False):
 
     The model is `EMDN(4, 2, **LEGACY)` (with `prior_dims=setup.prior_dims` where given), on `ArmEncoding.fitted(data,
     **ACCURATE_ENCODING)` for `setup.encoding` "arm", every other argument its default, fitted with
-    `setup.fit_config()`; history is `train.emdn.fit`'s (its "seconds" the fit's wall time).
+    `setup.fit_config()`; history is `train.fitting.emdn.fit`'s (its "seconds" the fit's wall time).
     """
     from dynamics.emdn import EMDN, LEGACY
-    from train.emdn import fit
+    from train.fitting.emdn import fit
 
     from train.logs import stage
 
@@ -486,7 +486,7 @@ def h1(setup: TwoLinkSetup = TwoLinkSetup(), out: str | Path | None = None, key=
         with stage(f"{label}: {setup.episodes} episodes of {setup.max_steps} steps at most", "train.experiments") as info:
             arms[name] = _stats(label, g, run_arm(setup, world, model_fn, starts, goals, k_ep, g, plan))
             info["success"] = f"{arms[name]['success_rate']:.0%}"
-    from train.provenance import provenance
+    from train.io.provenance import provenance
 
     result = {
         "format": RESULT_FORMAT, "version": RESULT_VERSION, "experiment": "two-link h1", "setup": asdict(setup),
@@ -506,7 +506,7 @@ def h1(setup: TwoLinkSetup = TwoLinkSetup(), out: str | Path | None = None, key=
     }
     result["wall_s"] = time.perf_counter() - t0
     if out is not None:
-        from train.data import write_json
+        from train.io.data import write_json
 
         write_json(Path(out) / RESULT_FILE, result)
     return result

@@ -1,0 +1,714 @@
+"""Episodes as pictures: MuJoCo's own renderer where OpenGL can be had, a top-down drawing where not.
+
+An `Episode` is what one run of a world left behind — its states, one per step, and what is needed to
+draw them (the world's configuration, the goal, the path, the σ map). Build one from a push episode
+(`push_episode`: an `mppi.runner.EpisodeResult` and an index), an impedance trial (`impedance_episode`:
+a `train.experiments.impedance.run_experiment` result) or a two-link arm run (`arm_episode`), then
+
+    frames, backend = render_frames(episode)       # (F, H, W, 3) uint8; backend "mujoco-egl", ... or "matplotlib"
+    write_gif("episode.gif", frames, fps=8)
+
+Two renderers draw the same states:
+- **MuJoCo** (`backend="mujoco"`): `mujoco.Renderer` of the world's own `MjModel` (the push world's MJCF,
+  `sims/assets/two_link.xml`, the impedance task's scene), the state set as `qpos`, with the goal, the
+  holes, the path and the trail added to the scene as extra geoms. OpenGL is chosen when mujoco is imported,
+  so the frames are rendered in a child process (`train/viz/_gl_worker.py`) with `MUJOCO_GL` set to each of
+  `gl_candidates()` in turn (the user's `MUJOCO_GL` if set, else egl, osmesa, and glfw where a display is);
+  the first that renders is remembered (`gl_backend`). A driver that crashes takes only the child down.
+- **top-down matplotlib** (`backend="matplotlib"`, always works): the box as a rotated square over the σ map
+  with the holes and the lesion; the arm as two links; the effector on its spring as a point with its
+  trail, from above and from the side.
+`backend="auto"` (the default) takes MuJoCo where a GL backend renders and falls back otherwise (logged).
+
+Output is an animated GIF written by Pillow (which matplotlib already depends on): an `<img>` plays it in
+any browser and in Markdown, with no codec and no extra dependency. Frames are written atomically
+(`train.io.data.atomic_write_bytes`), with fmplan's name as the GIF's comment; an existing file that fmplan did not
+write is replaced only with `force` (`train.io.data.check_output_file`).
+
+Saved episodes (`save_episode` / `load_episode`, what `fmplan view` replays): an `.npz` of the arrays
+(`states` and the extras) with a JSON header (format "fmplan.episode") naming the world and its
+configuration, from which `mj_model_of` rebuilds the `MjModel`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+log = logging.getLogger("fmplan.render")
+
+EPISODE_FORMAT = "fmplan.episode"
+EPISODE_VERSION = 1
+WORLDS = ("push", "two_link", "impedance")
+BACKENDS = ("auto", "mujoco", "matplotlib")
+_GL_DISABLED = ("disable", "disabled", "off", "false", "0")
+_WORKER = Path(__file__).resolve().parent / "_gl_worker.py"
+
+
+# ------------------------------------------------------------------------------------------------ episodes
+@dataclass
+class Episode:
+    """One run of a world, ready to draw.
+
+    world: "push" (state (x, y, θ) at rest after each push), "two_link" (q1, q2, q̇1, q̇2) or "impedance"
+    (the effector's site position (x, y, z)). states: (T, dx), T ≥ 1, one per step. meta: JSON-able —
+    the world's configuration ("config" for push, "task"/"ee" for impedance), "label", "outcome",
+    "seconds_per_state", "step" (what one state step is). extras: name -> array — "goal" (dx,) or (2,),
+    "waypoints" (N, 2), "lesion" (cx, cy, r), "sigma_xs" (nx,), "sigma_ys" (ny,), "sigma" (ny, nx),
+    "reference" (T, 3), "anchors" (n, 3).
+    """
+
+    world: str
+    states: np.ndarray
+    meta: dict = field(default_factory=dict)
+    extras: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.world not in WORLDS:
+            raise ValueError(f"world must be one of {WORLDS}, got {self.world!r}")
+        self.states = np.asarray(self.states, np.float64)
+        if self.states.ndim != 2 or self.states.shape[0] < 1:
+            raise ValueError(f"states must have shape (T, dx) with T >= 1, got {self.states.shape}")
+        if not np.all(np.isfinite(self.states)):
+            raise ValueError("states hold NaN or inf")
+        self.extras = {k: np.asarray(v, np.float64) for k, v in self.extras.items()}
+
+    @property
+    def label(self) -> str:
+        return str(self.meta.get("label", self.world))
+
+    def describe(self) -> str:
+        out = self.meta.get("outcome")
+        out = OUTCOME_TEXT.get(self.world, {}).get(out, out)
+        return f"{self.world} episode, {self.states.shape[0]} states" + (f", {out}" if out else "")
+
+
+def _outcome(success: bool, failed: bool) -> str:
+    return "success" if success else ("failed" if failed else "timeout")
+
+
+OUTCOME_TEXT = {"push": {"success": "reached the goal", "failed": "fell into the hole", "timeout": "out of pushes"},
+                "two_link": {"success": "reached the goal", "failed": "entered the hazard", "timeout": "out of steps"}}
+
+
+def push_episode(result, index: int, world, goal=None, label: str = "", sigma_grid=None, lesion=None,
+                 goal_tol: float | None = None) -> Episode:
+    """Episode `index` of a push `EpisodeResult` (states up to its last applied push) on `world` (a
+    `sims.push.PushWorld`). goal: (3,) its goal pose; sigma_grid: (xs, ys, σ) as
+    `train.experiments.push_plots.heat_grid` returns; lesion: a `sims.push.Circle`; goal_tol: success
+    radius, m."""
+    e = int(index)
+    steps = int(np.asarray(result.steps)[e])
+    states = np.asarray(result.states)[e, : steps + 1]
+    outcome = _outcome(bool(np.asarray(result.success)[e]), bool(np.asarray(result.failed)[e]))
+    meta = {"config": world.config.to_json(), "label": label, "outcome": outcome, "episode": e, "steps": steps,
+            "step": "one push (1 N for 1 s at a point of the box's side, then sliding to rest)"}
+    if goal_tol is not None:
+        meta["goal_tol"] = float(goal_tol)
+    extras = {}
+    if goal is not None:
+        extras["goal"] = np.asarray(goal)
+    if getattr(result, "waypoints", None) is not None:
+        extras["waypoints"] = np.asarray(result.waypoints)[e]
+    if sigma_grid is not None:
+        extras["sigma_xs"], extras["sigma_ys"], extras["sigma"] = (np.asarray(a) for a in sigma_grid)
+    if lesion is not None:
+        extras["lesion"] = np.asarray([*lesion.center, lesion.radius])
+    return Episode("push", states, meta, extras)
+
+
+def impedance_episode(result: dict, stage: str = "adaptive", trial: int = 0, max_states: int = 90) -> Episode:
+    """Trial `trial` of `stage` of an impedance experiment (`train.experiments.impedance.run_experiment`,
+    recorded with a log): the effector's site position and its reference, at most `max_states` of the
+    logged steps (evenly strided). Only the Cartesian effector's qpos is its site position, so the arm7's
+    trials draw top-down only."""
+    from train.experiments.impedance import STAGE_LABELS
+
+    stages = result["stages"]
+    if stage not in stages or stages[stage]["log"] is None:
+        raise ValueError(f"stage {stage!r} has no log in this result (stages: {sorted(stages)})")
+    lg = stages[stage]["log"]
+    n = np.asarray(lg.x).shape[1]
+    stride = max(1, math.ceil(n / max_states))
+    x = np.asarray(lg.x)[trial, ::stride]
+    ref = np.asarray(lg.x_ref)[trial, ::stride]
+    exp = result["config"]
+    meta = {"task": exp.task, "ee": exp.ee, "stage": stage, "trial": int(trial), "label": STAGE_LABELS.get(stage, stage),
+            "seconds_per_state": float(result["dt"]) * exp.record_every * stride,
+            "step": f"{exp.record_every * stride} control steps of {1e3 * float(result['dt']):g} ms",
+            "task_config": _plain(dataclasses.asdict(result["task"])) if dataclasses.is_dataclass(result["task"]) else {}}
+    extras = {"reference": ref}
+    anchors = getattr(result["task"], "anchors", None)
+    if callable(anchors):
+        extras["anchors"] = np.asarray(anchors())
+    return Episode("impedance", x, meta, extras)
+
+
+def arm_episode(states, goal_xy=None, label: str = "", outcome: str | None = None, seconds_per_state: float = 0.1) -> Episode:
+    """A two-link arm run: states (T, 4) = (q1, q2, q̇1, q̇2) of `sims.two_link`; goal_xy: the target (2,), m."""
+    meta = {"label": label, "seconds_per_state": seconds_per_state, "step": f"{seconds_per_state:g} s"}
+    if outcome is not None:
+        meta["outcome"] = outcome
+    extras = {} if goal_xy is None else {"goal": np.asarray(goal_xy)}
+    return Episode("two_link", states, meta, extras)
+
+
+def _plain(v):
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return v
+
+
+# ------------------------------------------------------------------------------------------------ files
+def save_episode(path: str | os.PathLike, ep: Episode, force: bool = False) -> Path:
+    """Write `ep` as an `.npz` (states, extras) with a JSON header naming the world; atomically. An existing
+    file at path is replaced only when fmplan wrote it, or with `force` (`train.io.data.check_output_file`)."""
+    from train.io.data import atomic_write_bytes, check_output_file, npz_bytes
+
+    check_output_file(path, force)
+    header = {"format": EPISODE_FORMAT, "version": EPISODE_VERSION, "world": ep.world, "meta": json.loads(_json(ep.meta))}
+    arrays = {"states": ep.states, **{f"extra_{k}": v for k, v in ep.extras.items()}}
+    return atomic_write_bytes(path, npz_bytes(arrays, header))
+
+
+def _json(obj) -> str:
+    from train.io.data import to_json
+
+    return to_json(obj)
+
+
+def load_episode(path: str | os.PathLike) -> Episode:
+    """Read a file written by `save_episode`; anything else is refused with a message (ValueError)."""
+    from train.io.data import read_npz
+
+    arrays, header = read_npz(path, EPISODE_FORMAT, EPISODE_VERSION,
+                              what="an episode file (<name>.episode.npz, from fmplan demo)")
+    if "states" not in arrays:
+        raise ValueError(f"{path}: episode file lacks its states")
+    if header.get("world") not in WORLDS:
+        raise ValueError(f"{path}: unknown world {header.get('world')!r} (known: {WORLDS})")
+    extras = {k[len("extra_"):]: v for k, v in arrays.items() if k.startswith("extra_")}
+    try:
+        return Episode(header["world"], arrays["states"], header.get("meta") or {}, extras)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
+
+
+# ------------------------------------------------------------------------------------------------ models
+def mj_model_of(ep: Episode):
+    """The world's own `mujoco.MjModel`, rebuilt from the episode's header."""
+    import mujoco
+
+    if ep.world == "push":
+        from sims.push import PushConfig, mjcf
+
+        return mujoco.MjModel.from_xml_string(mjcf(PushConfig.from_json(ep.meta["config"])))
+    if ep.world == "two_link":
+        from sims.two_link import TWO_LINK_XML
+
+        return mujoco.MjModel.from_xml_path(str(TWO_LINK_XML))
+    from train.experiments.impedance import make_task
+
+    return make_task(ep.meta.get("task", "spring"), ep.meta.get("ee", "cartesian")).plant.mj_model
+
+
+def qpos_of(ep: Episode, states: np.ndarray | None = None) -> np.ndarray:
+    """The model's qpos (T, nq) of the states: the push box's (x, y, θ) joints, the arm's (q1, q2), the
+    Cartesian effector's slides (its site position). Raises ValueError where states do not give qpos."""
+    s = ep.states if states is None else np.asarray(states, np.float64)
+    if ep.world == "push":
+        return s[:, :3]
+    if ep.world == "two_link":
+        return s[:, :2]
+    if ep.meta.get("ee", "cartesian") != "cartesian":
+        raise ValueError(f"the {ep.meta.get('ee')} effector's joint angles are not in its log (only the site "
+                         "position): draw it top-down")
+    return s[:, :3]
+
+
+def timeline(ep: Episode, frames_per_step: int = 1, hold: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """States at the frames: `frames_per_step` per step, eased between the recorded states (the push box
+    accelerates and comes to rest; its heading turns the short way), then the last state `hold` more
+    times. Returns (states (F, dx), step (F,) float: the step each frame shows)."""
+    s = ep.states
+    k = max(1, int(frames_per_step))
+    if s.shape[0] == 1 or k == 1:
+        out, step = s, np.arange(s.shape[0], dtype=float)
+    else:
+        frac = np.arange(k) / k
+        ease = frac * frac * (3 - 2 * frac)
+        delta = np.diff(s, axis=0)
+        if ep.world == "push":
+            delta[:, 2] = (delta[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        out = (s[:-1, None, :] + ease[None, :, None] * delta[:, None, :]).reshape(-1, s.shape[1])
+        out = np.concatenate([out, s[-1:]])
+        step = np.concatenate([(np.arange(s.shape[0] - 1)[:, None] + frac[None]).ravel(), [s.shape[0] - 1]])
+    if hold > 0:
+        out = np.concatenate([out, np.repeat(out[-1:], hold, 0)])
+        step = np.concatenate([step, np.full(hold, step[-1])])
+    return out, step
+
+
+# ------------------------------------------------------------------------------------------------ GL
+_GL: dict[str, Any] = {"ok": None, "failed": {}}
+
+
+def gl_candidates() -> tuple[str, ...]:
+    """The MUJOCO_GL backends to try: the user's MUJOCO_GL where set (none where it disables GL), else egl,
+    osmesa and, where a display is, glfw."""
+    user = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if user in _GL_DISABLED:
+        return ()
+    if user:
+        return (user,)
+    display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform == "darwin"
+    return ("egl", "osmesa") + (("glfw",) if display else ())
+
+
+def gl_failures() -> dict[str, str]:
+    """Why each backend tried so far did not render (backend -> the tail of its error)."""
+    return dict(_GL["failed"])
+
+
+def gl_backend(refresh: bool = False) -> str | None:
+    """The first of `gl_candidates()` in which MuJoCo renders a frame (in a child process), or None where
+    none does; remembered for the process (refresh: try again)."""
+    if refresh:
+        _GL.update(ok=None, failed={})
+    if _GL["ok"] is None:
+        import mujoco
+
+        probe = mujoco.MjModel.from_xml_string(
+            "<mujoco><worldbody><geom type='sphere' size='0.1' rgba='1 0 0 1'/></worldbody></mujoco>")
+        _GL["ok"] = ""
+        for name in gl_candidates():
+            if name in _GL["failed"]:
+                continue
+            try:
+                _run_worker(name, probe, np.zeros((1, 0)), {"width": 8, "height": 8, "camera": _camera((0, 0, 0), 1.0, 90, -45)}, {})
+            except RuntimeError as err:
+                _GL["failed"][name] = str(err)
+                continue
+            _GL["ok"] = name
+            break
+    return _GL["ok"] or None
+
+
+def _run_worker(backend: str, model, qpos: np.ndarray, spec: dict, arrays: dict, timeout: float = 300.0) -> np.ndarray:
+    """Render qpos (F, nq) of model in a child process with MUJOCO_GL=backend; RuntimeError if it fails."""
+    import mujoco
+
+    env = dict(os.environ, MUJOCO_GL=backend)
+    env.pop("PYOPENGL_PLATFORM", None)
+    if backend in ("egl", "osmesa"):
+        env["PYOPENGL_PLATFORM"] = backend
+    with tempfile.TemporaryDirectory(prefix="fmplan-render-") as tmp:
+        folder = Path(tmp)
+        mujoco.mj_saveModel(model, str(folder / "model.mjb"), None)
+        np.savez(folder / "arrays.npz", qpos=np.asarray(qpos, np.float64), **arrays)
+        (folder / "spec.json").write_text(json.dumps(spec), "utf-8")
+        try:
+            proc = subprocess.run([sys.executable, str(_WORKER), str(folder)], env=env, capture_output=True,
+                                  text=True, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise RuntimeError(f"MUJOCO_GL={backend}: no frames after {timeout:.0f} s") from None
+        if proc.returncode != 0 or not (folder / "frames.npy").exists():
+            tail = (proc.stderr or proc.stdout or "").strip().splitlines()[-1:] or [f"exit code {proc.returncode}"]
+            raise RuntimeError(f"MUJOCO_GL={backend}: {tail[0][:300]}")
+        return np.load(folder / "frames.npy")
+
+
+def _camera(lookat, distance, azimuth, elevation) -> dict:
+    return {"lookat": [float(v) for v in lookat], "distance": float(distance), "azimuth": float(azimuth),
+            "elevation": float(elevation)}
+
+
+def mujoco_scene(ep: Episode, states: np.ndarray) -> tuple[dict, dict]:
+    """The camera, the extra geoms and the trails of `ep` at the frame states (F, dx), for `_gl_worker`:
+    (spec without size, arrays)."""
+    geoms, trails, arrays = [], [], {}
+    ex = ep.extras
+    light = [0.3, 0.55]  # headlight (ambient, diffuse): the push world's MJCF has no light of its own
+
+    def disc(xy, r, z, rgba):
+        geoms.append({"type": "cylinder", "size": [r, 0.002, 0], "pos": [xy[0], xy[1], z], "rgba": rgba})
+
+    if ep.world == "push":
+        from sims.push import Circle, PushConfig
+
+        cfg = PushConfig.from_json(ep.meta["config"])
+        w, d = cfg.table_size
+        if "lesion" in ex:
+            disc(ex["lesion"][:2], ex["lesion"][2], 0.001, [0.35, 0.35, 0.9, 0.3])
+        for h in cfg.holes:
+            if isinstance(h, Circle):
+                disc(h.center, h.radius, 0.002, [0.02, 0.02, 0.02, 1])
+            else:
+                c = [(a + b) / 2 for a, b in zip(h.lo, h.hi)]
+                geoms.append({"type": "box", "size": [(h.hi[0] - h.lo[0]) / 2, (h.hi[1] - h.lo[1]) / 2, 0.002],
+                              "pos": [c[0], c[1], 0.002], "rgba": [0.02, 0.02, 0.02, 1]})
+        if "goal" in ex:
+            disc(ex["goal"][:2], float(ep.meta.get("goal_tol", 0.3)), 0.003, [0.1, 0.8, 0.1, 0.6])
+        if "waypoints" in ex:
+            wp = ex["waypoints"]
+            arrays["waypoints"] = np.concatenate([wp[:, :2], np.full((len(wp), 1), 0.03)], 1)
+            trails.append({"points": "waypoints", "rgba": [1, 1, 1, 0.8], "pixels": 1.5, "static": True})
+            for p in wp:
+                geoms.append({"type": "sphere", "size": [0.06, 0, 0], "pos": [p[0], p[1], 0.03], "rgba": [1, 1, 1, 0.9]})
+        arrays["trail"] = np.concatenate([states[:, :2], np.full((len(states), 1), 0.02)], 1)
+        trails.append({"points": "trail", "rgba": list(_rgba(_outcome_colour(ep))), "pixels": 3})
+        camera = _camera((w / 2, d / 2 + 0.04 * d, 0), 1.02 * max(w, d), 90, -70)
+    elif ep.world == "two_link":
+        from sims.two_link import LINK_LENGTHS
+
+        l1, l2 = LINK_LENGTHS
+        q1, q12 = states[:, 0], states[:, 0] + states[:, 1]
+        ee = np.stack([l1 * np.cos(q1) + l2 * np.cos(q12), l1 * np.sin(q1) + l2 * np.sin(q12), np.zeros_like(q1)], -1)
+        if "goal" in ex:
+            geoms.append({"type": "sphere", "size": [0.03, 0, 0], "pos": [*ex["goal"][:2], 0.0], "rgba": [0.1, 0.8, 0.1, 1]})
+        arrays["trail"] = ee
+        trails.append({"points": "trail", "rgba": list(_rgba(_outcome_colour(ep))), "pixels": 3})
+        camera = _camera((0.2, 0, 0), 2.7, 90, -70)
+        light = [0.05, 0.25]
+    else:
+        geoms.append({"type": "box", "size": [0.3, 0.3, 0.004], "pos": [0, 0, -0.004], "rgba": [0.75, 0.75, 0.7, 1]})
+        if "reference" in ex:
+            arrays["reference"] = ex["reference"]
+            trails.append({"points": "reference", "rgba": [0.9, 0.15, 0.1, 0.9], "pixels": 2, "static": True})
+        arrays["trail"] = states[:, :3]
+        trails.append({"points": "trail", "rgba": [0.1, 0.3, 0.9, 1], "pixels": 2.5})
+        top = states[:, 2].max()
+        camera = _camera((0, 0, 0.55 * top), 1.0, 135, -18)
+        light = [0.15, 0.5]
+    return {"camera": camera, "geoms": geoms, "trails": trails, "headlight": light, "shadows": False}, arrays
+
+
+def _outcome_colour(ep: Episode) -> str:
+    from train.viz.plots import OUTCOME_COLOURS
+
+    return OUTCOME_COLOURS.get(ep.meta.get("outcome"), OUTCOME_COLOURS["timeout"])
+
+
+def _rgba(colour) -> tuple[float, float, float, float]:
+    from matplotlib.colors import to_rgba
+
+    return tuple(float(v) for v in to_rgba(colour))
+
+
+# ------------------------------------------------------------------------------------------------ frames
+def render_frames(ep: Episode, backend: str = "auto", size: tuple[int, int] = (400, 400), frames_per_step: int = 1,
+                  hold: int = 0, colorbar: bool = True, vmin: float | None = None, vmax: float | None = None,
+                  caption: bool = True) -> tuple[np.ndarray, str]:
+    """Frames (F, H, W, 3) uint8 of `ep` and the renderer that drew them ("mujoco-<MUJOCO_GL>" or
+    "matplotlib"). size: (width, height) px; frames_per_step, hold: see `timeline`. backend "auto": MuJoCo
+    where a GL backend renders (else matplotlib, logged); "mujoco": MuJoCo or RuntimeError saying why;
+    "matplotlib": top-down. colorbar, vmin, vmax: the σ map's colour bar and scale (top-down push)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    states, step = timeline(ep, frames_per_step, hold)
+    texts = [_frame_text(ep, s, last=(i >= len(step) - 1 - hold)) for i, s in enumerate(step)] if caption else None
+    if backend in ("auto", "mujoco"):
+        reason = None
+        try:
+            qpos = qpos_of(ep, states)
+        except ValueError as err:
+            reason = str(err)
+        gl = None if reason else gl_backend()
+        if gl is None and reason is None:
+            reason = "no OpenGL backend renders here (" + ("; ".join(f"{v}" for v in gl_failures().values())
+                                                           or "MUJOCO_GL disables it") + ")"
+        if gl is not None:
+            spec, arrays = mujoco_scene(ep, states)
+            w, h = size
+            try:
+                frames = _run_worker(gl, mj_model_of(ep), qpos, {**spec, "width": w, "height": h}, arrays)
+            except RuntimeError as err:
+                reason = str(err)
+            else:
+                if texts is not None:
+                    frames = _caption(frames, texts)
+                return frames, f"mujoco-{gl}"
+        if backend == "mujoco":
+            raise RuntimeError(f"MuJoCo cannot render here: {reason}")
+        log.info("MuJoCo renderer unavailable (%s); drawing top-down with matplotlib", reason)
+    return topdown_frames(ep, states, step, size, texts, colorbar=colorbar, vmin=vmin, vmax=vmax), "matplotlib"
+
+
+def _frame_text(ep: Episode, step: float, last: bool) -> str:
+    n = ep.states.shape[0] - 1
+    k = int(math.floor(step + 1e-9))
+    if ep.world == "push":
+        where = f"push {min(k + 1, n) if n else 0}/{n}"
+    else:
+        sps = float(ep.meta.get("seconds_per_state", 0.0))
+        where = f"t = {step * sps:.2f} s" if sps else f"step {k}/{n}"
+    text = f"{ep.label}: {where}"
+    out = ep.meta.get("outcome")
+    if last and out:
+        text += " - " + OUTCOME_TEXT.get(ep.world, {}).get(out, out)
+    return text
+
+
+def _caption(frames: np.ndarray, texts: Sequence[str], strip: int = 20) -> np.ndarray:
+    """The frames with a white strip of text above each."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    try:
+        from matplotlib import font_manager
+
+        font = ImageFont.truetype(font_manager.findfont("DejaVu Sans"), 13)  # has γ, σ, θ
+    except (OSError, ValueError, ImportError):
+        font = ImageFont.load_default()
+    out = []
+    for f, t in zip(frames, texts):
+        im = Image.new("RGB", (f.shape[1], f.shape[0] + strip), "white")
+        im.paste(Image.fromarray(f), (0, strip))
+        ImageDraw.Draw(im).text((4, 3), t, fill="black", font=font)
+        out.append(np.asarray(im))
+    return np.stack(out)
+
+
+def side_by_side(*videos: np.ndarray, gap: int = 6) -> np.ndarray:
+    """Videos (F_i, H_i, W_i, 3) next to each other, the shorter ones holding their last frame, the lower ones
+    padded white below: (max F, max H, Σ W + gaps, 3)."""
+    n = max(v.shape[0] for v in videos)
+    h = max(v.shape[1] for v in videos)
+    cols = []
+    for i, v in enumerate(videos):
+        v = np.concatenate([v, np.repeat(v[-1:], n - v.shape[0], 0)]) if v.shape[0] < n else v
+        if v.shape[1] < h:
+            v = np.concatenate([v, np.full((n, h - v.shape[1], v.shape[2], 3), 255, np.uint8)], 1)
+        cols.append(v)
+        if i < len(videos) - 1 and gap:
+            cols.append(np.full((n, h, gap, 3), 255, np.uint8))
+    return np.concatenate(cols, axis=2)
+
+
+def write_gif(path: str | os.PathLike, frames: np.ndarray, fps: float = 10.0, loop: bool = True,
+              force: bool = False) -> Path:
+    """Frames (F, H, W, 3) uint8 as an animated GIF (Pillow), written atomically; returns the path. The GIF's
+    comment is `train.io.data.software_tag()`; an existing file at path is replaced only when fmplan wrote it,
+    or with `force` (`train.io.data.check_output_file`)."""
+    import io
+
+    from PIL import Image
+
+    from train.io.data import atomic_write_bytes, check_output_file, software_tag
+
+    path = Path(path)
+    if path.suffix.lower() != ".gif":
+        raise ValueError(f"{path}: videos are written as GIF (Pillow); give a .gif name")
+    check_output_file(path, force)
+    frames = np.asarray(frames)
+    if frames.ndim != 4 or frames.shape[0] < 1 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
+        raise ValueError(f"frames must be (F, H, W, 3) uint8 with F >= 1, got {frames.shape} {frames.dtype}")
+    images = [Image.fromarray(f).quantize(colors=255, method=Image.Quantize.MEDIANCUT) for f in frames]
+    buf = io.BytesIO()
+    images[0].save(buf, format="GIF", save_all=True, append_images=images[1:], duration=max(20, int(round(1000 / fps))),
+                   loop=0 if loop else 1, disposal=1, comment=software_tag().encode("utf-8"))
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def render_video(path: str | os.PathLike, episodes: Episode | Sequence[Episode], backend: str = "auto",
+                 size: tuple[int, int] = (400, 400), fps: float | None = None, frames_per_step: int = 1,
+                 hold: int = 6, vmin: float | None = None, vmax: float | None = None,
+                 force: bool = False) -> tuple[Path, str, int]:
+    """One or several episodes (side by side, in one renderer) as a GIF at `path`. fps: default real time
+    where the episode has seconds_per_state (capped at 25), else 8. force: as `write_gif`'s, checked before
+    rendering. Returns (path, renderer, frames)."""
+    from train.io.data import check_output_file
+
+    eps = [episodes] if isinstance(episodes, Episode) else list(episodes)
+    if not eps:
+        raise ValueError("render_video needs at least one episode")
+    check_output_file(path, force)
+    if vmin is None or vmax is None:  # one σ scale over the panels
+        sig = [e.extras["sigma"] for e in eps if "sigma" in e.extras]
+        if sig:
+            vmin = float(min(s.min() for s in sig)) if vmin is None else vmin
+            vmax = float(max(s.max() for s in sig)) if vmax is None else vmax
+    videos, used = [], None
+    for i, ep in enumerate(eps):
+        frames, b = render_frames(ep, backend if used is None else ("mujoco" if used.startswith("mujoco") else "matplotlib"),
+                                  size, frames_per_step, hold, colorbar=(i == len(eps) - 1), vmin=vmin, vmax=vmax)
+        used = used or b
+        videos.append(frames)
+    frames = side_by_side(*videos) if len(videos) > 1 else videos[0]
+    if fps is None:
+        sps = float(eps[0].meta.get("seconds_per_state", 0.0))
+        fps = min(25.0, frames_per_step / sps) if sps > 0 else 8.0
+    return write_gif(path, frames, fps, force=force), used, int(frames.shape[0])
+
+
+# ------------------------------------------------------------------------------------------------ top-down
+def topdown_frames(ep: Episode, states: np.ndarray, step: np.ndarray, size: tuple[int, int] = (400, 400),
+                   texts: Sequence[str] | None = None, colorbar: bool = True, vmin: float | None = None,
+                   vmax: float | None = None) -> np.ndarray:
+    """The top-down matplotlib drawing of `ep` at the frame states (F, dx): (F, H, W, 3) uint8."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    dpi = 100
+    w, h = size
+    wide = ep.world == "impedance"  # a top and a side view
+    fig = Figure(figsize=((2 * w if wide else w) / dpi, h / dpi), dpi=dpi)
+    canvas = FigureCanvasAgg(fig)
+    draw = {"push": _PushView, "two_link": _ArmView, "impedance": _SpringView}[ep.world](fig, ep, states, colorbar, vmin, vmax)
+    frames = []
+    for i in range(states.shape[0]):  # noqa: B007
+        draw.update(i)
+        if texts is not None:
+            fig.suptitle(texts[i], fontsize=8)
+        canvas.draw()
+        frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
+    return np.stack(frames)
+
+
+def _stroke(lw: float):
+    from train.viz.plots import outline
+
+    return outline(lw)
+
+
+class _PushView:
+    def __init__(self, fig, ep: Episode, states, colorbar, vmin, vmax):
+        from matplotlib.patches import Circle as CirclePatch
+        from matplotlib.patches import Polygon, Rectangle
+
+        from sims.push import Circle, PushConfig
+        from train.viz.plots import SIGMA_CMAP
+
+        cfg = PushConfig.from_json(ep.meta["config"])
+        self.states, self.half = states, np.asarray(cfg.box_size) / 2
+        w, d = cfg.table_size
+        ax = fig.add_axes((0.12, 0.1, 0.68 if colorbar else 0.82, 0.8))
+        ex = ep.extras
+        if "sigma" in ex:
+            im = ax.imshow(ex["sigma"], origin="lower", extent=(0, w, 0, d), cmap=SIGMA_CMAP, vmin=vmin, vmax=vmax,
+                           interpolation="bilinear")
+            if colorbar:
+                cax = fig.add_axes((0.84, 0.1, 0.03, 0.8))
+                fig.colorbar(im, cax=cax).set_label("epistemic σ of (x, y) [m]", fontsize=7)
+                cax.tick_params(labelsize=6)
+        else:
+            ax.set_facecolor("#d9d9cf")
+        for hole in cfg.holes:
+            if isinstance(hole, Circle):
+                ax.add_patch(CirclePatch(hole.center, hole.radius, color="black", alpha=0.85, lw=0))
+            else:
+                ax.add_patch(Rectangle(hole.lo, hole.hi[0] - hole.lo[0], hole.hi[1] - hole.lo[1], color="black", alpha=0.85, lw=0))
+        if "lesion" in ex:
+            cx, cy, r = ex["lesion"]
+            ax.add_patch(CirclePatch((cx, cy), r, fill=False, ls="--", ec="white", lw=1.0))
+        if "waypoints" in ex:
+            wp = ex["waypoints"]
+            ax.plot(wp[:, 0], wp[:, 1], ":o", color="white", lw=0.9, ms=2.0, alpha=0.9)
+        if "goal" in ex:
+            g = ex["goal"]
+            ax.add_patch(CirclePatch(g[:2], float(ep.meta.get("goal_tol", 0.3)), fill=False, ec="white", lw=1.0))
+            ax.plot(g[0], g[1], "*", color="white", ms=9, mec="black", mew=0.6)
+        s0 = states[0]
+        ax.plot(s0[0], s0[1], "o", color="white", ms=4, mec="black", mew=0.5)
+        colour = _outcome_colour(ep)
+        (self.trail,) = ax.plot([], [], "-", color=colour, lw=1.6, path_effects=_stroke(1.6))
+        self.box = ax.add_patch(Polygon(np.zeros((4, 2)), closed=True, fc="white", ec="black", lw=0.8, zorder=5))
+        ax.set_xlim(0, w)
+        ax.set_ylim(0, d)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=6)
+        ax.set_xlabel("x [m]", fontsize=7)
+        ax.set_ylabel("y [m]", fontsize=7)
+
+    def update(self, i):
+        s = self.states
+        self.trail.set_data(s[: i + 1, 0], s[: i + 1, 1])
+        x, y, th = s[i, :3]
+        lx, ly = self.half
+        c, sn = math.cos(th), math.sin(th)
+        corners = np.array([[-lx, -ly], [lx, -ly], [lx, ly], [-lx, ly]])
+        self.box.set_xy(corners @ np.array([[c, sn], [-sn, c]]) + (x, y))
+
+
+class _ArmView:
+    def __init__(self, fig, ep: Episode, states, colorbar, vmin, vmax):
+        from matplotlib.patches import Circle as CirclePatch
+
+        from sims.two_link import HAZARD, LINK_LENGTHS
+
+        self.states, (self.l1, self.l2) = states, LINK_LENGTHS
+        ax = fig.add_axes((0.12, 0.1, 0.82, 0.8))
+        ax.set_facecolor("#d9d9cf")
+        ax.add_patch(CirclePatch(HAZARD.center, HAZARD.radius, color="#ff3030", alpha=0.5, lw=0))
+        if "goal" in ep.extras:
+            g = ep.extras["goal"]
+            ax.plot(g[0], g[1], "*", color="white", ms=10, mec="black", mew=0.6)
+        colour = _outcome_colour(ep)
+        (self.trail,) = ax.plot([], [], "-", color=colour, lw=1.4, path_effects=_stroke(1.4))
+        (self.links,) = ax.plot([], [], "-o", color="#2060c0", lw=5, ms=6, mfc="white", mec="black", solid_capstyle="round")
+        r = self.l1 + self.l2 + 0.1
+        ax.set_xlim(-r, r)
+        ax.set_ylim(-r, r)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=6)
+        ax.set_xlabel("x [m]", fontsize=7)
+        ax.set_ylabel("y [m]", fontsize=7)
+        q1, q12 = states[:, 0], states[:, 0] + states[:, 1]
+        self.elbow = np.stack([self.l1 * np.cos(q1), self.l1 * np.sin(q1)], -1)
+        self.tip = self.elbow + np.stack([self.l2 * np.cos(q12), self.l2 * np.sin(q12)], -1)
+
+    def update(self, i):
+        self.trail.set_data(self.tip[: i + 1, 0], self.tip[: i + 1, 1])
+        pts = np.array([[0.0, 0.0], self.elbow[i], self.tip[i]])
+        self.links.set_data(pts[:, 0], pts[:, 1])
+
+
+class _SpringView:
+    def __init__(self, fig, ep: Episode, states, colorbar, vmin, vmax):
+        self.states = states
+        ex = ep.extras
+        anchors = ex.get("anchors", np.zeros((0, 3)))
+        ref = ex.get("reference")
+        pts = np.concatenate([states[:, :3], anchors] + ([ref] if ref is not None else []))
+        lo, hi = pts.min(0), pts.max(0)
+        pad = 0.15 * max(float((hi - lo).max()), 0.05)
+        self.views = []
+        for k, (a, b, name) in enumerate(((0, 1, "from above"), (0, 2, "from the side"))):
+            ax = fig.add_axes((0.08 + 0.5 * k, 0.12, 0.4, 0.76))
+            ax.set_facecolor("#f4f4f0")
+            if ref is not None:
+                ax.plot(ref[:, a], ref[:, b], "--", color="#d02020", lw=0.8, alpha=0.7, label="reference")
+            ax.plot(anchors[:, a], anchors[:, b], "s", color="black", ms=4)
+            springs = [ax.plot([], [], "-", color="0.45", lw=1.0)[0] for _ in anchors]
+            (trail,) = ax.plot([], [], "-", color="#1f50c0", lw=1.2)
+            (point,) = ax.plot([], [], "o", color="#1f50c0", ms=7, mec="black", mew=0.6)
+            ax.set_xlim(lo[a] - pad, hi[a] + pad)
+            ax.set_ylim(lo[b] - pad, hi[b] + pad)
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_title(name, fontsize=7)
+            ax.tick_params(labelsize=6)
+            ax.set_xlabel(f"{'xyz'[a]} [m]", fontsize=7)
+            ax.set_ylabel(f"{'xyz'[b]} [m]", fontsize=7)
+            self.views.append((a, b, springs, trail, point, anchors))
+
+    def update(self, i):
+        s = self.states
+        for a, b, springs, trail, point, anchors in self.views:
+            for line, anc in zip(springs, anchors):
+                line.set_data([anc[a], s[i, a]], [anc[b], s[i, b]])
+            trail.set_data(s[: i + 1, a], s[: i + 1, b])
+            point.set_data([s[i, a]], [s[i, b]])
