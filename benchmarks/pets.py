@@ -74,6 +74,7 @@ import optax  # noqa: E402
 from jax import Array  # noqa: E402
 
 from dynamics import layers  # noqa: E402
+from dynamics.checks import check_int_at_least  # noqa: E402
 from dynamics.data import Dataset  # noqa: E402
 from dynamics.emdn import ensemble_moments  # noqa: E402
 from dynamics.encoding import StateCoding  # noqa: E402
@@ -111,9 +112,7 @@ class PETSConfig:
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         for name in ("members", "batch_size", "patience", "max_epochs"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+            check_int_at_least(name, getattr(self, name), 1)
         if not self.hidden or min(self.hidden) < 1:
             raise ValueError(f"hidden must be a non-empty tuple of widths >= 1, got {self.hidden}")
         if not (self.lr > 0 and self.weight_decay >= 0 and self.improvement_threshold >= 0):

@@ -1,7 +1,7 @@
 """Benchmark: a planning-parameter sweep as one compiled call against the same configurations one by one.
 
 The push sweep of `fmplan sweep push --param gamma=0:200:21 --episodes 64` (H1's problem, the E-MDN
-planner, every configuration on the same episodes). Batched: `train.sweep.run_sweep`, the P
+planner, every configuration on the same episodes). Batched: `mppi.search.evaluate`, the P
 configurations vmapped into one compiled call. One by one: the same per-configuration function jitted
 alone, compiled once (γ is a traced argument, so no recompiles) and called P times — the most
 favourable way to do separate runs; separate `fmplan` processes would also pay a compile and the
@@ -39,22 +39,23 @@ def main(argv=None) -> int:
 
     import jax
 
-    from train import sweep
+    from mppi import search
+    from train.experiments import sweeps as targets
 
     P = args.values or (3 if args.quick else 21)
     E = args.episodes or (2 if args.quick else 64)
     t0 = time.perf_counter()
     if args.target == "push":
         name, lo, hi = "gamma", 0.0, 200.0
-        target = sweep.push_target(E, quick=args.quick)
+        target = targets.push_target(E, quick=args.quick)
     else:
         name, lo, hi = "k_free", 100.0, 1000.0
-        target = sweep.impedance_target(E, quick=args.quick, steps=100 if args.quick else None)
+        target = targets.impedance_target(E, quick=args.quick, steps=100 if args.quick else None)
     setup_s = time.perf_counter() - t0
     values = np.linspace(lo, hi, P).astype(np.float32)
     table = {name: values}
 
-    metrics, timing = sweep.run_sweep(target.fn, table, target.key)
+    metrics, timing = search.evaluate(target.fn, table, target.key)
     batched_row = {"way": f"batched: one call of {P} configurations", "compile_s": timing["compile_s"],
                    "run_s": timing["run_s"], "total_s": timing["compile_s"] + timing["run_s"]}
     if args.batched_only:

@@ -86,9 +86,10 @@ import numpy as np
 from jax import Array
 
 from dynamics import layers
+from dynamics.checks import check_bool, check_choice, check_finite, check_int, check_last_dim, check_real
 from dynamics.compile import cached
 from dynamics.encoding import Encoding, Normaliser, StateCoding, encoding_to_dict, resolve_encoding, wrap_angle
-from dynamics.protocol import ForwardModel, Prediction, check_finite, check_int, check_last_dim, check_real
+from dynamics.protocol import ForwardModel, Prediction
 
 
 class MemberOutput(NamedTuple):
@@ -355,7 +356,7 @@ class EMDN:
         object.__setattr__(self, "prior_dims", dims)
 
     def _check_settings(self) -> None:
-        """Every size, scale and bound in its range (`dynamics.protocol.check_int` / `check_real`), choices among
+        """Every size, scale and bound in its range (`dynamics.checks`), choices among
         theirs; ints and floats normalised. A degenerate value (σ bounds of inf, a NaN prior scale, no hidden
         layer) would train to NaN or to nothing, so it is refused here rather than found in a checkpoint."""
         try:
@@ -369,21 +370,16 @@ class EMDN:
         for name, low in (("members", 1), ("components", 1), ("prior_nodes", 4), ("rbf_centres", 1),
                           ("fourier_features", 1)):
             object.__setattr__(self, name, check_int(name, getattr(self, name), low))
-        if self.activation not in ACTIVATIONS:
-            raise ValueError(f"activation must be one of {tuple(ACTIVATIONS)}, got {self.activation!r}")
-        if self.residual not in RESIDUALS:
-            raise ValueError(f"residual must be one of {RESIDUALS}, got {self.residual!r}")
-        if self.prior_basis not in ("auto",) + PRIOR_BASES:
-            raise ValueError(f"prior_basis must be one of {('auto',) + PRIOR_BASES}, got {self.prior_basis!r}")
+        check_choice("activation", self.activation, ACTIVATIONS)
+        check_choice("residual", self.residual, RESIDUALS)
+        check_choice("prior_basis", self.prior_basis, ("auto",) + PRIOR_BASES)
         object.__setattr__(self, "prior_scale", check_real("prior_scale", self.prior_scale, 0.0))
         for name in ("rbf_width", "prior_lengthscale", "prior_ridge", "min_std", "max_std"):
             object.__setattr__(self, name, check_real(name, getattr(self, name), 0.0, low_open=True))
         if not self.min_std < self.max_std:
             raise ValueError(f"need 0 < min_std < max_std, got {self.min_std}, {self.max_std}")
         for name in ("prior_perturb", "prior_centred"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, bool(getattr(self, name)))
+            object.__setattr__(self, name, check_bool(name, getattr(self, name)))
 
     # ----------------------------------------------------------------------------------- structure
     @property

@@ -45,7 +45,7 @@ class StateCoding:
     angle_dims: tuple[int, ...] = ()
 
     def __post_init__(self):
-        from dynamics.protocol import check_int
+        from dynamics.checks import check_int
 
         object.__setattr__(self, "state_dim", check_int("state_dim", self.state_dim, 1))
         object.__setattr__(self, "action_dim", check_int("action_dim", self.action_dim, 0))

@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
 
+from dynamics.checks import check_choice, check_positive_int
 from dynamics.protocol import Prediction
 
 PRECISIONS = ("default", "tf32x3", "highest")
@@ -126,14 +127,11 @@ class TanhEnsemble:
             if not (np.all(np.isfinite(W)) and np.all(np.isfinite(b))):
                 raise ValueError(f"layer {i}: weights must be finite")
         for name in ("state_dim", "action_dim"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-                raise ValueError(f"{name} must be an int > 0, got {v!r}")
+            check_positive_int(name, getattr(self, name), numpy=False)
         blk = self.block
         if isinstance(blk, bool) or not isinstance(blk, int) or blk < 16 or blk & (blk - 1):
             raise ValueError(f"block must be a power of two >= 16, got {self.block!r}")
-        if self.precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
+        check_choice("precision", self.precision, PRECISIONS)
         x, u = (jnp.zeros(()),) * self.state_dim, (jnp.zeros(()),) * self.action_dim
         n_in = len(self.features(x, u))
         if n_in != layers[0][0].shape[1]:

@@ -29,8 +29,9 @@ import jax.numpy as jnp
 from flax import struct
 from jax import Array
 
+from dynamics.checks import check_finite, check_last_dim, is_concrete
 from dynamics.encoding import Encoding, Normaliser, StateCoding, encoding_to_dict, resolve_encoding
-from dynamics.protocol import ForwardModel, Prediction, check_finite, check_last_dim, is_concrete
+from dynamics.protocol import ForwardModel, Prediction
 
 DEFAULT_JITTER = 1e-6
 """Added to the diagonal before the Cholesky factorisation, relative to the signal variance."""

@@ -54,7 +54,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from dynamics.protocol import ForwardModel, Prediction, check_finite, is_concrete
+from dynamics.checks import check_finite, check_int_at_least, check_real, check_real_tuple, is_concrete
+from dynamics.protocol import ForwardModel, Prediction
 
 DOWNDATE_KEEP = 0.1
 """Smallest factor by which one update may scale a component's variance along the datum's direction."""
@@ -81,13 +82,8 @@ def sigma_init_from_data(x, delta: float = 0.1, minimum: float = 1e-3) -> tuple[
 # Configuration, parameters, state
 # ----------------------------------------------------------------------------------------------
 def _per_dim(name: str, value, dim: int) -> tuple[float, ...]:
-    if isinstance(value, (int, float, np.floating, np.integer)):
-        vals = (float(value),) * dim
-    else:
-        vals = tuple(float(v) for v in value)
-        if len(vals) != dim:
-            raise ValueError(f"{name} must be a float or a sequence of dim={dim} floats, got {len(vals)} values")
-    if not all(math.isfinite(v) and v > 0 for v in vals):
+    vals = check_real_tuple(name, value, dim)
+    if not all(v > 0 for v in vals):
         raise ValueError(f"{name} must be finite and > 0, got {vals}")
     return vals
 
@@ -120,24 +116,13 @@ class IGMMConfig:
     cov_floor: float | tuple[float, ...] | None = None
 
     def __post_init__(self):
-        if not isinstance(self.dim, (int, np.integer)) or isinstance(self.dim, bool) or self.dim < 1:
-            raise ValueError(f"dim must be an integer >= 1, got {self.dim!r}")
-        if not isinstance(self.capacity, (int, np.integer)) or isinstance(self.capacity, bool) or self.capacity < 1:
-            raise ValueError(f"capacity must be an integer >= 1, got {self.capacity!r}")
-        object.__setattr__(self, "dim", int(self.dim))
-        object.__setattr__(self, "capacity", int(self.capacity))
-        for name in ("novelty_p", "v_min", "sp_min"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise ValueError(f"{name} must be a number, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        if not 0.0 < self.novelty_p < 1.0:
-            raise ValueError(f"novelty_p must be in (0, 1), got {self.novelty_p!r}")
+        for name in ("dim", "capacity"):
+            object.__setattr__(self, name, check_int_at_least(name, getattr(self, name), 1))
+        object.__setattr__(self, "novelty_p", check_real("novelty_p", self.novelty_p, 0.0, 1.0, True, True))
         object.__setattr__(self, "sigma_init", _per_dim("sigma_init", self.sigma_init, self.dim))
-        if not (math.isfinite(self.v_min) and self.v_min >= 1.0):
-            raise ValueError(f"v_min must be >= 1 (a new component has v = 1), got {self.v_min!r}")
-        if not (math.isfinite(self.sp_min) and self.sp_min > 0.0):
-            raise ValueError(f"sp_min must be > 0, got {self.sp_min!r}")
+        # v_min >= 1: a new component has v = 1
+        object.__setattr__(self, "v_min", check_real("v_min", self.v_min, 1.0))
+        object.__setattr__(self, "sp_min", check_real("sp_min", self.sp_min, 0.0, low_open=True))
         if self.cov_floor is None:
             floor = tuple((0.01 * s) ** 2 for s in self.sigma_init)
         else:

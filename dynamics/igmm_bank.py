@@ -42,11 +42,11 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import Array
 
 from dynamics import igmm
-from dynamics.protocol import Prediction, check_finite
+from dynamics.checks import check_finite, check_int_at_least, check_real
+from dynamics.protocol import Prediction
 
 
 @dataclass(frozen=True)
@@ -81,23 +81,12 @@ class BankConfig:
         in_idx, _ = igmm._split(self.in_idx, self.igmm.dim)
         object.__setattr__(self, "in_idx", in_idx)
         for name in ("members", "spawn_after"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-            object.__setattr__(self, name, int(v))
+            object.__setattr__(self, name, check_int_at_least(name, getattr(self, name), 1))
         for name in ("temperature", "window"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not (
-                    math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-            object.__setattr__(self, name, float(v))
+            object.__setattr__(self, name, check_real(name, getattr(self, name), 0.0, low_open=True))
         for name in ("spawn_nll", "score_cap"):
-            v = getattr(self, name)
-            if v is None:
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
-                raise ValueError(f"{name} must be a finite number (nats) or None, got {v!r}")
-            object.__setattr__(self, name, float(v))
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, check_real(f"{name} (nats, or None)", getattr(self, name)))
         if self.score_cap is not None and self.spawn_nll is not None and self.score_cap <= self.spawn_nll:
             raise ValueError(f"score_cap must exceed spawn_nll, got {self.score_cap} <= {self.spawn_nll}")
 
@@ -259,7 +248,7 @@ def update(state: BankState, x: Array, config: BankConfig, params: igmm.IGMMPara
 
 def _check_context(context, config: BankConfig) -> Array:
     """The oracle's context id as int32; a concrete one must be in [0, members)."""
-    from dynamics.protocol import is_concrete
+    from dynamics.checks import is_concrete
 
     if jnp.shape(context) != ():
         raise ValueError(f"context must be a scalar member index, got shape {jnp.shape(context)}")

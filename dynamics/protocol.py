@@ -1,14 +1,13 @@
 """The one contract between layers: a forward model maps (x, u) to a `Prediction`.
 
 A physics world, a Gaussian process, an E-MDN ensemble and a trained IGMM are all just
-`ForwardModel`s to a planner (see ../shared/DESIGN.md). The checks that every layer's public entry points
-share live here too: finite arrays (`check_finite`), shapes (`check_last_dim`), and the ranges of scalar
-settings (`check_int`, `check_seed`, `check_real`; `range_text` says a range as their messages do).
+`ForwardModel`s to a planner (see ../shared/DESIGN.md). Planners call a model through `predict_batch`
+(per item, vmapped, or once on a `batched` model's whole batch). The checks that every layer's entry points
+share (finite arrays, shapes, the ranges of settings) live in `dynamics.checks`.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
@@ -39,105 +38,6 @@ def as_prediction(out: Prediction | Array) -> Prediction:
     out = jnp.asarray(out)
     zeros = jnp.zeros_like(out)
     return Prediction(out, zeros, zeros)
-
-
-def is_concrete(x) -> bool:
-    """True for an array whose values can be inspected now (not a tracer inside jit/vmap/grad)."""
-    import jax
-
-    return not isinstance(x, jax.core.Tracer)
-
-
-def check_finite(name: str, x) -> None:
-    """Raise `ValueError` naming `name` if a concrete array holds NaN or inf (tracers pass through)."""
-    import numpy as np
-
-    if is_concrete(x):
-        arr = np.asarray(x)
-        if arr.dtype.kind in "fc" and not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name} must be finite, got NaN or inf")
-
-
-def nonfinite_leaf(tree) -> tuple[str, int, int] | None:
-    """The first floating leaf of a pytree that holds NaN or inf, as (its path "a/b", how many entries, of how
-    many), or None where every leaf is finite (concrete arrays only)."""
-    import jax
-    import numpy as np
-
-    for keys, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
-        a = np.asarray(leaf)
-        if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
-            path = "/".join(str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k)))) for k in keys)
-            return path, int(np.sum(~np.isfinite(a))), int(a.size)
-    return None
-
-
-INT32_MAX = 2**31 - 1
-"""The largest size or count a setting may have: JAX's integers are 32-bit (x64 off), and so are its indices."""
-
-SEED_MAX = 2**32 - 1
-"""The largest seed: `jax.random.key(seed)` keeps a seed's low 32 bits (x64 off), so a larger seed (or a negative
-one) would silently give the key of another."""
-
-
-def range_text(low: float | None = None, high: float | None = None, low_open: bool = False,
-               high_open: bool = False) -> str:
-    """A range as an error message says it: "> 0", ">= 1", "<= 5", "in [0, 1)" (None or ±inf: no bound)."""
-    lo = None if low is None or low == -math.inf else low
-    hi = None if high is None or high == math.inf else high
-    if lo is not None and hi is not None:
-        return f"in {'(' if low_open else '['}{lo:g}, {hi:g}{')' if high_open else ']'}"
-    if lo is not None:
-        return f"{'>' if low_open else '>='} {lo:g}"
-    if hi is not None:
-        return f"{'<' if high_open else '<='} {hi:g}"
-    return ""
-
-
-def check_int(name: str, v, low: int = 0, high: int = INT32_MAX) -> int:
-    """`v` as a Python int, or `ValueError` naming `name` and the range [low, high]: a bool, a float (even 3.0),
-    a string, or an integer outside the range is refused. The default high is `INT32_MAX`."""
-    import numpy as np
-
-    text = f"{name} must be >= {low} and at most {high} (an integer)"
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-        raise ValueError(f"{text}, got {v!r}")
-    if not low <= int(v) <= high:
-        raise ValueError(f"{text}, got {int(v)}")
-    return int(v)
-
-
-def check_seed(name: str, v) -> int:
-    """A seed as an int in [0, `SEED_MAX`] (what `jax.random.key` tells apart), or `ValueError` saying so."""
-    try:
-        return check_int(name, v, 0, SEED_MAX)
-    except ValueError as err:
-        raise ValueError(f"{err} (jax.random keeps a seed's low 32 bits: a seed outside this range would be "
-                         "another seed's key)") from None
-
-
-def check_real(name: str, v, low: float | None = None, high: float | None = None, low_open: bool = False,
-               high_open: bool = False) -> float:
-    """`v` as a finite float in the range (`range_text`), or `ValueError` naming `name`: a bool, a string, NaN,
-    ±inf or a value outside the range is refused."""
-    import numpy as np
-
-    text = " ".join(t for t in ("a finite number", range_text(low, high, low_open, high_open)) if t)
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
-        raise ValueError(f"{name} must be {text}, got {v!r}")
-    x = float(v)
-    below = low is not None and (x <= low if low_open else x < low)
-    above = high is not None and (x >= high if high_open else x > high)
-    if below or above:
-        raise ValueError(f"{name} must be {text}, got {v!r}")
-    return x
-
-
-def check_last_dim(name: str, x, size: int) -> None:
-    """Raise `ValueError` unless `x` has at least one axis and its last axis has `size` entries."""
-    shape = getattr(x, "shape", None)
-    if shape is None or len(shape) == 0 or shape[-1] != size:
-        raise ValueError(f"{name} must have shape (..., {size}), got {tuple(shape) if shape is not None else type(x).__name__}")
 
 
 def broadcast_single(fn: Callable, x: Array, u: Array, x_dim: int, u_dim: int):

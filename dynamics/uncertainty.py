@@ -12,7 +12,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
-from dynamics.protocol import ForwardModel, check_last_dim
+from dynamics.checks import check_last_dim
+from dynamics.protocol import ForwardModel
 
 POSITION_DIMS = (0, 1)
 """The state entries of "the σ of a position": the pose's x and y (m)."""

@@ -16,7 +16,7 @@ from mppi.icem import ICEM, ICEMConfig, ICEMParams
 from mppi.kmppi import KMPPI, KMPPIConfig
 from mppi.mppi import MPPI, MPPIConfig, MPPIInfo, MPPIParams, MPPIState, adapt_temperature, sample_weights
 from mppi.path import PathConfig, PathInfo, gridded, optimize_path
-from mppi.planner import PlannerInfo, PlannerState, SamplingConfig
+from mppi.planner import PlannerBase, PlannerInfo, PlannerState, SamplingConfig, SearchConfig
 from mppi.predictive_sampling import PredictiveSampling, PSParams
 from mppi.runner import EpisodeBatch, EpisodeResult, make_episode, make_episode_batch, run_episodes, summarize
 from mppi.smppi import SMPPI, SMPPIConfig, SMPPIParams
@@ -27,7 +27,8 @@ __all__ = [
     "MPPI", "MPPIConfig", "MPPIInfo", "MPPIParams", "MPPIState", "adapt_temperature", "sample_weights",
     "CEM", "CEMConfig", "CEMParams", "ICEM", "ICEMConfig", "ICEMParams", "KMPPI", "KMPPIConfig",
     "PredictiveSampling", "PSParams",
-    "SMPPI", "SMPPIConfig", "SMPPIParams", "SamplingConfig", "PlannerState", "PlannerInfo", "Planner",
+    "SMPPI", "SMPPIConfig", "SMPPIParams", "SearchConfig", "SamplingConfig", "PlannerBase", "PlannerState",
+    "PlannerInfo", "Planner",
     "rollout_costs",
     "Task", "QuadraticTask", "CallableTask", "CostParams", "GoalParams",
     "PathConfig", "PathInfo", "gridded", "optimize_path",

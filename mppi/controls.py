@@ -17,6 +17,8 @@ import numpy as np
 import jax.numpy as jnp
 from jax import Array
 
+from dynamics.checks import check_choice
+
 INTERPOLATIONS = ("zero", "linear", "cubic")
 
 
@@ -31,8 +33,7 @@ def interpolation_matrix(horizon: int, knots: int, kind: str = "linear", times=N
     """W (len(times), N) with u(times) = W @ knots; times default 0..T − 1 (steps), clipped to [0, T − 1].
 
     horizon T ≥ 1; knots N in 1..T; kind in `INTERPOLATIONS`. Static numpy (float64)."""
-    if kind not in INTERPOLATIONS:
-        raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {kind!r}")
+    check_choice("interpolation", kind, INTERPOLATIONS)
     if not 1 <= knots <= horizon:
         raise ValueError(f"knots must be in 1..horizon ({horizon}), got {knots}")
     tk = knot_times(horizon, knots)

@@ -27,7 +27,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array, lax
 
-from dynamics.protocol import Prediction, check_finite, predict_batch, range_text
+from dynamics.checks import check_finite, range_text
+from dynamics.protocol import Prediction, predict_batch
 from mppi.task import Task
 
 BIG_COST = 1e30  # cost given to a rollout whose cost is NaN/inf, so that it gets no weight and is no elite
@@ -95,7 +96,7 @@ def keep_plan(code: Array, planned: Any, held: Any) -> Any:
 
 def limit_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
     """A `LIMITS` entry's range as an error message says it: "> 0", ">= 0" or "in [0, 1]"
-    (`dynamics.protocol.range_text`)."""
+    (`dynamics.checks.range_text`)."""
     return range_text(lo, hi, lo_open, hi_open)
 
 

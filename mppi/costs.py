@@ -12,6 +12,7 @@ import math
 import jax.numpy as jnp
 from jax import Array
 
+from dynamics.checks import check_choice
 from dynamics.encoding import wrap_angle
 from dynamics.protocol import Prediction
 
@@ -47,8 +48,7 @@ def uncertainty(pred: Prediction, kind: str = "epistemic", dims: tuple[int, ...]
     epistemic part alone. For the thesis's single-Gaussian E-MDN with little aleatoric noise the two agree.
     A floor of 1e-12 on the variance keeps the gradient finite where σ = 0 (physics models).
     """
-    if kind not in UNCERTAINTY_KINDS:
-        raise ValueError(f"uncertainty kind must be one of {UNCERTAINTY_KINDS}, got {kind!r}")
+    check_choice("uncertainty kind", kind, UNCERTAINTY_KINDS)
     var = pred.epistemic if kind == "epistemic" else pred.var
     if dims is not None:
         var = var[..., jnp.asarray(dims)]

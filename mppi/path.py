@@ -33,7 +33,7 @@ import jax.scipy.ndimage  # noqa: F401  (map_coordinates)
 import numpy as np
 from jax import Array, lax
 
-from dynamics.protocol import check_finite, is_concrete
+from dynamics.checks import check_choice, check_finite, check_int_at_least, check_real_tuple, is_concrete
 
 OBJECTIVES = ("sum", "integral")
 
@@ -73,12 +73,9 @@ class PathConfig:
     noise_decay: float = 0.9
 
     def __post_init__(self):
-        if self.objective not in OBJECTIVES:
-            raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
+        check_choice("objective", self.objective, OBJECTIVES)
         for name, minimum in (("waypoints", 3), ("samples", 1), ("iterations", 1), ("patience", 1)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
-                raise ValueError(f"{name} must be an int >= {minimum}, got {v!r}")
+            check_int_at_least(name, getattr(self, name), minimum, numpy=False)
         if not (0.0 < float(self.noise_decay) <= 1.0):
             raise ValueError(f"noise_decay must be in (0, 1], got {self.noise_decay}")
         for name in ("noise_std", "gain", "sensitivity"):
@@ -93,11 +90,7 @@ class PathConfig:
             raise ValueError(f"give both lo and hi, or neither (bounds from the task), got lo={self.lo}, hi={self.hi}")
         if self.lo is None:
             return
-        lo, hi = tuple(map(float, self.lo)), tuple(map(float, self.hi))
-        if len(lo) != 2 or len(hi) != 2:
-            raise ValueError(f"lo and hi must have 2 entries, got lo={self.lo}, hi={self.hi}")
-        if not all(math.isfinite(v) for v in lo + hi):
-            raise ValueError(f"lo and hi must be finite, got lo={lo}, hi={hi}")
+        lo, hi = check_real_tuple("lo", self.lo, 2, scalar=False), check_real_tuple("hi", self.hi, 2, scalar=False)
         if not all(a + 2 * self.margin < b for a, b in zip(lo, hi)):
             raise ValueError(f"bounds less the margin must be non-empty, got lo={lo}, hi={hi}, margin={self.margin}")
         object.__setattr__(self, "lo", lo)

@@ -33,8 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
 
+from dynamics.checks import check_finite, check_positive_int
 from dynamics.compile import cached
-from dynamics.protocol import check_finite
 from mppi.core import Planner, check_planner
 from mppi.path import PathConfig, check_in_bounds, optimize_path_pure
 
@@ -105,9 +105,7 @@ def _steps(max_steps, max_pushes) -> int:
         if max_steps is not None and max_steps != max_pushes:
             raise ValueError(f"give max_steps or its alias max_pushes, not both ({max_steps} and {max_pushes})")
         max_steps = max_pushes
-    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps <= 0:
-        raise ValueError(f"max_steps must be an int > 0, got {max_steps!r}")
-    return max_steps
+    return check_positive_int("max_steps", max_steps, numpy=False)
 
 
 def make_episode(

@@ -23,11 +23,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, ClassVar, NamedTuple
 
 import jax.numpy as jnp
 from jax import Array
 
+from dynamics.checks import check_choice, check_positive_int, check_real_tuple
 from dynamics.protocol import Prediction
 from mppi.costs import UNCERTAINTY_KINDS, pose_error, quadratic, uncertainty
 
@@ -49,21 +50,6 @@ class CostParams(NamedTuple):
     gamma: Array
     q: Array
     r: Array
-
-
-def _floats(name: str, value, size: int) -> tuple[float, ...]:
-    """value as `size` finite floats (a scalar is repeated); ValueError naming `name` otherwise."""
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        value = (float(value),) * size
-    try:
-        out = tuple(float(v) for v in value)
-    except TypeError as err:
-        raise ValueError(f"{name} must be a number or a sequence of numbers, got {value!r}") from err
-    if len(out) != size:
-        raise ValueError(f"{name} must have {size} entries, got {len(out)}")
-    if not all(math.isfinite(v) for v in out):
-        raise ValueError(f"{name} must be finite, got {out}")
-    return out
 
 
 def _dims(name: str, dims, size: int) -> tuple[int, ...]:
@@ -103,17 +89,18 @@ class Task:
     uncertainty_dims: tuple[int, ...] | None = None
     position_dims: tuple[int, int] | None = None
     position_bounds: tuple[tuple[float, float], tuple[float, float]] | None = None
+    # cost-parameter field -> (low, high, low_open, high_open, what): the values a sweep or search may give it
+    # (`mppi.search.limits`; a field not named here: >= 0)
+    COST_LIMITS: ClassVar[dict[str, tuple]] = {}
 
     def __post_init__(self):
         setf = lambda name, v: object.__setattr__(self, name, v)  # noqa: E731
         for name in ("state_dim", "action_dim"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-                raise ValueError(f"{name} must be an int > 0, got {v!r}")
+            check_positive_int(name, getattr(self, name), numpy=False)
         dx, du = self.state_dim, self.action_dim
         for name in ("u_min", "u_max"):
             if getattr(self, name) is not None:
-                setf(name, _floats(name, getattr(self, name), du))
+                setf(name, check_real_tuple(name, getattr(self, name), du))
         lo = self.u_min if self.u_min is not None else (-math.inf,) * du
         hi = self.u_max if self.u_max is not None else (math.inf,) * du
         if not all(a < b for a, b in zip(lo, hi)):
@@ -123,15 +110,14 @@ class Task:
                         (a if math.isfinite(a) else (b if math.isfinite(b) else 0.0)) for a, b in zip(lo, hi))
             setf("u_init", tuple(min(max(m, a), b) for m, a, b in zip(mid, lo, hi)))
         else:
-            setf("u_init", _floats("u_init", self.u_init, du))
+            setf("u_init", check_real_tuple("u_init", self.u_init, du))
         if self.periodic_actions and (self.u_min is None or self.u_max is None):
             raise ValueError("periodic_actions needs finite u_min and u_max (one period)")
         if not all(a <= v <= b for a, v, b in zip(lo, self.u_init, hi)) or (
                 self.periodic_actions and not all(v < b for v, b in zip(self.u_init, hi))):
             raise ValueError(f"u_init must lie within [u_min, u_max], got {self.u_init}")
         setf("angle_dims", _dims("angle_dims", self.angle_dims, dx))
-        if self.uncertainty not in UNCERTAINTY_KINDS:
-            raise ValueError(f"uncertainty must be one of {UNCERTAINTY_KINDS}, got {self.uncertainty!r}")
+        check_choice("uncertainty", self.uncertainty, UNCERTAINTY_KINDS)
         if self.uncertainty_dims is not None:
             dims = _dims("uncertainty_dims", self.uncertainty_dims, dx)
             if not dims:
@@ -255,13 +241,18 @@ class QuadraticTask(Task):
     reach_dims: tuple[int, ...] | None = None
     reach_tol: float = 0.25
     hazard: Callable | None = None
+    COST_LIMITS: ClassVar[dict[str, tuple]] = {
+        "gamma": (0.0, math.inf, False, True, "the uncertainty weight γ"),
+        "q": (0.0, math.inf, False, True, "the state cost Q"),
+        "r": (0.0, math.inf, False, True, "the action cost R"),
+    }
 
     def __post_init__(self):
         super().__post_init__()
         setf = lambda name, v: object.__setattr__(self, name, v)  # noqa: E731
         dx, du = self.state_dim, self.action_dim
-        setf("q", _floats("q", 1.0 if self.q is None else self.q, dx))
-        setf("r", _floats("r", 0.0 if self.r is None else self.r, du))
+        setf("q", check_real_tuple("q", 1.0 if self.q is None else self.q, dx))
+        setf("r", check_real_tuple("r", 0.0 if self.r is None else self.r, du))
         if any(v < 0 for v in self.q + self.r):
             raise ValueError(f"q and r must be >= 0, got q={self.q}, r={self.r}")
         if not (math.isfinite(float(self.gamma)) and float(self.gamma) >= 0):

@@ -8,8 +8,8 @@ a batch of closed-loop episodes (`mppi.runner.make_episode_batch`) and their sco
 
 (rates over the episodes; mean steps applied over all episodes, M the step cap: among equal rates, the
 faster wins); NaN, never the best, for a parameter set that the planner refuses (its decisions fall back,
-`mppi.core.FALLBACK_PARAMS`). It is pure, so a whole population of parameter sets is one vmapped, compiled call (the
-`sweep` argument: `train.sweep.run_sweep` from the CLI, which shards it over devices; `vmapped` here).
+`mppi.core.FALLBACK_PARAMS`). It is pure, so a whole population of parameter sets is one vmapped, compiled call
+(`mppi.search.evaluate`, the engine `fmplan sweep` runs too).
 
 `tune(objective, space, key, method=...)` searches `space` {name: (low, high)}:
 - "random": `budget` uniform draws; "grid": the product of `grid` values per parameter;
@@ -22,93 +22,47 @@ beside the planner's defaults there, so the tuned figure is not the tuning figur
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import math
 import time
-from typing import Any, Callable, Mapping
+from typing import Callable, Mapping
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mppi.core import FALLBACK_PARAMS, check_planner
+from dynamics.checks import check_int_at_least
+from mppi import search
+from mppi.core import check_planner
 from mppi.runner import make_episode_batch
 
 METHODS = ("random", "grid", "cmaes")
 
 
 def episodes_objective(world_step: Callable, planner, starts, goals, key, max_steps: int, names, **episode_kw) -> Callable:
-    """`fn(values {name: ()}, key_unused) -> {score, success_rate, failure_rate, steps_mean}` over E episodes.
+    """`fn(values {name: ()}, key_unused) -> {score, success_rate, ...}` over E episodes (`mppi.search.episodes_fn`).
 
     world_step, planner, max_steps, episode_kw: as `mppi.runner.make_episode_batch`; starts, goals: (E, dx);
     key: split into the episodes' keys (the same for every parameter set: common random numbers); names:
-    the tunable names, each a field of the planner's params or of the task's cost parameters (a value is
-    broadcast to the field's shape). Pure and vmappable over `values`."""
+    the tunable names (`mppi.search.planner_knobs`: a field of the planner's params or of the task's cost
+    parameters, a value broadcast to the field's shape). Pure and vmappable over `values`."""
     check_planner(planner)
-    params0, cost0 = planner.default_params(), planner.default_cost()
-    where = {}
+    known = search.planner_knobs(planner)
     for name in names:
-        if name in params0._fields:
-            where[name] = "params"
-        elif name in getattr(cost0, "_fields", ()):
-            where[name] = "cost"
-        else:
-            raise ValueError(f"unknown parameter {name!r}: not a field of {type(params0).__name__} "
-                             f"{params0._fields} nor of the task's {type(cost0).__name__} {getattr(cost0, '_fields', ())}")
+        if name not in known:
+            raise ValueError(f"unknown parameter {name!r}: not a field of {type(planner.default_params()).__name__} "
+                             f"{planner.default_params()._fields} nor of the task's cost parameters; known: "
+                             f"{', '.join(sorted(known))}")
     batch = make_episode_batch(world_step, planner, max_steps, **episode_kw)
     starts, goals = jnp.asarray(starts, jnp.float32), jnp.asarray(goals, jnp.float32)
     keys = jax.random.split(key, starts.shape[0])
-
-    def fn(values: Mapping[str, Any], key_unused=None) -> dict:
-        trees = {"params": params0, "cost": cost0}
-        for name, v in values.items():
-            old = getattr(trees[where[name]], name)
-            new = jnp.broadcast_to(jnp.asarray(v, jnp.float32), jnp.shape(old)).astype(jnp.float32)
-            trees[where[name]] = trees[where[name]]._replace(**{name: new})
-        res = batch(starts, goals, keys, trees["params"], trees["cost"])
-        succ, fail = jnp.mean(res.success.astype(jnp.float32)), jnp.mean(res.failed.astype(jnp.float32))
-        steps = jnp.mean(res.steps.astype(jnp.float32))
-        invalid = jnp.any(res.fallback == FALLBACK_PARAMS)  # the planner refuses these values
-        score = jnp.where(invalid, jnp.nan, succ - fail - 0.1 * steps / max_steps)
-        return {"score": score, "success_rate": succ, "failure_rate": fail, "steps_mean": steps}
-
-    return fn
+    return search.episodes_fn(batch, planner.default_params(), planner.default_cost(), starts, goals, keys,
+                              {n: known[n] for n in names}, max_steps)
 
 
 def check_space(planner, space: Mapping[str, tuple[float, float]]) -> None:
-    """Refuse a search space that the planner would refuse: each name a field of its params (both ends of the
-    range then pass `planner.check_params`) or a non-negative cost weight of its task (not the goal)."""
-    space = _check_space(space)
-    params, cost = planner.default_params(), planner.default_cost()
-    for name, (lo, hi) in space.items():
-        if name in params._fields:
-            for v in (lo, hi):
-                old = getattr(params, name)
-                try:
-                    planner.check_params(params._replace(**{name: jnp.full(jnp.shape(old), v, jnp.float32)}))
-                except ValueError as err:
-                    raise ValueError(f"space[{name!r}] = ({lo:g}, {hi:g}): {err}") from None
-        elif name in getattr(cost, "_fields", ()) and name != "goal":
-            if lo < 0:
-                raise ValueError(f"space[{name!r}]: a cost weight must be >= 0, got low {lo:g}")
-        else:
-            raise ValueError(f"unknown parameter {name!r}: not a field of {type(params).__name__} {params._fields} "
-                             f"nor a cost weight of {type(cost).__name__} {getattr(cost, '_fields', ())}")
-
-
-def vmapped(fn: Callable, table: Mapping[str, np.ndarray], key) -> tuple[dict, dict]:
-    """Evaluate fn(values, key) for every row of table {name: (P,)} in one compiled call on one device:
-    ({metric: (P,)}, {"compile_s", "run_s"}); compiled once per fn and table shape (`dynamics.compile`), so
-    CMA-ES generations reuse it. (`train.sweep.run_sweep` is the same, sharded over devices, compiled per call.)"""
-    from dynamics.compile import cached
-
-    args = {k: jnp.asarray(v, jnp.float32) for k, v in table.items()}
-    sig = ("tune", tuple(sorted((k, v.shape) for k, v in args.items())), str(jax.eval_shape(lambda: key)))
-    t0 = time.perf_counter()
-    exe = cached(fn, sig, lambda: jax.jit(jax.vmap(fn, in_axes=(0, None))).lower(args, key).compile())
-    t1 = time.perf_counter()
-    out = jax.block_until_ready(exe(args, key))
-    return {k: np.asarray(v) for k, v in out.items()}, {"compile_s": t1 - t0, "run_s": time.perf_counter() - t1}
+    """Refuse a search space that the planner would refuse (`mppi.search.check_ranges` against
+    `mppi.search.planner_limits`: its params' `LIMITS`, its task's cost weights)."""
+    search.check_ranges(space, search.planner_limits(planner))
 
 
 @dataclasses.dataclass
@@ -130,46 +84,25 @@ class TuneResult:
         return dataclasses.asdict(self)
 
 
-def _check_space(space: Mapping[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
-    if not space:
-        raise ValueError("the search space needs at least one parameter")
-    out = {}
-    for name, bounds in space.items():
-        try:
-            lo, hi = (float(b) for b in bounds)
-        except (TypeError, ValueError):
-            raise ValueError(f"space[{name!r}] must be (low, high), got {bounds!r}") from None
-        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-            raise ValueError(f"space[{name!r}] must be finite with low < high, got ({lo}, {hi})")
-        out[name] = (lo, hi)
-    return out
-
-
-def _rows(table: Mapping[str, np.ndarray], metrics: Mapping[str, np.ndarray]) -> list[dict]:
-    P = len(next(iter(table.values())))
-    return [{**{k: float(v[i]) for k, v in table.items()}, **{k: float(v[i]) for k, v in metrics.items()}}
-            for i in range(P)]
-
-
 def tune(objective: Callable, space: Mapping[str, tuple[float, float]], key, *, method: str = "random",
          budget: int = 32, grid: int = 4, generations: int = 4, population: int = 8,
          held_out: Callable | None = None, defaults: Mapping[str, float] | None = None,
-         sweep: Callable = vmapped, seed: int = 0) -> TuneResult:
+         sweep: Callable | None = None, seed: int = 0) -> TuneResult:
     """Search `space` {name: (low, high)} for the values with the highest `objective` score.
 
     objective: fn(values {name: ()}, key) -> {"score": (), ...} (e.g. `episodes_objective`), pure and
     vmappable; key: passed to every evaluation. method: "random" (budget draws, numpy seed `seed`), "grid"
     (`grid` values per parameter, low to high) or "cmaes" (generations × population, evosax's CMA-ES;
     key also seeds it). held_out: the same kind of function on other episodes, to score the best (and the
-    `defaults` {name: value}) on. sweep: fn(objective, table, key) -> (metrics, timing), e.g.
-    `train.sweep.run_sweep`. Returns a `TuneResult`.
+    `defaults` {name: value}) on. sweep: fn(objective, table, key) -> (metrics, timing) (default
+    `mppi.search.evaluate`). Returns a `TuneResult`.
     """
+    sweep = search.evaluate if sweep is None else sweep
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     for name, v, lo in (("budget", budget, 1), ("grid", grid, 1), ("generations", generations, 1), ("population", population, 4)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            raise ValueError(f"{name} must be an int >= {lo}, got {v!r}")
-    space = _check_space(space)
+        check_int_at_least(name, v, lo, numpy=False)
+    space = search.check_ranges(space, {n: search.Limit(-math.inf) for n in space})
     names = list(space)
     lo = np.asarray([space[n][0] for n in names], np.float32)
     hi = np.asarray([space[n][1] for n in names], np.float32)
@@ -177,14 +110,11 @@ def tune(objective: Callable, space: Mapping[str, tuple[float, float]], key, *, 
     history: list[dict] = []
     if method in ("random", "grid"):
         if method == "random":
-            rng = np.random.default_rng(seed)
-            table = {n: rng.uniform(space[n][0], space[n][1], budget).astype(np.float32) for n in names}
+            table = search.random_table(space, budget, seed)
         else:
-            axes = [np.linspace(space[n][0], space[n][1], grid) for n in names]
-            rows = np.asarray(list(itertools.product(*axes)), np.float32)
-            table = {n: rows[:, i] for i, n in enumerate(names)}
+            table = search.grid_table({n: np.linspace(space[n][0], space[n][1], grid) for n in names})
         metrics, _ = sweep(objective, table, key)
-        history = _rows(table, metrics)
+        history = search.rows(table, metrics)
     else:
         from evosax.algorithms import CMA_ES
 
@@ -201,7 +131,7 @@ def tune(objective: Callable, space: Mapping[str, tuple[float, float]], key, *, 
             score = np.nan_to_num(metrics["score"], nan=-np.inf)
             penalty = np.sum((np.asarray(z) - unit) ** 2, axis=1)  # pull samples back into the cube
             state, _ = es.tell(k_tell, z, jnp.asarray(-score + penalty, jnp.float32), state, es_params)
-            history += [{**r, "generation": g} for r in _rows(table, metrics)]
+            history += [{**r, "generation": g} for r in search.rows(table, metrics)]
     scores = np.asarray([r["score"] for r in history])
     best_row = history[int(np.nanargmax(np.where(np.isfinite(scores), scores, -np.inf)))]
     best = {n: best_row[n] for n in names}
@@ -246,26 +176,23 @@ def planner_classes() -> dict:
 
 
 def make_planner(name: str, model: Callable, task, base, **overrides):
-    """Planner `name` on model and task with the shapes of `base` (an `mppi.MPPIConfig`): the same samples K,
-    rollouts R, horizon T, iterations P, σ placement and risk — the same K·R·(T + 1)·P model calls per
-    decision — and base's noise std (for SMPPI also its λ₀, for KMPPI its λ₀ and δ; KMPPI's plan is
-    `KMPPI_KNOTS` cubic knots unless overridden). overrides: fields of that planner's config (e.g. knots,
-    elite_fraction, beta)."""
+    """Planner `name` on model and task with the settings of `base` (an `mppi.MPPIConfig`) that its config also
+    has, field by field: every planner's `mppi.planner.SearchConfig` — the same samples K, rollouts R, horizon T,
+    iterations P, σ placement, risk and nominal sample (the same K·R·(T + 1)·P model calls per decision) and
+    base's noise std (eq. 3.9's where base has None) — and the MPPI fields it shares (SMPPI's λ₀; KMPPI's λ₀
+    and δ). KMPPI's plan is `KMPPI_KNOTS` cubic knots unless overridden. overrides: fields of that planner's
+    config (e.g. knots, elite_fraction, beta)."""
     classes = planner_classes()
     if name not in classes:
         raise ValueError(f"planner must be one of {tuple(classes)}, got {name!r}")
     cls = classes[name]
     if name == "mppi":
         return cls(model, task, dataclasses.replace(base, **overrides))
-    common = dict(samples=base.samples, horizon=base.horizon, iterations=base.iterations, rollouts=base.rollouts,
-                  risk=base.risk, sigma_at=base.sigma_at, unroll=base.unroll, include_nominal=base.include_nominal,
-                  noise_std=base.std(task.action_dim))
-    if name == "smppi":
-        common["temperature"] = base.temperature
+    shared = {f.name for f in dataclasses.fields(cls.Config)} & {f.name for f in dataclasses.fields(base)}
+    values = {n: getattr(base, n) for n in shared} | {"noise_std": base.std(task.action_dim)}
     if name == "kmppi":
-        common.update(temperature=base.temperature, adapt=base.adapt, interpolation="cubic",
-                      knots=min(KMPPI_KNOTS, base.horizon) if base.horizon >= 2 else None)
-    return cls(model, task, cls.Config(**{**common, **overrides}))
+        values.update(interpolation="cubic", knots=min(KMPPI_KNOTS, base.horizon) if base.horizon >= 2 else None)
+    return cls(model, task, cls.Config(**{**values, **overrides}))
 
 
 def planner_for_checks(name: str, task, base, **overrides):

@@ -39,6 +39,7 @@ import numpy as np
 from jax import Array
 from sims._mjx import device, mjx
 
+from dynamics.checks import check_choice
 from sims.mjx_world import constraint_rows
 
 ASSET_DIR = Path(__file__).resolve().parent / "assets"
@@ -52,8 +53,7 @@ ARM_HOME_QPOS = np.array([0.0, 0.55, 0.0, 1.55, 0.0, 1.05, 0.0])
 
 def ee_spec(kind: str) -> mujoco.MjSpec:
     """Load the MJCF of end-effector `kind` ("cartesian" | "arm7") as an editable `mujoco.MjSpec`."""
-    if kind not in EE_FILES:
-        raise ValueError(f"end-effector kind must be one of {sorted(EE_FILES)}, got {kind!r}")
+    check_choice("end-effector kind", kind, sorted(EE_FILES))
     return mujoco.MjSpec.from_file(str(ASSET_DIR / EE_FILES[kind]))
 
 
@@ -75,8 +75,7 @@ class EEConfig:
     solver_iterations: int = 4
 
     def __post_init__(self):
-        if self.kind not in EE_FILES:
-            raise ValueError(f"kind must be one of {sorted(EE_FILES)}, got {self.kind!r}")
+        check_choice("kind", self.kind, sorted(EE_FILES))
         if not self.timestep > 0:
             raise ValueError(f"timestep must be > 0, got {self.timestep}")
         if self.posture_stiffness < 0 or self.posture_damping < 0:

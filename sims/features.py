@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 
-from dynamics.protocol import check_finite
+from dynamics.checks import check_finite
 
 VEL_DIM = 3
 FORCE_DIM = 3

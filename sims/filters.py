@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from dynamics.protocol import check_finite, is_concrete
+from dynamics.checks import check_finite, check_int_at_least, is_concrete
 
 
 def butter_lowpass(cutoff_hz: float, fs: float, order: int = 3) -> tuple[np.ndarray, np.ndarray]:
@@ -42,8 +42,7 @@ def butter_lowpass(cutoff_hz: float, fs: float, order: int = 3) -> tuple[np.ndar
     """
     from scipy.signal import butter
 
-    if not isinstance(order, (int, np.integer)) or isinstance(order, bool) or order < 1:
-        raise ValueError(f"order must be an integer >= 1, got {order!r}")
+    order = check_int_at_least("order", order, 1)
     if not (np.isfinite(fs) and fs > 0):
         raise ValueError(f"fs must be > 0 Hz, got {fs!r}")
     if not (np.isfinite(cutoff_hz) and 0 < cutoff_hz < 0.5 * fs):

@@ -43,7 +43,7 @@ import numpy as np
 from jax import Array
 
 from dynamics import igmm, igmm_bank
-from dynamics.protocol import check_finite, check_last_dim, is_concrete
+from dynamics.checks import check_choice, check_finite, check_int, check_last_dim, is_concrete
 from sims import ee as ee_mod
 from sims import features, filters
 from sims import sensor as sensor_mod
@@ -153,10 +153,8 @@ class ImpedanceConfig:
     context: int | None = None
 
     def __post_init__(self):
-        if self.stiffness not in STIFFNESS_MODES:
-            raise ValueError(f"stiffness must be one of {STIFFNESS_MODES}, got {self.stiffness!r}")
-        if self.damping not in DAMPING_RULES:
-            raise ValueError(f"damping must be one of {DAMPING_RULES}, got {self.damping!r}")
+        check_choice("stiffness", self.stiffness, STIFFNESS_MODES)
+        check_choice("damping", self.damping, DAMPING_RULES)
         lo, hi = (float(v) for v in self.k_bounds)
         if not (0 < lo < hi and math.isfinite(hi)):
             raise ValueError(f"k_bounds must satisfy 0 < lo < hi, got {self.k_bounds}")
@@ -205,9 +203,8 @@ class ImpedanceConfig:
         if self.bank.igmm.dim != self.igmm.dim or self.bank.in_idx != in_idx:
             raise ValueError(f"bank must be over the layout's features: dim {self.igmm.dim}, in_idx {in_idx} "
                              f"(efferent={self.efferent}), got dim {self.bank.igmm.dim}, in_idx {self.bank.in_idx}")
-        if self.context is not None and (isinstance(self.context, bool) or not isinstance(self.context, (int, np.integer))
-                                         or not 0 <= self.context < self.bank.members):
-            raise ValueError(f"context must be a member index in [0, {self.bank.members}) or None, got {self.context!r}")
+        if self.context is not None:  # the index of a bank member
+            check_int("context", self.context, 0, self.bank.members - 1)
 
     @property
     def needs_model(self) -> bool:

@@ -31,8 +31,9 @@ import numpy as np
 from jax import Array
 from sims._mjx import device, mjx
 
+from dynamics.checks import check_choice, check_finite, check_last_dim, check_positive_int
 from dynamics.compile import cached
-from dynamics.protocol import ForwardModel, Prediction, broadcast_single, check_finite, check_last_dim
+from dynamics.protocol import ForwardModel, Prediction, broadcast_single
 from dynamics.data import Dataset
 
 MJCFSource = Union[str, os.PathLike, mujoco.MjSpec, mujoco.MjModel]
@@ -80,12 +81,6 @@ def substep_scan(model: mjx.Model, data: mjx.Data, substeps: int) -> mjx.Data:
     return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), data, None, length=substeps)[0]
 
 
-def _positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be an int > 0, got {value!r}")
-    return int(value)
-
-
 # --------------------------------------------------------------------------------------------------
 # The world
 # --------------------------------------------------------------------------------------------------
@@ -109,7 +104,7 @@ class MJXWorld:
 
     def __init__(self, mjcf: MJCFSource, substeps: int = 1):
         """mjcf: an MJCF XML string, a path, a `mujoco.MjSpec` or a `mujoco.MjModel`; substeps: int > 0."""
-        self.substeps = _positive_int("substeps", substeps)
+        self.substeps = check_positive_int("substeps", substeps)
         self.mj_model = load_mj_model(mjcf)
         m = self.mj_model
         if m.na > 0:
@@ -365,8 +360,7 @@ def collect(
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
         raise ValueError(f"n must be a positive integer, got {n!r}")
     n = int(n)
-    if backend not in ("auto", "mjx", "native"):
-        raise ValueError(f"backend must be 'auto', 'mjx' or 'native', got {backend!r}")
+    check_choice("backend", backend, ("auto", "mjx", "native"))
     if (sampler is None) == (bounds is None):
         raise ValueError("give exactly one of sampler (key, m) -> (m, nq + nv) states, or bounds (lo, hi)")
     dim = world.state_dim

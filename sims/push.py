@@ -50,10 +50,11 @@ import numpy as np
 from jax import Array
 from sims._mjx import device, mjx
 
+from dynamics.checks import INT32_MAX, check_finite, check_int_at_least, check_last_dim, check_real, check_real_tuple
 from dynamics.compile import cached, check_compiled_memory
 from dynamics.data import Dataset  # what `collect` returns; sims.push.Dataset stays an alias
 from dynamics.encoding import StateCoding, register_encoding, wrap_angle
-from dynamics.protocol import INT32_MAX, ForwardModel, Prediction, broadcast_single, check_finite, check_last_dim
+from dynamics.protocol import ForwardModel, Prediction, broadcast_single
 
 GRAVITY = 9.81
 SLIPPERY_FRICTION = 0.40  # a slippery patch's coefficient in the experiments' worlds
@@ -71,9 +72,8 @@ class Circle:
     radius: float
 
     def __post_init__(self):
-        object.__setattr__(self, "center", _pair("Circle center", self.center))
-        if not (math.isfinite(self.radius) and self.radius > 0):
-            raise ValueError(f"Circle radius must be a finite number > 0, got {self.radius}")
+        object.__setattr__(self, "center", check_real_tuple("Circle center", self.center, 2, scalar=False))
+        object.__setattr__(self, "radius", check_real("Circle radius", self.radius, 0.0, low_open=True))
 
     def contains(self, xy: Array) -> Array:
         """xy: (..., 2) positions -> (...,) bool, true inside the disc."""
@@ -92,8 +92,8 @@ class Rect:
     hi: tuple[float, float]
 
     def __post_init__(self):
-        object.__setattr__(self, "lo", _pair("Rect lo", self.lo))
-        object.__setattr__(self, "hi", _pair("Rect hi", self.hi))
+        object.__setattr__(self, "lo", check_real_tuple("Rect lo", self.lo, 2, scalar=False))
+        object.__setattr__(self, "hi", check_real_tuple("Rect hi", self.hi, 2, scalar=False))
         if not (self.lo[0] < self.hi[0] and self.lo[1] < self.hi[1]):
             raise ValueError(f"Rect needs lo < hi in both coordinates, got lo={self.lo}, hi={self.hi}")
 
@@ -120,21 +120,10 @@ class Patch:
     def __post_init__(self):
         if not isinstance(self.region, (Circle, Rect)):
             raise ValueError(f"Patch region must be a Circle or Rect, got {type(self.region).__name__}")
-        if not (math.isfinite(self.friction) and self.friction >= 0):
-            raise ValueError(f"Patch friction must be finite and >= 0, got {self.friction}")
+        object.__setattr__(self, "friction", check_real("Patch friction", self.friction, 0.0))
 
     def to_json(self) -> dict:
         return {"region": self.region.to_json(), "friction": self.friction}
-
-
-def _pair(name: str, value) -> tuple[float, float]:
-    try:
-        a, b = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be two numbers, got {value!r}") from None
-    if not (math.isfinite(a) and math.isfinite(b)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return (a, b)
 
 
 def parse_region(spec: str) -> Region:
@@ -209,18 +198,14 @@ class PushConfig:
     holes: tuple[Region, ...] = ()
 
     def __post_init__(self):
-        object.__setattr__(self, "table_size", _pair("table_size", self.table_size))
-        object.__setattr__(self, "box_size", _pair("box_size", self.box_size))
+        object.__setattr__(self, "table_size", check_real_tuple("table_size", self.table_size, 2, scalar=False))
+        object.__setattr__(self, "box_size", check_real_tuple("box_size", self.box_size, 2, scalar=False))
         object.__setattr__(self, "regions", tuple(self.regions))
         object.__setattr__(self, "holes", tuple(self.holes))
         for name in ("box_height", "box_mass", "push_force", "push_duration", "dt"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+            object.__setattr__(self, name, check_real(name, getattr(self, name), 0.0, low_open=True))
         for name in ("settle_time", "friction"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+            object.__setattr__(self, name, check_real(name, getattr(self, name), 0.0))
         if min(self.table_size) <= 0 or min(self.box_size) <= 0:
             raise ValueError(f"table_size and box_size must be > 0, got {self.table_size}, {self.box_size}")
         if max(self.box_size) >= min(self.table_size):
@@ -374,9 +359,7 @@ class PushWorld(PushWorldBase):
         same numbers up to float rounding). Meant for GPUs, where the push world's throughput still rises
         with the batch at 8192 (a per-step-bound loop; `benchmarks/_hlo_profile.py` counts the kernels per
         step). On the CPU it does not help (benchmarks/RESULTS.md)."""
-        if isinstance(unroll, bool) or not isinstance(unroll, int) or unroll < 1:
-            raise ValueError(f"unroll must be an int >= 1, got {unroll!r}")
-        self.unroll = unroll
+        self.unroll = check_int_at_least("unroll", unroll, 1, numpy=False)
         self.config = config = config if config is not None else PushConfig()
         self.mj_model = mujoco.MjModel.from_xml_string(mjcf(config))
         data = mujoco.MjData(self.mj_model)
@@ -541,7 +524,7 @@ class PushEncoding:
     heading: bool = True
 
     def __post_init__(self):
-        object.__setattr__(self, "box_size", _pair("PushEncoding box_size", self.box_size))
+        object.__setattr__(self, "box_size", check_real_tuple("PushEncoding box_size", self.box_size, 2, scalar=False))
         if min(self.box_size) <= 0:
             raise ValueError(f"PushEncoding box_size must be > 0, got {self.box_size}")
         if not isinstance(self.heading, bool):

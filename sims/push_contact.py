@@ -36,6 +36,7 @@ import numpy as np
 from jax import Array
 from sims._mjx import device, mjx
 
+from dynamics.checks import check_choice, check_int_at_least, check_real
 from sims.push import PushConfig, PushResult, PushWorldBase, _check_item, wrap_pose
 
 ASSET = Path(__file__).parent / "assets" / "push_contact.xml"
@@ -96,18 +97,13 @@ class PushContactWorld(PushWorldBase):
         if config.regions:
             raise ValueError("PushContactWorld has no friction patches (config.regions): MuJoCo's friction "
                              "belongs to a geom pair, not a place; use sims.push.PushWorld for patches")
-        if backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-        for name, v in (("timestep", timestep), ("pusher_mass", pusher_mass)):
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        if not (isinstance(pusher_friction, (int, float)) and np.isfinite(pusher_friction) and pusher_friction >= 0):
-            raise ValueError(f"pusher_friction must be a finite number >= 0, got {pusher_friction!r}")
+        self.backend = check_choice("backend", backend, BACKENDS)
+        timestep = check_real("timestep", timestep, 0.0, low_open=True)
+        pusher_mass = check_real("pusher_mass", pusher_mass, 0.0, low_open=True)
+        pusher_friction = check_real("pusher_friction", pusher_friction, 0.0)
         threads = (os.cpu_count() or 1) if threads is None else threads
-        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-            raise ValueError(f"threads must be an int >= 1, got {threads!r}")
-        self.backend, self.threads = backend, threads
-        self.timestep, self.pusher_friction, self.pusher_mass = float(timestep), float(pusher_friction), float(pusher_mass)
+        self.threads = check_int_at_least("threads", threads, 1, numpy=False)
+        self.timestep, self.pusher_friction, self.pusher_mass = timestep, pusher_friction, pusher_mass
         self.mj_model = contact_model(config, timestep, pusher_friction, pusher_mass)
         self.push_steps = int(round(config.push_duration / timestep))
         self.settle_steps = int(round(config.settle_time / timestep))

@@ -35,6 +35,8 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from dynamics.checks import check_int_at_least, check_real
+
 MINI45_RESOLUTION = 1.0 / 16.0  # N, ATI Mini45 SI-145-5, Fx/Fy/Fz (see the module docstring)
 
 
@@ -57,11 +59,8 @@ class FTSensorConfig:
 
     def __post_init__(self):
         for name in ("noise_std", "resolution", "bias_walk", "bias_std"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        if isinstance(self.delay, bool) or not isinstance(self.delay, int) or self.delay < 0:
-            raise ValueError(f"delay must be an int >= 0 (samples), got {self.delay!r}")
+            object.__setattr__(self, name, check_real(name, getattr(self, name), 0.0))
+        check_int_at_least("delay (samples)", self.delay, 0, numpy=False)
 
 
 class SensorState(NamedTuple):

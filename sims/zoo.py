@@ -69,9 +69,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from dynamics.checks import check_positive_int
 from dynamics.compile import cached
 from dynamics.data import Dataset
-from sims.mjx_world import MJXWorld, _positive_int, collect, native_step
+from sims.mjx_world import MJXWorld, collect, native_step
 from sims.push import Circle, PushEncoding, PushWorld, start_bounds
 from sims.push import batched_step as push_batched_step
 from sims.push import collect as push_collect
@@ -299,7 +300,7 @@ def zoo_data(sys: ZooSystem, key: Array, n_train: int, n_test: int, *, backend: 
       (train, test): `Dataset(x (n, dx), u (n, du), x_next (n, dx))` of float32 arrays, n = n_train, n_test.
     """
     sys = _check_system(sys)
-    n_train, n_test = _positive_int("n_train", n_train), _positive_int("n_test", n_test)
+    n_train, n_test = check_positive_int("n_train", n_train), check_positive_int("n_test", n_test)
     backend = _check_backend(backend)
     n = n_train + n_test
     if sys.is_push:
@@ -323,7 +324,7 @@ def lesion_probes(sys: ZooSystem, key: Array, n: int) -> tuple[Array, Array, Arr
       (x_in (n, dx), u_in (n, du), x_out (n, dx), u_out (n, du)) float32.
     """
     sys = _check_system(sys)
-    n = _positive_int("n", n)
+    n = check_positive_int("n", n)
     k_in, k_out, k_uin, k_uout = jax.random.split(key, 4)
     x_in = _draw_states(sys, k_in, n, inside=True)
     x_out = _draw_states(sys, k_out, n, inside=False)
@@ -357,7 +358,7 @@ def rollout_data(sys: ZooSystem, key: Array, n_traj: int, horizon: int, *, backe
       x (n_traj, horizon + 1, dx) with x[:, 0] the starts, u (n_traj, horizon, du); float32.
     """
     sys = _check_system(sys)
-    n_traj, horizon = _positive_int("n_traj", n_traj), _positive_int("horizon", horizon)
+    n_traj, horizon = check_positive_int("n_traj", n_traj), check_positive_int("horizon", horizon)
     step = _batch_step(sys, _check_backend(backend))
     k_x, k_u = jax.random.split(key)
     u = _draw_actions(sys, k_u, (n_traj, horizon))

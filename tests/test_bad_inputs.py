@@ -227,6 +227,7 @@ ALLOWED: dict[str, set[str]] = {
     # value class -> the fields ("command:path", "*:path": any command's) that may take it
     "negative": {
         "impedance:switch.spawn_nll",  # a threshold on a negative log-likelihood (nats), which may be < 0
+        "impedance:switch.spring_preload",  # a spring compressed at the start pushes (N); its rest length is checked
     },
     "zero": {
         "train:angle_dims", "train:emdn.prior_dims", "two-link:prior_dims", "impedance:switch.laps",  # indices
@@ -241,6 +242,7 @@ ALLOWED: dict[str, set[str]] = {
         "impedance:start_noise", "impedance:sensor_noise",  # noiseless
         "impedance:centre",  # the stiffness law's centre may be 0 N (`fmplan sweep impedance` takes >= 0)
         "impedance:switch.spawn_nll",
+        "impedance:switch.spring_preload",  # at rest at the start (the default)
     },
 }
 LEFT_ALONE: dict[str, set[str]] = {
@@ -468,6 +470,8 @@ def _install_sentinels(monkeypatch, ws: Workspace) -> None:
     import train.fitting.gp
     import train.viz.render
     import train.viz.report
+    import mppi.search as search
+    import train.experiments.sweeps as targets
     import train.sweep as sw
 
     def sentinel(*a, **k):
@@ -481,8 +485,8 @@ def _install_sentinels(monkeypatch, ws: Workspace) -> None:
     # building a PushWorld is no work (0.02 s): the planner checks build one before the work to check flags on its task
     for obj, name in ((sims.push, "collect"), (train.fitting.emdn, "fit"), (train.fitting.gp, "fit_dynamics"),
                       (train.viz.report, "uncertainty_map"), (pe, "run_experiments"), (pe, "lesion_model"), (tl, "h1"),
-                      (ie, "run_experiment"), (isw, "run_switch"), (sw, "run_sweep"), (sw, "push_target"),
-                      (sw, "impedance_target"), (sw, "launch_local"), (systems, "build_system"), (jax.distributed, "initialize"),
+                      (ie, "run_experiment"), (isw, "run_switch"), (search, "evaluate"), (targets, "push_target"),
+                      (targets, "impedance_target"), (sw, "launch_local"), (systems, "build_system"), (jax.distributed, "initialize"),
                       (train.viz.render, "render_video"), (view, "replay")):
         monkeypatch.setattr(obj, name, sentinel)
     monkeypatch.setattr("train.experiments.demo._run", sentinel)

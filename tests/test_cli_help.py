@@ -146,13 +146,14 @@ def no_model_work(monkeypatch):
     import train.experiments.two_link as tl
     import train.experiments.push as pe
     import train.experiments.push_scenario as ps
-    import train.sweep as sw
+    import mppi.search as search
+    import train.experiments.sweeps as sw
 
     def boom(*a, **k):
         raise AssertionError("the work started before the flags were checked")
 
     for obj, name in ((ps, "lesion_model"), (pe, "lesion_model"), (pe, "run_experiments"), (systems, "build_system"),
-                      (sw, "push_target"), (sw, "run_sweep"), (ps, "collect_data"), (tl, "h1")):
+                      (sw, "push_target"), (search, "evaluate"), (ps, "collect_data"), (tl, "h1")):
         monkeypatch.setattr(obj, name, boom)
 
 
@@ -166,6 +167,8 @@ def no_model_work(monkeypatch):
     (["sweep", "impedance", "--param", "k_free=100,200", "--data", "d.npz"], "the push sweep's"),
     (["push", "--planner.noise-std", "1,2"], "noise_std must have 1 entries"),
     (["two-link", "--planner.noise-std", "1,2,3"], "noise_std must have 2 entries"),
+    (["push", "--experiment", "h2", "--planner.sigma-at", "predicted"], "H2 sets the planner's sigma_at='input' itself"),
+    (["push", "--experiment", "all", "--planner.patience", "5"], "H3 sets the planner's patience=2"),
 ])
 def test_bad_flags_are_refused_before_any_data_or_fit(argv, message, tmp_path, capsys, monkeypatch, no_model_work):
     monkeypatch.chdir(tmp_path)

@@ -35,10 +35,11 @@ def no_work(monkeypatch, tmp_path_factory):
     import train.experiments.two_link as tl
     import train.experiments.impedance as ie
     import train.experiments.push as pe
-    import train.sweep as sw
+    import mppi.search as search
+    import train.experiments.sweeps as sw
 
     for obj, name in ((sims.push, "collect"), (tl, "h1"), (pe, "run_experiments"), (pe, "lesion_model"), (ie, "run_experiment"),
-                      (sw, "run_sweep"), (sw, "push_target"), (sw, "impedance_target"), (tdata, "load_dataset"),
+                      (search, "evaluate"), (sw, "push_target"), (sw, "impedance_target"), (tdata, "load_dataset"),
                       (train.io.checkpoint, "load_model"), (train.io.checkpoint, "read_header")):
         monkeypatch.setattr(obj, name, _boom)
     monkeypatch.setattr("train.experiments.demo._run", _boom)
@@ -405,9 +406,8 @@ def test_a_traced_bad_temperature_or_noise_falls_back_visibly():
     applied step of the bad rows falls back; a valid λ plans as before."""
     from mppi import MPPI, MPPIConfig
     from mppi.core import FALLBACK_PARAMS
-    from mppi.mppi import params_valid
     from mppi.runner import make_episode_batch
-    from train.sweep import run_sweep
+    from mppi.search import evaluate
 
     world = lambda x, u: x + 0.5 * jnp.clip(u, -1.0, 1.0)  # noqa: E731
     planner = MPPI(world, lambda x, u, s: jnp.sum((x - 2.0) ** 2), None,
@@ -422,13 +422,13 @@ def test_a_traced_bad_temperature_or_noise_falls_back_visibly():
         p = base._replace(temperature=v["temperature"], noise_std=base.noise_std * v["noise"], adapt=v["adapt"])
         res = batch(starts, goals, keys, p, cost)
         return {"failed": jnp.mean(res.failed.astype(jnp.float32)), "nan_actions": jnp.mean(jnp.isnan(res.actions)),
-                "valid": params_valid(p).astype(jnp.float32),
+                "valid": planner.params_valid(p).astype(jnp.float32),
                 "fallback": jnp.sum(res.fallback_steps) / jnp.sum(res.steps)}
 
     table = {"temperature": np.array([1.0, -1.0, 0.0, np.nan, 1.0, 1.0], np.float32),
              "noise": np.array([1.0, 1.0, 1.0, 1.0, 0.0, 1.0], np.float32),
              "adapt": np.array([0.1, 0.1, 0.1, 0.1, 0.1, 1.5], np.float32)}
-    m, _ = run_sweep(fn, table, None)
+    m, _ = evaluate(fn, table, None)
     np.testing.assert_array_equal(m["valid"], [1, 0, 0, 0, 0, 0])
     np.testing.assert_array_equal(m["failed"], [0, 0, 0, 0, 0, 0])
     np.testing.assert_array_equal(m["nan_actions"], [0, 0, 0, 0, 0, 0])  # every row runs its 4 steps

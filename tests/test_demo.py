@@ -78,7 +78,7 @@ def test_h1_json_is_consistent_with_its_episodes(report):
         assert s["success_ci95"] == pytest.approx(list(wilson_interval(int(sum(detail["success"])), n)))
     assert saved["arms"]["averse"]["label"] == f"Algorithm 1, γ = {saved['gamma']:g}"
     assert saved["arms"]["no_uncertainty_cost"]["label"] == "Algorithm 1, γ = 0"
-    assert saved["gamma"] == push_preset().cost["gamma"] > 0 and saved["task"]["gamma"] == saved["gamma"]
+    assert saved["gamma"] == push_preset().cost.gamma > 0 and saved["task"]["gamma"] == saved["gamma"]
     arms = saved["arms"]
     gain = arms["averse"]["success_rate"] - arms["no_uncertainty_cost"]["success_rate"]
     assert saved["success_gain"] == pytest.approx(gain)

@@ -148,9 +148,10 @@ def test_run_episodes_counts_fallback_steps_and_summarize_reports_them(planners)
 
 
 def test_a_sweep_row_with_a_bad_parameter_acts_finitely_and_is_marked_invalid(planners):
-    """Through `train.sweep.episodes_fn` (the push sweep's function) and `run_sweep`: λ = −1 in row 1 gives
+    """Through `mppi.search.episodes_fn` (the push sweep's function) and `evaluate`: λ = −1 in row 1 gives
     finite actions and invalid = 1 (its every decision fell back), row 0 plans as alone."""
-    from train.sweep import episodes_fn, push_params, run_sweep
+    from mppi.search import episodes_fn, evaluate
+    from train.experiments.sweeps import push_params
 
     planner, _ = planners["mppi"]
     world = lambda x, u: x + u  # noqa: E731
@@ -158,9 +159,9 @@ def test_a_sweep_row_with_a_bad_parameter_acts_finitely_and_is_marked_invalid(pl
     starts, goals = jnp.zeros((2, 2)), jnp.asarray([[1.0, -0.5], [-1.0, 0.5]])
     keys = jax.random.split(jax.random.key(3), 2)
     params, cost = planner.default_params(), planner.default_cost()
-    fn = episodes_fn(batch, params, cost, starts, goals, keys, push_params("mppi"))
+    fn = episodes_fn(batch, params, cost, starts, goals, keys, push_params("mppi"), M)
     table = {"temperature": np.asarray([1.0, -1.0], np.float32)}
-    m, _ = run_sweep(fn, table, None)
+    m, _ = evaluate(fn, table, None)
     np.testing.assert_array_equal(m["invalid"], [0.0, 1.0])
     np.testing.assert_array_equal(m["fallback_rate"], [0.0, 1.0])
     assert m["success_rate"][0] == 1.0 and np.all(m["failure_rate"] == 0.0)

@@ -94,11 +94,12 @@ def test_refine_plan_lowers_the_rollout_cost_and_keeps_the_bounds(planner):
     refine = jax.jit(lambda u: gt.refine_plan(planner, X0, u, GOAL, jax.random.key(0), steps=30,
                                               learning_rate=0.05))
     out = refine(U0)
-    start_cost = float(planner.trajectory_cost(X0, U0, GOAL, key=jax.random.key(0)))
+    cost = planner.default_cost(GOAL)
+    start_cost = float(planner.trajectory_cost(X0, U0, cost, key=jax.random.key(0)))
     assert float(out.history[0]) == pytest.approx(start_cost, rel=1e-5)
     assert float(out.cost) < 0.95 * start_cost  # the untrained model moves the box little: ~9 % at the bound u = 1
     assert float(out.cost) == pytest.approx(float(np.min(np.asarray(out.history))), rel=1e-6)
-    assert float(planner.trajectory_cost(X0, out.controls, GOAL, key=jax.random.key(0))) == pytest.approx(
+    assert float(planner.trajectory_cost(X0, out.controls, cost, key=jax.random.key(0))) == pytest.approx(
         float(out.cost), rel=1e-5)
     assert np.all(np.asarray(out.controls) >= 0.0) and np.all(np.asarray(out.controls) <= 1.0)
 

@@ -330,7 +330,7 @@ def test_sigma_at_predicted_state_sees_the_region_one_step_earlier():
 
 # ---------------------------------------------------------------------------------------------- bad input
 def test_bad_config_values_fail_clearly():
-    with pytest.raises(ValueError, match="samples must be an int > 0, got 0"):
+    with pytest.raises(ValueError, match=r"samples must be an int > 0 \(at most 2147483647\), got 0"):
         MPPIConfig(samples=0)
     with pytest.raises(ValueError, match="horizon"):
         MPPIConfig(horizon=-1)
@@ -356,7 +356,7 @@ def test_bad_inputs_fail_clearly(bounded_planner):
         bounded_planner.init(jax.random.key(0), u_nominal=jnp.zeros((5, 1)))
     with pytest.raises(ValueError, match="goal must have shape"):
         bounded_planner.init(jax.random.key(0), goal=jnp.zeros(3))
-    with pytest.raises(ValueError, match="state must be an MPPIState"):
+    with pytest.raises(ValueError, match="state must be MPPIState"):
         bounded_planner.step(tuple(state), jnp.zeros(2))
     # the pytorch_mppi shorthand builds a task: it needs its dims, callables, and a Task takes no extra fields
     with pytest.raises(ValueError, match="needs state_dim and action_dim"):
@@ -367,7 +367,7 @@ def test_bad_inputs_fail_clearly(bounded_planner):
         MPPI(lin_model, lin_running, 3.0, bounded_planner.config, **LIN)
     with pytest.raises(ValueError, match="task fields belong to the Task"):
         MPPI(lin_model, bounded_planner.task, bounded_planner.config, u_min=(0.0,))
-    with pytest.raises(ValueError, match="config must be an MPPIConfig"):
+    with pytest.raises(ValueError, match="config must be MPPIConfig"):
         MPPI(lin_model, bounded_planner.task, {"samples": 4})
     assert isinstance(state, MPPIState)
 

@@ -53,7 +53,7 @@ def test_presets():
     from sims.push import PushWorld
 
     thesis = push_preset("thesis")
-    assert (thesis.config.samples, thesis.config.horizon, thesis.cost["gamma"], thesis.cost["r"]) == (20, 3, 115.0, (0.17,))
+    assert (thesis.config.samples, thesis.config.horizon, thesis.cost.gamma, thesis.cost.r) == (20, 3, 115.0, (0.17,))
     assert thesis.config.std(1)[0] == pytest.approx(1 / math.sqrt(1.0 * 0.05))  # eq. 3.9 with ρ = 1, Δt = 0.05
     assert planner_config("thesis") == thesis.config
     world = PushWorld()

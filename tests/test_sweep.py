@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from train.cli import main
-from train.sweep import (episodes_fn, grid_table, impedance_target, parse_param, push_limits, push_params,
-                         random_table, rows, run_sweep)
+from mppi.search import episodes_fn, evaluate, rows
+from train.experiments.sweeps import impedance_target, push_limits, push_params
+from train.sweep import grid_table, parse_param, random_table
 
 KNOWN = ["gamma", "temperature"]
 
@@ -52,12 +53,14 @@ def test_push_params_name_fields_of_the_planner_params_or_the_task_cost_params()
     from mppi import CostParams, MPPIParams
 
     names = push_params("mppi")
-    assert set(names) == {"gamma", "q_scale", "r_scale", "temperature", "lambda", "adapt", "delta", "noise", "noise_std"}
+    cost_names = {"gamma", "gamma_scale", "q", "q_scale", "r", "r_scale"}  # each cost field, set or scaled
+    assert set(names) == cost_names | {"temperature", "lambda", "adapt", "delta", "noise", "noise_std"}
     for name, (tree, field, how) in names.items():
         fields = {"planner": MPPIParams._fields, "cost": CostParams._fields}[tree]
         assert field in fields and how in ("set", "scale"), name
     # γ, Q and R are the task's (swept in its cost pytree), λ, δ and the noise the planner's
-    assert {n for n, (t, _, _) in names.items() if t == "cost"} == {"gamma", "q_scale", "r_scale"}
+    assert {n for n, (t, _, _) in names.items() if t == "cost"} == cost_names
+    assert names["q"] == ("cost", "q", "set") and names["q_scale"] == ("cost", "q", "scale")
 
 
 def test_every_planner_sweeps_each_of_its_traced_params():
@@ -90,8 +93,8 @@ def test_a_sweep_of_cem_knobs_equals_separate_runs():
     known = list(push_params("cem"))
     table = grid_table([parse_param("smoothing=0,0.7", known), parse_param("elite_fraction=0.125,0.5", known)])
     fn = episodes_fn(make_episode_batch(step, cem, 10), cem.default_params(), cem.default_cost(), starts, goals, keys,
-                     push_params("cem"))
-    metrics, timing = run_sweep(fn, table, None)
+                     push_params("cem"), 10)
+    metrics, timing = evaluate(fn, table, None)
     assert timing["configs"] == 4
     steps = []
     for i, row in enumerate(rows(table, metrics)):
@@ -141,7 +144,7 @@ def spring_target():
 
 def test_sweep_rows_equal_configurations_run_one_by_one(spring_target):
     table = grid_table([parse_param("k_free=100,400", ["k_free", "slope"]), parse_param("slope=0.5,3", ["k_free", "slope"])])
-    metrics, timing = run_sweep(spring_target.fn, table, spring_target.key)
+    metrics, timing = evaluate(spring_target.fn, table, spring_target.key)
     assert timing["configs"] == 4
     single = jax.jit(spring_target.fn)
     for i, row in enumerate(rows(table, metrics)):
@@ -196,4 +199,4 @@ def test_a_sweep_that_cannot_fit_is_refused_before_it_runs(spring_target, monkey
     monkeypatch.setattr(dc, "memory_limit", lambda: (1000, "a test's limit"))
     table = grid_table([parse_param("k_free=100,400", ["k_free", "slope"]), parse_param("slope=0.5,3", ["k_free", "slope"])])
     with pytest.raises(ValueError, match=r"a sweep of 4 configurations in one call needs about .* more than the 1 kB limit"):
-        run_sweep(spring_target.fn, table, spring_target.key)
+        evaluate(spring_target.fn, table, spring_target.key)

@@ -14,7 +14,9 @@ import sys
 import jax
 import pytest
 
-from train.sweep import grid_table, impedance_target, join_cluster, parse_param, rows, run_sweep
+from mppi.search import evaluate, rows
+from train.experiments.sweeps import impedance_target
+from train.sweep import grid_table, join_cluster, parse_param
 
 ARGS = ["sweep", "impedance", "--param", "k_free=100,400", "--param", "slope=0.5,3", "--trials", "2", "--steps", "60",
         "--quick"]
@@ -44,7 +46,7 @@ def test_two_processes_give_the_rows_of_one(tmp_path):
     t = impedance_target(trials=2, task="spring", steps=60, quick=True)
     names = ["k_free", "slope"]
     table = grid_table([parse_param("k_free=100,400", names), parse_param("slope=0.5,3", names)])
-    metrics, info = run_sweep(t.fn, table, t.key)
+    metrics, info = evaluate(t.fn, table, t.key)
     assert info["processes"] == 1 and info["devices"] == len(jax.devices()) == 1
     one = rows(table, metrics)
     assert ([(r["k_free"], r["slope"]) for r in doc["rows"]] == [(r["k_free"], r["slope"]) for r in one]

@@ -14,7 +14,7 @@ import pytest
 from dynamics.protocol import Prediction
 from mppi import MPPI, MPPIConfig, MPPIParams, PathConfig, QuadraticTask, Task, run_episodes, summarize
 from mppi.runner import make_episode_batch
-from train.sweep import run_sweep
+from mppi.search import evaluate
 
 # ---------------------------------------------------------------------------------------------------
 # A planar point whose state interleaves velocity and position: x = (vx, px, vy, py), u = (ux, uy) ∈ [-1, 1]²;
@@ -161,7 +161,7 @@ def test_non_finite_world_state_is_a_failure_and_plain_costs_run_in_the_runner()
 
 # ----------------------------------------------------------------------------- (b) a sweep over a task parameter
 def test_sweep_over_cost_gamma_equals_separate_runs_row_by_row(planner4, alg1):
-    """`train.sweep.run_sweep` vmaps one batch over CostParams.gamma (one compiled call); each row is that γ
+    """`mppi.search.evaluate` vmaps one batch over CostParams.gamma (one compiled call); each row is that γ
     run alone by `run_episodes` with the same key (so the same episode keys)."""
     gammas = np.float32([20.0, 5.0, 0.0])
     batch = make_episode_batch(world4, planner4, M)
@@ -172,7 +172,7 @@ def test_sweep_over_cost_gamma_equals_separate_runs_row_by_row(planner4, alg1):
         res = batch(STARTS, GOALS, keys, params, base._replace(gamma=values["gamma"]))
         return {"success": res.success, "failed": res.failed, "steps": res.steps, "states": res.states}
 
-    out, timing = run_sweep(fn, {"gamma": gammas}, jax.random.key(0))
+    out, timing = evaluate(fn, {"gamma": gammas}, jax.random.key(0))
     assert timing["configs"] == 3
     for i, g in enumerate(gammas):
         alone = alg1.get(float(g)) or run_episodes(world4, planner4, STARTS, GOALS, jax.random.key(0), M,
@@ -272,7 +272,7 @@ def test_shorthand_gives_the_same_action_as_the_equivalent_task():
     controls = info_sub.controls
     c_sub = float(sub.trajectory_cost(x, controls))
     assert float(short.trajectory_cost(x, controls)) == c_sub
-    assert float(quad.trajectory_cost(x, controls, goal=jnp.ones(2))) == pytest.approx(c_sub, rel=1e-5)
+    assert float(quad.trajectory_cost(x, controls, quad.default_cost(jnp.ones(2)))) == pytest.approx(c_sub, rel=1e-5)
 
 
 # ----------------------------------------------------------------------------- (e) validation

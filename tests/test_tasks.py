@@ -58,6 +58,21 @@ def test_spring_is_relaxed_at_the_start(linear_spring, nonlinear_spring):
         np.testing.assert_allclose(measured_force(task.plant, task.start_qpos), 0.0, atol=1e-4)
 
 
+def test_a_preloaded_spring_pulls_its_preload_at_the_start_and_matches_a_stiffer_one_at_the_circle():
+    """preload p: MuJoCo's tendon pulls p N towards the anchor at the start (a negative p pushes), p + k·stretch
+    above it; (150 N/m, 0) and (450 N/m, −45 N) pull the same 22.5 N at the pull height (issue 29's context pair)."""
+    from sims.tasks.springs import SpringConfig, SpringTask
+
+    soft, stiff = (SpringTask(SpringConfig(stiffness=k, preload=p)) for k, p in ((150.0, 0.0), (450.0, -45.0)))
+    np.testing.assert_allclose(measured_force(stiff.plant, stiff.start_qpos), [0.0, 0.0, 45.0], atol=1e-3)
+    top = np.array([0.0, 0.0, soft.config.pull_height])
+    for task in (soft, stiff):
+        np.testing.assert_allclose(measured_force(task.plant, top), [0.0, 0.0, -22.5], rtol=1e-4, atol=1e-3)
+        np.testing.assert_allclose(task.spring_force(top), measured_force(task.plant, top), rtol=1e-4, atol=1e-3)
+    with pytest.raises(ValueError, match="rest length <= 0"):
+        SpringConfig(stiffness=150.0, preload=40.0)  # 40 / 150 m is more than the 0.25 m start length
+
+
 def test_nonlinear_spring_is_three_springs_at_angles(nonlinear_spring):
     cfg = nonlinear_spring.config
     anchors, ks, l0 = cfg.anchors(), cfg.spring_constants(), cfg.rest_lengths()

@@ -111,7 +111,7 @@ def test_episode_objective_equals_separate_runs(cem):
     ({"noise_std": (0.0, 1.0)}, "noise_std"),
     ({"lr": (0.0, 1.0)}, "unknown parameter"),
     ({"goal": (0.0, 1.0)}, "unknown parameter"),
-    ({"gamma": (-1.0, 1.0)}, "cost weight"),
+    ({"gamma": (-1.0, 1.0)}, "the uncertainty weight γ\) must be >= 0"),
     ({"smoothing": (0.5, 0.1)}, "low < high"),
 ])
 def test_bad_search_spaces_are_refused(cem, space, match):

@@ -1,4 +1,13 @@
-"""Training, tasks of fmplan's own systems, experiments, datasets, checkpoints, reports, plots and the `fmplan` CLI.
+"""Fitting, experiments, files, figures and the `fmplan` command line, one room each.
+
+    fitting/      the E-MDN ensemble's and the GP's fits (`train.fitting.emdn`, `train.fitting.gp`)
+    io/           data sets and JSON, checkpoints, provenance (`train.io.data`, `.checkpoint`, `.provenance`)
+    experiments/  the thesis's experiments and the demo: push (H1-H3), two-link, impedance, context switches,
+                  learning while acting (`learn`), the systems planners are tuned on, the sweep targets
+    viz/          videos, figures and the demo's report (`train.viz.render`, `.plots`, `.report`)
+    cli/          `fmplan`: the parser, config files, one module per subcommand (they parse and print)
+    sweep.py      `fmplan sweep`'s specs, processes and outputs (the engine is `mppi.search`)
+    logs.py, stats.py, benchtools.py   progress lines, intervals, the benchmarks' timing helpers
 
     from train import fit, FitConfig, push_task, planner_config, uncertainty_map, lesion_contrast
 

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from dynamics.checks import check_choice
 from sims import ee as ee_mod
 from sims.tasks.common import build_plant, reference_from_path
 
@@ -65,8 +66,7 @@ class PolishingConfig:
             raise ValueError(f"surface must be 1 or 2, got {self.surface!r}")
         if len(self.frictions) != 2 or not all(mu > 0 for mu in self.frictions):
             raise ValueError(f"frictions must be two coefficients > 0, got {self.frictions}")
-        if self.trajectory not in TRAJECTORIES:
-            raise ValueError(f"trajectory must be one of {TRAJECTORIES}, got {self.trajectory!r}")
+        check_choice("trajectory", self.trajectory, TRAJECTORIES)
         if not 0.0 < self.sponge_impedance < 1.0:
             raise ValueError(f"sponge_impedance must be in (0, 1), got {self.sponge_impedance}")
         for name in ("normal_force", "sponge_radius", "amplitude", "period", "epi_period"):

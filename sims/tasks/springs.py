@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from dynamics.checks import check_choice
 from sims import ee as ee_mod
 from sims.tasks.common import build_plant, min_jerk, reference_from_path
 
@@ -39,6 +40,10 @@ class SpringConfig:
     start_height, pull_height: z of the start and of the circle, m (anchors at z = 0).
     radius, period: circle radius (m) and period (s); pull_time: duration of the rise, s.
     damping:       tendon damping, N·s/m (0: ideal springs).
+    preload:       each spring's pull at the start point, N, towards its anchor (0: at rest there; its rest
+                   length is the start length − preload / k, so the pull at any point is preload + k · the
+                   stretch since the start: two springs of different k and preload can pull equally hard at
+                   the circle's height, and differ only in how the force changes with position).
     ee:            the end-effector (`sims.ee.EEConfig`).
     """
 
@@ -52,11 +57,11 @@ class SpringConfig:
     period: float = 2.0
     pull_time: float = 1.0
     damping: float = 0.0
+    preload: float = 0.0
     ee: ee_mod.EEConfig = field(default_factory=ee_mod.EEConfig)
 
     def __post_init__(self):
-        if self.kind not in SPRING_KINDS:
-            raise ValueError(f"kind must be one of {SPRING_KINDS}, got {self.kind!r}")
+        check_choice("kind", self.kind, SPRING_KINDS)
         ks = (self.stiffness,) + tuple(self.stiffnesses)
         if len(self.stiffnesses) != 3 or not all(k > 0 for k in ks):
             raise ValueError(f"spring stiffnesses must be > 0 (three for the non-linear spring), got {ks}")
@@ -65,6 +70,11 @@ class SpringConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.damping < 0:
             raise ValueError(f"damping must be >= 0, got {self.damping}")
+        if not np.isfinite(self.preload):
+            raise ValueError(f"preload must be finite, got {self.preload}")
+        if np.any(self.rest_lengths() <= 0):
+            raise ValueError(f"preload {self.preload} N leaves a spring with a rest length <= 0 "
+                             f"(start lengths {self.start_lengths().round(3).tolist()} m, k {self.spring_constants().tolist()} N/m)")
 
     def anchors(self) -> np.ndarray:
         """(n, 3) anchor points, m: one below the start (linear) or three at 120° (non-linear)."""
@@ -80,9 +90,14 @@ class SpringConfig:
     def start(self) -> np.ndarray:
         return np.array([0.0, 0.0, self.start_height])
 
-    def rest_lengths(self) -> np.ndarray:
-        """(n,) rest length of each spring: its length at the start point (no force at the start)."""
+    def start_lengths(self) -> np.ndarray:
+        """(n,) length of each spring at the start point, m."""
         return np.linalg.norm(self.start()[None, :] - self.anchors(), axis=1)
+
+    def rest_lengths(self) -> np.ndarray:
+        """(n,) rest length of each spring, m: its start length less preload / k (at rest at the start when the
+        preload is 0)."""
+        return self.start_lengths() - self.preload / self.spring_constants()
 
 
 class SpringTask:

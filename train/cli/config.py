@@ -171,7 +171,7 @@ def _load_bool(v):
 def _int32(v: int) -> int:
     """Every integer setting is a size, count or index of JAX's 32-bit integers: one beyond them is refused here,
     naming the limit, before it reaches a dataclass, numpy or XLA (a seed has its own range: `_seed_leaf`)."""
-    from dynamics.protocol import INT32_MAX
+    from dynamics.checks import INT32_MAX
 
     if not -INT32_MAX - 1 <= v <= INT32_MAX:
         raise ValueError(f"{v} is beyond the 32-bit integers of JAX, [{-INT32_MAX - 1}, {INT32_MAX}]")
@@ -318,14 +318,24 @@ def _hints(cls) -> dict[str, Any]:
 
 
 def _field_docs(cls) -> dict[str, str]:
-    """One help sentence per field from the class docstring: its sentences or `;`-separated clauses that start
+    """One help sentence per field from the class docstring, then its dataclass bases' (a field documented where it
+    is declared, e.g. `mppi.planner.SearchConfig`'s in `mppi.MPPIConfig`): see `_docstring_fields`."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    out: dict[str, str] = {}
+    for klass in cls.__mro__:
+        if dataclasses.is_dataclass(klass):
+            for name, text in _docstring_fields(klass.__dict__.get("__doc__") or "", names).items():
+                out.setdefault(name, text)
+    return out
+
+
+def _docstring_fields(doc: str, names: set[str]) -> dict[str, str]:
+    """One help sentence per field of `names` from a docstring: its sentences or `;`-separated clauses that start
     with field names (`name: text`, `a, b: text`, `a/b: text`, `name (unit): text`, `name text`). A long entry
     keeps its first sentence (never cut inside one); a unit in parentheses after the name ends the text."""
-    import inspect
     import re
 
-    names = {f.name for f in dataclasses.fields(cls)}
-    doc = " ".join((inspect.getdoc(cls) or "").split())
+    doc = " ".join(doc.split())
     doc = re.sub(r"\b(Args|Arguments|Attributes|Fields|Parameters):\s", ". ", doc)
     entries: list[tuple[list[str], str, str]] = []
     for seg in re.split(r"(?<=[;.])\s+", doc):
@@ -402,8 +412,8 @@ def _walk(default, prefix: str, skip: Sequence[str]) -> tuple[dict[str, tuple[_L
 
 
 def _seed_leaf(path: str, help_text: str) -> _Leaf:
-    """A seed field (`seed`, `*_seed`): an integer in [0, `dynamics.protocol.SEED_MAX`], the range `--help` shows."""
-    from dynamics.protocol import SEED_MAX, check_seed
+    """A seed field (`seed`, `*_seed`): an integer in [0, `dynamics.checks.SEED_MAX`], the range `--help` shows."""
+    from dynamics.checks import SEED_MAX, check_seed
 
     name = path.rsplit(".", 1)[-1]
     return _Leaf(path, lambda text: check_seed(name, int(text)), lambda v: check_seed(name, _as_int(v)), "INT",

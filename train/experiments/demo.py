@@ -186,8 +186,7 @@ class Demo:
 
     # 5 -------------------------------------------------------------------------------------------
     def impedance(self):
-        from train.experiments.impedance import run_experiment, save_experiment, summarise
-
+        from train.experiments.impedance import STAGE_LABELS, run_experiment, save_experiment, summarise
         from train.viz.render import impedance_episode
 
         exp = self.sizes.impedance()
@@ -213,7 +212,7 @@ class Demo:
         header = ["stage", *[f"RMS {a} mm" for a in axes], "mean K N/m", "force prediction RMS N"]
         sec.tables.append((header, table_rows))
         sec.figures += [(Path(p).name, f"impedance: {k}") for k, p in paths.items() if str(p).endswith(".png")]
-        ep = impedance_episode(result, "adaptive", trial=0)
+        ep = impedance_episode(result, "adaptive", trial=0, label=STAGE_LABELS["adaptive"])
         ep.meta["label"] = "stage 4, trial 0"
         self.pending_videos.append({"section": sec, "name": f"impedance_{exp.task}", "episodes": {"adaptive": ep},
                                     "caption": f"{exp.task}, stage 4 (model, adaptive stiffness), trial 0: the effector "

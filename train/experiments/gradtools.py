@@ -18,7 +18,7 @@ and parameters. The pieces here are what notebooks/02 and 03 and tests/test_grad
   of the costs' spread where the gradient is to mean a sensitivity.
 - `stiffness_objective`: `StiffnessParams` -> (mean over batched MJX trials of
   `sims.impedance.tracking_loss` (RMS tracking error + weight × mean stiffness), metrics and logs);
-  `stiffness_sweep_fn` adapts it to `train.sweep.run_sweep` (a grid of the same parameters in one
+  `stiffness_sweep_fn` adapts it to `mppi.search.evaluate` (a grid of the same parameters in one
   vmapped call).
 - `descend`: projected Adam with per-parameter step sizes over a NamedTuple of parameters, one call of a
   given (compiled) value-and-gradient function per step; `project_stiffness` keeps a `StiffnessParams`
@@ -35,6 +35,8 @@ import math
 from typing import Any, Callable, Mapping, NamedTuple
 
 import numpy as np
+
+from dynamics.checks import check_int_at_least, check_real
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -204,8 +206,7 @@ def closed_loop(planner, step_fn: Callable, start, goal, key, params, pushes: in
     import jax
     import jax.numpy as jnp
 
-    if isinstance(pushes, bool) or not isinstance(pushes, int) or pushes < 1:
-        raise ValueError(f"pushes must be an int >= 1, got {pushes!r}")
+    check_int_at_least("pushes", pushes, 1, numpy=False)
     start = jnp.asarray(start, jnp.float32)
     state0 = planner.init(key, goal=goal, params=params, cost=cost)
 
@@ -296,7 +297,7 @@ def stiffness_objective(task, config, steps: int, keys, offsets, stiffness_weigh
 
 
 def stiffness_sweep_fn(objective: Callable, base) -> Callable:
-    """Adapt `stiffness_objective` to `train.sweep.run_sweep`: fn({name: ()}, key) -> {"loss",
+    """Adapt `stiffness_objective` to `mppi.search.evaluate`: fn({name: ()}, key) -> {"loss",
     "rms_error_mm", "mean_stiffness"}, each () — mean over trials and axes of the RMS tracking error (mm)
     and of the mean stiffness (N/m). Fields not swept come from `base` (`StiffnessParams`)."""
     import jax.numpy as jnp
@@ -352,8 +353,7 @@ def descend(value_and_grad: Callable, params0, steps: int, step_sizes, project: 
     import jax
     import optax
 
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
-        raise ValueError(f"steps must be an int >= 0, got {steps!r}")
+    check_int_at_least("steps", steps, 0, numpy=False)
     project = (lambda p: p) if project is None else project
     opt = optax.scale_by_adam(b1=b1, b2=b2)
 
@@ -380,7 +380,5 @@ def descend(value_and_grad: Callable, params0, steps: int, step_sizes, project: 
 
 
 def _check_steps(steps, learning_rate) -> None:
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise ValueError(f"steps must be an int >= 1, got {steps!r}")
-    if not (isinstance(learning_rate, (int, float)) and learning_rate > 0 and math.isfinite(learning_rate)):
-        raise ValueError(f"learning_rate must be a finite number > 0, got {learning_rate!r}")
+    check_int_at_least("steps", steps, 1, numpy=False)
+    check_real("learning_rate", learning_rate, 0.0, low_open=True)

@@ -33,8 +33,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-TASK_NAMES = ("spring", "nonlinear-spring", "polishing", "porridge")
-EE_KINDS = ("cartesian", "arm7")
+from dynamics.checks import check_choice
+from sims.tasks import EE_KINDS, TASK_NAMES, make_task
+
 _log = logging.getLogger(__name__)
 RESULT_FORMAT = "fmplan.impedance-experiment"
 RESULT_VERSION = 1
@@ -93,10 +94,8 @@ class ExperimentConfig:
     ft_sensor: bool = True
 
     def __post_init__(self):
-        if self.task not in TASK_NAMES:
-            raise ValueError(f"task must be one of {TASK_NAMES}, got {self.task!r}")
-        if self.ee not in EE_KINDS:
-            raise ValueError(f"ee must be one of {EE_KINDS}, got {self.ee!r}")
+        check_choice("task", self.task, TASK_NAMES)
+        check_choice("ee", self.ee, EE_KINDS)
         if self.chunk is not None and (not isinstance(self.chunk, int) or self.chunk < 1):
             raise ValueError(f"chunk must be None or an integer >= 1, got {self.chunk!r}")
         for name in ("trials", "steps", "record_every", "capacity"):
@@ -127,26 +126,6 @@ class ExperimentConfig:
 # ----------------------------------------------------------------------------------------------
 # Tasks and stage configurations
 # ----------------------------------------------------------------------------------------------
-def make_task(name: str, ee: str = "cartesian", surface: int = 1, trajectory: str = "sine"):
-    """Build the MJX scene of task `name` with end-effector `ee` (polishing: surface and trajectory)."""
-    from sims.ee import EEConfig
-
-    eec = EEConfig(kind=ee)
-    if name in ("spring", "nonlinear-spring"):
-        from sims.tasks.springs import SpringConfig, SpringTask
-
-        return SpringTask(SpringConfig(kind="linear" if name == "spring" else "nonlinear", ee=eec))
-    if name == "polishing":
-        from sims.tasks.polishing import PolishingConfig, PolishingTask
-
-        return PolishingTask(PolishingConfig(surface=surface, trajectory=trajectory, ee=eec))
-    if name == "porridge":
-        from sims.tasks.porridge import PorridgeConfig, PorridgeTask
-
-        return PorridgeTask(PorridgeConfig(ee=eec))
-    raise ValueError(f"task must be one of {TASK_NAMES}, got {name!r}")
-
-
 def controller_config(exp: ExperimentConfig, task, kind: str, efferent: bool = False, learn: bool = True):
     """ImpedanceConfig for `kind` "nomodel" (constant stiffness = params.k_free) or "model" (adaptive)."""
     from sims import impedance as imp

@@ -32,6 +32,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from dynamics.checks import check_choice, check_int, check_real
 from train.experiments.impedance import (AXES, ExperimentConfig, _Runner, _segment_rms, _third, _to_numpy, _write_result,
                                          controller_config)
 
@@ -55,7 +56,9 @@ class SwitchConfig:
     trials, steps: trials per lap and control steps per lap (2 ms each).  ee: "cartesian" | "arm7".
     seed: PRNG seed of the sensor noise and start offsets (the same trials in every lap and arm).
     capacity: IGMM component slots of every arm in all.  members: the bank's (and oracle's) B.
-    spring_stiffness: the two springs' k, N/m.
+    spring_stiffness: the two springs' k, N/m.  spring_preload: their pulls at the start, N (`sims.tasks.springs.
+      SpringConfig.preload`): (0, −45) with k (150, 450) makes both pull 22.5 N at the circle's height, so that the
+      force level does not give the context away, only how the force changes with position.
     temperature: the bank's soft-max temperature, nats of the 3-D force prediction (`dynamics.igmm_bank`).
     window: the bank's NLL filter time constant, control steps.
     spawn_nll: the filtered NLL (nats) above which no member explains the force.
@@ -74,6 +77,7 @@ class SwitchConfig:
     capacity: int = 8
     members: int = 2
     spring_stiffness: tuple[float, float] = (150.0, 450.0)
+    spring_preload: tuple[float, float] = (0.0, 0.0)
     temperature: float = 1.0
     window: float = 100.0
     spawn_nll: float = 10.0
@@ -89,10 +93,7 @@ class SwitchConfig:
     start_noise: float = 0.005
 
     def __post_init__(self):
-        from dynamics.protocol import check_int, check_real  # here, so that importing this module needs no JAX
-
-        if self.task not in SWITCH_TASKS:
-            raise ValueError(f"task must be one of {SWITCH_TASKS}, got {self.task!r}")
+        check_choice("task", self.task, SWITCH_TASKS)
         object.__setattr__(self, "models", tuple(self.models))
         bad = [m for m in self.models if m not in MODELS]
         if not self.models or bad or len(set(self.models)) != len(self.models):
@@ -108,6 +109,14 @@ class SwitchConfig:
             raise ValueError(f"spring_stiffness must be two values > 0 N/m, got {self.spring_stiffness}")
         object.__setattr__(self, "spring_stiffness",
                            tuple(check_real("spring_stiffness", k, 0.0, low_open=True) for k in self.spring_stiffness))
+        if len(self.spring_preload) != 2:
+            raise ValueError(f"spring_preload must be two values (N), got {self.spring_preload}")
+        object.__setattr__(self, "spring_preload", tuple(check_real("spring_preload", p) for p in self.spring_preload))
+        if self.task == "spring-switch":  # a preload that leaves a spring no rest length is refused here
+            from sims.tasks.springs import SpringConfig
+
+            for k, p in zip(self.spring_stiffness, self.spring_preload):
+                SpringConfig(kind="linear", stiffness=k, preload=p)
         self.base()  # ExperimentConfig's checks of the shared fields
         self.bank_config()  # BankConfig's checks of the bank's
 
@@ -138,15 +147,15 @@ class SwitchConfig:
 
 def context_tasks(config: SwitchConfig) -> list:
     """The two contexts' MJX scenes: surfaces 1 and 2, or the springs of `spring_stiffness`."""
-    from train.experiments.impedance import make_task
+    from sims.tasks import make_task
 
     if config.task == "polishing-switch":
         return [make_task("polishing", config.ee, surface=s, trajectory="sine") for s in (1, 2)]
     from sims.ee import EEConfig
     from sims.tasks.springs import SpringConfig, SpringTask
 
-    return [SpringTask(SpringConfig(kind="linear", stiffness=k, ee=EEConfig(kind=config.ee)))
-            for k in config.spring_stiffness]
+    return [SpringTask(SpringConfig(kind="linear", stiffness=k, preload=p, ee=EEConfig(kind=config.ee)))
+            for k, p in zip(config.spring_stiffness, config.spring_preload)]
 
 
 def arm_config(config: SwitchConfig, task, arm: str, context: int):

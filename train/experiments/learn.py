@@ -36,7 +36,7 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from dynamics.protocol import check_int, check_real, check_seed
+from dynamics.checks import check_choice, check_int, check_real, check_seed
 
 _log = logging.getLogger(__name__)
 
@@ -83,8 +83,7 @@ class LearnConfig:
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
-        if self.system not in SYSTEMS:
-            raise ValueError(f"system must be one of {SYSTEMS}, got {self.system!r}")
+        check_choice("system", self.system, SYSTEMS)
         arms = tuple(self.arms)
         if not arms or any(a not in ARMS for a in arms) or len(set(arms)) != len(arms):
             raise ValueError(f"arms must be distinct names of {ARMS}, got {self.arms!r}")

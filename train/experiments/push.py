@@ -90,8 +90,10 @@ def _arm(name: str, label: str, setup: PushSetup, episodes: int | None = None):
     return stage(f"{name} arm {label!r}: {episodes or setup.episodes} episodes x {setup.max_pushes} pushes", _log)
 
 
-def write_result(folder: Path | None, name: str, result: dict) -> dict:
-    """Write `<name>.json` (strict JSON) into folder (if given); returns result unchanged."""
+def write_result(folder: Path | None, name: str, result: dict, reality: str = "push") -> dict:
+    """Write `<name>.json` (strict JSON) into folder (if given), with the planner fields the experiment set itself
+    (`planner_overrides`); returns the result with them."""
+    result = {**result, "planner_overrides": planner_overrides(name, reality)}
     if folder is not None:
         from train.io.data import write_json
 
@@ -368,7 +370,7 @@ def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path 
             s |= _latency_stats(_latency_runs(reality, planner, setup, starts, goals, k_ep, unc, label),
                                 s.get("iterations_mean", float("nan")))
             result["arms"][f"{m}_algorithm_{alg}"] = s
-            write_result(folder, "h3", result | {"complete": False})  # what is done so far, in case of a stop
+            write_result(folder, "h3", result | {"complete": False}, "contact")  # what is done so far, in case of a stop
         if len(runs) < 2:
             continue
         result["comparison"][m] = contact_comparison(*(result["arms"][f"{m}_algorithm_{alg}"] for alg in (1, 2)))
@@ -386,7 +388,7 @@ def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path 
         "2's path optimisation is inside the planning time; its σ map (uncertainty_map_s) is not.")
     if figures:
         result["figures"] = figures
-    return write_result(folder, "h3", result | {"complete": len(algorithms) == 2})
+    return write_result(folder, "h3", result | {"complete": len(algorithms) == 2}, "contact")
 
 
 # ------------------------------------------------------------------------------------------------- H2
@@ -474,6 +476,18 @@ def one_step_errors(models: dict, test) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------- run
+def planner_overrides(name: str, reality: str = "push") -> dict:
+    """The planner fields experiment `name` sets itself, whatever the configured planner says: H2 plans with
+    σ at the input (`sigma_at="input"`; the physics arms with one rollout), H3 with its early stop
+    (`H3_EARLY_STOP`, or `h3_contact_early_stop` on the contact reality). `fmplan push` refuses a flag for one of
+    these fields, and every result records them under "planner_overrides"."""
+    if name == "h2":
+        return {"sigma_at": "input"}
+    if name == "h3":
+        return h3_contact_early_stop() if reality == "contact" else dict(H3_EARLY_STOP)
+    return {}
+
+
 def run_experiments(names, setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) -> dict:
     """Run the named experiments (subset of "h1", "h2", "h3"), sharing the lesion E-MDN of H1 and H3 and, with
     `setup.reality == "contact"`, H2's data and models with H3 (`h3_contact`)."""

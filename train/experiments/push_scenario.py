@@ -9,14 +9,13 @@ the worlds, the pairs, the lesioned E-MDN (`lesion_model`), the GP, the push tas
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 import numpy as np
 
-from dynamics.protocol import INT32_MAX, check_seed
+from dynamics.checks import INT32_MAX, check_choice, check_int_at_least, check_positive_int, check_real, check_seed
 from sims.push import Circle, PushConfig, PushWorld, check_collectable, parse_region
 from train.fitting.gp import MIN_POINTS
 from train.experiments.tasks import PUSH_PRESETS, planner_config, push_task
@@ -75,23 +74,16 @@ class PushSetup:
     world: PushConfig = PushConfig()
 
     def __post_init__(self):
-        if isinstance(self.h3_latency_episodes, bool) or not isinstance(self.h3_latency_episodes, int) \
-                or self.h3_latency_episodes < 0:
-            raise ValueError(f"h3_latency_episodes must be an int >= 0, got {self.h3_latency_episodes!r}")
+        check_int_at_least("h3_latency_episodes", self.h3_latency_episodes, 0, numpy=False)
         for name in ("episodes", "max_pushes", "n_data", "fit_epochs", "gp_points", "gp_steps", "waypoints", "h2_episodes"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not 0 < v <= INT32_MAX:
-                raise ValueError(f"{name} must be an int > 0 (at most {INT32_MAX}), got {v!r}")
+            check_positive_int(name, getattr(self, name), INT32_MAX, numpy=False)
         if self.gp_points < MIN_POINTS:
             raise ValueError(f"gp_points must be >= {MIN_POINTS} (a GP's hyperparameters need 2 points), got "
                              f"{self.gp_points}")
         object.__setattr__(self, "seed", check_seed("seed", self.seed))
-        if not (isinstance(self.path_margin, (int, float)) and math.isfinite(self.path_margin) and self.path_margin >= 0):
-            raise ValueError(f"path_margin must be a finite number >= 0, got {self.path_margin!r}")
+        object.__setattr__(self, "path_margin", check_real("path_margin", self.path_margin, 0.0))
         for name in ("pos_tol", "hole_radius", "pair_radius", "h2_friction", "h2_min_distance", "waypoint_tol"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+            object.__setattr__(self, name, check_real(name, getattr(self, name), 0.0, low_open=True))
         lesion = self.lesion
         if isinstance(lesion, str):
             lesion = parse_region(lesion)
@@ -108,12 +100,10 @@ class PushSetup:
         if not (r < self.pair_radius and 0.3 <= cx - self.pair_radius and cx + self.pair_radius <= w - 0.3
                 and 0.3 <= cy - self.pair_radius and cy + self.pair_radius <= d - 0.3):
             raise ValueError(f"pair_radius {self.pair_radius} must exceed the lesion radius and keep pairs on the table")
-        if self.reality not in REALITIES:
-            raise ValueError(f"reality must be one of {REALITIES}, got {self.reality!r}")
-        if self.preset not in PUSH_PRESETS:
-            raise ValueError(f"preset must be one of {PUSH_PRESETS}, got {self.preset!r}")
-        if self.gamma is not None and not (self.gamma >= 0 and math.isfinite(self.gamma)):
-            raise ValueError(f"gamma must be >= 0, got {self.gamma}")
+        check_choice("reality", self.reality, REALITIES)
+        check_choice("preset", self.preset, PUSH_PRESETS)
+        if self.gamma is not None:
+            object.__setattr__(self, "gamma", check_real("gamma", self.gamma, 0.0))
         check_collectable(self.world)  # the data's world, and H2's simplified reality at h2_friction
         if self.reality == "simplified":
             check_collectable(replace(self.world, friction=self.h2_friction))

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple
 
+from dynamics.checks import check_choice
+
 SYSTEMS = ("push", "two-link")
 
 QUICK = {"n_data": 300, "fit_epochs": 20}  # smoke-test sizes of either system's data and fit
@@ -98,8 +100,7 @@ def two_link_system(episodes: int = 64, held_out: int = 64, seed: int = 0, quick
 def build_system(name: str, episodes: int, held_out: int, seed: int, quick: bool = False, model=None) -> System:
     """`push_system` or `two_link_system` by name. model (push only): a `push_scenario.LesionModel` with its
     data set (`push_scenario.given_model`: from a checkpoint and/or a data set) instead of collecting and fitting."""
-    if name not in SYSTEMS:
-        raise ValueError(f"system must be one of {SYSTEMS}, got {name!r}")
+    check_choice("system", name, SYSTEMS)
     if name == "push":
         return push_system(episodes, held_out, seed, quick, model=model)
     if model is not None:
@@ -113,8 +114,7 @@ def check_space_on(system: str, planner: str, space: dict) -> None:
     shapes (`mppi.tune.planner_for_checks`: the names and ranges do not depend on the model)."""
     from mppi.tune import check_space, planner_for_checks
 
-    if system not in SYSTEMS:
-        raise ValueError(f"system must be one of {SYSTEMS}, got {system!r}")
+    check_choice("system", system, SYSTEMS)
     if system == "push":
         from train.experiments import push_scenario as ps
 

@@ -21,6 +21,7 @@ from typing import Any, Callable, NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
+from dynamics.checks import check_choice
 from mppi.mppi import MPPIConfig
 from mppi.task import QuadraticTask, Task
 
@@ -28,12 +29,23 @@ PUSH_PRESETS = ("tuned", "thesis")
 
 
 @dataclasses.dataclass(frozen=True)
+class PushCost:
+    """A preset's cost settings: the `QuadraticTask` fields of the push task (γ ≥ 0 per unit σ; Q, R diagonal
+    weights; σ's variance kind and the state entries it sums)."""
+
+    gamma: float
+    q: tuple[float, float, float]
+    r: tuple[float]
+    uncertainty: str
+    uncertainty_dims: tuple[int, ...] | None
+
+
+@dataclasses.dataclass(frozen=True)
 class PushPreset:
-    """A push-planning preset: how to search (`config`) and how to cost (`cost`: `QuadraticTask` fields:
-    gamma, q, r, uncertainty, uncertainty_dims)."""
+    """A push-planning preset: how to search (`config`) and how to cost (`cost`)."""
 
     config: MPPIConfig
-    cost: dict
+    cost: PushCost
 
 
 def tuned_preset() -> PushPreset:
@@ -52,7 +64,7 @@ def tuned_preset() -> PushPreset:
     # σ: the epistemic part of the position only; the heading's variance (σ_θ ≈ 2 rad everywhere) drowns
     # the lesion's signal. R = 0: u is a place on the box, not an effort. Q = diag(1, 1, 0): success is
     # tested on position, and the square box's heading matters only through the model.
-    cost = dict(gamma=200.0, q=(1.0, 1.0, 0.0), r=(0.0,), uncertainty="epistemic", uncertainty_dims=(0, 1))
+    cost = PushCost(gamma=200.0, q=(1.0, 1.0, 0.0), r=(0.0,), uncertainty="epistemic", uncertainty_dims=(0, 1))
     return PushPreset(config, cost)
 
 
@@ -62,15 +74,14 @@ def thesis_preset() -> PushPreset:
     tuned preset), nor the iteration cap (10, with the early stop after 3 unchanged iterations)."""
     config = MPPIConfig(samples=20, rollouts=1, horizon=3, iterations=10, patience=3, temperature=2.0, adapt=0.1,
                         noise_std=None, noise_rho=1.0, noise_dt=0.05, sigma_at="input")
-    cost = dict(gamma=115.0, q=(1.0, 1.0, 0.0), r=(0.17,), uncertainty="total", uncertainty_dims=None)
+    cost = PushCost(gamma=115.0, q=(1.0, 1.0, 0.0), r=(0.17,), uncertainty="total", uncertainty_dims=None)
     return PushPreset(config, cost)
 
 
 def push_preset(name: str = "tuned") -> PushPreset:
     """The preset called `name` ("tuned" or "thesis")."""
     presets = {"tuned": tuned_preset, "thesis": thesis_preset}
-    if name not in presets:
-        raise ValueError(f"preset must be one of {PUSH_PRESETS}, got {name!r}")
+    check_choice("preset", name, PUSH_PRESETS)
     return presets[name]()
 
 
@@ -87,7 +98,7 @@ def push_task(world: Any, preset: str = "tuned", *, reach_tol: float = 0.3, **co
 
     if not isinstance(world, PushWorld):
         raise ValueError(f"world must be a sims.PushWorld, got {type(world).__name__}")
-    fields = {**push_preset(preset).cost, **cost}
+    fields = {**dataclasses.asdict(push_preset(preset).cost), **cost}
     hazard = world.in_hole if world.config.holes else None
     return QuadraticTask(
         state_dim=3, action_dim=1, u_min=(0.0,), u_max=(1.0,), u_init=(0.5,), periodic_actions=True,

@@ -26,8 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dynamics.checks import INT32_MAX, check_choice, check_positive_int, check_seed
 from dynamics.encoding import register_encoding
-from dynamics.protocol import INT32_MAX, check_seed
 from mppi import MPPI, MPPIConfig, run_episodes, summarize
 from sims import two_link
 from sims.mjx_world import collect
@@ -119,8 +119,7 @@ class ArmEncoding:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be >= 0 and finite, got {v}")
-        if self.basis not in ARM_BASES:
-            raise ValueError(f"basis must be one of {ARM_BASES}, got {self.basis!r}")
+        check_choice("basis", self.basis, ARM_BASES)
         k = basis_size(self.basis)
         if self.weights and (len(self.weights) != k or any(len(r) != 4 for r in self.weights)):
             raise ValueError(f"weights must be {k} rows of 4 for basis {self.basis!r}, got {len(self.weights)} rows")
@@ -283,9 +282,7 @@ class TwoLinkSetup:
 
     def __post_init__(self):
         for name in ("episodes", "max_steps", "n_data", "fit_epochs"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not 0 < v <= INT32_MAX:
-                raise ValueError(f"{name} must be an int > 0 (at most {INT32_MAX}), got {v!r}")
+            check_positive_int(name, getattr(self, name), INT32_MAX, numpy=False)
         object.__setattr__(self, "seed", check_seed("seed", self.seed))
         if not 0 < two_link.HAZARD.radius < self.lesion_radius < self.pair_radius:
             raise ValueError(f"need hazard radius < lesion_radius < pair_radius, got {two_link.HAZARD.radius}, "
@@ -298,8 +295,7 @@ class TwoLinkSetup:
             raise ValueError(f"gamma must be >= 0 and finite (or None: sigma_cost / σ inside the lesion), got {self.gamma}")
         if not (np.isfinite(self.sigma_cost) and self.sigma_cost > 0):
             raise ValueError(f"sigma_cost must be > 0 and finite, got {self.sigma_cost}")
-        if self.encoding not in ("arm", "none"):
-            raise ValueError(f"encoding must be 'arm' or 'none', got {self.encoding!r}")
+        check_choice("encoding", self.encoding, ("arm", "none"))
         if not isinstance(self.planner, MPPIConfig):
             raise ValueError(f"planner must be an MPPIConfig, got {type(self.planner).__name__}")
         if self.prior_dims is not None:

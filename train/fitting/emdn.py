@@ -29,9 +29,9 @@ import numpy as np
 import optax
 from jax import Array
 
+from dynamics.checks import INT32_MAX, check_bool, check_choice, check_finite, check_real, nonfinite_leaf
 from dynamics.compile import cached, check_compiled_memory, check_memory
 from dynamics.emdn import EMDN
-from dynamics.protocol import INT32_MAX, check_finite
 
 
 LEGACY_FIT = {"val_prior": True, "batch_size": 250, "patience": 25}
@@ -95,14 +95,10 @@ class FitConfig:
             if v > INT32_MAX:  # epochs and rows are counted in JAX's int32
                 raise ValueError(f"{name} must be at most {INT32_MAX}, got {v}")
         for name in ("learning_rate", "min_delta", "val_fraction", "adversarial_eps", "beta_nll"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
-                raise ValueError(f"{name} must be a finite number, got {v!r}")
+            check_real(name, getattr(self, name))
         for name in ("bootstrap", "adversarial", "val_prior"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
-        if self.schedule not in SCHEDULES:
-            raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
+            check_bool(name, getattr(self, name))
+        check_choice("schedule", self.schedule, SCHEDULES)
         if not self.learning_rate > 0:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
         if self.min_delta < 0:
@@ -314,8 +310,6 @@ _SMALLER = "use a smaller model (members, hidden, prior basis) or batch_size"
 def _check_prepared(params: dict, data: tuple) -> None:
     """Refuse data that float32 cannot normalise: a non-finite mean or std of the inputs or targets (values so
     large that their squares overflow), before any epoch runs."""
-    from dynamics.protocol import nonfinite_leaf
-
     bad = nonfinite_leaf(params)
     if bad is None:
         return

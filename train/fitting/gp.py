@@ -17,10 +17,10 @@ import numpy as np
 import optax
 from jax import Array
 
+from dynamics.checks import check_finite, check_real, nonfinite_leaf
 from dynamics.compile import check_compiled_memory
 from dynamics.encoding import Normaliser
 from dynamics.gp import GP, DEFAULT_JITTER, GPState, Hyper, log_marginal_likelihood, posterior
-from dynamics.protocol import check_finite
 
 
 MIN_POINTS = 2
@@ -34,8 +34,6 @@ def _check_int(name: str, v, low: int) -> None:
 
 def _check_fitted(gp: GPState, best: float) -> None:
     """Refuse a fit that never had a finite loss, or whose posterior is not finite (data too large for float32)."""
-    from dynamics.protocol import nonfinite_leaf
-
     bad = nonfinite_leaf(gp)
     if not np.isfinite(best) or bad is not None:
         where = f"its posterior's {bad[0]} is not finite" if bad is not None else "its loss was never finite"
@@ -76,11 +74,9 @@ def fit(
     check_finite("y", y)
     _check_int("steps", steps, 0)
     _check_int("max_points", max_points, MIN_POINTS)
-    for name, v, low in (("learning_rate", learning_rate, 0.0), ("min_noise", min_noise, 0.0)):
-        if not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > low):
-            raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-    if not (isinstance(jitter, (int, float, np.floating)) and np.isfinite(jitter) and jitter >= 0):
-        raise ValueError(f"jitter must be a finite number >= 0, got {jitter!r}")
+    for name, v in (("learning_rate", learning_rate), ("min_noise", min_noise)):
+        check_real(name, v, 0.0, low_open=True)
+    check_real("jitter", jitter, 0.0)
     n, d = x.shape
     dy = y.shape[1]
     if n > max_points:

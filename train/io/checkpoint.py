@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from dynamics.checks import check_choice, nonfinite_leaf
+
 MAGIC = b"FMPLAN-MODEL\n"
 MODEL_FORMAT = "fmplan.model"
 MODEL_VERSION = 1
@@ -172,8 +174,8 @@ def load_model(path: str | os.PathLike, kind: str | None = None):
     """
     from train.io.data import check_content_hash, flat_arrays
 
-    if kind is not None and kind not in KINDS:
-        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    if kind is not None:
+        check_choice("kind", kind, KINDS)
     header, body = _read(path)
     found = header["kind"]
     if kind is not None and found != kind:
@@ -247,8 +249,6 @@ def _rebuild(path, found: str, config: dict, arrays: dict):
 
 def _check_finite_arrays(tree, where: str) -> None:
     """Refuse NaN or inf in any floating array of a nested dict (the payload), naming the first one."""
-    from dynamics.protocol import nonfinite_leaf
-
     bad = nonfinite_leaf(tree)
     if bad is not None:
         raise ValueError(f"{where}: parameter {bad[0]} holds NaN or inf ({bad[1]} of {bad[2]} entries); a model with "

@@ -46,6 +46,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from dynamics.checks import check_choice
+
 log = logging.getLogger("fmplan.render")
 
 EPISODE_FORMAT = "fmplan.episode"
@@ -75,8 +77,7 @@ class Episode:
     extras: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.world not in WORLDS:
-            raise ValueError(f"world must be one of {WORLDS}, got {self.world!r}")
+        check_choice("world", self.world, WORLDS)
         self.states = np.asarray(self.states, np.float64)
         if self.states.ndim != 2 or self.states.shape[0] < 1:
             raise ValueError(f"states must have shape (T, dx) with T >= 1, got {self.states.shape}")
@@ -128,12 +129,12 @@ def push_episode(result, index: int, world, goal=None, label: str = "", sigma_gr
     return Episode("push", states, meta, extras)
 
 
-def impedance_episode(result: dict, stage: str = "adaptive", trial: int = 0, max_states: int = 90) -> Episode:
+def impedance_episode(result: dict, stage: str = "adaptive", trial: int = 0, max_states: int = 90,
+                      label: str | None = None) -> Episode:
     """Trial `trial` of `stage` of an impedance experiment (`train.experiments.impedance.run_experiment`,
     recorded with a log): the effector's site position and its reference, at most `max_states` of the
-    logged steps (evenly strided). Only the Cartesian effector's qpos is its site position, so the arm7's
-    trials draw top-down only."""
-    from train.experiments.impedance import STAGE_LABELS
+    logged steps (evenly strided); label: the stage's caption (default: its name). Only the Cartesian effector's
+    qpos is its site position, so the arm7's trials draw top-down only."""
 
     stages = result["stages"]
     if stage not in stages or stages[stage]["log"] is None:
@@ -144,7 +145,7 @@ def impedance_episode(result: dict, stage: str = "adaptive", trial: int = 0, max
     x = np.asarray(lg.x)[trial, ::stride]
     ref = np.asarray(lg.x_ref)[trial, ::stride]
     exp = result["config"]
-    meta = {"task": exp.task, "ee": exp.ee, "stage": stage, "trial": int(trial), "label": STAGE_LABELS.get(stage, stage),
+    meta = {"task": exp.task, "ee": exp.ee, "stage": stage, "trial": int(trial), "label": label or stage,
             "seconds_per_state": float(result["dt"]) * exp.record_every * stride,
             "step": f"{exp.record_every * stride} control steps of {1e3 * float(result['dt']):g} ms",
             "task_config": _plain(dataclasses.asdict(result["task"])) if dataclasses.is_dataclass(result["task"]) else {}}
@@ -222,7 +223,7 @@ def mj_model_of(ep: Episode):
         from sims.two_link import TWO_LINK_XML
 
         return mujoco.MjModel.from_xml_path(str(TWO_LINK_XML))
-    from train.experiments.impedance import make_task
+    from sims.tasks import make_task
 
     return make_task(ep.meta.get("task", "spring"), ep.meta.get("ee", "cartesian")).plant.mj_model
 
@@ -418,8 +419,7 @@ def render_frames(ep: Episode, backend: str = "auto", size: tuple[int, int] = (4
     "matplotlib"). size: (width, height) px; frames_per_step, hold: see `timeline`. backend "auto": MuJoCo
     where a GL backend renders (else matplotlib, logged); "mujoco": MuJoCo or RuntimeError saying why;
     "matplotlib": top-down. colorbar, vmin, vmax: the σ map's colour bar and scale (top-down push)."""
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    check_choice("backend", backend, BACKENDS)
     states, step = timeline(ep, frames_per_step, hold)
     texts = [_frame_text(ep, s, last=(i >= len(step) - 1 - hold)) for i, s in enumerate(step)] if caption else None
     if backend in ("auto", "mujoco"):

@@ -20,7 +20,7 @@ class CollectRun:
     seed: int = 0
 
     def __post_init__(self):
-        from dynamics.protocol import check_int, check_seed
+        from dynamics.checks import check_int, check_seed
         from sims.push import parse_region
 
         object.__setattr__(self, "n", check_int("n", self.n, 1))

@@ -23,12 +23,11 @@ class HeatmapRun:
         "help": "lesion to outline (m; none given: those of the data)", "metavar": "circle:cx,cy,r|rect:x0,y0,x1,y1"})
 
     def __post_init__(self):
-        from dynamics.protocol import check_int
+        from dynamics.checks import check_choice, check_int
         from sims.push import parse_region
 
         object.__setattr__(self, "grid", check_int("grid", self.grid, 1))
-        if self.kind not in KINDS:
-            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        check_choice("kind", self.kind, KINDS)
         for spec in self.lesion:
             parse_region(spec)
 

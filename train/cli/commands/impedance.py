@@ -21,7 +21,8 @@ class ImpedanceRun:
 
 def schema():
     from train.cli.config import Part, Schema
-    from train.experiments.impedance import EE_KINDS, TASK_NAMES, ExperimentConfig
+    from sims.tasks import EE_KINDS, TASK_NAMES
+    from train.experiments.impedance import ExperimentConfig
     from train.experiments.impedance_switch import SHARED, SWITCH_TASKS, SwitchConfig
 
     return Schema("impedance", [

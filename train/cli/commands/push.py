@@ -91,6 +91,16 @@ def run(args) -> int:
     from mppi.tune import planner_for_checks
     from train.experiments.push_scenario import h1_world
 
+    from train.experiments.push import planner_overrides
+
+    given = {k.removeprefix("planner.") for k in args.config_values if k.startswith("planner.")}
+    for name in names:  # an experiment's own planner fields are not the user's to set (issue 26)
+        clash = sorted(given & set(planner_overrides(name, setup.reality)))
+        if clash:
+            fixed = ", ".join(f"{k}={planner_overrides(name, setup.reality)[k]!r}" for k in clash)
+            raise ValueError(f"{name.upper()} sets the planner's {fixed} itself; drop "
+                             f"{', '.join('--planner.' + k.replace('_', '-') for k in clash)} (or that key of the "
+                             "config file), or run another experiment")
     planner_for_checks("mppi", setup.task(h1_world(setup)), setup.planner())  # before the data are collected
     check_output_dir(args.out, args.force, files=(*output_files(names, setup.reality), "config.toml"))
 

@@ -18,7 +18,7 @@ TARGETS = ("push", "impedance")
 @dataclass(frozen=True)
 class SweepConfig:
     """The sizes and axes of `fmplan sweep` (the planner and experiment are the sweep targets' defaults:
-    `train.sweep.push_target`, `train.sweep.impedance_target`)."""
+    `train.experiments.sweeps.push_target`, `train.experiments.sweeps.impedance_target`)."""
 
     target: str | None = field(default=None, metadata={"help": "what to sweep (also the positional argument)"})
     planner: str = field(default="mppi", metadata={"help": "push: the planner (mppi, kmppi, cem, icem, ps, smppi; "
@@ -146,9 +146,11 @@ def run(args) -> int:
 def _run(args, writes: bool = True) -> int:
     import itertools
 
-    from train.sweep import (IMPEDANCE_METRICS, IMPEDANCE_PARAMS, IMPEDANCE_SHAPES, PUSH_METRICS, PUSH_SHAPES,
-                             check_table, check_values, grid_table, impedance_defaults, impedance_target, parse_param,
-                             push_params, push_setup, push_target, random_table, rows, run_sweep, write_outputs)
+    from mppi.search import evaluate, rows
+    from train.experiments.sweeps import (IMPEDANCE_METRICS, IMPEDANCE_PARAMS, IMPEDANCE_SHAPES, PUSH_METRICS,
+                                          PUSH_SHAPES, check_param, check_table, impedance_defaults, impedance_target,
+                                          push_params, push_setup, push_target)
+    from train.sweep import grid_table, parse_param, random_table, write_outputs
 
     if args.target not in TARGETS:
         raise ValueError(f"give what to sweep: fmplan sweep {{{','.join(TARGETS)}}} (or target in --config), "
@@ -163,7 +165,7 @@ def _run(args, writes: bool = True) -> int:
     if args.metric is not None and args.metric not in metrics:  # plotted after the sweep: a typo would cost it all
         raise ValueError(f"--metric must be one of the {args.target} sweep's metrics {metrics}, got {args.metric!r}")
     if not push:
-        from train.experiments.impedance import TASK_NAMES
+        from sims.tasks import TASK_NAMES
 
         if args.task not in TASK_NAMES:
             raise ValueError(f"--task must be one of the impedance tasks {TASK_NAMES}, got {args.task!r}")
@@ -181,7 +183,7 @@ def _run(args, writes: bool = True) -> int:
     if args.random is not None and args.random < 1:
         raise ValueError(f"--random must be >= 1, got {args.random}")
     for s in specs:  # the whole range of a random search, not only the values drawn
-        check_values(s.name, (s.low, s.high, *s.values), args.target, args.planner)
+        check_param(s.name, (s.low, s.high, *s.values), args.target, args.planner)
     table = random_table(specs, args.random, args.seed) if args.random else grid_table(specs)
     if push:
         check_table(table, "push", planner=args.planner)
@@ -224,7 +226,7 @@ def _run(args, writes: bool = True) -> int:
             target = push_target(args.episodes, args.quick, args.seed, model=model, planner=args.planner, **shape)
         else:
             target = impedance_target(args.trials, args.task, args.steps, args.quick, args.seed, **shape)
-        metrics, timing = run_sweep(target.fn, table, target.key)
+        metrics, timing = evaluate(target.fn, table, target.key)
         timing["per_decision_s"] = timing["run_s"] / (timing["configs"] * target.decisions)
         timings.append({**shape, **timing})
         all_rows += [{**shape, **r} for r in rows(table, metrics)]

@@ -26,14 +26,12 @@ class TrainRun:
                                                            "line every 10 % of the epochs"})
 
     def __post_init__(self):
-        from dynamics.protocol import check_int, check_seed
+        from dynamics.checks import check_choice, check_int, check_seed
 
         object.__setattr__(self, "seed", check_seed("seed", self.seed))
         object.__setattr__(self, "angle_dims", tuple(check_int("angle_dims", a, 0) for a in self.angle_dims))
-        if self.model not in MODELS:
-            raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
-        if self.encoding not in ENCODINGS:
-            raise ValueError(f"encoding must be one of {ENCODINGS}, got {self.encoding!r}")
+        check_choice("model", self.model, MODELS)
+        check_choice("encoding", self.encoding, ENCODINGS)
 
 
 @dataclass(frozen=True)
@@ -44,7 +42,7 @@ class GPFit:
     max_points: int = field(default=500, metadata={"help": "training subsample for the O(N^3) GP, >= 2"})
 
     def __post_init__(self):
-        from dynamics.protocol import check_int
+        from dynamics.checks import check_int
         from train.fitting.gp import MIN_POINTS
 
         object.__setattr__(self, "steps", check_int("steps", self.steps, 1))

@@ -74,14 +74,14 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    from dynamics.checks import check_int_at_least
     from train.cli.config import build, config_path, write_config
     from train.io.data import check_output_dir, write_json
 
     cfg = build(TuneConfig(), args.config_values)
     for name in ("budget", "grid", "generations", "episodes", "held_out"):
         v = getattr(cfg, name)
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be an int >= 1, got {v!r}")
+        check_int_at_least(f"--{name.replace('_', '-')}", v, 1, numpy=False)
     if cfg.population < 4:
         raise ValueError(f"--population must be >= 4, got {cfg.population}")
     space = parse_space(cfg.param, cfg.planner)
@@ -98,7 +98,6 @@ def run(args) -> int:
 
     from mppi.tune import check_space, default_values, episodes_objective, make_planner, tune
     from train.io.provenance import provenance
-    from train.sweep import run_sweep
 
     given = None
     if cfg.model or cfg.data:  # the files are read and checked before any work
@@ -116,7 +115,7 @@ def run(args) -> int:
     defaults = default_values(planner, list(space))
     result = tune(objective, space, key, method=cfg.method, budget=cfg.budget, grid=cfg.grid,
                   generations=cfg.generations, population=cfg.population, held_out=held, defaults=defaults,
-                  sweep=lambda fn, table, k: run_sweep(fn, table, k), seed=cfg.seed)
+                  seed=cfg.seed)
     doc = {"format": "fmplan.tune", "version": 1, "config": {**cfg.__dict__, "param": list(cfg.param)},
            "space": {k: list(v) for k, v in space.items()}, "system": system.meta, "defaults": defaults,
            **result.to_dict(), "provenance": provenance(cfg.seed)}
