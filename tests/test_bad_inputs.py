@@ -243,6 +243,7 @@ ALLOWED: dict[str, set[str]] = {
         "impedance:centre",  # the stiffness law's centre may be 0 N (`fmplan sweep impedance` takes >= 0)
         "impedance:switch.spawn_nll",
         "impedance:switch.spring_preload",  # at rest at the start (the default)
+        "learn:initial_share",  # every refit row from the episodes' transitions
     },
 }
 LEFT_ALONE: dict[str, set[str]] = {

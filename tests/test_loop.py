@@ -132,3 +132,41 @@ def test_the_explore_arm_adds_data_where_the_model_is_unsure_and_the_averse_arm_
     explore, averse = result["arms"]["explore"][1], result["arms"]["averse"][1]
     assert explore["exploring"] and not averse["exploring"]
     assert explore["added_sigma"] > averse["added_sigma"], (explore["added_sigma"], averse["added_sigma"])
+
+
+def test_a_resample_keeps_the_random_transitions_share_where_asked():
+    """`resample(..., initial, share)`: round(share · n) rows from the first `initial` rows, the rest from the
+    later ones; without a share it is the uniform draw it always was (the same rows for the same key)."""
+    import jax
+
+    from dynamics.data import Dataset
+    from train.experiments.learn import resample
+
+    rows = np.arange(100, dtype=np.float32)[:, None]
+    data = Dataset(rows, rows, rows)
+    key = jax.random.key(0)
+    shared = resample(data, 400, key, initial=10, share=0.25).x[:, 0]
+    assert np.sum(shared < 10) == 100 and np.sum(shared >= 10) == 300
+    uniform = resample(data, 400, key).x[:, 0]
+    np.testing.assert_array_equal(uniform, rows[np.asarray(jax.random.randint(key, (400,), 0, 100)), 0])
+    assert 20 < np.sum(uniform < 10) < 60  # about a tenth
+    only_initial = resample(Dataset(rows[:10], rows[:10], rows[:10]), 50, key, initial=10, share=0.25).x[:, 0]
+    assert np.all(only_initial < 10)
+
+
+def test_the_step_into_the_hazard_is_left_out_of_the_data_unless_kept():
+    """`transitions`: every applied step of an episode; with drop_hazard, less a failed episode's last (its step
+    into the hazard)."""
+    from types import SimpleNamespace
+
+    from train.experiments.learn import transitions
+
+    xs = np.arange(2 * 5 * 1, dtype=np.float32).reshape(2, 5, 1)  # E = 2 episodes, M = 4 steps
+    us = -xs[:, :4]
+    ep = SimpleNamespace(states=xs, actions=us, steps=np.asarray([3, 2]), failed=np.asarray([False, True]))
+    x, u, xn = transitions(ep, drop_hazard=True)
+    np.testing.assert_array_equal(x[:, 0], [0, 1, 2, 5])  # episode 1 keeps 1 of its 2 steps
+    np.testing.assert_array_equal(xn[:, 0], [1, 2, 3, 6])
+    np.testing.assert_array_equal(u, -x)
+    x_all, _, _ = transitions(ep)
+    np.testing.assert_array_equal(x_all[:, 0], [0, 1, 2, 5, 6])

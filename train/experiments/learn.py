@@ -51,7 +51,10 @@ class LearnConfig:
     system: "two-link" (H1 on the arm: its hazard disc, 0.1 s steps) or "push" (H1: the hole in the lesion).
     arms: which of `ARMS` run. rounds: act-add-refit rounds. episodes: learning episodes per round and arm.
     test_episodes: held-out episodes per test point. initial: lesioned random transitions every arm starts from.
-    sample: rows a refit trains on (a resample of the whole data set, with replacement). first_epochs: epochs of
+    sample: rows a refit trains on (a resample of the whole data set, with replacement). initial_share: the
+    fraction of those rows drawn from the `initial` random transitions, the rest from the episodes' (None: uniform
+    over all, so the random data's share falls as the episodes' grow; `resample`). drop_hazard: leave each failed
+    episode's last step, the step into the hazard, out of the data (`transitions`). first_epochs: epochs of
     the first (cold) fit. refit_epochs: epochs of each warm-started refit. refit_learning_rate: Adam's step size in
     a refit (None: the system's fit setting, as the first fit; at the push fit's 1e-2 the test success swung
     from 90 % to 8 % between rounds, at 1e-3 it climbed: benchmarks/RESULTS.md). explore_factor: the explore arm's
@@ -71,6 +74,8 @@ class LearnConfig:
     test_episodes: int = 64
     initial: int = 500
     sample: int = 2000
+    initial_share: float | None = None
+    drop_hazard: bool = False
     first_epochs: int = 300
     refit_epochs: int = 100
     refit_learning_rate: float | None = 1e-3
@@ -95,6 +100,8 @@ class LearnConfig:
         if self.refit_learning_rate is not None:
             set_("refit_learning_rate", check_real("refit_learning_rate", self.refit_learning_rate, 0.0, low_open=True))
         set_("margin", check_real("margin", self.margin, 0.0))
+        if self.initial_share is not None:
+            set_("initial_share", check_real("initial_share", self.initial_share, 0.0, 1.0))
         if self.explore_rounds is not None:
             set_("explore_rounds", check_int("explore_rounds", self.explore_rounds, 0, self.rounds))
         set_("seed", check_seed("seed", self.seed))
@@ -270,10 +277,15 @@ def random_episodes(system: LoopSystem) -> Callable:
     return jax.jit(jax.vmap(episode))
 
 
-def transitions(ep) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The applied transitions of a batch of episodes: (x, u, x_next) of each episode's first `steps` steps."""
+def transitions(ep, drop_hazard: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The applied transitions of a batch of episodes: (x, u, x_next) of each episode's first `steps` steps;
+    with `drop_hazard`, less the last step of an episode that failed (its step into the hazard: the box
+    stopped by the hole, the arm in its disc). Kept by default: on the push, leaving it out made the loop
+    worse (benchmarks/RESULTS.md, "Learning while acting"), as the stopped pushes teach the model the hole."""
     xs, us, steps = np.asarray(ep.states), np.asarray(ep.actions), np.asarray(ep.steps)
-    parts = [(xs[e, :s], us[e, :s], xs[e, 1:s + 1]) for e, s in enumerate(steps) if s > 0]
+    failed = np.asarray(ep.failed)
+    kept = steps - failed.astype(steps.dtype) if drop_hazard else steps
+    parts = [(xs[e, :s], us[e, :s], xs[e, 1:s + 1]) for e, s in enumerate(kept) if s > 0]
     if not parts:
         dx, du = xs.shape[-1], us.shape[-1]
         return np.zeros((0, dx), np.float32), np.zeros((0, du), np.float32), np.zeros((0, dx), np.float32)
@@ -291,13 +303,23 @@ def _added_sigma(sigma_fn, params, ep) -> float:
     return float(sig[applied.ravel()].mean())
 
 
-def resample(data, n: int, key):
-    """n rows of `data` drawn uniformly with replacement (a `Dataset`): the refit's fixed-size sample."""
+def resample(data, n: int, key, initial: int | None = None, share: float | None = None):
+    """n rows of `data` drawn with replacement (a `Dataset`): the refit's fixed-size sample. Uniformly over all
+    rows, or, with `share`, round(share · n) of them from the first `initial` rows (the random transitions) and
+    the rest from the later ones (all from the first while there are no later ones)."""
     import jax
 
     from dynamics.data import Dataset
 
-    idx = np.asarray(jax.random.randint(key, (n,), 0, data.x.shape[0]))
+    total = data.x.shape[0]
+    if share is None or initial is None or initial >= total:
+        idx = jax.random.randint(key, (n,), 0, total)
+    else:
+        k_a, k_b = jax.random.split(key)
+        m = int(round(share * n))
+        idx = np.concatenate([np.asarray(jax.random.randint(k_a, (m,), 0, initial)),
+                              np.asarray(jax.random.randint(k_b, (n - m,), initial, total))])
+    idx = np.asarray(idx)
     return Dataset(*(np.asarray(a)[idx] for a in data))
 
 
@@ -379,12 +401,13 @@ def run_loop(cfg: LearnConfig, key=None, on_round: Callable | None = None) -> di
                 ep = explore_run(params, starts, goals, keys, c)
             else:
                 ep = averse_run(params, starts, goals, keys, c)
-            x, u, xn = transitions(ep)
+            x, u, xn = transitions(ep, cfg.drop_hazard)
             act_s = time.perf_counter() - t0
             sigma = _added_sigma(sigma_fn, params, ep)
             data = Dataset(*(np.concatenate([np.asarray(a), b]) for a, b in zip(data, (x, u, xn))))
             t0 = time.perf_counter()
-            sample = resample(data, cfg.sample, jax.random.fold_in(k_round, 2))
+            sample = resample(data, cfg.sample, jax.random.fold_in(k_round, 2), int(system.initial.x.shape[0]),
+                              cfg.initial_share)
             params, hist = _fit(system.model, sample, jax.random.fold_in(k_round, 3), system.fit_config,
                                 cfg.refit_epochs, init=params, learning_rate=cfg.refit_learning_rate)
             fit_s = time.perf_counter() - t0
