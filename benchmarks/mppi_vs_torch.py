@@ -338,6 +338,14 @@ def iteration_flops(planner, x) -> float | None:
         return None
 
 
+def use_host_devices(n: int) -> None:
+    """Split this host's CPU into n XLA devices (for `shard_samples`). XLA reads XLA_FLAGS when its CPU backend
+    starts (the first computation), not when jax is imported: call this before anything is computed."""
+    if n > 1 and "device_count" not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                   f" --xla_force_host_platform_device_count={n}").strip()
+
+
 def main(argv=None) -> int:
     p = _common.parser(__doc__.splitlines()[0])
     p.add_argument("--samples", type=int, nargs="*", default=None)
@@ -350,10 +358,7 @@ def main(argv=None) -> int:
     p.add_argument("--host-devices", type=int, default=os.cpu_count() or 1,
                    help="CPU devices for fmplan's sharded run (XLA_FLAGS; only before JAX's first computation)")
     args = p.parse_args(argv)
-    # XLA reads XLA_FLAGS when its CPU backend starts (the first computation), not when jax is imported
-    if args.host_devices > 1 and "device_count" not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                                   f" --xla_force_host_platform_device_count={args.host_devices}").strip()
+    use_host_devices(args.host_devices)
 
     import jax
     import jax.numpy as jnp

@@ -38,7 +38,7 @@ def test_benchmark_loads_and_parses_its_flags(name, capsys):
 
 
 def test_every_benchmark_is_listed():
-    assert {"push_world", "physics", "mppi", "mppi_vs_torch", "train_emdn", "igmm", "impedance"} <= set(NAMES)
+    assert {"push_world", "physics", "mppi", "mppi_vs_torch", "mppi_profile", "train_emdn", "igmm", "impedance"} <= set(NAMES)
 
 
 @pytest.mark.parametrize("name", SMOKE)
