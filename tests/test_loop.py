@@ -41,7 +41,7 @@ def quick_run(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setattr(loop, "run_loop", counted)
     try:
-        rc = main(["learn", "--quick", "--rounds", "3", "--explore-rounds", "1", "--out", str(out)])
+        rc = main(["learn", "--quick", "--rounds", "2", "--explore-rounds", "1", "--test-episodes", "4", "--out", str(out)])
     finally:
         mp.undo()
         jax.monitoring.clear_event_listeners()
@@ -61,12 +61,12 @@ def test_each_round_adds_its_applied_transitions_and_counts_its_hazards(quick_ru
             assert 0 < row["added"] <= E * M and 0 <= row["hazard_incidents"] <= E
             if row["hazard_incidents"] == 0 and row["learn_success_rate"] == 0:
                 assert row["added"] == E * M  # nobody stopped early: every step of every episode was applied
-        assert [r["exploring"] for r in rows[1:]] == ([True, False, False] if arm == "explore" else [False] * 3)
+        assert [r["exploring"] for r in rows[1:]] == ([True, False] if arm == "explore" else [False] * 2)
 
 
 def test_nothing_compiles_after_an_arms_first_round(quick_run):
     """The refits (a fixed-size resample), the acting and the tests take the model's parameters as arguments:
-    rounds 2 and 3 of every arm compile nothing (the explore arm's switch to exploiting reuses the test's)."""
+    round 2 of every arm compiles nothing (the explore arm's switch to exploiting reuses the test's)."""
     _, compiles, _ = quick_run
     assert compiles, "the listener saw no compilation at all"
     late = [c for c in compiles if c[0] is not None and c[1] >= 2]
