@@ -18,9 +18,10 @@ from mppi.mppi import MPPI, MPPIConfig, MPPIInfo, MPPIParams, MPPIState, adapt_t
 from mppi.path import PathConfig, PathInfo, gridded, optimize_path
 from mppi.planner import PlannerBase, PlannerInfo, PlannerState, SamplingConfig, SearchConfig
 from mppi.predictive_sampling import PredictiveSampling, PSParams
+from mppi.refine import Refined, projected_descent, refine_plan
 from mppi.runner import EpisodeBatch, EpisodeResult, make_episode, make_episode_batch, run_episodes, summarize
 from mppi.smppi import SMPPI, SMPPIConfig, SMPPIParams
-from mppi.task import CallableTask, CostParams, GoalParams, QuadraticTask, Task
+from mppi.task import CallableTask, CostParams, GoalParams, QuadraticTask, ReachParams, ReachTask, Task
 
 __all__ = [
     "__version__",
@@ -30,8 +31,8 @@ __all__ = [
     "SMPPI", "SMPPIConfig", "SMPPIParams", "SearchConfig", "SamplingConfig", "PlannerBase", "PlannerState",
     "PlannerInfo", "Planner",
     "rollout_costs",
-    "Task", "QuadraticTask", "CallableTask", "CostParams", "GoalParams",
-    "PathConfig", "PathInfo", "gridded", "optimize_path",
+    "Task", "QuadraticTask", "CallableTask", "CostParams", "GoalParams", "ReachTask", "ReachParams",
+    "PathConfig", "PathInfo", "gridded", "optimize_path", "Refined", "projected_descent", "refine_plan",
     "EpisodeBatch", "EpisodeResult", "make_episode", "make_episode_batch", "run_episodes", "summarize",
     "pose_error", "quadratic", "uncertainty",
 ]

@@ -16,7 +16,8 @@ Write a task in one of three ways:
 - `Task.from_costs(running_cost, terminal_cost, state_dim=, action_dim=, ...)`: plain callables
   `running_cost(x, u, sigma) -> ()` and `terminal_cost(x) -> ()`, as pytorch_mppi users write them;
 - a subclass that overrides `running_cost`, `terminal_cost`, `reached`, `failed`, `default_params` (and
-  `without_uncertainty` for Algorithm 2), as `train.experiments.tasks.ReachTask` does for the two-link arm.
+  `without_uncertainty` for Algorithm 2), as `ReachTask` (an end-effector point to a target, `train.experiments.tasks.two_link_task`'s
+  task for the two-link arm) does.
 """
 
 from __future__ import annotations
@@ -343,3 +344,78 @@ class ExploreTask(Task):
 
     def with_goal(self, params, goal):
         return self.base.with_goal(params, goal)
+
+
+class ReachParams(NamedTuple):
+    """Traced parameters of `ReachTask`. goal: (dx,) goal state (its end-effector point is the target);
+    gamma: () uncertainty weight; w_tip: () weight on the squared end-effector distance (1/m²);
+    w_vel: () weight on the squared velocities; r: (du,) diagonal action weights."""
+
+    goal: Array
+    gamma: Array
+    w_tip: Array
+    w_vel: Array
+    r: Array
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ReachTask(Task):
+    """Bring an end-effector point to a target without entering a hazard.
+
+    running(x, u, σ) = γ·σ + w_tip·‖tip(x) − tip(goal)‖² + w_vel·‖x[velocity_dims]‖² + uᵀRu,
+    terminal(x)      = w_terminal · (w_tip·‖tip(x) − tip(goal)‖² + w_vel·‖x[velocity_dims]‖²),
+    success when ‖tip(x) − tip(goal)‖ ≤ reach_tol (m), failure when hazard(x).
+
+    Args (beyond `Task`'s): tip: x (..., dx) -> (..., 2) the end-effector point (m); velocity_dims: state
+    entries that are velocities; gamma, w_tip, w_vel, r: defaults of `ReachParams`; w_terminal: static
+    multiplier of the terminal cost; reach_tol: m; hazard: x (dx,) -> () bool or None.
+    """
+
+    tip: Callable | None = None
+    velocity_dims: tuple[int, ...] = ()
+    gamma: float = 0.0
+    w_tip: float = 1.0
+    w_vel: float = 0.0
+    r: tuple[float, ...] | None = None
+    w_terminal: float = 1.0
+    reach_tol: float = 0.05
+    hazard: Callable | None = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not callable(self.tip):
+            raise ValueError(f"tip must be a callable x -> (..., 2), got {self.tip!r}")
+        r = (0.0,) * self.action_dim if self.r is None else tuple(float(v) for v in self.r)
+        if len(r) != self.action_dim or any(v < 0 for v in r):
+            raise ValueError(f"r must be {self.action_dim} numbers >= 0, got {self.r}")
+        object.__setattr__(self, "r", r)
+        for name in ("gamma", "w_tip", "w_vel", "w_terminal"):
+            if not float(getattr(self, name)) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not float(self.reach_tol) > 0:
+            raise ValueError(f"reach_tol must be > 0, got {self.reach_tol}")
+
+    def default_params(self) -> ReachParams:
+        f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+        return ReachParams(goal=jnp.zeros((self.state_dim,), jnp.float32), gamma=f(self.gamma),
+                           w_tip=f(self.w_tip), w_vel=f(self.w_vel), r=f(self.r))
+
+    def _state_cost(self, x, p: ReachParams):
+        d = self.tip(x) - self.tip(p.goal.astype(x.dtype))
+        v = x[..., jnp.asarray(self.velocity_dims)] if self.velocity_dims else jnp.zeros((1,), x.dtype)
+        return p.w_tip * jnp.sum(d * d, -1) + p.w_vel * jnp.sum(v * v, -1)
+
+    def running_cost(self, x, u, sigma, p: ReachParams):
+        return p.gamma * sigma + self._state_cost(x, p) + jnp.sum(p.r * u * u, -1)
+
+    def terminal_cost(self, x, p: ReachParams):
+        return self.w_terminal * self._state_cost(x, p)
+
+    def reached(self, x, goal):
+        return jnp.linalg.norm(self.tip(x) - self.tip(goal), axis=-1) <= self.reach_tol
+
+    def failed(self, x):
+        return jnp.asarray(False) if self.hazard is None else jnp.asarray(self.hazard(x), bool)
+
+    def without_uncertainty(self, p: ReachParams) -> ReachParams:
+        return p._replace(gamma=jnp.zeros_like(p.gamma))

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple, Protocol
+from typing import Any, Callable, Mapping, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -678,3 +678,74 @@ def tracking_loss(metrics: TrialMetrics, stiffness_weight: float = 1e-5) -> Arra
     """A scalar to differentiate w.r.t. `StiffnessParams`: RMS tracking error (m, summed over axes)
     plus ``stiffness_weight`` × mean stiffness (N/m, summed over axes)."""
     return jnp.sum(metrics.rms_error) + stiffness_weight * jnp.sum(metrics.mean_stiffness)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Tuning the stiffness law: its objective over batched trials, a sweep adapter, a projection
+# (notebooks/03 descends it with `train.experiments.gradtools.descend`)
+# ---------------------------------------------------------------------------------------------------
+STIFFNESS_FIELDS = ("k_free", "k_max", "slope", "centre")
+
+
+class StiffnessAux(NamedTuple):
+    """What `stiffness_objective` returns beside the loss: metrics (`TrialMetrics`, leading axis B) and log
+    (`TrialLog` of every trial, leading axis B, or None without `record_every`)."""
+
+    metrics: Any
+    log: Any
+
+
+def stiffness_objective(task, config, steps: int, keys, offsets, stiffness_weight: float = 1e-5,
+                        record_every: int = 0, chunk: int = 128, remat: bool = False) -> Callable:
+    """The objective of the stiffness law: `objective(params) -> (loss (), StiffnessAux)`.
+
+    loss = mean over the B trials of `tracking_loss` (RMS tracking error summed over the axes,
+    m, + stiffness_weight × mean stiffness summed over the axes, N/m). task: an `ImpedanceTask`; config:
+    `ImpedanceConfig`; steps: control steps per trial; keys (B, 2) and offsets (B, 3) m: the trials'
+    sensor-noise keys and start offsets, fixed, so the loss is a deterministic function of params
+    (`StiffnessParams`). record_every: also log every n-th step (`TrialLog`; 0: no log). Pure:
+    `jax.value_and_grad(..., has_aux=True)` it, or vmap it over a params axis. remat: checkpoint each
+    control step (less memory for the gradient of long trials).
+    """
+    if not stiffness_weight >= 0:
+        raise ValueError(f"stiffness_weight must be >= 0, got {stiffness_weight}")
+    trial = make_trial(task, config, steps, record_every=record_every, remat=remat)
+    batched = batch_trials(trial, chunk=chunk)
+    keys, offsets = jnp.asarray(keys), jnp.asarray(offsets, jnp.float32)
+
+    def objective(params):
+        metrics, log, _ = batched(params, keys, offsets)
+        loss = jax.vmap(lambda m: tracking_loss(m, stiffness_weight))(metrics)
+        return jnp.mean(loss), StiffnessAux(metrics, log)
+
+    return objective
+
+
+def stiffness_sweep_fn(objective: Callable, base) -> Callable:
+    """Adapt `stiffness_objective` to `mppi.search.evaluate`: fn({name: ()}, key) -> {"loss",
+    "rms_error_mm", "mean_stiffness"}, each () — mean over trials and axes of the RMS tracking error (mm)
+    and of the mean stiffness (N/m). Fields not swept come from `base` (`StiffnessParams`)."""
+    def fn(values: Mapping[str, Any], key=None):
+        bad = set(values) - set(STIFFNESS_FIELDS)
+        if bad:
+            raise ValueError(f"unknown stiffness parameters {sorted(bad)}; sweepable: {STIFFNESS_FIELDS}")
+        params = base._replace(**dict(values))
+        loss, aux = objective(params)
+        m = aux.metrics
+        return {"loss": loss, "rms_error_mm": 1000.0 * jnp.mean(m.rms_error),
+                "mean_stiffness": jnp.mean(m.mean_stiffness)}
+
+    return fn
+
+
+def project_stiffness(params, k_bounds: tuple[float, float] = (100.0, 1000.0), min_slope: float = 1e-3):
+    """The nearest valid `StiffnessParams`: K_free in k_bounds, K_max in [K_free, hi], slope ≥ min_slope (1/N),
+    centre ≥ 0 (N)."""
+    lo, hi = (float(v) for v in k_bounds)
+    k_free = jnp.clip(params.k_free, lo, hi)
+    return params._replace(
+        k_free=k_free,
+        k_max=jnp.clip(params.k_max, k_free, hi),
+        slope=jnp.maximum(params.slope, min_slope),
+        centre=jnp.maximum(params.centre, 0.0),
+    )

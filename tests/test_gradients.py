@@ -19,6 +19,10 @@ import pytest
 from dynamics.emdn import EMDN
 from mppi.mppi import MPPI, MPPIConfig
 from mppi.task import QuadraticTask
+from mppi.refine import projected_descent, refine_plan
+from sims import impedance as imp
+from sims.impedance import StiffnessParams
+from sims.tasks.springs import SpringConfig, SpringTask
 from train.experiments import gradtools as gt
 
 RTOL = 1e-2
@@ -91,7 +95,7 @@ def test_rollout_cost_gradient_wrt_controls_matches_central_differences(rollout_
 
 
 def test_refine_plan_lowers_the_rollout_cost_and_keeps_the_bounds(planner):
-    refine = jax.jit(lambda u: gt.refine_plan(planner, X0, u, GOAL, jax.random.key(0), steps=30,
+    refine = jax.jit(lambda u: refine_plan(planner, X0, u, GOAL, jax.random.key(0), steps=30,
                                               learning_rate=0.05))
     out = refine(U0)
     cost = planner.default_cost(GOAL)
@@ -177,8 +181,6 @@ def impedance_check():
     steps = 0.4 s of a 0.3 s spring pull, + 1e-5 × mean stiffness) as a function of the stiffness law's
     parameters, at the thesis's law; one compiled value-and-gradient serves gradient and FDs. It is the
     notebook's program, built the same way, so the suite compiles it once (the run's XLA cache, conftest.py)."""
-    from sims import impedance as imp
-    from sims.tasks.springs import SpringConfig, SpringTask
 
     task = SpringTask(SpringConfig(kind="linear", pull_time=0.3))
     cfg = imp.ImpedanceConfig(k_bounds=(50.0, 2000.0), sensor_noise=0.5, igmm=imp.default_igmm_config(capacity=4))
@@ -186,7 +188,7 @@ def impedance_check():
     k_noise, k_off = jax.random.split(jax.random.PRNGKey(0))
     keys = jax.random.split(k_noise, 2)
     offsets = 0.005 * jax.random.normal(k_off, (2, 3))
-    objective = gt.stiffness_objective(task, cfg, 200, keys, offsets, stiffness_weight=1e-5, record_every=2)
+    objective = imp.stiffness_objective(task, cfg, 200, keys, offsets, stiffness_weight=1e-5, record_every=2)
     value_and_grad = jax.jit(jax.value_and_grad(objective, has_aux=True))
     (value, aux), grads = value_and_grad(params)
     return value, aux.metrics, grads, gt.fd_check(value_and_grad, grads, params, FD_STEPS)
@@ -232,7 +234,7 @@ def test_central_difference_of_a_smooth_function_has_second_order_error():
 
 def test_projected_descent_reaches_the_clipped_minimiser_of_a_quadratic():
     c = jnp.array([0.3, 1.4, -0.2])
-    out = jax.jit(lambda x: gt.projected_descent(lambda y: jnp.sum((y - c) ** 2), x, 300, 0.05,
+    out = jax.jit(lambda x: projected_descent(lambda y: jnp.sum((y - c) ** 2), x, 300, 0.05,
                                                           lambda y: jnp.clip(y, 0.0, 1.0)))(jnp.zeros(3) + 0.5)
     np.testing.assert_allclose(np.asarray(out.controls), [0.3, 1.0, 0.0], atol=1e-3)
     assert float(out.cost) == pytest.approx(0.4**2 + 0.2**2, abs=1e-3)
@@ -253,11 +255,10 @@ def test_descend_follows_the_gradient_to_the_projected_minimum():
 
 
 def test_project_stiffness_restores_the_law_constraints():
-    from sims.impedance import StiffnessParams
 
     p = StiffnessParams(jnp.float32(1200.0), jnp.float32(300.0), jnp.float32(-1.0), jnp.float32(-0.5))
-    q = gt.project_stiffness(p, (100.0, 1000.0))
+    q = imp.project_stiffness(p, (100.0, 1000.0))
     assert float(q.k_free) == 1000.0 and float(q.k_max) == 1000.0
     assert float(q.slope) > 0 and float(q.centre) == 0.0
-    q = gt.project_stiffness(p._replace(k_free=jnp.float32(50.0)), (100.0, 1000.0))
+    q = imp.project_stiffness(p._replace(k_free=jnp.float32(50.0)), (100.0, 1000.0))
     assert float(q.k_free) == 100.0 and float(q.k_max) == 300.0

@@ -182,7 +182,7 @@ def spring_task():
 
 
 # The trial's gradient w.r.t. the stiffness law (finite, non-zero, equal to central differences) is checked
-# in tests/test_gradients.py (`impedance_check`: make_trial + tracking_loss through gradtools.stiffness_objective).
+# in tests/test_gradients.py (`impedance_check`: make_trial + tracking_loss through sims.impedance.stiffness_objective).
 
 
 def test_batched_trials_equal_single_trials_in_chunks_or_one_by_one(free_task):

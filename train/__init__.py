@@ -31,7 +31,6 @@ _LAZY = {
     "planner_config": "train.experiments.tasks",
     "push_preset": "train.experiments.tasks",
     "two_link_task": "train.experiments.tasks",
-    "ReachTask": "train.experiments.tasks",
     "load_dataset": "train.io.data",
     "save_dataset": "train.io.data",
     "write_json": "train.io.data",
@@ -48,7 +47,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time __getattr__ loads t
     from train.fitting.gp import fit_dynamics
     from train.viz.report import lesion_contrast, uncertainty_map
     from train.stats import wilson_interval
-    from train.experiments.tasks import ReachTask, planner_config, push_preset, push_task, two_link_task
+    from train.experiments.tasks import planner_config, push_preset, push_task, two_link_task
 
 
 def __getattr__(name: str):

@@ -1,12 +1,10 @@
-"""Gradients through fmplan: refine a plan, differentiate a closed loop, tune a stiffness law, check by FD.
+"""Gradients through fmplan: differentiate a closed loop, tune a stiffness law, check by FD.
 
 fmplan's forward models, planners and simulated trials are pure JAX, so an E-MDN rollout cost, a whole
 closed-loop push episode and a batch of MJX impedance trials are differentiable functions of their inputs
-and parameters. The pieces here are what notebooks/02 and 03 and tests/test_gradients.py use:
+and parameters. The pieces here are what notebooks/02 and 03 and tests/test_gradients.py use (the gradient
+refinement of a plan is `mppi.refine`'s):
 
-- `refine_plan`: projected gradient descent (optax Adam, kept within the action bounds) on one control
-  sequence's rollout cost (`mppi.mppi.MPPI.trajectory_cost_pure`, eq. 3.6) — one `lax.scan`, e.g. to polish
-  the plan MPPI returns.
 - `closed_loop` / `mean_distances` / `mean_final_distance`: N decisions of an MPPI planner against a pure `step_fn` (the
   "reality"; `mean_step(model)` plays it with a model's mean), a fixed number of pushes and no early stop
   (an episode that ends when the goal is reached is a discontinuous function of the parameters).
@@ -16,13 +14,9 @@ and parameters. The pieces here are what notebooks/02 and 03 and tests/test_grad
   the sampled costs the weights are nearly an argmax, so the outcome is rough and its exact pointwise
   gradient large and erratic (measured in notebooks/02). Use δ = 0, clipped actions and λ of the order
   of the costs' spread where the gradient is to mean a sensitivity.
-- `stiffness_objective`: `StiffnessParams` -> (mean over batched MJX trials of
-  `sims.impedance.tracking_loss` (RMS tracking error + weight × mean stiffness), metrics and logs);
-  `stiffness_sweep_fn` adapts it to `mppi.search.evaluate` (a grid of the same parameters in one
-  vmapped call).
 - `descend`: projected Adam with per-parameter step sizes over a NamedTuple of parameters, one call of a
-  given (compiled) value-and-gradient function per step; `project_stiffness` keeps a `StiffnessParams`
-  valid (K_free ≤ K_max inside the bounds, slope > 0, centre ≥ 0). The optimiser loop runs in Python —
+  given (compiled) value-and-gradient function per step, e.g. on `sims.impedance.stiffness_objective` (the
+  stiffness law's loss over batched MJX trials) kept valid by `sims.impedance.project_stiffness`. The optimiser loop runs in Python —
   each step is one compiled batched call — so that the same compiled gradient also serves the
   finite-difference check (compiling the gradient of a spring trial takes ~30-40 s of CPU on the
   2-core machine; a second compile would double that).
@@ -36,7 +30,7 @@ from typing import Any, Callable, Mapping, NamedTuple
 
 import numpy as np
 
-from dynamics.checks import check_int_at_least, check_real
+from dynamics.checks import check_int_at_least
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -107,76 +101,6 @@ def _scalar(v) -> float:
     if a.shape != ():
         raise ValueError(f"fn must return a scalar, got shape {a.shape}")
     return float(a)
-
-
-# ---------------------------------------------------------------------------------------------------
-# Plans: gradient refinement of a control sequence
-# ---------------------------------------------------------------------------------------------------
-class Refined(NamedTuple):
-    """controls: (T, du) the lowest-cost iterate; cost: () its cost; history: (steps + 1,) the cost of every
-    iterate (index 0: the start, so history[0] is the cost of the sequence that was refined)."""
-
-    controls: Any
-    cost: Any
-    history: Any
-
-
-def projected_descent(cost_fn: Callable, x0, steps: int, learning_rate: float,
-                      project: Callable | None = None) -> Refined:
-    """Adam (optax) on cost_fn(x) -> (), each iterate mapped back by `project` (e.g. a clip to bounds).
-    Pure; one lax.scan. x0: array of any shape. Returns the best iterate seen (`Refined`)."""
-    import jax
-    import jax.numpy as jnp
-    import optax
-
-    _check_steps(steps, learning_rate)
-    project = (lambda x: x) if project is None else project
-    opt = optax.adam(learning_rate)
-    value_and_grad = jax.value_and_grad(cost_fn)
-    x0 = project(jnp.asarray(x0, jnp.float32))
-
-    def body(carry, _):
-        x, state, best_x, best_c = carry
-        c, g = value_and_grad(x)
-        better = c < best_c
-        best_x = jnp.where(better, x, best_x)
-        best_c = jnp.where(better, c, best_c)
-        updates, state = opt.update(g, state, x)
-        x = project(optax.apply_updates(x, updates))
-        return (x, state, best_x, best_c), c
-
-    carry0 = (x0, opt.init(x0), x0, jnp.asarray(jnp.inf, jnp.float32))
-    (x, _, best_x, best_c), costs = jax.lax.scan(body, carry0, None, length=steps)
-    c_last = cost_fn(x)
-    best_x = jnp.where(c_last < best_c, x, best_x)
-    best_c = jnp.minimum(c_last, best_c)
-    return Refined(best_x, best_c, jnp.concatenate([costs, c_last[None]]))
-
-
-def refine_plan(planner, x0, controls, goal, key, cost=None, steps: int = 50, learning_rate: float = 0.02) -> Refined:
-    """Refine a control sequence by projected Adam on its rollout cost under `planner`'s model and task.
-
-    planner: `mppi.MPPI`; x0: (dx,) start; controls: (T, du) e.g. `MPPIInfo.controls`; goal: (dx,); key: the
-    rollout key (fixed, so a sampled cost is a deterministic function of the controls); cost: the task's
-    cost parameters (default the task's). The iterates stay within the task's action bounds: clipped, or
-    wrapped round for periodic actions (as MPPI itself does). Pure and jittable (steps and learning_rate
-    are Python numbers). Returns `Refined` (history[0] = the cost of `controls`).
-    """
-    import jax.numpy as jnp
-
-    task = planner.task
-    if task.periodic_actions:
-        project = planner.wrap
-    else:
-        lo = -jnp.inf if task.u_min is None else jnp.asarray(task.u_min, jnp.float32)
-        hi = jnp.inf if task.u_max is None else jnp.asarray(task.u_max, jnp.float32)
-        project = lambda u: jnp.clip(u, lo, hi)  # noqa: E731
-    cost = planner.default_cost(goal) if cost is None else task.with_goal(cost, jnp.asarray(goal, jnp.float32))
-
-    def objective(u):
-        return planner.trajectory_cost_pure(x0, u, cost, key)
-
-    return projected_descent(objective, controls, steps, learning_rate, project)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -252,84 +176,8 @@ def mean_final_distance(planner, step_fn: Callable, starts, goals, keys, params,
 
 
 # ---------------------------------------------------------------------------------------------------
-# Stiffness law: objective over batched MJX trials, projected Adam, sweep adapter
+# Projected Adam (the stiffness law's objective and projection are `sims.impedance`'s)
 # ---------------------------------------------------------------------------------------------------
-STIFFNESS_FIELDS = ("k_free", "k_max", "slope", "centre")
-
-
-class StiffnessAux(NamedTuple):
-    """What `stiffness_objective` returns beside the loss: metrics (`TrialMetrics`, leading axis B) and log
-    (`TrialLog` of every trial, leading axis B, or None without `record_every`)."""
-
-    metrics: Any
-    log: Any
-
-
-def stiffness_objective(task, config, steps: int, keys, offsets, stiffness_weight: float = 1e-5,
-                        record_every: int = 0, chunk: int = 128, remat: bool = False) -> Callable:
-    """The objective of the stiffness law: `objective(params) -> (loss (), StiffnessAux)`.
-
-    loss = mean over the B trials of `sims.impedance.tracking_loss` (RMS tracking error summed over the axes,
-    m, + stiffness_weight × mean stiffness summed over the axes, N/m). task: an `ImpedanceTask`; config:
-    `ImpedanceConfig`; steps: control steps per trial; keys (B, 2) and offsets (B, 3) m: the trials'
-    sensor-noise keys and start offsets, fixed, so the loss is a deterministic function of params
-    (`StiffnessParams`). record_every: also log every n-th step (`TrialLog`; 0: no log). Pure:
-    `jax.value_and_grad(..., has_aux=True)` it, or vmap it over a params axis. remat: checkpoint each
-    control step (less memory for the gradient of long trials).
-    """
-    import jax
-    import jax.numpy as jnp
-
-    from sims import impedance as imp
-
-    if not stiffness_weight >= 0:
-        raise ValueError(f"stiffness_weight must be >= 0, got {stiffness_weight}")
-    trial = imp.make_trial(task, config, steps, record_every=record_every, remat=remat)
-    batched = imp.batch_trials(trial, chunk=chunk)
-    keys, offsets = jnp.asarray(keys), jnp.asarray(offsets, jnp.float32)
-
-    def objective(params):
-        metrics, log, _ = batched(params, keys, offsets)
-        loss = jax.vmap(lambda m: imp.tracking_loss(m, stiffness_weight))(metrics)
-        return jnp.mean(loss), StiffnessAux(metrics, log)
-
-    return objective
-
-
-def stiffness_sweep_fn(objective: Callable, base) -> Callable:
-    """Adapt `stiffness_objective` to `mppi.search.evaluate`: fn({name: ()}, key) -> {"loss",
-    "rms_error_mm", "mean_stiffness"}, each () — mean over trials and axes of the RMS tracking error (mm)
-    and of the mean stiffness (N/m). Fields not swept come from `base` (`StiffnessParams`)."""
-    import jax.numpy as jnp
-
-    def fn(values: Mapping[str, Any], key=None):
-        bad = set(values) - set(STIFFNESS_FIELDS)
-        if bad:
-            raise ValueError(f"unknown stiffness parameters {sorted(bad)}; sweepable: {STIFFNESS_FIELDS}")
-        params = base._replace(**dict(values))
-        loss, aux = objective(params)
-        m = aux.metrics
-        return {"loss": loss, "rms_error_mm": 1000.0 * jnp.mean(m.rms_error),
-                "mean_stiffness": jnp.mean(m.mean_stiffness)}
-
-    return fn
-
-
-def project_stiffness(params, k_bounds: tuple[float, float] = (100.0, 1000.0), min_slope: float = 1e-3):
-    """The nearest valid `StiffnessParams`: K_free in k_bounds, K_max in [K_free, hi], slope ≥ min_slope (1/N),
-    centre ≥ 0 (N)."""
-    import jax.numpy as jnp
-
-    lo, hi = (float(v) for v in k_bounds)
-    k_free = jnp.clip(params.k_free, lo, hi)
-    return params._replace(
-        k_free=k_free,
-        k_max=jnp.clip(params.k_max, k_free, hi),
-        slope=jnp.maximum(params.slope, min_slope),
-        centre=jnp.maximum(params.centre, 0.0),
-    )
-
-
 class Descent(NamedTuple):
     """params: the lowest-loss iterate; loss: its loss (float); losses: (steps + 1,) loss of every iterate
     (index 0: the start); trajectory: list of the iterates (steps + 1 NamedTuples of numpy values)."""
@@ -347,7 +195,7 @@ def descend(value_and_grad: Callable, params0, steps: int, step_sizes, project: 
     value_and_grad: params -> (loss (), grads like params) — typically `jax.jit(jax.value_and_grad(...))`,
     compiled once and shared with finite-difference checks; with `has_aux` ((loss, aux), grads) works too. step_sizes: a pytree like params (per-parameter
     step, in the parameter's units: Adam's direction is ~±1 per coordinate, so a step size is roughly how
-    far that parameter moves per iteration). project: params -> params (e.g. `project_stiffness`).
+    far that parameter moves per iteration). project: params -> params (e.g. `sims.impedance.project_stiffness`).
     Each step is one call of value_and_grad; the step itself is a jitted optax update.
     """
     import jax
@@ -379,6 +227,3 @@ def descend(value_and_grad: Callable, params0, steps: int, step_sizes, project: 
     return Descent(trajectory[best], losses[best], np.asarray(losses), trajectory)
 
 
-def _check_steps(steps, learning_rate) -> None:
-    check_int_at_least("steps", steps, 1, numpy=False)
-    check_real("learning_rate", learning_rate, 0.0, low_open=True)
