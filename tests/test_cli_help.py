@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib
+import os
 import re
 
 import numpy as np
@@ -214,3 +215,23 @@ def test_sweep_plans_with_a_given_checkpoint_and_fits_nothing(tmp_path, capsys, 
     meta = json.loads((tmp_path / "sw" / "sweep.json").read_text())
     text = json.dumps(meta)
     assert "m.ckpt" in text and len(meta["rows"]) == 2
+
+
+def test_commands_ask_xla_for_deterministic_gpu_ops_and_keep_a_users_choice(tmp_path, monkeypatch):
+    from train.cli import DETERMINISTIC_GPU, deterministic_gpu
+
+    env = {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    deterministic_gpu(env)
+    assert env["XLA_FLAGS"] == f"--xla_force_host_platform_device_count=2 {DETERMINISTIC_GPU}"
+    deterministic_gpu(env)  # once only
+    assert env["XLA_FLAGS"].count("xla_gpu_deterministic_ops") == 1
+    mine = {"XLA_FLAGS": "--xla_gpu_deterministic_ops=false"}
+    deterministic_gpu(mine)
+    assert mine == {"XLA_FLAGS": "--xla_gpu_deterministic_ops=false"}
+    # a command sets it before its work (here: `view` refusing a missing file), `bench` leaves XLA's defaults
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    assert main(["view", str(tmp_path / "missing.episode.npz")]) == 2
+    assert DETERMINISTIC_GPU in os.environ["XLA_FLAGS"]
+    monkeypatch.delenv("XLA_FLAGS")
+    assert main(["bench", "--list"]) == 0
+    assert "XLA_FLAGS" not in os.environ

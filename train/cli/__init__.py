@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 
 # name -> module under train.cli.commands. Each module defines HELP, add_arguments(parser), run(args) -> int.
@@ -79,6 +80,21 @@ def _show_defaults(parser: argparse.ArgumentParser) -> None:
         action.help = f"{action.help} (default: {shown})"
 
 
+DETERMINISTIC_GPU = "--xla_gpu_deterministic_ops=true"
+"""The XLA flag that the commands (all but `bench`) add to XLA_FLAGS: GPU reductions and scatters in a fixed order,
+so that one seed gives one result on a GPU too. Without it, a learning loop's first fit and test gave 66-77 %
+success for the same seed on an H100; with it, two runs on an H200 were identical, at no measurable cost (90 s and
+93 s; benchmarks/RESULTS.md). A user's own `--xla_gpu_deterministic_ops=...` in XLA_FLAGS is kept."""
+
+
+def deterministic_gpu(environ=os.environ) -> None:
+    """Add `DETERMINISTIC_GPU` to environ's XLA_FLAGS unless they name the option already. XLA reads the flags when
+    its first backend starts, so this runs before any JAX computation (it changes nothing on a CPU)."""
+    flags = environ.get("XLA_FLAGS", "")
+    if "xla_gpu_deterministic_ops" not in flags:
+        environ["XLA_FLAGS"] = f"{flags} {DETERMINISTIC_GPU}".strip()
+
+
 def main(argv: list[str] | None = None) -> int:
     from train import logs
     from train.io import provenance
@@ -91,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    if args.command != "bench":  # the benchmarks time XLA's defaults, as a user's own script gets them
+        deterministic_gpu()
     try:
         if getattr(args, "_config_schema", None) is not None:
             from train.cli.config import resolve_args
