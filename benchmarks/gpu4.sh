@@ -16,6 +16,8 @@
 #   bash benchmarks/gpu4.sh physunroll the push world at batch 8192 with its 100-step scan unrolled 1 / 2 / 5 / 10 / 20:
 #                                   kernels per simulated step and steps/s against native MuJoCo (goal 2's 50x).
 #   bash benchmarks/gpu4.sh h3      `fmplan push --experiment h3 --reality contact` (all four arms) on one machine.
+#   bash benchmarks/gpu4.sh trace   the kernels of a decision (K = 1024, T = 20, 5 iterations) from a jax.profiler
+#                                   trace: E-MDN and mlp at unroll 1 / 4, the fused mlp horizon at block 16.
 # Run from the repo root on the device machine with .whl/ carried (../shared/tools/device-wheels.sh).
 # Writes JSON and logs under $OUT.
 set -u
@@ -41,6 +43,10 @@ fused() {
     | tee "$OUT/mppi_fused.log" | tail -24
 }
 case "${1:-speed}" in
+trace)
+  timeout 240 python3 benchmarks/_kernel_trace.py --model emdn mlp --unroll 1 4 --fused 16 --top 12 \
+    --out "$OUT/kernel_trace.json" 2>&1 | grep -v -i warp | tee "$OUT/kernel_trace.log" | tail -75
+  ;;
 problems) problems ;;
 torch) torchpeer ;;
 more) problems; torchpeer; fused ;;
