@@ -154,6 +154,46 @@ def test_a_resample_keeps_the_random_transitions_share_where_asked():
     assert np.all(only_initial < 10)
 
 
+def test_a_validated_refit_holds_out_distinct_rows_in_fixed_shapes():
+    """`refit_data` with refit_validation: round(0.2 · sample) distinct rows held out, the training rows resampled
+    from the others only (no row on both sides), the same shapes for every data size; without it, the resample."""
+    from dynamics.data import Dataset
+    from train.experiments.learn import LearnConfig, refit_data, resample
+
+    cfg = LearnConfig(sample=50, initial=20, refit_validation=0.2)
+    for n in (30, 300):
+        rows = np.arange(n, dtype=np.float32)[:, None]
+        train, val = refit_data(Dataset(rows, rows, rows), cfg, jax.random.key(n), initial=20)
+        assert train.x.shape == (40, 1) and val.x.shape == (10, 1)
+        assert len(np.unique(val.x)) == 10 and not set(train.x[:, 0]) & set(val.x[:, 0])
+    plain, none = refit_data(Dataset(rows, rows, rows), cfg.replace(refit_validation=0.0), jax.random.key(1), 20)
+    assert none is None
+    np.testing.assert_array_equal(plain.x, resample(Dataset(rows, rows, rows), 50, jax.random.key(1), 20).x)
+    with pytest.raises(ValueError, match="fewer than the 20 initial"):
+        LearnConfig(sample=200, initial=20, refit_validation=0.2)
+
+
+def test_fit_stops_on_a_given_validation_set_and_keeps_the_best_members():
+    """`fit(validation=)`: the held-out set scores every epoch, training uses all of `dataset`, and each member
+    stops `patience` epochs after its best validation NLL, whose epoch it keeps."""
+    from dynamics.emdn import EMDN
+    from train.fitting.emdn import FitConfig, fit
+
+    model = EMDN(2, 1, members=2, hidden=(16, 16))
+    train, val = _toy(60, jax.random.key(0)), _toy(200, jax.random.key(1))
+    cfg = FitConfig(max_epochs=400, patience=20, val_fraction=0.0, progress=False, learning_rate=1e-2)
+    params, hist = fit(model, train, jax.random.key(2), cfg, validation=val)
+    assert hist["n_train"] == 60 and hist["n_val"] == 200
+    assert hist["epochs"] < 400  # stopped: 60 rows overfit, the held-out NLL turns
+    val_nll = np.asarray(hist["val_nll_members"])  # (epochs, members)
+    kept = val_nll[hist["best_epoch"], np.arange(2)]  # improvements count from min_delta (1e-3 nats) on
+    np.testing.assert_allclose(kept, val_nll.min(axis=0), atol=0.02)
+    assert np.all(kept < val_nll[-1])  # the kept epoch is better than the last
+    assert np.all(np.asarray(hist["best_epoch"]) <= hist["epochs"] - 1 - cfg.patience)
+    with pytest.raises(ValueError, match="dataset.x must have shape"):
+        fit(model, train, jax.random.key(2), cfg, validation=type(val)(val.x[:, 0], val.u, val.x_next))
+
+
 def test_the_step_into_the_hazard_is_left_out_of_the_data_unless_kept():
     """`transitions`: every applied step of an episode; with drop_hazard, less a failed episode's last (its step
     into the hazard)."""

@@ -57,7 +57,10 @@ class LearnConfig:
     episode's last step, the step into the hazard, out of the data (`transitions`). first_epochs: epochs of
     the first (cold) fit. refit_epochs: epochs of each warm-started refit. refit_learning_rate: Adam's step size in
     a refit (None: the system's fit setting, as the first fit; at the push fit's 1e-2 the test success swung
-    from 90 % to 8 % between rounds, at 1e-3 it climbed: benchmarks/RESULTS.md). explore_factor: the explore arm's
+    from 90 % to 8 % between rounds, at 1e-3 it climbed: benchmarks/RESULTS.md). refit_validation: the share of a
+    refit's `sample` rows held out of its training (distinct rows of the data; `refit_data`) for early stopping,
+    each member keeping its best-validation parameters (0: none, all refit_epochs). refit_patience: epochs
+    without a better validation NLL after which a member stops. explore_factor: the explore arm's
     σ bonus outside the margin, in units of γ (`mppi.task.ExploreTask`: σ weight (1 − factor)·γ there).
     rescale_gamma: each round, γ = γ₀σ̄₀ / σ̄ with σ̄ the current model's mean σ inside the lesion (the first
     model's γ₀σ̄₀ kept as the cost of a step there, as `TwoLinkSetup.sigma_cost` sets γ once); False: γ₀ in
@@ -79,6 +82,8 @@ class LearnConfig:
     first_epochs: int = 300
     refit_epochs: int = 100
     refit_learning_rate: float | None = 1e-3
+    refit_validation: float = 0.0
+    refit_patience: int = 10
     explore_factor: float = 3.0
     rescale_gamma: bool = True
     explore_rounds: int | None = None
@@ -94,12 +99,17 @@ class LearnConfig:
             raise ValueError(f"arms must be distinct names of {ARMS}, got {self.arms!r}")
         set_("arms", arms)
         for name, low in (("rounds", 1), ("episodes", 1), ("test_episodes", 1), ("initial", 2), ("sample", 2),
-                          ("first_epochs", 1), ("refit_epochs", 1)):
+                          ("first_epochs", 1), ("refit_epochs", 1), ("refit_patience", 1)):
             set_(name, check_int(name, getattr(self, name), low))
         set_("explore_factor", check_real("explore_factor", self.explore_factor, 0.0))
         if self.refit_learning_rate is not None:
             set_("refit_learning_rate", check_real("refit_learning_rate", self.refit_learning_rate, 0.0, low_open=True))
         set_("margin", check_real("margin", self.margin, 0.0))
+        set_("refit_validation", check_real("refit_validation", self.refit_validation, 0.0, 1.0, high_open=True))
+        n_val = round(self.refit_validation * self.sample)
+        if n_val and not (n_val < self.initial and n_val < self.sample):
+            raise ValueError(f"refit_validation holds out {n_val} rows of each refit's {self.sample}; it must leave "
+                             f"rows to train on and be fewer than the {self.initial} initial transitions")
         if self.initial_share is not None:
             set_("initial_share", check_real("initial_share", self.initial_share, 0.0, 1.0))
         if self.explore_rounds is not None:
@@ -141,14 +151,17 @@ class LoopSystem(NamedTuple):
 
 
 # ----------------------------------------------------------------------------------------------- systems
-def _fit(model, data, key, config, epochs: int, init=None, learning_rate: float | None = None):
-    """`train.fitting.emdn.fit` for `epochs` epochs without validation (a fixed cost a round), warm-started from init,
-    at `learning_rate` (None: config's)."""
+def _fit(model, data, key, config, epochs: int, init=None, learning_rate: float | None = None, validation=None,
+         patience: int | None = None):
+    """`train.fitting.emdn.fit` for `epochs` epochs, warm-started from init, at `learning_rate` (None: config's).
+    Without `validation`, all the epochs (a fixed cost a round); with it (a held-out `Dataset`), each member stops
+    after `patience` epochs without a better validation NLL and keeps its best-validation parameters."""
     from train.fitting.emdn import fit
 
-    cfg = dataclasses.replace(config, max_epochs=epochs, patience=epochs, val_fraction=0.0, progress=False,
+    cfg = dataclasses.replace(config, max_epochs=epochs, patience=epochs if patience is None else patience,
+                              val_fraction=0.0, progress=False,
                               learning_rate=config.learning_rate if learning_rate is None else learning_rate)
-    return fit(model, data, key, cfg, init=init)
+    return fit(model, data, key, cfg, init=init, validation=validation)
 
 
 def two_link_system(cfg: LearnConfig, key) -> LoopSystem:
@@ -303,24 +316,43 @@ def _added_sigma(sigma_fn, params, ep) -> float:
     return float(sig[applied.ravel()].mean())
 
 
-def resample(data, n: int, key, initial: int | None = None, share: float | None = None):
-    """n rows of `data` drawn with replacement (a `Dataset`): the refit's fixed-size sample. Uniformly over all
-    rows, or, with `share`, round(share · n) of them from the first `initial` rows (the random transitions) and
-    the rest from the later ones (all from the first while there are no later ones)."""
+def resample(data, n: int, key, initial: int | None = None, share: float | None = None, rows=None):
+    """n rows of `data` drawn with replacement (a `Dataset`): the refit's fixed-size sample. Drawn from the row
+    indices `rows` (default: all), uniformly, or, with `share`, round(share · n) of them from those among the first
+    `initial` rows (the random transitions) and the rest from the later ones (all uniformly while either part is
+    empty)."""
     import jax
 
     from dynamics.data import Dataset
 
-    total = data.x.shape[0]
-    if share is None or initial is None or initial >= total:
-        idx = jax.random.randint(key, (n,), 0, total)
+    rows = np.arange(data.x.shape[0]) if rows is None else np.asarray(rows)
+    first, later = (rows, rows[:0]) if initial is None else (rows[rows < initial], rows[rows >= initial])
+    if share is None or first.size == 0 or later.size == 0:
+        idx = rows[np.asarray(jax.random.randint(key, (n,), 0, rows.size))]
     else:
         k_a, k_b = jax.random.split(key)
         m = int(round(share * n))
-        idx = np.concatenate([np.asarray(jax.random.randint(k_a, (m,), 0, initial)),
-                              np.asarray(jax.random.randint(k_b, (n - m,), initial, total))])
-    idx = np.asarray(idx)
+        idx = np.concatenate([first[np.asarray(jax.random.randint(k_a, (m,), 0, first.size))],
+                              later[np.asarray(jax.random.randint(k_b, (n - m,), 0, later.size))]])
     return Dataset(*(np.asarray(a)[idx] for a in data))
+
+
+def refit_data(data, cfg: "LearnConfig", key, initial: int):
+    """The rows of a refit: (training `Dataset` of cfg.sample rows, validation `Dataset` or None). With
+    cfg.refit_validation, round(refit_validation · sample) distinct rows of `data` are held out and the
+    training rows (sample less those) are resampled from the others, so that no row is on both sides and the
+    shapes stay fixed as the data grow (no recompilation)."""
+    import jax
+
+    from dynamics.data import Dataset
+
+    n_val = int(round(cfg.refit_validation * cfg.sample))
+    if not n_val:
+        return resample(data, cfg.sample, key, initial, cfg.initial_share), None
+    k_val, k_train = jax.random.split(key)
+    perm = np.asarray(jax.random.permutation(k_val, data.x.shape[0]))
+    train = resample(data, cfg.sample - n_val, k_train, initial, cfg.initial_share, rows=perm[n_val:])
+    return train, Dataset(*(np.asarray(a)[perm[:n_val]] for a in data))
 
 
 # ----------------------------------------------------------------------------------------------- the loop
@@ -406,17 +438,17 @@ def run_loop(cfg: LearnConfig, key=None, on_round: Callable | None = None) -> di
             sigma = _added_sigma(sigma_fn, params, ep)
             data = Dataset(*(np.concatenate([np.asarray(a), b]) for a, b in zip(data, (x, u, xn))))
             t0 = time.perf_counter()
-            sample = resample(data, cfg.sample, jax.random.fold_in(k_round, 2), int(system.initial.x.shape[0]),
-                              cfg.initial_share)
+            sample, validation = refit_data(data, cfg, jax.random.fold_in(k_round, 2), int(system.initial.x.shape[0]))
             params, hist = _fit(system.model, sample, jax.random.fold_in(k_round, 3), system.fit_config,
-                                cfg.refit_epochs, init=params, learning_rate=cfg.refit_learning_rate)
+                                cfg.refit_epochs, init=params, learning_rate=cfg.refit_learning_rate,
+                                validation=validation, patience=cfg.refit_patience if validation else None)
             fit_s = time.perf_counter() - t0
             t0 = time.perf_counter()
             rows.append({"round": r, "transitions": int(data.x.shape[0]), "added": int(x.shape[0]),
                          "hazard_incidents": int(np.sum(np.asarray(ep.failed))), "learn_episodes": cfg.episodes,
                          "learn_success_rate": float(np.mean(np.asarray(ep.success))), "added_sigma": sigma,
                          "exploring": arm == "explore" and r <= cfg.exploring, **test(params, arm),
-                         "fit_nll": hist["train_nll"][-1], "act_s": act_s, "fit_s": fit_s,
+                         "fit_nll": hist["train_nll"][-1], "fit_epochs": hist["epochs"], "act_s": act_s, "fit_s": fit_s,
                          "test_s": time.perf_counter() - t0})
             if on_round:
                 on_round(arm, rows[-1])

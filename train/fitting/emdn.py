@@ -342,8 +342,12 @@ def _warm_params(fresh: dict, init) -> dict:
 
 
 def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig(),
-        init: dict | None = None) -> tuple[dict, dict]:
+        init: dict | None = None, validation=None) -> tuple[dict, dict]:
     """Train all members of `model` on `dataset` (x (n, dx), u (n, du), x_next (n, dx)).
+
+    validation: a held-out data set (x, u, x_next) of its own, for early stopping in place of config.val_fraction's
+    split of `dataset` (which then trains on all its rows): e.g. where `dataset` is a resample with repeated rows,
+    which a random split would put on both sides.
 
     init: a warm start, the params of an earlier fit of this model (`train.experiments.learn` refits after each round): its
     networks, normalisation and randomized prior are kept, and the prior is re-conditioned on the new data
@@ -362,14 +366,19 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig(),
     it runs.
     """
     x, u, x_next = check_dataset(dataset, model.state_dim, model.action_dim)
+    if validation is not None:
+        x_val, u_val, xn_val = check_dataset(validation, model.state_dim, model.action_dim)
     n = x.shape[0]
     distinct = len(np.unique(np.concatenate([x, u], axis=1), axis=0))
     if distinct < 2:
         raise ValueError(f"an E-MDN needs at least 2 distinct (x, u) rows to fit, got {n} row(s) with {distinct} "
                          "distinct: its normalisation and uncertainty would mean nothing")
-    n_val = int(round(config.val_fraction * n)) if config.val_fraction > 0 else 0
-    n_val = min(max(n_val, 1), n - 1) if config.val_fraction > 0 else 0
-    n_tr = n - n_val
+    if validation is not None:
+        n_val = x_val.shape[0]
+    else:
+        n_val = int(round(config.val_fraction * n)) if config.val_fraction > 0 else 0
+        n_val = min(max(n_val, 1), n - 1) if config.val_fraction > 0 else 0
+    n_tr = n if validation is not None else n - n_val
     if n_tr < 1:
         raise ValueError(f"dataset too small to split off validation: n = {n}")
     k_split, k_init, k_boot, k_train, k_prior = jax.random.split(key, 5)
@@ -384,6 +393,8 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig(),
     prepare, prepare_warm, epochs, per_call = _compiled(model, dataclasses.replace(config, progress=False), steps,
                                                         batch, n_val > 0)
     splits = (x[tr], u[tr], x_next[tr], x[va], u[va], x_next[va])
+    if validation is not None:
+        splits = (*splits[:3], x_val, u_val, xn_val)
     what = f"the E-MDN ({M} members, hidden {model.hidden}) on {n} transitions"
     check_compiled_memory(f"preparing {what}", prepare, k_init, k_prior, *splits, hint=_SMALLER)
     params, (h_tr, y_tr, h_va, y_va, g_tr, g_va) = prepare(k_init, k_prior, *splits)
