@@ -21,7 +21,7 @@ import math
 
 import jax.numpy as jnp
 
-from mppi.mppi import MPPIParams, adapt_temperature, sample_weights
+from mppi.mppi import MPPI, MPPIParams, adapt_temperature, sample_weights
 from mppi.planner import PlannerState, SamplingConfig, SamplingPlanner, std_params
 
 
@@ -47,9 +47,7 @@ class KMPPI(SamplingPlanner):
 
     Config = KMPPIConfig
     Params = MPPIParams
-    LIMITS = {"temperature": (0.0, math.inf, True, True, "the temperature λ"),
-              "adapt": (0.0, 1.0, False, False, "the temperature adaptation δ"),
-              "noise_std": (0.0, math.inf, True, True, "the sampling std")}
+    LIMITS = MPPI.LIMITS  # MPPI's parameters (λ, δ, the noise std), on the knots
 
     def default_params(self) -> MPPIParams:
         c = self.config

@@ -164,15 +164,23 @@ def check_values(name: str, values, limit: Limit) -> None:
         raise ValueError(f"parameter {name} ({limit.what}) must be {limit.text()}{note}, got {bad[0]:g}")
 
 
-def check_ranges(ranges: Mapping[str, tuple[float, float]], known: Mapping[str, Limit]) -> dict[str, tuple[float, float]]:
-    """Refuse a search space {name: (low, high)}: each name known, finite, low < high, both ends within its
-    `Limit`. Returns it as floats."""
+def check_names(names, known, what: str = "") -> None:
+    """Refuse a parameter name that is not in `known`: ValueError "unknown parameter 'x'{what}; known: ...". """
+    for name in names:
+        if name not in known:
+            raise ValueError(f"unknown parameter {name!r}{what}; known: {', '.join(sorted(known))}")
+
+
+def check_ranges(ranges: Mapping[str, tuple[float, float]],
+                 known: Mapping[str, Limit] | None = None) -> dict[str, tuple[float, float]]:
+    """Refuse a search space {name: (low, high)}: finite, low < high, and with `known`, each name known and both
+    ends within its `Limit`. Returns it as floats."""
     if not ranges:
         raise ValueError("the search space needs at least one parameter")
+    if known is not None:
+        check_names(ranges, known)
     out = {}
     for name, bounds in ranges.items():
-        if name not in known:
-            raise ValueError(f"unknown parameter {name!r}; known: {', '.join(sorted(known))}")
         try:
             lo, hi = (float(b) for b in bounds)
         except (TypeError, ValueError):
@@ -180,7 +188,8 @@ def check_ranges(ranges: Mapping[str, tuple[float, float]], known: Mapping[str, 
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise ValueError(f"space[{name!r}] must be finite with low < high, got ({lo}, {hi})")
         try:
-            check_values(name, (lo, hi), known[name])
+            if known is not None:
+                check_values(name, (lo, hi), known[name])
         except ValueError as err:
             raise ValueError(f"space[{name!r}] = ({lo:g}, {hi:g}): {err}") from None
         out[name] = (lo, hi)
@@ -268,8 +277,11 @@ def evaluate(fn: Callable[[dict, Any], Mapping[str, Any]], table: Mapping[str, n
     sig = ("evaluate", tuple(sorted((k, v.shape) for k, v in args.items())), str(jax.eval_shape(lambda: key)),
            tuple(str(d) for d in devices), processes)
     t0 = time.perf_counter()
-    _log.info("sweep: compile %d of %d configurations in one call ...", per, P)
-    compiled = cached(fn, sig, lambda: jax.jit(jax.vmap(fn, in_axes=(0, None))).lower(args, key).compile())
+    def build():  # only where this fn, table shape and device set have not been compiled before
+        _log.info("sweep: compile %d of %d configurations in one call ...", per, P)
+        return jax.jit(jax.vmap(fn, in_axes=(0, None))).lower(args, key).compile()
+
+    compiled = cached(fn, sig, build)
     _check_memory(compiled, per)
     t1 = time.perf_counter()
     _log.info("sweep: run %d configurations on %d device(s) (process %d of %d) ...", per, n_dev, rank, processes)

@@ -22,7 +22,6 @@ beside the planner's defaults there, so the tuned figure is not the tuning figur
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from typing import Callable, Mapping
 
@@ -47,11 +46,8 @@ def episodes_objective(world_step: Callable, planner, starts, goals, key, max_st
     parameters, a value broadcast to the field's shape). Pure and vmappable over `values`."""
     check_planner(planner)
     known = search.planner_knobs(planner)
-    for name in names:
-        if name not in known:
-            raise ValueError(f"unknown parameter {name!r}: not a field of {type(planner.default_params()).__name__} "
-                             f"{planner.default_params()._fields} nor of the task's cost parameters; known: "
-                             f"{', '.join(sorted(known))}")
+    search.check_names(names, known, f" (not a field of {type(planner.default_params()).__name__} nor of the "
+                                     "task's cost parameters)")
     batch = make_episode_batch(world_step, planner, max_steps, **episode_kw)
     starts, goals = jnp.asarray(starts, jnp.float32), jnp.asarray(goals, jnp.float32)
     keys = jax.random.split(key, starts.shape[0])
@@ -102,7 +98,7 @@ def tune(objective: Callable, space: Mapping[str, tuple[float, float]], key, *, 
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     for name, v, lo in (("budget", budget, 1), ("grid", grid, 1), ("generations", generations, 1), ("population", population, 4)):
         check_int_at_least(name, v, lo, numpy=False)
-    space = search.check_ranges(space, {n: search.Limit(-math.inf) for n in space})
+    space = search.check_ranges(space)
     names = list(space)
     lo = np.asarray([space[n][0] for n in names], np.float32)
     hi = np.asarray([space[n][1] for n in names], np.float32)

@@ -399,18 +399,23 @@ def run_loop(cfg: LearnConfig, key=None, on_round: Callable | None = None) -> di
     sigma0 = sigma_inside(system.params0)
     sigma_cost = system.gamma * sigma0  # γ₀σ̄₀: what a step inside the lesion costs under the first model
 
-    def cost_of(params, arm):
-        """(the task's cost params for this arm's policy, γ): γ = 0 for pets; γ₀σ̄₀ / σ̄ with rescale_gamma."""
+    def cost_of(params, arm, sigma=None):
+        """(the task's cost params for this arm's policy, γ): γ = 0 for pets; γ₀σ̄₀ / σ̄ with rescale_gamma (σ̄:
+        `sigma`, or the model's σ̄ inside the lesion where None)."""
         p = task.default_params()
         if arm == "pets":
             return task.without_uncertainty(p), 0.0
-        gamma = sigma_cost / max(sigma_inside(params), 1e-12) if cfg.rescale_gamma else system.gamma
+        if cfg.rescale_gamma:
+            gamma = sigma_cost / max(sigma_inside(params) if sigma is None else sigma, 1e-12)
+        else:
+            gamma = system.gamma
         return p._replace(gamma=jnp.asarray(gamma, jnp.float32)), float(gamma)
 
     def test(params, arm):
-        c, gamma = cost_of(params, arm)
+        sigma = sigma_inside(params)
+        c, gamma = cost_of(params, arm, sigma)
         ep = averse_run(params, test_starts, test_goals, test_keys, c)
-        return {**_rates(ep.success, ep.failed), "gamma": gamma, "sigma_inside": sigma_inside(params)}
+        return {**_rates(ep.success, ep.failed), "gamma": gamma, "sigma_inside": sigma}
 
     out = {"arms": {}}
     for a_i, arm in enumerate(cfg.arms):

@@ -331,14 +331,14 @@ def _check_losses(train: np.ndarray, val: np.ndarray | None, first_epoch: int) -
 
 
 def _warm_params(fresh: dict, init) -> dict:
-    """init (an earlier fit's params) as float32 arrays where it has fresh's structure and shapes (the same model's
-    params); ValueError otherwise."""
+    """init (an earlier fit's params) as arrays of fresh's dtypes where it has fresh's structure and shapes (the same
+    model's params; fresh may be `jax.eval_shape`'s shapes); ValueError otherwise."""
     leaves = lambda t: jax.tree_util.tree_leaves(t)  # noqa: E731
     same = isinstance(init, dict) and jax.tree_util.tree_structure(init) == jax.tree_util.tree_structure(fresh) and all(
-        jnp.shape(a) == jnp.shape(b) for a, b in zip(leaves(init), leaves(fresh)))
+        jnp.shape(a) == tuple(b.shape) for a, b in zip(leaves(init), leaves(fresh)))
     if not same:
         raise ValueError("init must be the params of an earlier fit of this model (the same members and layers)")
-    return jax.tree_util.tree_map(lambda a, b: jnp.asarray(a, jnp.asarray(b).dtype), init, fresh)
+    return jax.tree_util.tree_map(lambda a, b: jnp.asarray(a, b.dtype), init, fresh)
 
 
 def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig(),
@@ -396,10 +396,13 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig(),
     if validation is not None:
         splits = (*splits[:3], x_val, u_val, xn_val)
     what = f"the E-MDN ({M} members, hidden {model.hidden}) on {n} transitions"
-    check_compiled_memory(f"preparing {what}", prepare, k_init, k_prior, *splits, hint=_SMALLER)
-    params, (h_tr, y_tr, h_va, y_va, g_tr, g_va) = prepare(k_init, k_prior, *splits)
-    if init is not None:  # the same networks, normalisation and random prior as the earlier fit
-        params, (h_tr, y_tr, h_va, y_va, g_tr, g_va) = prepare_warm(_warm_params(params, init), k_prior, *splits)
+    if init is None:
+        check_compiled_memory(f"preparing {what}", prepare, k_init, k_prior, *splits, hint=_SMALLER)
+        params, (h_tr, y_tr, h_va, y_va, g_tr, g_va) = prepare(k_init, k_prior, *splits)
+    else:  # the same networks, normalisation and random prior as the earlier fit (a fresh model's shapes only)
+        warm = _warm_params(jax.eval_shape(prepare, k_init, k_prior, *splits)[0], init)
+        check_compiled_memory(f"preparing {what}", prepare_warm, warm, k_prior, *splits, hint=_SMALLER)
+        params, (h_tr, y_tr, h_va, y_va, g_tr, g_va) = prepare_warm(warm, k_prior, *splits)
     _check_prepared(params, (x, u, x_next))
     norm = params["norm"]
     nll_offset = float(jnp.sum(jnp.log(norm["out_std"])))  # normalised -> state-change units
