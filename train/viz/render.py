@@ -27,7 +27,8 @@ write is replaced only with `force` (`train.io.data.check_output_file`).
 
 Saved episodes (`save_episode` / `load_episode`, what `fmplan view` replays): an `.npz` of the arrays
 (`states` and the extras) with a JSON header (format "fmplan.episode") naming the world and its
-configuration, from which `mj_model_of` rebuilds the `MjModel`.
+configuration, from which `mj_model_of` rebuilds the `MjModel`. How each world is drawn (its model, qpos, scene,
+captions and top-down view) is `train.viz.worlds`'s.
 """
 
 from __future__ import annotations
@@ -47,12 +48,13 @@ from typing import Any, Sequence
 import numpy as np
 
 from dynamics.checks import check_choice
+from train.viz.worlds import DRAWINGS, camera_spec
 
 log = logging.getLogger("fmplan.render")
 
 EPISODE_FORMAT = "fmplan.episode"
 EPISODE_VERSION = 1
-WORLDS = ("push", "two_link", "impedance")
+WORLDS = tuple(DRAWINGS)  # ("push", "two_link", "impedance"): train.viz.worlds draws each
 BACKENDS = ("auto", "mujoco", "matplotlib")
 _GL_DISABLED = ("disable", "disabled", "off", "false", "0")
 _WORKER = Path(__file__).resolve().parent / "_gl_worker.py"
@@ -99,8 +101,7 @@ def _outcome(success: bool, failed: bool) -> str:
     return "success" if success else ("failed" if failed else "timeout")
 
 
-OUTCOME_TEXT = {"push": {"success": "reached the goal", "failed": "fell into the hole", "timeout": "out of pushes"},
-                "two_link": {"success": "reached the goal", "failed": "entered the hazard", "timeout": "out of steps"}}
+OUTCOME_TEXT = {name: d.outcome_text for name, d in DRAWINGS.items() if d.outcome_text}
 
 
 def push_episode(result, index: int, world, goal=None, label: str = "", sigma_grid=None, lesion=None,
@@ -212,34 +213,21 @@ def load_episode(path: str | os.PathLike) -> Episode:
 
 # ------------------------------------------------------------------------------------------------ models
 def mj_model_of(ep: Episode):
-    """The world's own `mujoco.MjModel`, rebuilt from the episode's header."""
-    import mujoco
-
-    if ep.world == "push":
-        from sims.push import PushConfig, mjcf
-
-        return mujoco.MjModel.from_xml_string(mjcf(PushConfig.from_json(ep.meta["config"])))
-    if ep.world == "two_link":
-        from sims.two_link import TWO_LINK_XML
-
-        return mujoco.MjModel.from_xml_path(str(TWO_LINK_XML))
-    from sims.tasks import make_task
-
-    return make_task(ep.meta.get("task", "spring"), ep.meta.get("ee", "cartesian")).plant.mj_model
+    """The world's own `mujoco.MjModel`, rebuilt from the episode's header (`train.viz.worlds`)."""
+    return DRAWINGS[ep.world].mj_model(ep)
 
 
 def qpos_of(ep: Episode, states: np.ndarray | None = None) -> np.ndarray:
     """The model's qpos (T, nq) of the states: the push box's (x, y, θ) joints, the arm's (q1, q2), the
     Cartesian effector's slides (its site position). Raises ValueError where states do not give qpos."""
-    s = ep.states if states is None else np.asarray(states, np.float64)
-    if ep.world == "push":
-        return s[:, :3]
-    if ep.world == "two_link":
-        return s[:, :2]
-    if ep.meta.get("ee", "cartesian") != "cartesian":
-        raise ValueError(f"the {ep.meta.get('ee')} effector's joint angles are not in its log (only the site "
-                         "position): draw it top-down")
-    return s[:, :3]
+    return DRAWINGS[ep.world].qpos(ep, ep.states if states is None else np.asarray(states, np.float64))
+
+
+def mujoco_scene(ep: Episode, states: np.ndarray) -> tuple[dict, dict]:
+    """The camera, the extra geoms and the trails of `ep` at the frame states (F, dx), for `_gl_worker`:
+    (spec without size, arrays)."""
+    camera, geoms, trails, arrays, light = DRAWINGS[ep.world].scene(ep, states)
+    return {"camera": camera, "geoms": geoms, "trails": trails, "headlight": light, "shadows": False}, arrays
 
 
 def timeline(ep: Episode, frames_per_step: int = 1, hold: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -254,8 +242,8 @@ def timeline(ep: Episode, frames_per_step: int = 1, hold: int = 0) -> tuple[np.n
         frac = np.arange(k) / k
         ease = frac * frac * (3 - 2 * frac)
         delta = np.diff(s, axis=0)
-        if ep.world == "push":
-            delta[:, 2] = (delta[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        for a in DRAWINGS[ep.world].angle_dims:  # the short way round
+            delta[:, a] = (delta[:, a] + np.pi) % (2 * np.pi) - np.pi
         out = (s[:-1, None, :] + ease[None, :, None] * delta[:, None, :]).reshape(-1, s.shape[1])
         out = np.concatenate([out, s[-1:]])
         step = np.concatenate([(np.arange(s.shape[0] - 1)[:, None] + frac[None]).ravel(), [s.shape[0] - 1]])
@@ -301,7 +289,7 @@ def gl_backend(refresh: bool = False) -> str | None:
             if name in _GL["failed"]:
                 continue
             try:
-                _run_worker(name, probe, np.zeros((1, 0)), {"width": 8, "height": 8, "camera": _camera((0, 0, 0), 1.0, 90, -45)}, {})
+                _run_worker(name, probe, np.zeros((1, 0)), {"width": 8, "height": 8, "camera": camera_spec((0, 0, 0), 1.0, 90, -45)}, {})
             except RuntimeError as err:
                 _GL["failed"][name] = str(err)
                 continue
@@ -332,83 +320,6 @@ def _run_worker(backend: str, model, qpos: np.ndarray, spec: dict, arrays: dict,
             tail = (proc.stderr or proc.stdout or "").strip().splitlines()[-1:] or [f"exit code {proc.returncode}"]
             raise RuntimeError(f"MUJOCO_GL={backend}: {tail[0][:300]}")
         return np.load(folder / "frames.npy")
-
-
-def _camera(lookat, distance, azimuth, elevation) -> dict:
-    return {"lookat": [float(v) for v in lookat], "distance": float(distance), "azimuth": float(azimuth),
-            "elevation": float(elevation)}
-
-
-def mujoco_scene(ep: Episode, states: np.ndarray) -> tuple[dict, dict]:
-    """The camera, the extra geoms and the trails of `ep` at the frame states (F, dx), for `_gl_worker`:
-    (spec without size, arrays)."""
-    geoms, trails, arrays = [], [], {}
-    ex = ep.extras
-    light = [0.3, 0.55]  # headlight (ambient, diffuse): the push world's MJCF has no light of its own
-
-    def disc(xy, r, z, rgba):
-        geoms.append({"type": "cylinder", "size": [r, 0.002, 0], "pos": [xy[0], xy[1], z], "rgba": rgba})
-
-    if ep.world == "push":
-        from sims.push import Circle, PushConfig
-
-        cfg = PushConfig.from_json(ep.meta["config"])
-        w, d = cfg.table_size
-        if "lesion" in ex:
-            disc(ex["lesion"][:2], ex["lesion"][2], 0.001, [0.35, 0.35, 0.9, 0.3])
-        for h in cfg.holes:
-            if isinstance(h, Circle):
-                disc(h.center, h.radius, 0.002, [0.02, 0.02, 0.02, 1])
-            else:
-                c = [(a + b) / 2 for a, b in zip(h.lo, h.hi)]
-                geoms.append({"type": "box", "size": [(h.hi[0] - h.lo[0]) / 2, (h.hi[1] - h.lo[1]) / 2, 0.002],
-                              "pos": [c[0], c[1], 0.002], "rgba": [0.02, 0.02, 0.02, 1]})
-        if "goal" in ex:
-            disc(ex["goal"][:2], float(ep.meta.get("goal_tol", 0.3)), 0.003, [0.1, 0.8, 0.1, 0.6])
-        if "waypoints" in ex:
-            wp = ex["waypoints"]
-            arrays["waypoints"] = np.concatenate([wp[:, :2], np.full((len(wp), 1), 0.03)], 1)
-            trails.append({"points": "waypoints", "rgba": [1, 1, 1, 0.8], "pixels": 1.5, "static": True})
-            for p in wp:
-                geoms.append({"type": "sphere", "size": [0.06, 0, 0], "pos": [p[0], p[1], 0.03], "rgba": [1, 1, 1, 0.9]})
-        arrays["trail"] = np.concatenate([states[:, :2], np.full((len(states), 1), 0.02)], 1)
-        trails.append({"points": "trail", "rgba": list(_rgba(_outcome_colour(ep))), "pixels": 3})
-        camera = _camera((w / 2, d / 2 + 0.04 * d, 0), 1.02 * max(w, d), 90, -70)
-    elif ep.world == "two_link":
-        from sims.two_link import LINK_LENGTHS
-
-        l1, l2 = LINK_LENGTHS
-        q1, q12 = states[:, 0], states[:, 0] + states[:, 1]
-        ee = np.stack([l1 * np.cos(q1) + l2 * np.cos(q12), l1 * np.sin(q1) + l2 * np.sin(q12), np.zeros_like(q1)], -1)
-        if "goal" in ex:
-            geoms.append({"type": "sphere", "size": [0.03, 0, 0], "pos": [*ex["goal"][:2], 0.0], "rgba": [0.1, 0.8, 0.1, 1]})
-        arrays["trail"] = ee
-        trails.append({"points": "trail", "rgba": list(_rgba(_outcome_colour(ep))), "pixels": 3})
-        camera = _camera((0.2, 0, 0), 2.7, 90, -70)
-        light = [0.05, 0.25]
-    else:
-        geoms.append({"type": "box", "size": [0.3, 0.3, 0.004], "pos": [0, 0, -0.004], "rgba": [0.75, 0.75, 0.7, 1]})
-        if "reference" in ex:
-            arrays["reference"] = ex["reference"]
-            trails.append({"points": "reference", "rgba": [0.9, 0.15, 0.1, 0.9], "pixels": 2, "static": True})
-        arrays["trail"] = states[:, :3]
-        trails.append({"points": "trail", "rgba": [0.1, 0.3, 0.9, 1], "pixels": 2.5})
-        top = states[:, 2].max()
-        camera = _camera((0, 0, 0.55 * top), 1.0, 135, -18)
-        light = [0.15, 0.5]
-    return {"camera": camera, "geoms": geoms, "trails": trails, "headlight": light, "shadows": False}, arrays
-
-
-def _outcome_colour(ep: Episode) -> str:
-    from train.viz.plots import OUTCOME_COLOURS
-
-    return OUTCOME_COLOURS.get(ep.meta.get("outcome"), OUTCOME_COLOURS["timeout"])
-
-
-def _rgba(colour) -> tuple[float, float, float, float]:
-    from matplotlib.colors import to_rgba
-
-    return tuple(float(v) for v in to_rgba(colour))
 
 
 # ------------------------------------------------------------------------------------------------ frames
@@ -452,12 +363,7 @@ def render_frames(ep: Episode, backend: str = "auto", size: tuple[int, int] = (4
 def _frame_text(ep: Episode, step: float, last: bool) -> str:
     n = ep.states.shape[0] - 1
     k = int(math.floor(step + 1e-9))
-    if ep.world == "push":
-        where = f"push {min(k + 1, n) if n else 0}/{n}"
-    else:
-        sps = float(ep.meta.get("seconds_per_state", 0.0))
-        where = f"t = {step * sps:.2f} s" if sps else f"step {k}/{n}"
-    text = f"{ep.label}: {where}"
+    text = f"{ep.label}: {DRAWINGS[ep.world].where(ep, step, k, n)}"
     out = ep.meta.get("outcome")
     if last and out:
         text += " - " + OUTCOME_TEXT.get(ep.world, {}).get(out, out)
@@ -565,10 +471,10 @@ def topdown_frames(ep: Episode, states: np.ndarray, step: np.ndarray, size: tupl
 
     dpi = 100
     w, h = size
-    wide = ep.world == "impedance"  # a top and a side view
-    fig = Figure(figsize=((2 * w if wide else w) / dpi, h / dpi), dpi=dpi)
+    drawing = DRAWINGS[ep.world]
+    fig = Figure(figsize=((2 * w if drawing.wide else w) / dpi, h / dpi), dpi=dpi)  # wide: a top and a side view
     canvas = FigureCanvasAgg(fig)
-    draw = {"push": _PushView, "two_link": _ArmView, "impedance": _SpringView}[ep.world](fig, ep, states, colorbar, vmin, vmax)
+    draw = drawing.view(fig, ep, states, colorbar, vmin, vmax)
     frames = []
     for i in range(states.shape[0]):  # noqa: B007
         draw.update(i)
@@ -577,138 +483,3 @@ def topdown_frames(ep: Episode, states: np.ndarray, step: np.ndarray, size: tupl
         canvas.draw()
         frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
     return np.stack(frames)
-
-
-def _stroke(lw: float):
-    from train.viz.plots import outline
-
-    return outline(lw)
-
-
-class _PushView:
-    def __init__(self, fig, ep: Episode, states, colorbar, vmin, vmax):
-        from matplotlib.patches import Circle as CirclePatch
-        from matplotlib.patches import Polygon, Rectangle
-
-        from sims.push import Circle, PushConfig
-        from train.viz.plots import SIGMA_CMAP
-
-        cfg = PushConfig.from_json(ep.meta["config"])
-        self.states, self.half = states, np.asarray(cfg.box_size) / 2
-        w, d = cfg.table_size
-        ax = fig.add_axes((0.12, 0.1, 0.68 if colorbar else 0.82, 0.8))
-        ex = ep.extras
-        if "sigma" in ex:
-            im = ax.imshow(ex["sigma"], origin="lower", extent=(0, w, 0, d), cmap=SIGMA_CMAP, vmin=vmin, vmax=vmax,
-                           interpolation="bilinear")
-            if colorbar:
-                cax = fig.add_axes((0.84, 0.1, 0.03, 0.8))
-                fig.colorbar(im, cax=cax).set_label("epistemic σ of (x, y) [m]", fontsize=7)
-                cax.tick_params(labelsize=6)
-        else:
-            ax.set_facecolor("#d9d9cf")
-        for hole in cfg.holes:
-            if isinstance(hole, Circle):
-                ax.add_patch(CirclePatch(hole.center, hole.radius, color="black", alpha=0.85, lw=0))
-            else:
-                ax.add_patch(Rectangle(hole.lo, hole.hi[0] - hole.lo[0], hole.hi[1] - hole.lo[1], color="black", alpha=0.85, lw=0))
-        if "lesion" in ex:
-            cx, cy, r = ex["lesion"]
-            ax.add_patch(CirclePatch((cx, cy), r, fill=False, ls="--", ec="white", lw=1.0))
-        if "waypoints" in ex:
-            wp = ex["waypoints"]
-            ax.plot(wp[:, 0], wp[:, 1], ":o", color="white", lw=0.9, ms=2.0, alpha=0.9)
-        if "goal" in ex:
-            g = ex["goal"]
-            ax.add_patch(CirclePatch(g[:2], float(ep.meta.get("goal_tol", 0.3)), fill=False, ec="white", lw=1.0))
-            ax.plot(g[0], g[1], "*", color="white", ms=9, mec="black", mew=0.6)
-        s0 = states[0]
-        ax.plot(s0[0], s0[1], "o", color="white", ms=4, mec="black", mew=0.5)
-        colour = _outcome_colour(ep)
-        (self.trail,) = ax.plot([], [], "-", color=colour, lw=1.6, path_effects=_stroke(1.6))
-        self.box = ax.add_patch(Polygon(np.zeros((4, 2)), closed=True, fc="white", ec="black", lw=0.8, zorder=5))
-        ax.set_xlim(0, w)
-        ax.set_ylim(0, d)
-        ax.set_aspect("equal")
-        ax.tick_params(labelsize=6)
-        ax.set_xlabel("x [m]", fontsize=7)
-        ax.set_ylabel("y [m]", fontsize=7)
-
-    def update(self, i):
-        s = self.states
-        self.trail.set_data(s[: i + 1, 0], s[: i + 1, 1])
-        x, y, th = s[i, :3]
-        lx, ly = self.half
-        c, sn = math.cos(th), math.sin(th)
-        corners = np.array([[-lx, -ly], [lx, -ly], [lx, ly], [-lx, ly]])
-        self.box.set_xy(corners @ np.array([[c, sn], [-sn, c]]) + (x, y))
-
-
-class _ArmView:
-    def __init__(self, fig, ep: Episode, states, colorbar, vmin, vmax):
-        from matplotlib.patches import Circle as CirclePatch
-
-        from sims.two_link import HAZARD, LINK_LENGTHS
-
-        self.states, (self.l1, self.l2) = states, LINK_LENGTHS
-        ax = fig.add_axes((0.12, 0.1, 0.82, 0.8))
-        ax.set_facecolor("#d9d9cf")
-        ax.add_patch(CirclePatch(HAZARD.center, HAZARD.radius, color="#ff3030", alpha=0.5, lw=0))
-        if "goal" in ep.extras:
-            g = ep.extras["goal"]
-            ax.plot(g[0], g[1], "*", color="white", ms=10, mec="black", mew=0.6)
-        colour = _outcome_colour(ep)
-        (self.trail,) = ax.plot([], [], "-", color=colour, lw=1.4, path_effects=_stroke(1.4))
-        (self.links,) = ax.plot([], [], "-o", color="#2060c0", lw=5, ms=6, mfc="white", mec="black", solid_capstyle="round")
-        r = self.l1 + self.l2 + 0.1
-        ax.set_xlim(-r, r)
-        ax.set_ylim(-r, r)
-        ax.set_aspect("equal")
-        ax.tick_params(labelsize=6)
-        ax.set_xlabel("x [m]", fontsize=7)
-        ax.set_ylabel("y [m]", fontsize=7)
-        q1, q12 = states[:, 0], states[:, 0] + states[:, 1]
-        self.elbow = np.stack([self.l1 * np.cos(q1), self.l1 * np.sin(q1)], -1)
-        self.tip = self.elbow + np.stack([self.l2 * np.cos(q12), self.l2 * np.sin(q12)], -1)
-
-    def update(self, i):
-        self.trail.set_data(self.tip[: i + 1, 0], self.tip[: i + 1, 1])
-        pts = np.array([[0.0, 0.0], self.elbow[i], self.tip[i]])
-        self.links.set_data(pts[:, 0], pts[:, 1])
-
-
-class _SpringView:
-    def __init__(self, fig, ep: Episode, states, colorbar, vmin, vmax):
-        self.states = states
-        ex = ep.extras
-        anchors = ex.get("anchors", np.zeros((0, 3)))
-        ref = ex.get("reference")
-        pts = np.concatenate([states[:, :3], anchors] + ([ref] if ref is not None else []))
-        lo, hi = pts.min(0), pts.max(0)
-        pad = 0.15 * max(float((hi - lo).max()), 0.05)
-        self.views = []
-        for k, (a, b, name) in enumerate(((0, 1, "from above"), (0, 2, "from the side"))):
-            ax = fig.add_axes((0.08 + 0.5 * k, 0.12, 0.4, 0.76))
-            ax.set_facecolor("#f4f4f0")
-            if ref is not None:
-                ax.plot(ref[:, a], ref[:, b], "--", color="#d02020", lw=0.8, alpha=0.7, label="reference")
-            ax.plot(anchors[:, a], anchors[:, b], "s", color="black", ms=4)
-            springs = [ax.plot([], [], "-", color="0.45", lw=1.0)[0] for _ in anchors]
-            (trail,) = ax.plot([], [], "-", color="#1f50c0", lw=1.2)
-            (point,) = ax.plot([], [], "o", color="#1f50c0", ms=7, mec="black", mew=0.6)
-            ax.set_xlim(lo[a] - pad, hi[a] + pad)
-            ax.set_ylim(lo[b] - pad, hi[b] + pad)
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.set_title(name, fontsize=7)
-            ax.tick_params(labelsize=6)
-            ax.set_xlabel(f"{'xyz'[a]} [m]", fontsize=7)
-            ax.set_ylabel(f"{'xyz'[b]} [m]", fontsize=7)
-            self.views.append((a, b, springs, trail, point, anchors))
-
-    def update(self, i):
-        s = self.states
-        for a, b, springs, trail, point, anchors in self.views:
-            for line, anc in zip(springs, anchors):
-                line.set_data([anc[a], s[i, a]], [anc[b], s[i, b]])
-            trail.set_data(s[: i + 1, a], s[: i + 1, b])
-            point.set_data([s[i, a]], [s[i, b]])
