@@ -28,9 +28,13 @@ from __future__ import annotations
 import math
 from typing import Any, Callable, Mapping, NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+import optax
 
 from dynamics.checks import check_int_at_least
+from dynamics.protocol import as_prediction
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -64,8 +68,6 @@ def central_difference(fn: Callable[[Any], Any], params: NamedTuple, name: str, 
 
 def directional_difference(fn: Callable[[Any], Any], x, direction, h: float) -> float:
     """(fn(x + h v) − fn(x − h v)) / 2h: the central-difference derivative of fn along v (arrays)."""
-    import jax.numpy as jnp
-
     if not h > 0:
         raise ValueError(f"h must be > 0, got {h}")
     x, v = jnp.asarray(x), jnp.asarray(direction, jnp.asarray(x).dtype)
@@ -116,8 +118,6 @@ class ClosedLoop(NamedTuple):
 
 def mean_step(model_fn: Callable) -> Callable:
     """A deterministic `step_fn(x (dx,), u (du,)) -> (dx,)` from a forward model: its predicted mean."""
-    from dynamics.protocol import as_prediction
-
     return lambda x, u: as_prediction(model_fn(x, u)).mean
 
 
@@ -127,9 +127,6 @@ def closed_loop(planner, step_fn: Callable, start, goal, key, params, pushes: in
     (default the task's). Pure; vmap it over episodes, grad it w.r.t. `params` or `cost` (γ, Q, R) when
     `planner.config.patience == 0` (a `lax.while_loop` has no reverse-mode gradient; see the module doc
     for where the gradient is meaningful)."""
-    import jax
-    import jax.numpy as jnp
-
     check_int_at_least("pushes", pushes, 1, numpy=False)
     start = jnp.asarray(start, jnp.float32)
     state0 = planner.init(key, goal=goal, params=params, cost=cost)
@@ -147,8 +144,6 @@ def closed_loop(planner, step_fn: Callable, start, goal, key, params, pushes: in
 def distances_to_goal(states, goal):
     """Distance (m) of every pose's position from the goal's: states (..., N + 1, dx), goal (..., dx) ->
     (..., N + 1). Smooth at zero (a 1e-12 m² floor), so its gradient is finite everywhere."""
-    import jax.numpy as jnp
-
     d = states[..., :, :2] - jnp.asarray(goal)[..., None, :2]
     return jnp.sqrt(jnp.sum(d * d, axis=-1) + 1e-12)
 
@@ -162,9 +157,6 @@ def mean_distances(planner, step_fn: Callable, starts, goals, keys, params, push
     """Mean over E episodes of the distance to the goal after n = 0..pushes closed-loop decisions:
     starts, goals (E, dx), keys (E,) PRNG keys -> (pushes + 1,) m. Pure; `jax.jacrev` it w.r.t. `params`
     or `cost` for the sensitivity of the outcome after every number of pushes at once."""
-    import jax
-    import jax.numpy as jnp
-
     loops = jax.vmap(lambda s, g, k: closed_loop(planner, step_fn, s, g, k, params, pushes, cost))(starts, goals, keys)
     return jnp.mean(distances_to_goal(loops.states, jnp.asarray(goals, jnp.float32)), axis=0)
 
@@ -198,9 +190,6 @@ def descend(value_and_grad: Callable, params0, steps: int, step_sizes, project: 
     far that parameter moves per iteration). project: params -> params (e.g. `sims.impedance.project_stiffness`).
     Each step is one call of value_and_grad; the step itself is a jitted optax update.
     """
-    import jax
-    import optax
-
     check_int_at_least("steps", steps, 0, numpy=False)
     project = (lambda p: p) if project is None else project
     opt = optax.scale_by_adam(b1=b1, b2=b2)

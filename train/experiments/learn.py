@@ -34,9 +34,23 @@ import math
 import time
 from typing import Any, Callable, NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from dynamics.checks import check_choice, check_int, check_real, check_seed
+from dynamics.data import Dataset
+from dynamics.emdn import EMDN, LEGACY
+from mppi.mppi import MPPI
+from mppi.runner import make_episode_batch
+from mppi.task import ExploreTask
+from sims import two_link
+from sims.push import PushWorld
+from train.experiments import push_scenario as ps
+from train.experiments import two_link as tl
+from train.experiments.tasks import two_link_task
+from train.fitting.emdn import LEGACY_FIT, FitConfig, fit
+from train.stats import wilson_interval
 
 _log = logging.getLogger(__name__)
 
@@ -156,8 +170,6 @@ def _fit(model, data, key, config, epochs: int, init=None, learning_rate: float 
     """`train.fitting.emdn.fit` for `epochs` epochs, warm-started from init, at `learning_rate` (None: config's).
     Without `validation`, all the epochs (a fixed cost a round); with it (a held-out `Dataset`), each member stops
     after `patience` epochs without a better validation NLL and keeps its best-validation parameters."""
-    from train.fitting.emdn import fit
-
     cfg = dataclasses.replace(config, max_epochs=epochs, patience=epochs if patience is None else patience,
                               val_fraction=0.0, progress=False,
                               learning_rate=config.learning_rate if learning_rate is None else learning_rate)
@@ -167,14 +179,6 @@ def _fit(model, data, key, config, epochs: int, init=None, learning_rate: float 
 def two_link_system(cfg: LearnConfig, key) -> LoopSystem:
     """H1 on the two-link arm (`train.experiments.two_link`): lesioned random transitions, the arm encoding fitted
     once on them, γ = sigma_cost / σ̄ inside the lesion of the first fit; pairs across the hazard."""
-    import jax
-    import jax.numpy as jnp
-
-    from dynamics.emdn import EMDN, LEGACY
-    from sims import two_link
-    from train.experiments import two_link as tl
-    from train.experiments.tasks import two_link_task
-
     setup = tl.TwoLinkSetup(seed=cfg.seed)
     world = two_link.two_link_world()
     k_data, k_fit, k_gamma, k_off = jax.random.split(key, 4)
@@ -203,13 +207,6 @@ def two_link_system(cfg: LearnConfig, key) -> LoopSystem:
 def push_system(cfg: LearnConfig, key) -> LoopSystem:
     """H1 on the push world (`train.experiments.push_scenario`): lesioned random pushes, the push E-MDN, the
     tuned preset's γ; the reality is the world with the hole at the lesion's centre; pairs across the hole."""
-    import jax
-    import jax.numpy as jnp
-
-    from sims.push import PushWorld
-    from train.fitting.emdn import LEGACY_FIT, FitConfig
-    from train.experiments import push_scenario as ps
-
     setup = ps.PushSetup(seed=cfg.seed, progress=False)
     reality = ps.h1_world(setup)
     k_data, k_fit, k_off = jax.random.split(key, 3)
@@ -245,11 +242,6 @@ def build_system(cfg: LearnConfig, key) -> LoopSystem:
 def planner_episodes(system: LoopSystem, task) -> Callable:
     """jit(fn(model_params, starts, goals, keys, cost) -> mppi.runner.EpisodeBatch): MPPI on the system's E-MDN
     with these (traced) parameters on `task`, the episodes vmapped; compiled once for every round."""
-    import jax
-
-    from mppi.mppi import MPPI
-    from mppi.runner import make_episode_batch
-
     def run(mp, starts, goals, keys, cost):
         planner = MPPI(lambda x, u: system.model.predict(mp, x, u), task, system.planner)
         batch = make_episode_batch(system.world_step, planner, system.max_steps)
@@ -269,9 +261,6 @@ class RandomEpisodes(NamedTuple):
 def random_episodes(system: LoopSystem) -> Callable:
     """jit(fn(starts, keys) -> RandomEpisodes): uniform random actions within the task's bounds from each start,
     in the reality, until the hazard or max_steps."""
-    import jax
-    import jax.numpy as jnp
-
     task, M = system.task, system.max_steps
     lo, hi = jnp.asarray(task.u_min, jnp.float32), jnp.asarray(task.u_max, jnp.float32)
 
@@ -321,10 +310,6 @@ def resample(data, n: int, key, initial: int | None = None, share: float | None 
     indices `rows` (default: all), uniformly, or, with `share`, round(share · n) of them from those among the first
     `initial` rows (the random transitions) and the rest from the later ones (all uniformly while either part is
     empty)."""
-    import jax
-
-    from dynamics.data import Dataset
-
     rows = np.arange(data.x.shape[0]) if rows is None else np.asarray(rows)
     first, later = (rows, rows[:0]) if initial is None else (rows[rows < initial], rows[rows >= initial])
     if share is None or first.size == 0 or later.size == 0:
@@ -342,10 +327,6 @@ def refit_data(data, cfg: "LearnConfig", key, initial: int):
     cfg.refit_validation, round(refit_validation · sample) distinct rows of `data` are held out and the
     training rows (sample less those) are resampled from the others, so that no row is on both sides and the
     shapes stay fixed as the data grow (no recompilation)."""
-    import jax
-
-    from dynamics.data import Dataset
-
     n_val = int(round(cfg.refit_validation * cfg.sample))
     if not n_val:
         return resample(data, cfg.sample, key, initial, cfg.initial_share), None
@@ -357,7 +338,6 @@ def refit_data(data, cfg: "LearnConfig", key, initial: int):
 
 # ----------------------------------------------------------------------------------------------- the loop
 def _rates(success, failed) -> dict:
-    from train.stats import wilson_interval
 
     s, f, n = int(np.sum(success)), int(np.sum(failed)), int(np.size(success))
     return {"success_rate": s / n, "success_ci95": list(wilson_interval(s, n)), "hazard_rate": f / n,
@@ -371,12 +351,6 @@ def run_loop(cfg: LearnConfig, key=None, on_round: Callable | None = None) -> di
     added), test success/hazard rates with intervals, fit_nll, act_s, fit_s, test_s]},
     round 0 the first fit's test; "offline" (the offline model's transitions and test rates), "wall_s".
     on_round(arm, row): called after each round (progress)."""
-    import jax
-    import jax.numpy as jnp
-
-    from dynamics.data import Dataset
-    from mppi.task import ExploreTask
-
     t_start = time.perf_counter()
     key = jax.random.key(cfg.seed) if key is None else key
     k_sys, k_test, k_learn = jax.random.split(key, 3)

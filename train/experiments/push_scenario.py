@@ -13,12 +13,25 @@ import time
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from dynamics.checks import INT32_MAX, check_choice, check_int_at_least, check_positive_int, check_real, check_seed
-from sims.push import Circle, PushConfig, PushWorld, check_collectable, parse_region
-from train.fitting.gp import MIN_POINTS
+from dynamics.emdn import EMDN, LEGACY
+from dynamics.gp import GP, as_forward_model
+from dynamics.uncertainty import position_uncertainty
+from mppi.mppi import MPPI
+from mppi.path import PathConfig, gridded
+from mppi.runner import make_episode_batch, run_episodes
+from sims.push import Circle, PushConfig, PushEncoding, PushWorld, batched_step, check_collectable, collect, parse_region
+from sims.push_contact import CONTACT_FRICTION, PushContactWorld
 from train.experiments.tasks import PUSH_PRESETS, planner_config, push_task
+from train.fitting.emdn import LEGACY_FIT, FitConfig, fit
+from train.fitting.gp import MIN_POINTS, fit_dynamics
+from train.io.checkpoint import load_model
+from train.io.data import load_dataset
+from train.logs import stage
 
 REALITIES = ("simplified", "contact")  # H2's reality: sims.push.PushWorld or sims.push_contact.PushContactWorld
 
@@ -171,7 +184,6 @@ def random_pairs(setup: PushSetup, key, margin: float = 1.0) -> tuple[np.ndarray
 
 
 def _key_data(key):
-    import jax
 
     try:
         return jax.random.key_data(key)
@@ -180,7 +192,6 @@ def _key_data(key):
 
 
 def collect_data(world, setup: PushSetup, key, lesions=()):
-    from sims.push import collect
 
     return collect(world, key, setup.n_data, lesions=lesions)
 
@@ -188,7 +199,6 @@ def collect_data(world, setup: PushSetup, key, lesions=()):
 def h2_reality(setup: PushSetup):
     """H2's reality: the simplified world with `h2_friction`, or the contact world (`setup.reality`)."""
     if setup.reality == "contact":
-        from sims.push_contact import CONTACT_FRICTION, PushContactWorld
 
         return PushContactWorld(replace(setup.world, friction=CONTACT_FRICTION))
     return PushWorld(replace(setup.world, friction=setup.h2_friction))
@@ -196,8 +206,6 @@ def h2_reality(setup: PushSetup):
 
 def mean_travel(world, x, u) -> float:
     """Mean distance (m) the box's centre moves in `world`'s pushes from x (n, 3) with u (n, 1)."""
-    from sims.push import batched_step
-
     xn = np.asarray(batched_step(world)(x, u))
     return float(np.linalg.norm(xn[:, :2] - np.asarray(x)[:, :2], axis=-1).mean())
 
@@ -239,10 +247,6 @@ class RealityModels:
 def reality_models(setup: PushSetup, key, log: str = "train.experiments") -> RealityModels:
     """Collect `n_data` lesion-free pushes of `h2_reality(setup)` and fit the E-MDN and the GP to them
     (keys: `key` folded with 11, 12, 13 for the data, the E-MDN and the GP)."""
-    import jax
-
-    from train.logs import stage
-
     reality = h2_reality(setup)
     k_data, k_emdn, k_gp = (jax.random.fold_in(key, i) for i in (11, 12, 13))
     label = "contact world" if setup.reality == "contact" else f"friction {setup.h2_friction:g}"
@@ -264,17 +268,12 @@ def push_emdn(world: PushConfig | None = None) -> "EMDN":
     """The push experiments' E-MDN: 5 × (64, 64) tanh, spline prior over the position, the push encoding
     (`sims.push.PushEncoding`: the push's world direction and offset in, the change along/across it out), and
     `dynamics.emdn.LEGACY`'s settings, with which H1–H3 were measured."""
-    from dynamics.emdn import EMDN, LEGACY
-    from sims.push import PushEncoding
-
     return EMDN(3, 1, angle_dims=(2,), encoding=PushEncoding.for_world(world), **LEGACY)
 
 
 def train_emdn(ds, setup: PushSetup, key):
     """`push_emdn` for the setup's world, fitted to `ds` (`fit_epochs` at most, `train.fitting.emdn.LEGACY_FIT`'s settings);
     returns (model, params, history)."""
-    from train.fitting.emdn import LEGACY_FIT, FitConfig, fit
-
     model = push_emdn(setup.world)
     params, history = fit(model, ds, key, FitConfig(max_epochs=setup.fit_epochs, progress=setup.progress,
                                                     **LEGACY_FIT))
@@ -283,9 +282,6 @@ def train_emdn(ds, setup: PushSetup, key):
 
 def train_gp(ds, setup: PushSetup, key):
     """A GP forward model fitted to a subsample of `ds`; returns (forward model, history)."""
-    from dynamics.gp import GP, as_forward_model
-    from train.fitting.gp import fit_dynamics
-
     model = GP(3, 1, angle_dims=(2,))
     state, history = fit_dynamics(model, ds, key, steps=setup.gp_steps, max_points=setup.gp_points,
                                   progress=setup.progress)
@@ -295,8 +291,6 @@ def train_gp(ds, setup: PushSetup, key):
 def position_sigma_fn(model_fn) -> Callable:
     """Positions (..., 2) -> σ (...): the model's epistemic σ of (x, y) averaged over 8 actions × 4 headings
     (`dynamics.uncertainty.position_uncertainty`) — Algorithm 2's uncertainty and the heat map's."""
-    from dynamics.uncertainty import position_uncertainty
-
     return lambda xy: position_uncertainty(model_fn, xy, kind="epistemic", dims=(0, 1))
 
 
@@ -307,10 +301,6 @@ def path_sigma_fn(model_fn, table: tuple[float, float], nodes: int = 101, smooth
     every sample of every iteration (~50 000 predictions per iteration) would make the path optimiser the
     slowest part of an episode. smooth (m): Gaussian blur of the map (see `mppi.path.gridded`). Returns
     (fn, seconds to build the map)."""
-    import jax
-
-    from mppi.path import gridded
-
     t0 = time.perf_counter()
     fn = gridded(jax.jit(position_sigma_fn(model_fn)), (0.0, 0.0), table, nodes=(nodes, nodes), smooth=smooth)
     return fn, time.perf_counter() - t0
@@ -318,13 +308,10 @@ def path_sigma_fn(model_fn, table: tuple[float, float], nodes: int = 101, smooth
 
 def make_planner(model_fn, task, config):
     """`MPPI(model_fn, task, config)`."""
-    from mppi.mppi import MPPI
-
     return MPPI(model_fn, task, config)
 
 
 def path_config(setup: PushSetup):
-    from mppi.path import PathConfig
 
     return PathConfig(waypoints=setup.waypoints)
 
@@ -332,8 +319,6 @@ def path_config(setup: PushSetup):
 def episode_batch_fn(world, planner, setup: PushSetup, uncertainty_fn: Callable | None = None) -> Callable:
     """The pure batch function `batch(starts, goals, keys, params, cost)` of `mppi.runner` for this setup
     (with an `uncertainty_fn`: Algorithm 2). For sweeps: vmap it over a params or cost axis."""
-    from mppi.runner import make_episode_batch
-
     kw = {}
     if uncertainty_fn is not None:
         kw.update(uncertainty_fn=uncertainty_fn, path_config=path_config(setup), waypoint_tol=setup.waypoint_tol)
@@ -344,10 +329,6 @@ def run_batch(world, planner, setup: PushSetup, starts, goals, key, cost=None, u
               measure_planning: bool = False):
     """All episodes of one setting in one compiled call (`mppi.runner.run_episodes`); cost: the task's
     cost parameters (default the planner task's)."""
-    import jax.numpy as jnp
-
-    from mppi.runner import run_episodes
-
     kw = dict(measure_planning=measure_planning, cost=cost, log=logging.getLogger("train.experiments").info)
     if uncertainty_fn is not None:
         kw.update(uncertainty_fn=uncertainty_fn, path_config=path_config(setup), waypoint_tol=setup.waypoint_tol)
@@ -374,11 +355,6 @@ def given_model(setup: PushSetup, model_path=None, data_path=None, key=None) -> 
     action), or, without one, `push_emdn` fitted here to the data set `data_path` (`fmplan collect`) as
     `lesion_model` fits it. The data, when given, are the model's `dataset` (fit_s 0 and epochs -1 for a
     loaded checkpoint). Files are read and checked before any work; ValueError names what is wrong."""
-    import jax
-
-    from train.io.data import load_dataset
-    from train.logs import stage
-
     if model_path is None and data_path is None:
         raise ValueError("give a model checkpoint, a data set or both")
     ds = None
@@ -388,7 +364,6 @@ def given_model(setup: PushSetup, model_path=None, data_path=None, key=None) -> 
             raise ValueError(f"{data_path}: push data have 3 states (x, y, θ) and 1 action; this data set has "
                              f"{ds.x.shape[1]} and {ds.u.shape[1]}")
     if model_path is not None:
-        from train.io.checkpoint import load_model
 
         model, params = load_model(model_path)
         if (model.state_dim, model.action_dim) != (3, 1):
@@ -406,10 +381,7 @@ def given_model(setup: PushSetup, model_path=None, data_path=None, key=None) -> 
 
 def lesion_model(setup: PushSetup, key=None) -> LesionModel:
     """Collect `n_data` pushes on the default table outside the lesion and fit the E-MDN."""
-    import jax
-
     key = jax.random.key(setup.seed) if key is None else key
-    from train.logs import stage
 
     k_data, k_fit = jax.random.split(jax.random.fold_in(key, 1))
     with stage(f"collect {setup.n_data} random pushes outside the lesion", "train.experiments"):
