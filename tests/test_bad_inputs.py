@@ -215,12 +215,11 @@ def _base(ws: Workspace, command: str, path: str = "") -> list[str]:
 
 
 def _schemas() -> dict[str, Any]:
-    from train.cli.commands import collect, heatmap, impedance, push, sweep, train_model, tune, two_link
-    from train.experiments.demo import config_schema
+    from train.cli.commands import collect, demo, heatmap, impedance, push, sweep, train_model, tune, two_link
 
     return {"collect": collect.schema(), "train": train_model.schema(), "heatmap": heatmap.schema(),
             "sweep": sweep.schema(), "tune": tune.schema(), "push": push.schema(), "two-link": two_link.schema(),
-            "impedance": impedance.schema(), "demo": config_schema()}
+            "impedance": impedance.schema(), "demo": demo.schema()}
 
 
 ALLOWED: dict[str, set[str]] = {

@@ -166,7 +166,8 @@ def test_demo_writes_config_and_provenance_and_replays_its_sizes(tmp_path, monke
     for stage in ("data_and_model", "heatmap", "h1", "h3", "impedance", "videos"):
         if hasattr(demo.Demo, stage):
             monkeypatch.setattr(demo.Demo, stage, lambda self: None)
-    index = demo.run_demo(tmp_path / "r", quick=True, seed=7)
+    assert main(["demo", "--quick", "--seed", "7", "--out", str(tmp_path / "r")]) == 0
+    index = tmp_path / "r" / "index.html"
     results = json.loads((index.parent / "results.json").read_text())
     assert results["provenance"]["seed"] == 7
     args = parse(["demo", "--config", str(index.parent / "config.toml")])

@@ -59,7 +59,7 @@ def _fails_fast(argv, capsys, message):
 def _fake_demo(monkeypatch, names=("results.json", "index.html", "sub/h1.json")):
     """train.experiments.demo._run replaced by one that writes `names` through the atomic writer (as the stages do)."""
 
-    def run(folder, quick, seed):
+    def run(folder, quick, seed, write_config=None):
         for n in names:
             write_json(folder / n, {"n": n})
         return folder / "index.html"

@@ -10,7 +10,7 @@ from train.io.data import MANIFEST_NAME, atomic_write_text, read_manifest
 
 
 def _writer(text: str, fail: bool = False):
-    def run(folder, quick, seed):
+    def run(folder, quick, seed, write_config=None):
         atomic_write_text(folder / "index.html", text)
         atomic_write_text(folder / "results.json", "{}")
         if fail:

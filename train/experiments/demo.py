@@ -21,6 +21,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
@@ -277,9 +278,12 @@ def _plain(v):
     return v
 
 
-def run_demo(out: str | Path = "fmplan-report", quick: bool = False, force: bool = False, seed: int = 0) -> Path:
+def run_demo(out: str | Path = "fmplan-report", quick: bool = False, force: bool = False, seed: int = 0,
+             write_config: Callable[[Path, DemoSizes], Any] | None = None) -> Path:
     """Run every stage and write the report into the folder `out` (see `prepare_folder` for `force`; every file
-    written is listed in its manifest as it is written); returns the path of index.html.
+    written is listed in its manifest as it is written); returns the path of index.html. write_config(path,
+    sizes): writes the run's configuration there (`fmplan demo` passes its config.toml writer), last, inside the
+    manifest.
 
     Replacing an earlier report (`force`), the new one is built in a hidden folder beside `out` and swapped in
     only when it is complete (`_swap_in`): a run stopped or failed half-way leaves the old report as it was."""
@@ -288,11 +292,11 @@ def run_demo(out: str | Path = "fmplan-report", quick: bool = False, force: bool
     out = check_output_dir(out, force, fresh=True)
     if not (out.is_dir() and any(out.iterdir())):
         with prepare_folder(out, force) as manifest:
-            return _run(manifest.folder, quick, seed)
+            return _run(manifest.folder, quick, seed, write_config)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.fmplan-new-", dir=out.parent))
     try:
         with prepare_folder(staging, False) as manifest:
-            _run(manifest.folder, quick, seed)
+            _run(manifest.folder, quick, seed, write_config)
         return _swap_in(staging, out, force) / "index.html"
     finally:
         shutil.rmtree(staging, ignore_errors=True)
@@ -309,15 +313,7 @@ def _swap_in(staging: Path, out: Path, force: bool) -> Path:
     return out
 
 
-def config_schema():
-    """The demo's configuration (`DemoSizes`) as `fmplan demo --config` reads it and config.toml records it."""
-    from train.cli.config import Part, Schema
-
-    return Schema("demo", [Part("", DemoSizes())])
-
-
-def _run(folder: Path, quick: bool, seed: int) -> Path:
-    from train.cli.config import write_config
+def _run(folder: Path, quick: bool, seed: int, write_config: Callable[[Path, DemoSizes], Any] | None = None) -> Path:
     from train.logs import progress, stage
     from train.io.provenance import provenance
 
@@ -335,7 +331,8 @@ def _run(folder: Path, quick: bool, seed: int) -> Path:
             with stage(f"demo: {name}", "train.experiments.demo"):
                 fn()
             timings[name] = time.perf_counter() - t
-    write_config(folder / "config.toml", config_schema(), [sizes])
+    if write_config is not None:
+        write_config(folder / "config.toml", sizes)
     demo.doc.results["stage_s"] = timings
     demo.doc.results["wall_s"] = time.perf_counter() - t0
     sec = demo.doc.add(Section("Run", f"Wall time {demo.doc.results['wall_s']:.0f} s"
