@@ -187,11 +187,11 @@ def check_ranges(ranges: Mapping[str, tuple[float, float]],
             raise ValueError(f"space[{name!r}] must be (low, high), got {bounds!r}") from None
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
             raise ValueError(f"space[{name!r}] must be finite with low < high, got ({lo}, {hi})")
-        try:
-            if known is not None:
+        if known is not None:
+            try:
                 check_values(name, (lo, hi), known[name])
-        except ValueError as err:
-            raise ValueError(f"space[{name!r}] = ({lo:g}, {hi:g}): {err}") from None
+            except ValueError as err:
+                raise ValueError(f"space[{name!r}] = ({lo:g}, {hi:g}): {err}") from None
         out[name] = (lo, hi)
     return out
 

@@ -181,7 +181,6 @@ def impedance_check():
     steps = 0.4 s of a 0.3 s spring pull, + 1e-5 × mean stiffness) as a function of the stiffness law's
     parameters, at the thesis's law; one compiled value-and-gradient serves gradient and FDs. It is the
     notebook's program, built the same way, so the suite compiles it once (the run's XLA cache, conftest.py)."""
-
     task = SpringTask(SpringConfig(kind="linear", pull_time=0.3))
     cfg = imp.ImpedanceConfig(k_bounds=(50.0, 2000.0), sensor_noise=0.5, igmm=imp.default_igmm_config(capacity=4))
     params = cfg.params()._replace(novelty_p=None)
@@ -255,7 +254,6 @@ def test_descend_follows_the_gradient_to_the_projected_minimum():
 
 
 def test_project_stiffness_restores_the_law_constraints():
-
     p = StiffnessParams(jnp.float32(1200.0), jnp.float32(300.0), jnp.float32(-1.0), jnp.float32(-0.5))
     q = imp.project_stiffness(p, (100.0, 1000.0))
     assert float(q.k_free) == 1000.0 and float(q.k_max) == 1000.0

@@ -83,8 +83,8 @@ def _show_defaults(parser: argparse.ArgumentParser) -> None:
 DETERMINISTIC_GPU = "--xla_gpu_deterministic_ops=true"
 """The XLA flag that the commands (all but `bench`) add to XLA_FLAGS: GPU reductions and scatters in a fixed order,
 so that one seed gives one result on a GPU too. Without it, a learning loop's first fit and test gave 66-77 %
-success for the same seed on an H100; with it, two runs on an H200 were identical, at no measurable cost (90 s and
-93 s; benchmarks/RESULTS.md). A user's own `--xla_gpu_deterministic_ops=...` in XLA_FLAGS is kept."""
+success for the same seed on an H100; with it, two runs on an H200 were identical, at no measurable cost (90 s each
+with it, 93 s without; benchmarks/RESULTS.md). A user's own `--xla_gpu_deterministic_ops=...` in XLA_FLAGS is kept."""
 
 
 def deterministic_gpu(environ=os.environ) -> None:

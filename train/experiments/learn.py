@@ -338,7 +338,6 @@ def refit_data(data, cfg: "LearnConfig", key, initial: int):
 
 # ----------------------------------------------------------------------------------------------- the loop
 def _rates(success, failed) -> dict:
-
     s, f, n = int(np.sum(success)), int(np.sum(failed)), int(np.size(success))
     return {"success_rate": s / n, "success_ci95": list(wilson_interval(s, n)), "hazard_rate": f / n,
             "hazard_ci95": list(wilson_interval(f, n)), "episodes": n}
@@ -373,21 +372,18 @@ def run_loop(cfg: LearnConfig, key=None, on_round: Callable | None = None) -> di
     sigma0 = sigma_inside(system.params0)
     sigma_cost = system.gamma * sigma0  # γ₀σ̄₀: what a step inside the lesion costs under the first model
 
-    def cost_of(params, arm, sigma=None):
-        """(the task's cost params for this arm's policy, γ): γ = 0 for pets; γ₀σ̄₀ / σ̄ with rescale_gamma (σ̄:
-        `sigma`, or the model's σ̄ inside the lesion where None)."""
+    def cost_of(arm, sigma):
+        """(the task's cost params for this arm's policy, γ): γ = 0 for pets; γ₀σ̄₀ / σ̄ with rescale_gamma, σ̄ = sigma
+        the model's mean σ inside the lesion (`sigma_inside`, as its test measured it)."""
         p = task.default_params()
         if arm == "pets":
             return task.without_uncertainty(p), 0.0
-        if cfg.rescale_gamma:
-            gamma = sigma_cost / max(sigma_inside(params) if sigma is None else sigma, 1e-12)
-        else:
-            gamma = system.gamma
+        gamma = sigma_cost / max(sigma, 1e-12) if cfg.rescale_gamma else system.gamma
         return p._replace(gamma=jnp.asarray(gamma, jnp.float32)), float(gamma)
 
     def test(params, arm):
         sigma = sigma_inside(params)
-        c, gamma = cost_of(params, arm, sigma)
+        c, gamma = cost_of(arm, sigma)
         ep = averse_run(params, test_starts, test_goals, test_keys, c)
         return {**_rates(ep.success, ep.failed), "gamma": gamma, "sigma_inside": sigma}
 
@@ -405,7 +401,7 @@ def run_loop(cfg: LearnConfig, key=None, on_round: Callable | None = None) -> di
             starts, goals = (jnp.asarray(a) for a in system.pairs(cfg.episodes, jax.random.fold_in(k_round, 0)))
             keys = jax.random.split(jax.random.fold_in(k_round, 1), cfg.episodes)
             t0 = time.perf_counter()
-            c, _ = cost_of(params, arm)
+            c, _ = cost_of(arm, rows[-1]["sigma_inside"])  # params is the model the last row tested
             if arm == "random":
                 ep = random_run(starts, keys)
             elif arm == "explore" and r <= cfg.exploring:

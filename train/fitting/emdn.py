@@ -373,12 +373,12 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig(),
     if distinct < 2:
         raise ValueError(f"an E-MDN needs at least 2 distinct (x, u) rows to fit, got {n} row(s) with {distinct} "
                          "distinct: its normalisation and uncertainty would mean nothing")
-    if validation is not None:
-        n_val = x_val.shape[0]
+    if validation is not None:  # all of dataset trains
+        n_val, n_tr = x_val.shape[0], n
     else:
         n_val = int(round(config.val_fraction * n)) if config.val_fraction > 0 else 0
         n_val = min(max(n_val, 1), n - 1) if config.val_fraction > 0 else 0
-    n_tr = n if validation is not None else n - n_val
+        n_tr = n - n_val
     if n_tr < 1:
         raise ValueError(f"dataset too small to split off validation: n = {n}")
     k_split, k_init, k_boot, k_train, k_prior = jax.random.split(key, 5)
@@ -392,9 +392,8 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig(),
     steps = n_tr // batch
     prepare, prepare_warm, epochs, per_call = _compiled(model, dataclasses.replace(config, progress=False), steps,
                                                         batch, n_val > 0)
-    splits = (x[tr], u[tr], x_next[tr], x[va], u[va], x_next[va])
-    if validation is not None:
-        splits = (*splits[:3], x_val, u_val, xn_val)
+    held_out = (x_val, u_val, xn_val) if validation is not None else (x[va], u[va], x_next[va])
+    splits = (x[tr], u[tr], x_next[tr], *held_out)
     what = f"the E-MDN ({M} members, hidden {model.hidden}) on {n} transitions"
     if init is None:
         check_compiled_memory(f"preparing {what}", prepare, k_init, k_prior, *splits, hint=_SMALLER)

@@ -226,8 +226,7 @@ def qpos_of(ep: Episode, states: np.ndarray | None = None) -> np.ndarray:
 def mujoco_scene(ep: Episode, states: np.ndarray) -> tuple[dict, dict]:
     """The camera, the extra geoms and the trails of `ep` at the frame states (F, dx), for `_gl_worker`:
     (spec without size, arrays)."""
-    camera, geoms, trails, arrays, light = DRAWINGS[ep.world].scene(ep, states)
-    return {"camera": camera, "geoms": geoms, "trails": trails, "headlight": light, "shadows": False}, arrays
+    return DRAWINGS[ep.world].scene(ep, states)
 
 
 def timeline(ep: Episode, frames_per_step: int = 1, hold: int = 0) -> tuple[np.ndarray, np.ndarray]:

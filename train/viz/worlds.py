@@ -33,6 +33,11 @@ def _rgba(colour) -> tuple[float, float, float, float]:
     return tuple(float(v) for v in to_rgba(colour))
 
 
+def _spec(camera: dict, geoms: list, trails: list, arrays: dict, headlight: list) -> tuple[dict, dict]:
+    """A `Drawing.scene`: (spec without size, arrays); headlight: (ambient, diffuse)."""
+    return {"camera": camera, "geoms": geoms, "trails": trails, "headlight": headlight, "shadows": False}, arrays
+
+
 def _disc(geoms: list, xy, r, z, rgba) -> None:
     geoms.append({"type": "cylinder", "size": [r, 0.002, 0], "pos": [xy[0], xy[1], z], "rgba": rgba})
 
@@ -173,8 +178,8 @@ class SpringView:
 
 
 class Drawing:
-    """What every world's drawing gives (see the module's docstring); the defaults suit a world whose states
-    start with its qpos."""
+    """What every world's drawing gives (see the module's docstring): a subclass sets name, view (and angle_dims,
+    outcome_text, wide where they apply) and writes mj_model, qpos and scene; `where` defaults to a time caption."""
 
     name = ""
     angle_dims: tuple[int, ...] = ()
@@ -188,8 +193,9 @@ class Drawing:
     def qpos(self, ep, states: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def scene(self, ep, states: np.ndarray) -> tuple[dict, list, list, dict, list]:
-        """(camera, geoms, trails, arrays, headlight) of MuJoCo's scene at the frame states (F, dx)."""
+    def scene(self, ep, states: np.ndarray) -> tuple[dict, dict]:
+        """MuJoCo's scene at the frame states (F, dx) for `train/viz/_gl_worker.py`: (spec without size: its camera,
+        extra geoms, trails and headlight; the trails' arrays), as `_spec` makes it."""
         raise NotImplementedError
 
     def where(self, ep, step: float, k: int, n: int) -> str:
@@ -241,7 +247,7 @@ class PushDrawing(Drawing):
         arrays["trail"] = np.concatenate([states[:, :2], np.full((len(states), 1), 0.02)], 1)
         trails.append({"points": "trail", "rgba": list(_rgba(_outcome_colour(ep))), "pixels": 3})
         camera = camera_spec((w / 2, d / 2 + 0.04 * d, 0), 1.02 * max(w, d), 90, -70)
-        return camera, geoms, trails, arrays, [0.3, 0.55]  # headlight: the push MJCF has no light of its own
+        return _spec(camera, geoms, trails, arrays, [0.3, 0.55])  # the push MJCF has no light of its own
 
     def where(self, ep, step, k, n):
         return f"push {min(k + 1, n) if n else 0}/{n}"
@@ -274,7 +280,7 @@ class ArmDrawing(Drawing):
         if "goal" in ex:
             geoms.append({"type": "sphere", "size": [0.03, 0, 0], "pos": [*ex["goal"][:2], 0.0], "rgba": [0.1, 0.8, 0.1, 1]})
         trails = [{"points": "trail", "rgba": list(_rgba(_outcome_colour(ep))), "pixels": 3}]
-        return camera_spec((0.2, 0, 0), 2.7, 90, -70), geoms, trails, {"trail": ee}, [0.05, 0.25]
+        return _spec(camera_spec((0.2, 0, 0), 2.7, 90, -70), geoms, trails, {"trail": ee}, [0.05, 0.25])
 
 
 class SpringDrawing(Drawing):
@@ -306,7 +312,7 @@ class SpringDrawing(Drawing):
         arrays["trail"] = states[:, :3]
         trails.append({"points": "trail", "rgba": [0.1, 0.3, 0.9, 1], "pixels": 2.5})
         top = states[:, 2].max()
-        return camera_spec((0, 0, 0.55 * top), 1.0, 135, -18), geoms, trails, arrays, [0.15, 0.5]
+        return _spec(camera_spec((0, 0, 0.55 * top), 1.0, 135, -18), geoms, trails, arrays, [0.15, 0.5])
 
 
 DRAWINGS: dict[str, Drawing] = {d.name: d for d in (PushDrawing(), ArmDrawing(), SpringDrawing())}
