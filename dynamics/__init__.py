@@ -32,12 +32,12 @@ __all__ = ["__version__", "Dataset", "EMDN", "ForwardModel", "GP", "IGMMConfig",
            "igmm_bank"]
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time __getattr__ loads these on demand
-    from dynamics.data import Dataset
-    from dynamics.protocol import ForwardModel, Prediction, as_prediction
     from dynamics import igmm, igmm_bank
+    from dynamics.data import Dataset
     from dynamics.emdn import EMDN
     from dynamics.gp import GP
     from dynamics.igmm import IGMMConfig, IGMMState
+    from dynamics.protocol import ForwardModel, Prediction, as_prediction
 
 
 def __getattr__(name: str):

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from typing import Iterable
 
+import jax
 import numpy as np
 
 INT32_MAX = 2**31 - 1
@@ -30,8 +31,6 @@ one) would silently give the key of another."""
 # ------------------------------------------------------------------------------------------------------ arrays
 def is_concrete(x) -> bool:
     """True for an array whose values can be inspected now (not a tracer inside jit/vmap/grad)."""
-    import jax
-
     return not isinstance(x, jax.core.Tracer)
 
 
@@ -46,8 +45,6 @@ def check_finite(name: str, x) -> None:
 def nonfinite_leaf(tree) -> tuple[str, int, int] | None:
     """The first floating leaf of a pytree that holds NaN or inf, as (its path "a/b", how many entries, of how
     many), or None where every leaf is finite (concrete arrays only)."""
-    import jax
-
     for keys, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
         a = np.asarray(leaf)
         if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):

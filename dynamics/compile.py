@@ -24,6 +24,8 @@ import os
 import weakref
 from typing import Any, Callable, Hashable
 
+import jax
+
 MEMORY_FRACTION = 0.5
 """The share of physical RAM one computation may plan to use on the CPU (the rest: the OS, other processes, copies)."""
 
@@ -60,8 +62,6 @@ def compiled_bytes(fn: Callable, *args) -> int | None:
 def memory_limit() -> tuple[int, str] | None:
     """(bytes, what they are) one computation may use: the allocator limit of JAX's default device where that is
     an accelerator, else `MEMORY_FRACTION` of physical RAM (os.sysconf); None where neither is known."""
-    import jax
-
     device = jax.devices()[0]
     if device.platform != "cpu":
         limit = (device.memory_stats() or {}).get("bytes_limit")

@@ -84,6 +84,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+from scipy.stats import qmc
 
 from dynamics import layers
 from dynamics.checks import check_bool, check_choice, check_finite, check_int, check_last_dim, check_real
@@ -210,8 +211,6 @@ def _tensor_spline(t: Array, n: int) -> tuple[Array, Array]:
 @functools.lru_cache(maxsize=16)
 def _halton_centres(n: int, dim: int) -> np.ndarray:
     """n points of a scrambled Halton sequence in [0, 1]^dim, float32 (n, dim); fixed seed, so always the same."""
-    from scipy.stats import qmc
-
     return qmc.Halton(dim, scramble=True, seed=0).random(n).astype(np.float32)
 
 

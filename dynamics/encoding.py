@@ -21,6 +21,8 @@ from typing import Any, ClassVar, NamedTuple, Protocol, runtime_checkable
 import jax.numpy as jnp
 from jax import Array
 
+from dynamics.checks import check_int
+
 
 def wrap_angle(a: Array) -> Array:
     """Wrap angles (rad, any shape) to (−π, π]."""
@@ -45,8 +47,6 @@ class StateCoding:
     angle_dims: tuple[int, ...] = ()
 
     def __post_init__(self):
-        from dynamics.checks import check_int
-
         object.__setattr__(self, "state_dim", check_int("state_dim", self.state_dim, 1))
         object.__setattr__(self, "action_dim", check_int("action_dim", self.action_dim, 0))
         object.__setattr__(self, "angle_dims", tuple(int(a) for a in self.angle_dims))

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
+from jax.experimental import pallas as pl
 
 from dynamics.checks import check_choice, check_positive_int
 from dynamics.protocol import Prediction
@@ -208,7 +209,6 @@ class TanhEnsemble:
             from jax.experimental.pallas import triton as pltriton
 
             kwargs["compiler_params"] = pltriton.CompilerParams(num_warps=self.num_warps, num_stages=1)
-        from jax.experimental import pallas as pl
 
         mean, var, epi = pl.pallas_call(
             self._kernel(S, interpret), out_shape=(out, out, out), grid=(Bp // self.block,), interpret=interpret,
@@ -218,8 +218,6 @@ class TanhEnsemble:
     def _kernel(self, S: int, interpret: bool) -> Callable:
         """The kernel body over refs: xT (dx, Bp), vT (S, du, Bp), the `_padded` weights, then the outputs
         mean, var, epistemic (S, dx, Bp); program i owns samples [i·block, (i+1)·block)."""
-        from jax.experimental import pallas as pl
-
         dx, du, M, L, blk = self.state_dim, self.action_dim, self.members, len(self.layers), self.block
         n_in, n_out = self.layers[0][0].shape[1], self.layers[-1][0].shape[2]
         precision = None if interpret else {

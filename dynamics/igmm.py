@@ -53,6 +53,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+from scipy.stats import chi2
 
 from dynamics.checks import check_finite, check_int_at_least, check_real, check_real_tuple, is_concrete
 from dynamics.protocol import ForwardModel, Prediction
@@ -134,8 +135,6 @@ class IGMMConfig:
     @property
     def novelty_threshold(self) -> float:
         """``chi2.ppf(novelty_p, dim)``: the squared Mahalanobis distance above which a datum is novel."""
-        from scipy.stats import chi2
-
         return float(chi2.ppf(self.novelty_p, self.dim))
 
 

@@ -45,7 +45,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from dynamics import igmm
-from dynamics.checks import check_finite, check_int_at_least, check_real
+from dynamics.checks import check_finite, check_int_at_least, check_real, is_concrete
 from dynamics.protocol import Prediction
 
 
@@ -248,8 +248,6 @@ def update(state: BankState, x: Array, config: BankConfig, params: igmm.IGMMPara
 
 def _check_context(context, config: BankConfig) -> Array:
     """The oracle's context id as int32; a concrete one must be in [0, members)."""
-    from dynamics.checks import is_concrete
-
     if jnp.shape(context) != ():
         raise ValueError(f"context must be a scalar member index, got shape {jnp.shape(context)}")
     if is_concrete(context) and not 0 <= int(context) < config.members:

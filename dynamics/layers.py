@@ -14,7 +14,12 @@ contractions, and both are exact up to float rounding order.
 
 from __future__ import annotations
 
+import math
+
+import jax
+import jax.numpy as jnp
 from jax import Array, lax
+from jax.extend import core as jcore
 
 SMALL_FANIN = 16  # largest contraction size computed as multiply-adds
 
@@ -48,8 +53,6 @@ def matmul(x: Array, w: Array) -> Array:
 def _small_dot(lhs: Array, rhs: Array, dimension_numbers) -> Array:
     """`lax.dot_general` (batch, lhs-free, rhs-free output layout) as a sum of broadcast multiply-adds over the
     contracted entries; for a contraction of at most `SMALL_FANIN` entries."""
-    import math
-
     (lc, rc), (lb, rb) = dimension_numbers
     lf = [d for d in range(lhs.ndim) if d not in lc and d not in lb]
     rf = [d for d in range(rhs.ndim) if d not in rc and d not in rb]
@@ -72,9 +75,6 @@ def small_dots(fn):
     `dot_general`s replaced (also inside nested `jit`s; other primitives bound as they are). Same values up to
     float rounding order; differentiable and jittable like `fn`.
     """
-    import jax
-    from jax.extend import core as jcore
-
     def run(jaxpr, consts, *args):
         env = {}
 
@@ -111,10 +111,6 @@ def small_dots(fn):
 
 
 def _is_small(eqn) -> bool:
-    import math
-
-    import jax.numpy as jnp
-
     (lc, _), _ = eqn.params["dimension_numbers"]
     lhs = eqn.invars[0].aval
     return (jnp.issubdtype(lhs.dtype, jnp.floating) and len(lc) > 0

@@ -10,8 +10,11 @@ from __future__ import annotations
 
 from typing import Callable, NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import Array
+
+from dynamics.layers import small_dots
 
 
 class Prediction(NamedTuple):
@@ -42,8 +45,6 @@ def as_prediction(out: Prediction | Array) -> Prediction:
 
 def broadcast_single(fn: Callable, x: Array, u: Array, x_dim: int, u_dim: int):
     """Apply `fn(x: (x_dim,), u: (u_dim,))` over broadcast leading axes of `x` and `u` with one vmap."""
-    import jax
-
     lead = jnp.broadcast_shapes(x.shape[:-1], u.shape[:-1])
     xf = jnp.broadcast_to(x, lead + (x_dim,)).reshape(-1, x_dim)
     uf = jnp.broadcast_to(u, lead + (u_dim,)).reshape(-1, u_dim)
@@ -76,10 +77,6 @@ def predict_batch(model: Callable, x: Array, u: Array) -> Prediction:
     most `dynamics.layers.SMALL_FANIN`) are done as multiply-adds (`dynamics.layers.small_dots`), which
     XLA:CPU runs faster than its generic dot; the values are the same up to float rounding order.
     """
-    import jax
-
-    from dynamics.layers import small_dots
-
     if isinstance(model, Batched):
         fn = lambda x, u: as_prediction(model.fn(x, u))  # noqa: E731
     else:

@@ -18,7 +18,6 @@ import dataclasses
 import math
 from typing import NamedTuple
 
-
 import jax.numpy as jnp
 from jax import Array, lax
 

@@ -13,8 +13,8 @@ Linear and cubic reproduce a linear control sequence exactly.
 
 from __future__ import annotations
 
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from dynamics.checks import check_choice

@@ -34,6 +34,7 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 from jax import Array, lax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from dynamics.checks import check_int, check_real
 from mppi import core
@@ -197,8 +198,6 @@ class MPPI(PlannerBase):
         super().__init__(model, task, config, sample_fn)
         self._sample_sharding = None
         if self.config.shard_samples and len(jax.local_devices()) > 1:
-            from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
             devices = jax.local_devices()
             if self.config.samples % len(devices):
                 raise ValueError(f"shard_samples needs samples to be a multiple of the {len(devices)} devices, "

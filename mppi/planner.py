@@ -30,8 +30,15 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
 
-from dynamics.checks import (INT32_MAX, check_choice, check_finite, check_last_dim, check_positive_int, check_real,
-                             is_concrete)
+from dynamics.checks import (
+    INT32_MAX,
+    check_choice,
+    check_finite,
+    check_last_dim,
+    check_positive_int,
+    check_real,
+    is_concrete,
+)
 from mppi import controls as ctl
 from mppi import core, sampling
 from mppi.task import Task

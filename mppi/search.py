@@ -27,9 +27,14 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from jax.experimental import multihost_utils
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from dynamics.checks import check_positive_int
+from dynamics.compile import cached, check_memory
 from mppi.core import FALLBACK_PARAMS, in_limits, limit_text
 
 _log = logging.getLogger(__name__)
@@ -216,8 +221,6 @@ def episodes_fn(batch: Callable, params: Any, cost: Any, starts, goals, keys, na
         planner refuses them, and the other metrics are those of its fallback actions), else 0;
       score = success − failure − 0.1 · steps_mean / M (among equal rates the faster wins); NaN where invalid.
     """
-    import jax.numpy as jnp
-
     defaults = {"planner": params, "cost": cost}
 
     def fn(values: Mapping[str, Any], key_unused=None) -> dict:
@@ -258,12 +261,6 @@ def evaluate(fn: Callable[[dict, Any], Mapping[str, Any]], table: Mapping[str, n
     in a multi-process program (devices None) every process evaluates its block of the rows and all rows are
     gathered onto every process (each process must have as many devices as the others).
     """
-    import jax
-    import jax.numpy as jnp
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    from dynamics.compile import cached
-
     P = table_size(table)
     processes, rank = (jax.process_count(), jax.process_index()) if devices is None else (1, 0)
     devices = list(jax.local_devices() if devices is None else devices)
@@ -289,8 +286,6 @@ def evaluate(fn: Callable[[dict, Any], Mapping[str, Any]], table: Mapping[str, n
     t2 = time.perf_counter()
     _log.info("sweep: compile %.1f s, run %.1f s", t1 - t0, t2 - t1)
     if processes > 1:
-        from jax.experimental import multihost_utils
-
         out = {k: np.asarray(v) for k, v in multihost_utils.process_allgather(out, tiled=True).items()}
     return {k: v[:P] for k, v in out.items()}, {"compile_s": t1 - t0, "run_s": t2 - t1, "devices": n_dev * processes,
                                                 "processes": processes, "configs": P}
@@ -299,8 +294,6 @@ def evaluate(fn: Callable[[dict, Any], Mapping[str, Any]], table: Mapping[str, n
 def _check_memory(compiled, configs: int) -> None:
     """Refuse, before it runs, a compiled sweep whose one call XLA plans to need more memory than the machine's
     limit (`dynamics.compile.check_memory`; `--param gamma=0:1:100000` once ran out of memory)."""
-    from dynamics.compile import check_memory
-
     a = compiled.memory_analysis()
     if a is not None:
         check_memory(f"a sweep of {configs} configurations in one call",

@@ -28,11 +28,18 @@ from typing import Callable, Mapping
 import jax
 import jax.numpy as jnp
 import numpy as np
+from evosax.algorithms import CMA_ES
 
 from dynamics.checks import check_int_at_least
 from mppi import search
+from mppi.cem import CEM
 from mppi.core import check_planner
+from mppi.icem import ICEM
+from mppi.kmppi import KMPPI
+from mppi.mppi import MPPI
+from mppi.predictive_sampling import PredictiveSampling
 from mppi.runner import make_episode_batch
+from mppi.smppi import SMPPI
 
 METHODS = ("random", "grid", "cmaes")
 
@@ -112,8 +119,6 @@ def tune(objective: Callable, space: Mapping[str, tuple[float, float]], key, *, 
         metrics, _ = sweep(objective, table, key)
         history = search.rows(table, metrics)
     else:
-        from evosax.algorithms import CMA_ES
-
         es = CMA_ES(population_size=population, solution=jnp.zeros(len(names)))
         es_params = es.default_params.replace(std_init=0.3)
         k_es = jax.random.fold_in(key, 12345)
@@ -161,13 +166,6 @@ DEFAULT_SPACE = {  # planner -> {name: (lo, hi)}: what `fmplan tune` searches wh
 
 def planner_classes() -> dict:
     """{name: planner class} of the family (the CLI's --planner): mppi, kmppi, cem, icem, ps (predictive sampling), smppi."""
-    from mppi.cem import CEM
-    from mppi.icem import ICEM
-    from mppi.kmppi import KMPPI
-    from mppi.mppi import MPPI
-    from mppi.predictive_sampling import PredictiveSampling
-    from mppi.smppi import SMPPI
-
     return {"mppi": MPPI, "kmppi": KMPPI, "cem": CEM, "icem": ICEM, "ps": PredictiveSampling, "smppi": SMPPI}
 
 

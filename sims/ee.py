@@ -37,9 +37,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax import Array
-from sims._mjx import device, mjx
 
 from dynamics.checks import check_choice
+from sims._mjx import device, mjx
 from sims.mjx_world import constraint_rows
 
 ASSET_DIR = Path(__file__).resolve().parent / "assets"

@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+from scipy.signal import butter, sosfilt_zi, tf2sos
 
 from dynamics.checks import check_finite, check_int_at_least, is_concrete
 
@@ -40,8 +41,6 @@ def butter_lowpass(cutoff_hz: float, fs: float, order: int = 3) -> tuple[np.ndar
     cutoff_hz: -3 dB frequency, Hz, in (0, fs/2); fs: sampling rate, Hz (the control rate);
     order: >= 1 (the thesis uses 3).
     """
-    from scipy.signal import butter
-
     order = check_int_at_least("order", order, 1)
     if not (np.isfinite(fs) and fs > 0):
         raise ValueError(f"fs must be > 0 Hz, got {fs!r}")
@@ -53,8 +52,6 @@ def butter_lowpass(cutoff_hz: float, fs: float, order: int = 3) -> tuple[np.ndar
 
 @functools.lru_cache(maxsize=64)
 def _sos_cached(b: tuple[float, ...], a: tuple[float, ...]) -> np.ndarray:
-    from scipy.signal import tf2sos
-
     n = max(len(b), len(a))
     if n == 1:
         return np.array([[b[0] / a[0], 0.0, 0.0, 1.0, 0.0, 0.0]])
@@ -82,8 +79,6 @@ def _sos(b, a) -> np.ndarray:
 
 def _sos_zi(sos: np.ndarray) -> np.ndarray:
     """Steady-state delay lines (n_sections, 2) for a unit step (``scipy.signal.sosfilt_zi``)."""
-    from scipy.signal import sosfilt_zi
-
     return sosfilt_zi(sos)
 
 

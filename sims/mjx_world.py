@@ -29,12 +29,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax import Array
-from sims._mjx import device, mjx
+from mujoco import rollout
 
 from dynamics.checks import check_choice, check_finite, check_last_dim, check_positive_int
 from dynamics.compile import cached
-from dynamics.protocol import ForwardModel, Prediction, broadcast_single
 from dynamics.data import Dataset
+from dynamics.protocol import ForwardModel, Prediction, broadcast_single
+from sims._mjx import device, mjx
 
 MJCFSource = Union[str, os.PathLike, mujoco.MjSpec, mujoco.MjModel]
 
@@ -232,8 +233,6 @@ def native_step(world: MJXWorld, x, u) -> np.ndarray:
     x: (n, nq + nv), u: (n, nu) -> (n, nq + nv) float32. Equals `vmap(world.step)` to float32 rounding for
     models without constraint rows; with contacts or limits the native and MJX solvers may differ.
     """
-    from mujoco import rollout
-
     m = world.mj_model
     x = np.asarray(x, np.float64)
     u = np.asarray(u, np.float64)

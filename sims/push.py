@@ -48,13 +48,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax import Array
-from sims._mjx import device, mjx
 
 from dynamics.checks import INT32_MAX, check_finite, check_int_at_least, check_last_dim, check_real, check_real_tuple
 from dynamics.compile import cached, check_compiled_memory
 from dynamics.data import Dataset  # what `collect` returns; sims.push.Dataset stays an alias
 from dynamics.encoding import StateCoding, register_encoding, wrap_angle
 from dynamics.protocol import ForwardModel, Prediction, broadcast_single
+from sims._mjx import device, mjx
 
 GRAVITY = 9.81
 SLIPPERY_FRICTION = 0.40  # a slippery patch's coefficient in the experiments' worlds

@@ -34,9 +34,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax import Array
-from sims._mjx import device, mjx
+from mujoco import rollout
 
 from dynamics.checks import check_choice, check_int_at_least, check_real
+from dynamics.compile import cached
+from sims._mjx import device, mjx
 from sims.push import PushConfig, PushResult, PushWorldBase, _check_item, wrap_pose
 
 ASSET = Path(__file__).parent / "assets" / "push_contact.xml"
@@ -154,8 +156,6 @@ class PushContactWorld(PushWorldBase):
     # -- native --------------------------------------------------------------------------------------
 
     def _rollout(self, state: np.ndarray, ctrl: np.ndarray, nstep: int) -> np.ndarray:
-        from mujoco import rollout
-
         n = state.shape[0]
         control = np.broadcast_to(ctrl[:, None, :], (n, nstep, 2)).copy()
         out, _ = rollout.rollout(self.mj_model, self._datas, state, control, nstep=nstep,
@@ -241,8 +241,6 @@ class PushContactWorld(PushWorldBase):
 
     def mjx_push(self, x, u) -> tuple[np.ndarray, np.ndarray]:
         """MJX pushes of a batch (jit-compiled vmap, in the compile cache): x (n, 3), u (n, 1) -> poses, fell."""
-        from dynamics.compile import cached
-
         fn = cached(self, "mjx_push", lambda: jax.jit(jax.vmap(self.mjx_push_one)))
         r = fn(jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32))
         return np.asarray(r.pose), np.asarray(r.fell)

@@ -42,12 +42,12 @@ _LAZY = {
 __all__ = ["__version__", *_LAZY]
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time __getattr__ loads these on demand
-    from train.io.data import load_dataset, save_dataset, write_json
+    from train.experiments.tasks import planner_config, push_preset, push_task, two_link_task
     from train.fitting.emdn import FitConfig, fit, training_loss
     from train.fitting.gp import fit_dynamics
-    from train.viz.report import lesion_contrast, uncertainty_map
+    from train.io.data import load_dataset, save_dataset, write_json
     from train.stats import wilson_interval
-    from train.experiments.tasks import planner_config, push_preset, push_task, two_link_task
+    from train.viz.report import lesion_contrast, uncertainty_map
 
 
 def __getattr__(name: str):

@@ -18,6 +18,11 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable
 
+import jax
+
+from train.io.data import write_json
+from train.io.provenance import provenance
+
 
 def parser(description: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=description)
@@ -28,8 +33,6 @@ def parser(description: str) -> argparse.ArgumentParser:
 
 
 def block(x):
-    import jax
-
     return jax.block_until_ready(x)
 
 
@@ -51,8 +54,6 @@ def timed(fn: Callable[[], Any], repeats: int = 5, warmup: bool = True) -> dict:
 
 
 def machine() -> dict:
-    import jax
-
     devices = jax.devices()
     info = {
         "platform": platform.platform(),
@@ -97,9 +98,7 @@ def table(rows: list[dict], columns: list[str]) -> str:
 def write(name: str, out: str | None, payload: dict) -> Path:
     """Write the benchmark's JSON (atomically) and return its path."""
     path = Path(out) if out else Path(__file__).resolve().parents[1] / "benchmarks" / "results" / f"{name}.json"
-    from train.io.data import write_json
 
-    from train.io.provenance import provenance
 
     return write_json(path, {"benchmark": name, "machine": machine(), "provenance": provenance(payload.get("seed")),
                              **payload})

@@ -17,6 +17,8 @@ import sys
 import time
 from typing import Any, Iterable, Iterator
 
+from tqdm.auto import tqdm
+
 LOGGERS = ("fmplan", "train")
 _FORMATS = {logging.DEBUG: "%(asctime)s %(levelname)-7s %(name)s: %(message)s",
             logging.INFO: "%(asctime)s %(message)s", logging.WARNING: "%(asctime)s %(levelname)s: %(message)s"}
@@ -46,8 +48,6 @@ class _Handler(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
         try:
             msg = self.format(record)
-            from tqdm import tqdm
-
             tqdm.write(msg, file=sys.stderr)
         except Exception:  # noqa: BLE001 - logging must never raise
             self.handleError(record)
@@ -183,8 +183,6 @@ def progress(iterable: Iterable | None = None, *, desc: str, total: int | None =
     stderr is a terminal (`interactive`); off one, `ProgressLines` (the start, every 10 %, the end) through
     `logger`. enabled: the caller's switch (a fit's `progress`); None: on while `logger` logs info (not -q).
     Off, it is tqdm's no-op bar (same interface)."""
-    from tqdm.auto import tqdm
-
     on = bars_enabled(logger) if enabled is None else bool(enabled)
     if on and not interactive():
         return ProgressLines(iterable, desc, total, unit, logger)

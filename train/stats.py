@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 
 
@@ -35,8 +37,6 @@ def with_intervals(summary: dict) -> dict:
 def bootstrap_mean_interval(values, resamples: int = 10_000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
     """Percentile bootstrap interval (lo, hi) of the mean of `values` (n,): `resamples` resamples of size n
     with replacement (numpy generator `seed`); (NaN, NaN) when there are no values."""
-    import numpy as np
-
     v = np.asarray(values, float).ravel()
     if v.size == 0:
         return (float("nan"), float("nan"))

@@ -32,17 +32,25 @@ Random search (`--random N`): each `name=lo:hi` (or `lo:hi:n`, n ignored) is dra
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import logging
 import math
+import socket
+import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+import jax
+import matplotlib.pyplot as plt
 import numpy as np
 
 from dynamics.checks import INT32_MAX, check_int, check_int_at_least, check_positive_int
 from mppi import search
+from train.io.data import atomic_save_figure, atomic_write_text, write_json
+from train.io.provenance import provenance
 
 _log = logging.getLogger(__name__)
 
@@ -126,7 +134,6 @@ def join_cluster(coordinator: str, num_processes: int, process_id: int, timeout_
         raise ValueError(f"coordinator must be host:port, got {coordinator!r}")
     check_positive_int("num_processes", num_processes, INT32_MAX, numpy=False)
     check_int("process_id", process_id, 0, num_processes - 1)
-    import jax
 
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator, num_processes, process_id, initialization_timeout=timeout_s)
@@ -136,8 +143,6 @@ def join_cluster(coordinator: str, num_processes: int, process_id: int, timeout_
 
 def free_port() -> int:
     """A TCP port on this host that was free a moment ago (for a local coordinator)."""
-    import socket
-
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -151,9 +156,6 @@ def launch_local(argv: Sequence[str], processes: int, port: int | None = None) -
     coordinator address (for this process, id 0, to `join_cluster` with) and the child `Popen`s (the
     caller waits for them).
     """
-    import subprocess
-    import sys
-
     check_int_at_least("processes", processes, 2, numpy=False)
     coordinator = f"127.0.0.1:{port or free_port()}"
     children = [subprocess.Popen([sys.executable, "-m", "train.cli", *argv, "--coordinator", coordinator,
@@ -165,10 +167,6 @@ def launch_local(argv: Sequence[str], processes: int, port: int | None = None) -
 def write_outputs(folder: str | Path, rows_: list[dict], meta: dict, param_names: Sequence[str], metric: str) -> dict:
     """Write sweep.csv, sweep.json (pandas-free: {"meta", "rows"}, and the CSV's SHA-256, by which
     `train.io.data.written_by_fmplan` knows the CSV for fmplan's) and sweep.png (metric vs 1 or 2 params)."""
-    import hashlib
-
-    from train.io.data import atomic_write_text, write_json
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
@@ -176,7 +174,6 @@ def write_outputs(folder: str | Path, rows_: list[dict], meta: dict, param_names
     writer.writeheader()
     writer.writerows([{k: "" if isinstance(v, float) and math.isnan(v) else v for k, v in r.items()} for r in rows_])
     atomic_write_text(folder / "sweep.csv", buf.getvalue())
-    from train.io.provenance import provenance
 
     sha = {"sweep.csv": hashlib.sha256(buf.getvalue().encode("utf-8")).hexdigest()}
     write_json(folder / "sweep.json", {"meta": meta, "provenance": provenance(meta.get("seed")), "rows": rows_,
@@ -187,10 +184,6 @@ def write_outputs(folder: str | Path, rows_: list[dict], meta: dict, param_names
 
 def plot_sweep(rows_: list[dict], param_names: Sequence[str], metric: str, path: str | Path) -> None:
     """A metric against one parameter (line; other parameters' rows averaged) or two (heat map)."""
-    import matplotlib.pyplot as plt
-
-    from train.io.data import atomic_save_figure
-
     if metric not in rows_[0]:
         raise ValueError(f"unknown metric {metric!r}; have {sorted(rows_[0])}")
     fig, ax = plt.subplots(figsize=(6, 4.5))

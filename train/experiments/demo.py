@@ -25,6 +25,16 @@ from typing import Any, Callable
 
 import numpy as np
 
+from train.experiments.impedance import STAGE_LABELS, ExperimentConfig, run_experiment, save_experiment, summarise
+from train.experiments.push import PushSetup, h1, h3
+from train.experiments.push_scenario import h1_world, lesion_model, lesion_region
+from train.io.checkpoint import save_model
+from train.io.data import check_output_dir, prepare_output_dir, save_dataset
+from train.io.provenance import provenance
+from train.logs import progress, stage
+from train.viz.plots import plot_dataset
+from train.viz.render import impedance_episode, push_episode, render_video, save_episode
+from train.viz.report import lesion_contrast, plot_uncertainty_map, uncertainty_map
 from train.viz.report_doc import ReportDoc, Section
 
 
@@ -39,8 +49,6 @@ class DemoSizes:
     seed: int = 0
 
     def push_setup(self):
-        from train.experiments.push import PushSetup
-
         # h3_latency_episodes=0: the report gives H3's batch planning time per push; timing single episodes
         # one at a time (`fmplan push h3`) would compile two more programs per arm
         setup = PushSetup.quick(seed=self.seed) if self.quick else PushSetup(
@@ -48,8 +56,6 @@ class DemoSizes:
         return setup.replace(h3_latency_episodes=0)
 
     def impedance(self):
-        from train.experiments.impedance import ExperimentConfig
-
         if self.quick:
             return ExperimentConfig.quick("spring", seed=self.seed)
         return ExperimentConfig(task="spring", trials=16, steps=3000, efferent=False, seed=self.seed)
@@ -60,8 +66,6 @@ def prepare_folder(out: str | Path, force: bool):
     needs `force`, and then only the files its `.fmplan-manifest.json` lists (what an earlier fmplan run wrote)
     are removed; a folder holding anything else is refused, naming those files. Returns the folder's new
     `train.io.data.Manifest` (enter it while writing, so that every file written is listed)."""
-    from train.io.data import prepare_output_dir
-
     return prepare_output_dir(out, force)
 
 
@@ -79,11 +83,6 @@ class Demo:
 
     # 1 -------------------------------------------------------------------------------------------
     def data_and_model(self):
-        from train.io.checkpoint import save_model
-        from train.io.data import save_dataset
-        from train.experiments.push_scenario import h1_world, lesion_model, lesion_region
-        from train.viz.plots import plot_dataset
-
         t0 = time.perf_counter()
         self.model = lesion_model(self.setup)
         seconds = time.perf_counter() - t0
@@ -111,9 +110,6 @@ class Demo:
 
     # 2 -------------------------------------------------------------------------------------------
     def heatmap(self):
-        from train.experiments.push_scenario import h1_world, lesion_region
-        from train.viz.report import lesion_contrast, plot_uncertainty_map, uncertainty_map
-
         f = self.model.forward()
         # dims (x, y): the σ that the planners and every other map of the report show (one quantity, one scale)
         umap = uncertainty_map(f, grid=(30, 30) if self.sizes.quick else (50, 50))  # σ of the position, m
@@ -140,8 +136,6 @@ class Demo:
 
     # 3 -------------------------------------------------------------------------------------------
     def h1(self):
-        from train.experiments.push import h1
-
         runs: dict = {}
         res = h1(self.setup, out=self.folder, model=self.model, sigma_range=self.sigma_range, runs_out=runs)
         a, b = res["arms"]["averse"], res["arms"]["no_uncertainty_cost"]
@@ -165,8 +159,6 @@ class Demo:
 
     # 4 -------------------------------------------------------------------------------------------
     def h3(self):
-        from train.experiments.push import h3
-
         runs: dict = {}
         res = h3(self.setup, out=self.folder, model=self.model, sigma_range=self.sigma_range, runs_out=runs)
         rows, keep = [], ("success_rate", "failure_rate", "steps_success_mean", "planning_time_per_step_s")
@@ -187,9 +179,6 @@ class Demo:
 
     # 5 -------------------------------------------------------------------------------------------
     def impedance(self):
-        from train.experiments.impedance import STAGE_LABELS, run_experiment, save_experiment, summarise
-        from train.viz.render import impedance_episode
-
         exp = self.sizes.impedance()
         result = run_experiment(exp, progress=None)
         paths = save_experiment(result, self.folder)
@@ -222,9 +211,6 @@ class Demo:
     # 6 -------------------------------------------------------------------------------------------
     def _push_video(self, sec, name, runs, e, arms, caption, gamma=None):
         """Queue push episode e of each (arm, label) of `runs` (an experiment's runs_out) as one video."""
-        from train.experiments.push_scenario import lesion_region
-        from train.viz.render import push_episode
-
         eps = {arm: push_episode(runs[arm], e, runs["world"], goal=runs["goals"][e], label=label,
                                  sigma_grid=runs["sigma_grid"], lesion=lesion_region(self.setup), goal_tol=self.setup.pos_tol)
                for arm, label in arms}
@@ -234,8 +220,6 @@ class Demo:
     def videos(self):
         """Render the queued episodes (one GIF each, panels side by side), save each episode for `fmplan view`,
         and show the GIFs in their sections."""
-        from train.viz.render import render_video, save_episode
-
         out = self.doc.results["videos"] = {}
         vmin, vmax = self.sigma_range or (None, None)
         size = (320, 320) if self.sizes.quick else (400, 400)
@@ -287,8 +271,6 @@ def run_demo(out: str | Path = "fmplan-report", quick: bool = False, force: bool
 
     Replacing an earlier report (`force`), the new one is built in a hidden folder beside `out` and swapped in
     only when it is complete (`_swap_in`): a run stopped or failed half-way leaves the old report as it was."""
-    from train.io.data import check_output_dir
-
     out = check_output_dir(out, force, fresh=True)
     if not (out.is_dir() and any(out.iterdir())):
         with prepare_folder(out, force) as manifest:
@@ -314,9 +296,6 @@ def _swap_in(staging: Path, out: Path, force: bool) -> Path:
 
 
 def _run(folder: Path, quick: bool, seed: int, write_config: Callable[[Path, DemoSizes], Any] | None = None) -> Path:
-    from train.logs import progress, stage
-    from train.io.provenance import provenance
-
     sizes = DemoSizes(quick=quick, seed=seed)
     demo = Demo(folder, sizes)
     demo.doc.results["provenance"] = provenance(seed)

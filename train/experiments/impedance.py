@@ -31,10 +31,21 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+import jax
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 
 from dynamics.checks import check_choice
+from dynamics.compile import cached
+from sims import impedance as imp
+from sims.filters import butter_lowpass, filtfilt
+from sims.sensor import FTSensorConfig
 from sims.tasks import EE_KINDS, TASK_NAMES, make_task
+from train.io.data import atomic_save_figure, write_json
+from train.io.provenance import provenance
+from train.logs import progress as bar
+from train.logs import stage
 
 _log = logging.getLogger(__name__)
 RESULT_FORMAT = "fmplan.impedance-experiment"
@@ -128,9 +139,6 @@ class ExperimentConfig:
 # ----------------------------------------------------------------------------------------------
 def controller_config(exp: ExperimentConfig, task, kind: str, efferent: bool = False, learn: bool = True):
     """ImpedanceConfig for `kind` "nomodel" (constant stiffness = params.k_free) or "model" (adaptive)."""
-    from sims import impedance as imp
-    from sims.sensor import FTSensorConfig
-
     common = dict(
         force_axes=task.force_axes,
         target_force=task.target_force,
@@ -172,10 +180,6 @@ class _Runner:
 
     def __init__(self, exp: ExperimentConfig, progress: Callable[[str], None] | None, total: int | None = None,
                  labels: dict[str, str] | None = None):
-        import jax
-
-        from train.logs import progress as bar
-
         self.exp = exp
         self.progress = progress or (lambda msg: None)
         self.labels = STAGE_LABELS if labels is None else labels
@@ -187,17 +191,11 @@ class _Runner:
         self.timing: dict[str, float] = {}
 
     def run(self, name: str, task, cfg, params, model_states=None, steps=None, record=True):
-        import jax
-
-        from dynamics.compile import cached
-        from sims import impedance as imp
-
         steps = self.exp.steps if steps is None else steps
         rec = self.exp.record_every if record and steps % self.exp.record_every == 0 else 0
         chunk = self.exp.chunk or imp.default_chunk(task.plant)
         fn = cached(task, ("trials", cfg, steps, rec, chunk),
                     lambda: imp.batch_trials(imp.make_trial(task, cfg, steps, record_every=rec), chunk=chunk))
-        from train.logs import stage
 
         t0 = time.perf_counter()
         label = f"impedance {self.exp.task} stage {name} ({self.labels.get(name, 'pretraining on the epicycle')}), " \
@@ -219,8 +217,6 @@ def stage_count(exp: ExperimentConfig) -> int:
 
 
 def _to_numpy(tree):
-    import jax
-
     return jax.tree_util.tree_map(lambda a: np.asarray(a), tree)
 
 
@@ -406,9 +402,6 @@ def save_experiment(result: dict[str, Any], out_dir: str | Path, plots: bool = T
 def _write_result(out_dir: Path, config, result_format: str, version: int, fields: dict[str, Any]) -> Path:
     """Write ``impedance_<config.task>.json`` into out_dir atomically (`train.io.data.write_json`): the format,
     version, provenance of config.seed and the config as "experiment", then `fields` in their order."""
-    from train.io.data import write_json
-    from train.io.provenance import provenance
-
     doc = {"format": result_format, "version": version, "provenance": provenance(config.seed),
            "experiment": config, **fields}
     return write_json(out_dir / f"impedance_{config.task}.json", doc)
@@ -440,12 +433,8 @@ def plot_experiment(result: dict[str, Any], out_dir: str | Path) -> dict[str, Pa
     Logged forces are shown zero-phase filtered (`sims.filters.filtfilt` of the raw measurement).
     Polishing gets a second set for surface 2 (``..._surface2_*.png``).
     """
-    import matplotlib
-
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    from train.io.data import atomic_save_figure
 
     out_dir = Path(out_dir)
     exp: ExperimentConfig = result["config"]
@@ -512,8 +501,6 @@ def plot_experiment(result: dict[str, Any], out_dir: str | Path) -> dict[str, Pa
 
 def _zero_phase(x: np.ndarray, fs: float, cutoff: float = 20.0) -> np.ndarray:
     """Zero-phase 3rd-order Butterworth of a logged signal (falls back to the raw data if too short)."""
-    from sims.filters import butter_lowpass, filtfilt
-
     cutoff = min(cutoff, 0.4 * fs)
     b, a = butter_lowpass(cutoff, fs, order=3)
     if x.shape[0] <= 3 * max(len(a), len(b)):

@@ -30,11 +30,28 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 
+from dynamics import igmm_bank
 from dynamics.checks import check_choice, check_int, check_real
-from train.experiments.impedance import (AXES, ExperimentConfig, _Runner, _segment_rms, _third, _to_numpy, _write_result,
-                                         controller_config)
+from sims import features
+from sims import impedance as imp
+from sims.ee import EEConfig
+from sims.tasks import make_task
+from sims.tasks.springs import SpringConfig, SpringTask
+from train.experiments.impedance import (
+    AXES,
+    ExperimentConfig,
+    _Runner,
+    _segment_rms,
+    _third,
+    _to_numpy,
+    _write_result,
+    controller_config,
+)
+from train.io.data import atomic_save_figure
 
 SWITCH_TASKS = ("polishing-switch", "spring-switch")
 SHARED = ("trials", "steps", "ee", "seed", "capacity", "record_every", "chunk", "k_free", "k_max", "slope", "centre",
@@ -113,7 +130,6 @@ class SwitchConfig:
             raise ValueError(f"spring_preload must be two values (N), got {self.spring_preload}")
         object.__setattr__(self, "spring_preload", tuple(check_real("spring_preload", p) for p in self.spring_preload))
         if self.task == "spring-switch":  # a preload that leaves a spring no rest length is refused here
-            from sims.tasks.springs import SpringConfig
 
             for k, p in zip(self.spring_stiffness, self.spring_preload):
                 SpringConfig(kind="linear", stiffness=k, preload=p)
@@ -136,10 +152,6 @@ class SwitchConfig:
 
     def bank_config(self):
         """The bank of the "oracle" and "bank" arms: members of capacity / members components each."""
-        from dynamics import igmm_bank
-        from sims import features
-        from sims import impedance as imp
-
         member = imp.default_igmm_config(efferent=False, capacity=self.capacity // self.members)
         return igmm_bank.BankConfig(member, features.IN_IDX, members=self.members, temperature=self.temperature,
                                     window=self.window, spawn_nll=self.spawn_nll, spawn_after=self.spawn_after)
@@ -147,12 +159,8 @@ class SwitchConfig:
 
 def context_tasks(config: SwitchConfig) -> list:
     """The two contexts' MJX scenes: surfaces 1 and 2, or the springs of `spring_stiffness`."""
-    from sims.tasks import make_task
-
     if config.task == "polishing-switch":
         return [make_task("polishing", config.ee, surface=s, trajectory="sine") for s in (1, 2)]
-    from sims.ee import EEConfig
-    from sims.tasks.springs import SpringConfig, SpringTask
 
     return [SpringTask(SpringConfig(kind="linear", stiffness=k, preload=p, ee=EEConfig(kind=config.ee)))
             for k, p in zip(config.spring_stiffness, config.spring_preload)]
@@ -277,12 +285,8 @@ def save_switch(result: dict[str, Any], out_dir: str | Path, plots: bool = True)
 def plot_switch(result: dict[str, Any], path: str | Path) -> Path:
     """Tracking error and stiffness across the laps per arm (mean over trials), and the bank's responsibilities
     (trial 0), the laps laid end to end with the switches marked."""
-    import matplotlib
-
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    from train.io.data import atomic_save_figure
 
     axes = list(result["report_axes"])
     config: SwitchConfig = result["config"]

@@ -29,17 +29,34 @@ from contextlib import nullcontext
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from mppi.mppi import MPPIConfig
 from mppi.runner import summarize
 from sims.push import PushWorld, collect
 from train.experiments.push_plots import contrast_episode, heat_grid, plot_episodes
-from train.experiments.push_scenario import (LesionModel, PushSetup, RealityModels, crossing_pairs, fit_friction,
-                                             h1_world, lesion_model, lesion_region, make_planner, path_sigma_fn,
-                                             random_pairs, reality_models, run_batch)
-from train.logs import stage
-from train.stats import with_intervals
+from train.experiments.push_scenario import (
+    LesionModel,
+    PushSetup,
+    RealityModels,
+    crossing_pairs,
+    fit_friction,
+    h1_world,
+    lesion_model,
+    lesion_region,
+    make_planner,
+    path_sigma_fn,
+    random_pairs,
+    reality_models,
+    run_batch,
+)
+from train.experiments.tasks import thesis_preset
+from train.io.data import write_json
+from train.io.provenance import provenance
+from train.logs import progress, stage
+from train.stats import bootstrap_mean_interval, with_intervals
 
 _log = logging.getLogger(__name__)
 RESULT_FORMAT = "fmplan.push-experiment"
@@ -70,8 +87,6 @@ def _stats(label: str, res) -> dict:
 
 
 def _header(name: str, setup: PushSetup, planner_cfg, task) -> dict:
-    from train.io.provenance import provenance
-
     cost = {k: getattr(task, k) for k in ("gamma", "q", "r", "uncertainty", "uncertainty_dims", "reach_tol")}
     return {"format": RESULT_FORMAT, "version": RESULT_VERSION, "experiment": name, "setup": asdict(setup),
             "planner": asdict(planner_cfg), "task": cost, "provenance": provenance(setup.seed)}
@@ -79,8 +94,6 @@ def _header(name: str, setup: PushSetup, planner_cfg, task) -> dict:
 
 def _arms(name: str, arms, setup: PushSetup):
     """(arm name, arm) pairs of an experiment under a progress bar over its arms (off with -q or no terminal)."""
-    from train.logs import progress
-
     items = list(arms.items() if isinstance(arms, dict) else arms)
     return progress(items, desc=f"{name} arms ({setup.episodes} episodes each)", unit="arm")
 
@@ -95,8 +108,6 @@ def write_result(folder: Path | None, name: str, result: dict, reality: str = "p
     (`planner_overrides`); returns the result with them."""
     result = {**result, "planner_overrides": planner_overrides(name, reality)}
     if folder is not None:
-        from train.io.data import write_json
-
         folder.mkdir(parents=True, exist_ok=True)
         write_json(folder / f"{name}.json", result)
     return result
@@ -111,8 +122,6 @@ def h1(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
     where γ = 0 fell in, where there is one). sigma_range: (vmin, vmax) of the σ map's colours (a report's
     one scale). runs_out: a dict filled with what is not JSON — each arm's `EpisodeResult` ("averse",
     "no_uncertainty_cost"), "starts", "goals", "world", "sigma_grid" (`heat_grid`) — for videos."""
-    import jax
-
     key = jax.random.key(setup.seed) if key is None else key
     folder = Path(out) if out is not None else None
     model = lesion_model(setup, key) if model is None else model
@@ -162,8 +171,6 @@ H3_EARLY_STOP = dict(patience=2, tol=0.01, atol=0.1, iterations=10)
 
 def h3_contact_early_stop() -> dict:
     """The contact H3's early stop: `H3_EARLY_STOP` with the thesis preset's patience and iteration cap."""
-    from train.experiments.tasks import thesis_preset
-
     thesis = thesis_preset().config
     return H3_EARLY_STOP | {"patience": thesis.patience, "iterations": thesis.iterations}
 
@@ -171,8 +178,6 @@ def h3_contact_early_stop() -> dict:
 def _latency_runs(world, planner, setup: PushSetup, starts, goals, k_ep, unc, label: str) -> list:
     """The first `h3_latency_episodes` pairs run one episode at a time (planning timed by the replay): the
     thesis's measure of time per push of one box. -> their `EpisodeResult`s."""
-    import jax
-
     n = min(setup.h3_latency_episodes, len(starts))
     runs = []
     with _arm("H3", f"{label}, one episode at a time (latency)", setup, n) if n else nullcontext():
@@ -195,8 +200,6 @@ def h3(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None, 
     h3.png highlights (Algorithm 2 reached the goal where Algorithm 1 did not, where there is one);
     sigma_range and runs_out (arms "algorithm_1", "algorithm_2"): as in `h1`.
     """
-    import jax
-
     key = jax.random.key(setup.seed) if key is None else key
     if setup.reality == "contact":
         return h3_contact(setup, out, key)
@@ -258,8 +261,6 @@ def convergence(res, iterations: int) -> dict:
     over the applied pushes (decisions after an episode's end are left out): mean, median, min, max,
     histogram {"1": n, ..., "P": n}, capped_rate (the share that ran to the cap: converged on the last
     iteration or not at all), and the 95 % bootstrap interval of the episodes' mean iterations per push."""
-    from train.stats import bootstrap_mean_interval
-
     it, steps = np.asarray(res.iterations), np.asarray(res.steps)
     applied = np.arange(it.shape[-1])[None, :] < steps[:, None]
     done = it[applied]
@@ -319,10 +320,6 @@ def h3_contact(setup: PushSetup = PushSetup(reality="contact"), out: str | Path 
     the two arms to run for each model (both by default; "comparison" and the figure need both), so that a
     long arm can be run on its own and its result joined to the others' (same setup, same keys).
     """
-    import jax
-
-    from train.stats import bootstrap_mean_interval
-
     key = jax.random.key(setup.seed) if key is None else key
     if setup.reality != "contact":
         raise ValueError(f"h3_contact needs setup.reality == 'contact', got {setup.reality!r}")
@@ -402,8 +399,6 @@ def h2(setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None,
     friction fitted (bisection) to the mean travel of reality's training pushes. learned: the reality's data
     and fitted models (`reality_models(setup, key)`, made here if not given).
     """
-    import jax
-
     key = jax.random.key(setup.seed) if key is None else key
     folder = Path(out) if out is not None else None
     learned = reality_models(setup, key, log=_log.name) if learned is None else learned
@@ -464,8 +459,6 @@ def _contact_world(reality) -> dict:
 def one_step_errors(models: dict, test) -> dict:
     """Mean one-push position error (m) of each model's mean prediction on held-out pushes of reality
     (x (n, 3), u (n, 1), x_next (n, 3)), and the mean travel of those pushes."""
-    import jax.numpy as jnp
-
     x, u, xn = (jnp.asarray(a) for a in (test.x, test.u, test.x_next))
     out = {"reality_mean_travel_m": float(np.linalg.norm(np.asarray(xn[:, :2] - x[:, :2]), axis=-1).mean()),
            "test_pushes": int(x.shape[0])}
@@ -491,8 +484,6 @@ def planner_overrides(name: str, reality: str = "push") -> dict:
 def run_experiments(names, setup: PushSetup = PushSetup(), out: str | Path | None = None, key=None) -> dict:
     """Run the named experiments (subset of "h1", "h2", "h3"), sharing the lesion E-MDN of H1 and H3 and, with
     `setup.reality == "contact"`, H2's data and models with H3 (`h3_contact`)."""
-    import jax
-
     names = list(names)
     bad = [n for n in names if n not in EXPERIMENTS]
     if bad or not names:

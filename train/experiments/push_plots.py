@@ -4,17 +4,21 @@ from __future__ import annotations
 
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle as CirclePatch
+from matplotlib.patches import Patch
 
 from mppi.runner import summarize
 from train.experiments.push_scenario import position_sigma_fn
+from train.io.data import atomic_save_figure
+from train.viz.plots import OUTCOME_COLOURS, OUTCOME_LABELS, SIGMA_CMAP, legend_below, outline, plt
 
 
 def heat_grid(model_fn, table: tuple[float, float], n: int = 40):
     """(xs (n,), ys (n,), σ (n, n)) of `position_sigma_fn(model_fn)` at cell centres of the table [0, table] m."""
-    import jax
-    import jax.numpy as jnp
-
     xs = (np.arange(n) + 0.5) / n * table[0]
     ys = (np.arange(n) + 0.5) / n * table[1]
     xy = jnp.stack(jnp.meshgrid(jnp.asarray(xs, jnp.float32), jnp.asarray(ys, jnp.float32)), -1)
@@ -44,13 +48,6 @@ def plot_episodes(path, grid, results: list[tuple[str, Any]], world, lesion=None
     same ones in every panel, drawn faint and coloured by outcome, and episode `highlight` (default 0) drawn
     bold on top, its path (Algorithm 2's waypoints) dotted. The titles give the rates over all episodes as
     percentages; the legend sits below the panels. Written atomically; returns the path."""
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Circle as CirclePatch
-    from matplotlib.patches import Patch
-
-    from train.io.data import atomic_save_figure
-    from train.viz.plots import OUTCOME_COLOURS, OUTCOME_LABELS, SIGMA_CMAP, legend_below, outline, plt
-
     xs, ys, sig = grid
     vmin, vmax = sigma_range if sigma_range is not None else (float(np.min(sig)), float(np.max(sig)))
     w, d = world.config.table_size

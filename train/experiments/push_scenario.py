@@ -24,7 +24,16 @@ from dynamics.uncertainty import position_uncertainty
 from mppi.mppi import MPPI
 from mppi.path import PathConfig, gridded
 from mppi.runner import make_episode_batch, run_episodes
-from sims.push import Circle, PushConfig, PushEncoding, PushWorld, batched_step, check_collectable, collect, parse_region
+from sims.push import (
+    Circle,
+    PushConfig,
+    PushEncoding,
+    PushWorld,
+    batched_step,
+    check_collectable,
+    collect,
+    parse_region,
+)
 from sims.push_contact import CONTACT_FRICTION, PushContactWorld
 from train.experiments.tasks import PUSH_PRESETS, planner_config, push_task
 from train.fitting.emdn import LEGACY_FIT, FitConfig, fit

@@ -12,11 +12,21 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from mppi import search
 from mppi.search import Limit
 from mppi.task import CostParams, QuadraticTask
+from mppi.tune import make_planner, planner_classes
+from sims import impedance as imp
+from sims.impedance import ImpedanceConfig
+from sims.tasks import make_task
+from train.experiments import impedance as ie
+from train.experiments import push as pe
+from train.experiments import push_scenario as pe
+from train.experiments.impedance import ExperimentConfig
 
 PUSH_SHAPES = ("samples", "horizon")
 IMPEDANCE_PARAMS = {"k_free": "k_free", "k_max": "k_max", "slope": "slope", "centre": "centre", "novelty": "novelty_p"}
@@ -54,8 +64,6 @@ def push_limits(planner: str = "mppi") -> dict[str, Limit]:
 
 
 def _planner_class(planner: str):
-    from mppi.tune import planner_classes
-
     classes = planner_classes()
     if planner not in classes:
         raise ValueError(f"planner must be one of {tuple(classes)}, got {planner!r}")
@@ -107,10 +115,7 @@ def check_table(table: Mapping[str, np.ndarray], target: str, defaults: Mapping[
 def impedance_defaults() -> tuple[dict[str, float], tuple[float, float]]:
     """The impedance sweep's unswept K_free, K_max (`train.experiments.impedance.ExperimentConfig`) and the
     controller's k_bounds (`sims.impedance.ImpedanceConfig`), read from the dataclass defaults."""
-    from train.experiments.impedance import ExperimentConfig
-
     fields = {f.name: f.default for f in dataclasses.fields(ExperimentConfig)}
-    from sims.impedance import ImpedanceConfig
 
     bounds = {f.name: f.default for f in dataclasses.fields(ImpedanceConfig)}["k_bounds"]
     return {"k_free": fields["k_free"], "k_max": fields["k_max"]}, tuple(bounds)
@@ -128,8 +133,6 @@ class Target:
 
 def push_setup(episodes: int, quick: bool = False, seed: int = 0):
     """The push sweep's `train.experiments.push.PushSetup` (quick or full) with `episodes` episodes."""
-    from train.experiments import push as pe
-
     base = pe.PushSetup.quick(seed=seed) if quick else pe.PushSetup(seed=seed, progress=False)
     return base.replace(episodes=episodes)
 
@@ -144,12 +147,6 @@ def push_target(episodes: int, quick: bool = False, seed: int = 0, samples: int 
     `train.experiments.push.LesionModel` to reuse (default: fitted here, which takes a while). planner: any of
     the family (`mppi.tune.make_planner`: the preset's shapes and noise; swept names `push_params(planner)`).
     """
-    import jax
-    import jax.numpy as jnp
-
-    from mppi.tune import make_planner
-    from train.experiments import push_scenario as pe
-
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     names = push_params(planner)  # refuses an unknown planner before the model is fitted
@@ -178,13 +175,6 @@ def impedance_target(trials: int, task: str = "spring", steps: int | None = None
     Metrics: rms_<axis> (m, mean over trials, per reported axis), rms_mean, mean_stiffness (N/m, mean
     over reported axes and trials), force_prediction_rms (N).
     """
-    import jax
-    import jax.numpy as jnp
-
-    from sims import impedance as imp
-    from sims.tasks import make_task
-    from train.experiments import impedance as ie
-
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
     exp = ie.ExperimentConfig.quick(task) if quick else ie.ExperimentConfig(task=task)

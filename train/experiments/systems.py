@@ -7,7 +7,16 @@ from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple
 
+import jax
+import numpy as np
+
 from dynamics.checks import check_choice
+from mppi.tune import check_space, planner_for_checks
+from sims import two_link
+from train.experiments import push_scenario as ps
+from train.experiments import two_link as tl
+from train.experiments.tasks import two_link_task
+from train.experiments.two_link import TwoLinkSetup
 
 SYSTEMS = ("push", "two-link")
 
@@ -38,11 +47,6 @@ def push_system(episodes: int = 64, held_out: int = 64, seed: int = 0, quick: bo
     pos_tol) / the longest single push in the model's 2500 training pushes). quick: 300 pushes, 20 epochs
     (a smoke test, not the experiment's model). model: a `push_scenario.LesionModel` with its `dataset`
     (`push_scenario.given_model`) instead of collecting and fitting."""
-    import jax
-    import numpy as np
-
-    from train.experiments import push_scenario as ps
-
     setup = ps.PushSetup(episodes=episodes, seed=seed, progress=False, **(QUICK if quick else {}))
     if model is not None and model.dataset is None:
         raise ValueError("the push system's score needs the model's pushes: give the data set too")
@@ -69,13 +73,6 @@ def two_link_system(episodes: int = 64, held_out: int = 64, seed: int = 0, quick
     shapes, pairs across the hazard. Lower bound: ceil((end-effector distance − reach_tol) / the longest
     one-step (0.1 s) end-effector travel in the model's 4000 random training transitions) — an empirical
     bound: no step of the data moved the tip further. quick: 300 transitions, 20 epochs (a smoke test)."""
-    import jax
-    import numpy as np
-
-    from sims import two_link
-    from train.experiments import two_link as tl
-    from train.experiments.tasks import two_link_task
-
     setup = tl.TwoLinkSetup(episodes=episodes, seed=seed, **(QUICK if quick else {}))
     key = jax.random.key(seed)
     k_model, k_pairs = jax.random.fold_in(key, 0), jax.random.fold_in(key, 1)
@@ -112,17 +109,10 @@ def check_space_on(system: str, planner: str, space: dict) -> None:
     """`mppi.tune.check_space` of `space` for `planner` on `system` before its data are collected and its model
     fitted (issue 31: a bad --param was refused after 25-33 s): on the planner of the system's task and preset
     shapes (`mppi.tune.planner_for_checks`: the names and ranges do not depend on the model)."""
-    from mppi.tune import check_space, planner_for_checks
-
     check_choice("system", system, SYSTEMS)
     if system == "push":
-        from train.experiments import push_scenario as ps
-
         setup = ps.PushSetup(progress=False)
         task, base = setup.task(ps.h1_world(setup)), setup.planner()
     else:
-        from train.experiments.two_link import TwoLinkSetup
-        from train.experiments.tasks import two_link_task
-
         task, base = two_link_task(gamma=1.0), TwoLinkSetup().planner  # γ's value: the fitted model's, later
     check_space(planner_for_checks(planner, task, base), space)

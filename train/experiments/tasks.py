@@ -21,6 +21,8 @@ from typing import Any
 from dynamics.checks import check_choice
 from mppi.mppi import MPPIConfig
 from mppi.task import QuadraticTask, ReachTask
+from sims import two_link
+from sims.push import PushWorld
 
 PUSH_PRESETS = ("tuned", "thesis")
 
@@ -91,8 +93,6 @@ def push_task(world: Any, preset: str = "tuned", *, reach_tol: float = 0.3, **co
     """The push task on `world` (a `sims.PushWorld`): its table, its holes as the hazard, and the preset's
     cost settings (overridden by `cost`: gamma, q, r, uncertainty, uncertainty_dims). reach_tol: success
     radius (m)."""
-    from sims.push import PushWorld
-
     if not isinstance(world, PushWorld):
         raise ValueError(f"world must be a sims.PushWorld, got {type(world).__name__}")
     fields = {**dataclasses.asdict(push_preset(preset).cost), **cost}
@@ -111,8 +111,6 @@ def two_link_task(gamma: float = 20.0, reach_tol: float = 0.05, **fields) -> Rea
 
     State (q1, q2, q̇1, q̇2) rad, rad/s; torques u ∈ [−3, 3]² N·m; σ of the joint angles' epistemic variance.
     fields: other `ReachTask` fields (w_tip, w_vel, r, ...)."""
-    from sims import two_link
-
     defaults = dict(w_tip=20.0, w_vel=0.1, r=(0.001, 0.001), w_terminal=2.0, uncertainty="epistemic",
                     uncertainty_dims=(0, 1))
     return ReachTask(state_dim=4, action_dim=2, u_min=(-3.0, -3.0), u_max=(3.0, 3.0), u_init=(0.0, 0.0),

@@ -27,13 +27,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from dynamics.checks import INT32_MAX, check_choice, check_positive_int, check_seed
+from dynamics.emdn import EMDN, LEGACY
 from dynamics.encoding import register_encoding
 from mppi import MPPI, MPPIConfig, run_episodes, summarize
 from sims import two_link
 from sims.mjx_world import collect
 from sims.push import Circle
-from train.stats import with_intervals
 from train.experiments.tasks import two_link_task
+from train.fitting.emdn import LEGACY_FIT, FitConfig, check_dataset, fit
+from train.io.data import write_json
+from train.io.provenance import provenance
+from train.logs import bars_enabled, stage
+from train.stats import with_intervals
 
 RESULT_FORMAT = "fmplan.two-link-experiment"
 RESULT_VERSION = 1
@@ -141,7 +146,6 @@ class ArmEncoding:
         enc = cls(**{**kw, "basis": "none"})
         if not (np.isfinite(ridge) and ridge >= 0):
             raise ValueError(f"ridge must be >= 0 and finite, got {ridge}")
-        from train.fitting.emdn import check_dataset
 
         x, u, xn = check_dataset(data, 4, 2)  # float32 (n, 4), (n, 2), (n, 4), finite, n >= 1
         basis = kw.get("basis", "none")
@@ -212,8 +216,6 @@ each fit's σ (`TwoLinkSetup.sigma_cost`). `TwoLinkSetup`'s default (encoding "a
 def accurate_emdn(data, **encoding):
     """`EMDN(4, 2)` on the arm's `ArmEncoding`, fitted to `data` (a `Dataset`) with `ACCURATE_ENCODING` (or the
     given arguments); fit it with `FitConfig(**ACCURATE_FIT)`."""
-    from dynamics.emdn import EMDN, LEGACY
-
     return EMDN(4, 2, encoding=ArmEncoding.fitted(data, **(encoding or ACCURATE_ENCODING)), **LEGACY)
 
 
@@ -300,7 +302,6 @@ class TwoLinkSetup:
             raise ValueError(f"planner must be an MPPIConfig, got {type(self.planner).__name__}")
         if self.prior_dims is not None:
             object.__setattr__(self, "prior_dims", tuple(int(d) for d in self.prior_dims))
-            from dynamics.emdn import EMDN, LEGACY
 
             EMDN(4, 2, **{**LEGACY, "prior_dims": self.prior_dims})  # the model's own check (state (q, q̇): 4, τ: 2)
 
@@ -316,8 +317,6 @@ class TwoLinkSetup:
         """The E-MDN's `train.fitting.emdn.FitConfig`: "arm": `ACCURATE_FIT` over `fit_epochs` epochs (cosine decay, no
         early stop); "none": at most `fit_epochs` epochs; both with `train.fitting.emdn.LEGACY_FIT`, every other setting
         the default."""
-        from train.fitting.emdn import LEGACY_FIT, FitConfig
-
         if self.encoding == "arm":
             return FitConfig(**{**LEGACY_FIT, **ACCURATE_FIT, "max_epochs": self.fit_epochs,
                                 "patience": self.fit_epochs}, progress=progress)
@@ -361,11 +360,6 @@ def fit_model(setup: TwoLinkSetup, key, progress: bool = False):
     **ACCURATE_ENCODING)` for `setup.encoding` "arm", every other argument its default, fitted with
     `setup.fit_config()`; history is `train.fitting.emdn.fit`'s (its "seconds" the fit's wall time).
     """
-    from dynamics.emdn import EMDN, LEGACY
-    from train.fitting.emdn import fit
-
-    from train.logs import stage
-
     world = two_link.two_link_world()
     k_data, k_fit = jax.random.split(key)
     with stage(f"collect {setup.n_data} random arm transitions outside the lesion", "train.experiments"):
@@ -461,8 +455,6 @@ def h1(setup: TwoLinkSetup = TwoLinkSetup(), out: str | Path | None = None, key=
     "lesion_contrast" (`lesion_contrast`), "one_step" (`one_step_error`), "wall_s". Given `out`, also
     writes `out/two_link_h1.json`.
     """
-    from train.logs import bars_enabled, stage
-
     t0 = time.perf_counter()
     key = jax.random.key(setup.seed) if key is None else key
     k_model, k_pairs, k_ep, k_eval = (jax.random.fold_in(key, i) for i in range(4))
@@ -482,7 +474,6 @@ def h1(setup: TwoLinkSetup = TwoLinkSetup(), out: str | Path | None = None, key=
         with stage(f"{label}: {setup.episodes} episodes of {setup.max_steps} steps at most", "train.experiments") as info:
             arms[name] = _stats(label, g, run_arm(setup, world, model_fn, starts, goals, k_ep, g, plan))
             info["success"] = f"{arms[name]['success_rate']:.0%}"
-    from train.io.provenance import provenance
 
     result = {
         "format": RESULT_FORMAT, "version": RESULT_VERSION, "experiment": "two-link h1", "setup": asdict(setup),
@@ -502,7 +493,5 @@ def h1(setup: TwoLinkSetup = TwoLinkSetup(), out: str | Path | None = None, key=
     }
     result["wall_s"] = time.perf_counter() - t0
     if out is not None:
-        from train.io.data import write_json
-
         write_json(Path(out) / RESULT_FILE, result)
     return result

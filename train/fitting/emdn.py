@@ -31,8 +31,8 @@ from jax import Array
 
 from dynamics.checks import INT32_MAX, check_bool, check_choice, check_finite, check_real, nonfinite_leaf
 from dynamics.compile import cached, check_compiled_memory, check_memory
-from dynamics.emdn import EMDN
-
+from dynamics.emdn import EMDN, mixture_moments, mixture_nll
+from train.logs import progress
 
 LEGACY_FIT = {"val_prior": True, "batch_size": 250, "patience": 25}
 """`FitConfig`'s settings before issue 25 changed them, with which the push and two-link experiments were measured
@@ -153,8 +153,6 @@ def member_losses(model: EMDN, net: dict, fixed: dict, norm: dict, h: Array, y: 
 
       with μ_mk including the member's conditioned randomized prior β g_m (`EMDN.member_apply`).
     """
-    from dynamics.emdn import mixture_moments, mixture_nll
-
     def one(n, fx, hh, yy, g):
         if g is None:
             logits, mu, sigma = model.member_apply(n, fx, norm, hh)
@@ -416,7 +414,6 @@ def fit(model: EMDN, dataset, key: Array, config: FitConfig = FitConfig(),
     carry = _Carry(net, optimizer(config, steps).init(net), net, jnp.full((M,), jnp.inf), jnp.zeros((M,), jnp.int32))
     history = {"train_nll": [], "val_nll": [], "val_nll_members": [], "n_train": n_tr, "n_val": n_val}
     best_epoch = np.zeros(M, int)
-    from train.logs import progress
 
     n_calls = math.ceil(config.max_epochs / per_call)
     check_memory(f"drawing the keys of {config.max_epochs} epochs", 8 * n_calls * per_call, hint="lower max_epochs")

@@ -20,8 +20,9 @@ from jax import Array
 from dynamics.checks import check_finite, check_real, nonfinite_leaf
 from dynamics.compile import check_compiled_memory
 from dynamics.encoding import Normaliser
-from dynamics.gp import GP, DEFAULT_JITTER, GPState, Hyper, log_marginal_likelihood, posterior
-
+from dynamics.gp import DEFAULT_JITTER, GP, GPState, Hyper, log_marginal_likelihood, posterior
+from train import logs
+from train.fitting.emdn import check_dataset
 
 MIN_POINTS = 2
 """The fewest training points a GP's hyperparameters can be fitted to (`fit`'s max_points)."""
@@ -115,7 +116,6 @@ def fit(
     }
     state = opt.init(p)
     check_compiled_memory(f"fitting a GP on {z.shape[0]} points", chunk, p, state, hint="lower max_points")
-    from train import logs
 
     t0 = time.perf_counter()
     history = {"nll": [], "points": int(z.shape[0])}
@@ -145,8 +145,6 @@ def fit(
 def fit_dynamics(model: GP, dataset, key: Array, steps: int = 200, max_points: int = 500, **kwargs) -> tuple[GPState, dict]:
     """`fit` on a push data set (x (n, dx), u (n, du), x_next (n, dx)) with the model's encoding:
     features of (x, u) -> wrapped state change. Returns (state bound to `model`, history)."""
-    from train.fitting.emdn import check_dataset
-
     x, u, x_next = check_dataset(dataset, model.state_dim, model.action_dim)
     z, delta = model.data(x, u, x_next)
     state, history = fit(z, delta, key, steps, max_points, **kwargs)

@@ -17,16 +17,33 @@ warning.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import importlib
 import json
 import os
 import struct
 from pathlib import Path
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from flax import serialization
 
 from dynamics.checks import check_choice, nonfinite_leaf
+from dynamics.emdn import EMDN, LEGACY
+from dynamics.encoding import Normaliser
+from dynamics.gp import GP, Hyper, from_normalised
+from train.io.data import (
+    atomic_write_bytes,
+    check_content_hash,
+    check_input_file,
+    check_output_file,
+    flat_arrays,
+    to_json,
+    with_content_hash,
+)
 
 MAGIC = b"FMPLAN-MODEL\n"
 MODEL_FORMAT = "fmplan.model"
@@ -39,8 +56,6 @@ when a checkpoint names it (`dynamics.encoding.encoding_from_dict`)."""
 
 def _payload(kind: str, model, params) -> dict:
     """The arrays to store, as a nested dict of numpy arrays."""
-    from flax import serialization
-
     if kind == "emdn":
         return serialization.to_state_dict(params)
     state = params
@@ -56,9 +71,6 @@ def _payload(kind: str, model, params) -> dict:
 
 
 def _kind_of(model) -> str:
-    from dynamics.emdn import EMDN
-    from dynamics.gp import GP
-
     if isinstance(model, EMDN):
         return "emdn"
     if isinstance(model, GP):
@@ -73,10 +85,6 @@ def save_model(path: str | os.PathLike, model, params, meta: dict[str, Any] | No
     force: replace an existing file at path that fmplan did not write; one that it wrote (a checkpoint, a
     dataset, ...) is replaced without (`train.io.data.check_output_file`).
     """
-    from flax import serialization
-
-    from train.io.data import atomic_write_bytes, check_output_file, flat_arrays, to_json, with_content_hash
-
     check_output_file(path, force)
     kind = _kind_of(model)
     arrays = _payload(kind, model, params)
@@ -100,8 +108,6 @@ def save_model(path: str | os.PathLike, model, params, meta: dict[str, Any] | No
 def read_header(path: str | os.PathLike) -> dict:
     """The JSON header of a model file, validated as in `load_model` and checked against the content hash of
     header and parameters (`train.io.data.check_content_hash`: an edited file is refused)."""
-    from train.io.data import check_content_hash, flat_arrays
-
     header, arrays = read_checkpoint(path)
     check_content_hash(path, header, flat_arrays(arrays))
     return header
@@ -116,8 +122,6 @@ def read_checkpoint(path: str | os.PathLike) -> tuple[dict, dict]:
 
 
 def _restore(path, body: bytes) -> dict:
-    from flax import serialization
-
     try:
         arrays = serialization.msgpack_restore(body)
     except Exception as err:  # msgpack raises several types on bad bytes
@@ -128,8 +132,6 @@ def _restore(path, body: bytes) -> dict:
 
 
 def _read(path, payload: bool = True):
-    from train.io.data import check_input_file
-
     path = check_input_file(path, "a model checkpoint (from fmplan train)")
     data = path.read_bytes()
     if not data.startswith(MAGIC):
@@ -172,8 +174,6 @@ def load_model(path: str | os.PathLike, kind: str | None = None):
     structure, config and parameters are checked first (a message names what is wrong), then its content hash
     (`train.io.data.check_content_hash`): a file edited after fmplan wrote it is refused.
     """
-    from train.io.data import check_content_hash, flat_arrays
-
     if kind is not None:
         check_choice("kind", kind, KINDS)
     header, body = _read(path)
@@ -188,19 +188,11 @@ def load_model(path: str | os.PathLike, kind: str | None = None):
 
 def _rebuild(path, found: str, config: dict, arrays: dict):
     """(model, params) of a checkpoint's kind, config and restored payload; a ValueError names what does not fit."""
-    import jax
-    import jax.numpy as jnp
-    from flax import serialization
-
     _check_finite_arrays(arrays, str(path))
     encoding = config.get("encoding") if isinstance(config, dict) else None
     if isinstance(encoding, dict) and encoding.get("name") in ENCODING_MODULES:
-        import importlib
-
         importlib.import_module(ENCODING_MODULES[encoding["name"]])
     if found == "emdn":
-        from dynamics.emdn import EMDN, LEGACY
-
         _check_config(path, EMDN, config)
         # written before the E-MDN had these fields: their values then (the defaults since differ)
         config = {k: LEGACY[k] for k in ("activation", "residual", "prior_centred")} | config
@@ -218,9 +210,6 @@ def _rebuild(path, found: str, config: dict, arrays: dict):
         params = serialization.from_state_dict(template, arrays)
         params = jax.tree_util.tree_map(jnp.asarray, params)
         return model, params
-
-    from dynamics.encoding import Normaliser
-    from dynamics.gp import GP, Hyper, from_normalised
 
     _check_config(path, GP, config)
     try:
@@ -258,8 +247,6 @@ def _check_finite_arrays(tree, where: str) -> None:
 def _check_config(path, cls, config: dict) -> None:
     """A checkpoint header's config against the dataclass `cls` (EMDN or GP) it rebuilds: every key known,
     every required one present, each value of its field's type; a ValueError names the key otherwise."""
-    import dataclasses
-
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(config) - set(fields))
     if unknown:
@@ -299,10 +286,6 @@ def _to_numpy(tree):
 
 def _check_tree(path, template, arrays) -> None:
     """Refuse a payload whose structure or array shapes differ from the model's."""
-    from flax import serialization
-
-    import jax
-
     want = serialization.to_state_dict(template)
     flat_w = {jax.tree_util.keystr(k): v for k, v in jax.tree_util.tree_leaves_with_path(want)}
     try:

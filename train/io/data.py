@@ -29,11 +29,17 @@ import math
 import os
 import re
 import tempfile
+import tomllib
 import zipfile
 from pathlib import Path
 from typing import Any
 
+import jax.numpy as jnp
 import numpy as np
+from PIL import Image
+
+from dynamics._version import __version__
+from dynamics.data import Dataset
 
 DATASET_FORMAT = "fmplan.push-dataset"
 DATASET_VERSION = 1
@@ -147,8 +153,6 @@ def _check_parent_writable(path: Path) -> None:
 
 def software_tag() -> str:
     """The mark fmplan leaves where a format has room for one (figure metadata, GIF comment): "fmplan <version>"."""
-    from dynamics._version import __version__
-
     return f"fmplan {__version__}"
 
 
@@ -193,8 +197,6 @@ def _marked(path: Path) -> bool:
             header = json.loads(npz["header"].tobytes().decode("utf-8"))
             return _names_fmplan(header) and content_intact(header, {k: npz[k] for k in npz.files if k != "header"})
     if head.startswith((b"\x89PNG", b"GIF8")):
-        from PIL import Image
-
         with Image.open(path) as im:
             mark = im.info.get("Software" if head.startswith(b"\x89PNG") else "comment", "")
         return (mark.decode("utf-8") if isinstance(mark, bytes) else str(mark)).startswith("fmplan")
@@ -213,8 +215,6 @@ def _text_marked(text: str) -> bool:
     if text.lstrip().startswith("{"):
         return _names_fmplan(json.loads(text))
     if text.startswith("# fmplan "):
-        import tomllib
-
         meta = tomllib.loads(text).get(CONFIG_META_KEY)
         return isinstance(meta, dict) and {"command", "version"} <= set(meta)
     return re.search(r"<dc:creator>\s*<cc:Agent>\s*<dc:title>fmplan", text) is not None  # SVG's Creator
@@ -565,8 +565,6 @@ def save_dataset(path: str | os.PathLike, ds, meta: dict[str, Any] | None = None
 
     An existing file at path is replaced only when fmplan wrote it, or with `force` (`check_output_file`).
     """
-    from dynamics.data import Dataset
-
     check_output_file(path, force)
 
     if not isinstance(ds, Dataset):
@@ -579,10 +577,6 @@ def save_dataset(path: str | os.PathLike, ds, meta: dict[str, Any] | None = None
 
 def load_dataset(path: str | os.PathLike):
     """Load a dataset saved by `save_dataset` -> (dynamics.data.Dataset, meta); imports no simulator."""
-    import jax.numpy as jnp
-
-    from dynamics.data import Dataset
-
     arrays, header = read_npz(path, DATASET_FORMAT, DATASET_VERSION)
     missing = [k for k in Dataset._fields if k not in arrays]
     if missing:

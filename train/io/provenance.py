@@ -17,6 +17,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from dynamics._version import __version__
+
 PACKAGES = ("jax", "jaxlib", "flax", "optax", "mujoco", "mujoco-mjx", "numpy")
 _COMMAND: list[str] | None = None
 
@@ -34,8 +36,6 @@ def command_line() -> list[str]:
 @lru_cache(maxsize=None)
 def versions() -> dict[str, str | None]:
     """{package: version or None} of fmplan and its main dependencies (from package metadata)."""
-    from dynamics._version import __version__
-
     out: dict[str, str | None] = {"fmplan": __version__, "python": platform.python_version()}
     for pkg in PACKAGES:
         try:
@@ -67,7 +67,7 @@ def git_state(root: str | Path | None = None) -> dict[str, Any]:
 
 def device_info() -> dict[str, Any]:
     """The JAX backend and its devices ("cpu", ["cpu:0 cpu"]; a GPU run names its cards)."""
-    import jax
+    import jax  # here, not at the top: the CLI's entry point loads this module, and `fmplan --help` loads no JAX
 
     devices = jax.devices()
     return {"backend": jax.default_backend(),

@@ -17,6 +17,7 @@ import json
 import sys
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 GEOM_TYPES = ("sphere", "capsule", "cylinder", "box", "ellipsoid")
@@ -27,8 +28,6 @@ def add_decor(scene, geoms: list[dict], trails: list[dict], arrays: dict, frame:
     user scene): `geoms` as given (type, size, pos, rgba, optional 3x3 `mat`), and each trail's points
     `arrays[trail["points"]][: frame + 1]` (all of them for a `"static"` trail) joined by lines of
     `trail["pixels"]` px or capsules of `trail["width"]` m. Stops at the scene's capacity."""
-    import mujoco
-
     def free():
         return scene.ngeom < scene.maxgeom
 
@@ -60,8 +59,6 @@ def add_decor(scene, geoms: list[dict], trails: list[dict], arrays: dict, frame:
 
 def make_camera(spec: dict):
     """A free `mujoco.MjvCamera` from {lookat (3,), distance, azimuth, elevation} (m, degrees)."""
-    import mujoco
-
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
     cam.lookat[:] = spec["lookat"]
@@ -72,8 +69,6 @@ def make_camera(spec: dict):
 
 
 def render(folder: Path) -> None:
-    import mujoco
-
     spec = json.loads((folder / "spec.json").read_text("utf-8"))
     with np.load(folder / "arrays.npz", allow_pickle=False) as npz:
         arrays = {k: npz[k] for k in npz.files}

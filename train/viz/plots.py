@@ -10,7 +10,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib import patheffects
+from matplotlib.patches import Circle as CirclePatch
+from matplotlib.patches import Rectangle
 
+from sims.push import Circle
 from train.io.data import atomic_save_figure  # noqa: E402
 
 # Colours shared by every figure: σ maps in a perceptually uniform map (one scale per report: pass vmin, vmax),
@@ -22,8 +26,6 @@ OUTCOME_LABELS = {"success": "reached goal", "failed": "fell in hole", "timeout"
 
 def outline(lw: float, colour: str = "black"):
     """Path effects that draw a line with a dark outline (legible over any colour map)."""
-    from matplotlib import patheffects
-
     return [patheffects.withStroke(linewidth=lw + 1.6, foreground=colour)]
 
 
@@ -35,11 +37,6 @@ def legend_below(fig, handles=None, ncol: int = 4, **kw):
 
 def draw_regions(ax, regions: Sequence, color: str, label: str | None = None, alpha: float = 0.25) -> None:
     """Shade `sims.push.Circle` / `Rect` regions on a table axis."""
-    from matplotlib.patches import Circle as CirclePatch
-    from matplotlib.patches import Rectangle
-
-    from sims.push import Circle
-
     for i, r in enumerate(regions):
         kw = dict(color=color, alpha=alpha, label=label if i == 0 else None, lw=0)
         if isinstance(r, Circle):

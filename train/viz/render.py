@@ -34,6 +34,7 @@ captions and top-down view) is `train.viz.worlds`'s.
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import logging
 import math
@@ -45,9 +46,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+import mujoco
 import numpy as np
+from matplotlib import font_manager
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from PIL import Image, ImageDraw, ImageFont
 
 from dynamics.checks import check_choice
+from train.io.data import atomic_write_bytes, check_output_file, npz_bytes, read_npz, software_tag, to_json
 from train.viz.worlds import DRAWINGS, camera_spec
 
 log = logging.getLogger("fmplan.render")
@@ -180,8 +187,6 @@ def _plain(v):
 def save_episode(path: str | os.PathLike, ep: Episode, force: bool = False) -> Path:
     """Write `ep` as an `.npz` (states, extras) with a JSON header naming the world; atomically. An existing
     file at path is replaced only when fmplan wrote it, or with `force` (`train.io.data.check_output_file`)."""
-    from train.io.data import atomic_write_bytes, check_output_file, npz_bytes
-
     check_output_file(path, force)
     header = {"format": EPISODE_FORMAT, "version": EPISODE_VERSION, "world": ep.world, "meta": json.loads(_json(ep.meta))}
     arrays = {"states": ep.states, **{f"extra_{k}": v for k, v in ep.extras.items()}}
@@ -189,15 +194,11 @@ def save_episode(path: str | os.PathLike, ep: Episode, force: bool = False) -> P
 
 
 def _json(obj) -> str:
-    from train.io.data import to_json
-
     return to_json(obj)
 
 
 def load_episode(path: str | os.PathLike) -> Episode:
     """Read a file written by `save_episode`; anything else is refused with a message (ValueError)."""
-    from train.io.data import read_npz
-
     arrays, header = read_npz(path, EPISODE_FORMAT, EPISODE_VERSION,
                               what="an episode file (<name>.episode.npz, from fmplan demo)")
     if "states" not in arrays:
@@ -279,8 +280,6 @@ def gl_backend(refresh: bool = False) -> str | None:
     if refresh:
         _GL.update(ok=None, failed={})
     if _GL["ok"] is None:
-        import mujoco
-
         probe = mujoco.MjModel.from_xml_string(
             "<mujoco><worldbody><geom type='sphere' size='0.1' rgba='1 0 0 1'/></worldbody></mujoco>")
         _GL["ok"] = ""
@@ -299,8 +298,6 @@ def gl_backend(refresh: bool = False) -> str | None:
 
 def _run_worker(backend: str, model, qpos: np.ndarray, spec: dict, arrays: dict, timeout: float = 300.0) -> np.ndarray:
     """Render qpos (F, nq) of model in a child process with MUJOCO_GL=backend; RuntimeError if it fails."""
-    import mujoco
-
     env = dict(os.environ, MUJOCO_GL=backend)
     env.pop("PYOPENGL_PLATFORM", None)
     if backend in ("egl", "osmesa"):
@@ -371,11 +368,7 @@ def _frame_text(ep: Episode, step: float, last: bool) -> str:
 
 def _caption(frames: np.ndarray, texts: Sequence[str], strip: int = 20) -> np.ndarray:
     """The frames with a white strip of text above each."""
-    from PIL import Image, ImageDraw, ImageFont
-
     try:
-        from matplotlib import font_manager
-
         font = ImageFont.truetype(font_manager.findfont("DejaVu Sans"), 13)  # has γ, σ, θ
     except (OSError, ValueError, ImportError):
         font = ImageFont.load_default()
@@ -409,12 +402,6 @@ def write_gif(path: str | os.PathLike, frames: np.ndarray, fps: float = 10.0, lo
     """Frames (F, H, W, 3) uint8 as an animated GIF (Pillow), written atomically; returns the path. The GIF's
     comment is `train.io.data.software_tag()`; an existing file at path is replaced only when fmplan wrote it,
     or with `force` (`train.io.data.check_output_file`)."""
-    import io
-
-    from PIL import Image
-
-    from train.io.data import atomic_write_bytes, check_output_file, software_tag
-
     path = Path(path)
     if path.suffix.lower() != ".gif":
         raise ValueError(f"{path}: videos are written as GIF (Pillow); give a .gif name")
@@ -436,8 +423,6 @@ def render_video(path: str | os.PathLike, episodes: Episode | Sequence[Episode],
     """One or several episodes (side by side, in one renderer) as a GIF at `path`. fps: default real time
     where the episode has seconds_per_state (capped at 25), else 8. force: as `write_gif`'s, checked before
     rendering. Returns (path, renderer, frames)."""
-    from train.io.data import check_output_file
-
     eps = [episodes] if isinstance(episodes, Episode) else list(episodes)
     if not eps:
         raise ValueError("render_video needs at least one episode")
@@ -465,9 +450,6 @@ def topdown_frames(ep: Episode, states: np.ndarray, step: np.ndarray, size: tupl
                    texts: Sequence[str] | None = None, colorbar: bool = True, vmin: float | None = None,
                    vmax: float | None = None) -> np.ndarray:
     """The top-down matplotlib drawing of `ep` at the frame states (F, dx): (F, H, W, 3) uint8."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     dpi = 100
     w, h = size
     drawing = DRAWINGS[ep.world]

@@ -12,9 +12,16 @@ from __future__ import annotations
 import os
 from typing import NamedTuple, Sequence
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from matplotlib.patches import Circle as CirclePatch
+from matplotlib.patches import Rectangle
 
-from dynamics.uncertainty import POSITION_DIMS, SIGMA_LABEL
+from dynamics.compile import check_compiled_memory
+from dynamics.uncertainty import POSITION_DIMS, SIGMA_LABEL, position_sigmas
+from train.io.data import atomic_save_figure
+from train.viz.plots import SIGMA_CMAP, draw_regions, legend_below, plt
 
 
 class UncertaintyMap(NamedTuple):
@@ -42,12 +49,6 @@ def uncertainty_map(
     `dynamics.uncertainty.POSITION_DIMS`: the σ of the position (x, y), m; None: all). One compiled call evaluates all nx·ny·H·A predictions; a grid whose call would need more
     memory than the machine's limit is refused first (`dynamics.compile.check_compiled_memory`).
     """
-    import jax
-    import jax.numpy as jnp
-
-    from dynamics.compile import check_compiled_memory
-    from dynamics.uncertainty import position_sigmas
-
     nx, ny = (int(g) for g in grid)
     if nx < 1 or ny < 1:
         raise ValueError(f"grid must be two positive cell counts, got {grid}")
@@ -65,8 +66,6 @@ def uncertainty_map(
 
 
 def _inside(umap: UncertaintyMap, regions: Sequence) -> np.ndarray:
-    import jax.numpy as jnp
-
     xy = np.stack(np.meshgrid(umap.xs, umap.ys), -1)
     inside = np.zeros(xy.shape[:-1], bool)
     for r in regions:
@@ -110,9 +109,6 @@ def plot_uncertainty_map(
     one σ scale — default the map's range) with the data's start→end arrows (a random subset of max_arrows,
     if `data` with x, x_next is given) and the lesions outlined. `config`: a `PushConfig` whose patches and
     holes are drawn too. The legend sits below the map. Written atomically; returns the path."""
-    from train.io.data import atomic_save_figure
-    from train.viz.plots import SIGMA_CMAP, draw_regions, legend_below, plt
-
     if kind not in ("total", "epistemic"):
         raise ValueError(f"kind must be 'total' or 'epistemic', got {kind!r}")
     score = umap.total if kind == "total" else umap.epistemic
@@ -148,9 +144,6 @@ def plot_uncertainty_map(
 
 def _outline(ax, lesions: Sequence) -> None:
     """Dashed outlines of lesion regions (anything with center/radius or lo/hi)."""
-    from matplotlib.patches import Circle as CirclePatch
-    from matplotlib.patches import Rectangle
-
     for i, r in enumerate(lesions):
         kw = dict(fill=False, ls="--", lw=1.5, ec="white", label="lesion (no data)" if i == 0 else None)
         if hasattr(r, "radius"):

@@ -12,7 +12,16 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import mujoco
 import numpy as np
+from matplotlib.colors import to_rgba
+from matplotlib.patches import Circle as CirclePatch
+from matplotlib.patches import Polygon, Rectangle
+
+from sims.push import Circle, PushConfig, mjcf
+from sims.tasks import make_task
+from sims.two_link import HAZARD, LINK_LENGTHS, TWO_LINK_XML
+from train.viz.plots import OUTCOME_COLOURS, SIGMA_CMAP, outline
 
 
 def camera_spec(lookat, distance, azimuth, elevation) -> dict:
@@ -22,14 +31,10 @@ def camera_spec(lookat, distance, azimuth, elevation) -> dict:
 
 
 def _outcome_colour(ep) -> str:
-    from train.viz.plots import OUTCOME_COLOURS
-
     return OUTCOME_COLOURS.get(ep.meta.get("outcome"), OUTCOME_COLOURS["timeout"])
 
 
 def _rgba(colour) -> tuple[float, float, float, float]:
-    from matplotlib.colors import to_rgba
-
     return tuple(float(v) for v in to_rgba(colour))
 
 
@@ -43,19 +48,11 @@ def _disc(geoms: list, xy, r, z, rgba) -> None:
 
 
 def _stroke(lw: float):
-    from train.viz.plots import outline
-
     return outline(lw)
 
 
 class PushView:
     def __init__(self, fig, ep, states, colorbar, vmin, vmax):
-        from matplotlib.patches import Circle as CirclePatch
-        from matplotlib.patches import Polygon, Rectangle
-
-        from sims.push import Circle, PushConfig
-        from train.viz.plots import SIGMA_CMAP
-
         cfg = PushConfig.from_json(ep.meta["config"])
         self.states, self.half = states, np.asarray(cfg.box_size) / 2
         w, d = cfg.table_size
@@ -109,10 +106,6 @@ class PushView:
 
 class ArmView:
     def __init__(self, fig, ep, states, colorbar, vmin, vmax):
-        from matplotlib.patches import Circle as CirclePatch
-
-        from sims.two_link import HAZARD, LINK_LENGTHS
-
         self.states, (self.l1, self.l2) = states, LINK_LENGTHS
         ax = fig.add_axes((0.12, 0.1, 0.82, 0.8))
         ax.set_facecolor("#d9d9cf")
@@ -212,18 +205,12 @@ class PushDrawing(Drawing):
     outcome_text = {"success": "reached the goal", "failed": "fell into the hole", "timeout": "out of pushes"}
 
     def mj_model(self, ep):
-        import mujoco
-
-        from sims.push import PushConfig, mjcf
-
         return mujoco.MjModel.from_xml_string(mjcf(PushConfig.from_json(ep.meta["config"])))
 
     def qpos(self, ep, states):
         return states[:, :3]
 
     def scene(self, ep, states):
-        from sims.push import Circle, PushConfig
-
         geoms, trails, arrays, ex = [], [], {}, ep.extras
         cfg = PushConfig.from_json(ep.meta["config"])
         w, d = cfg.table_size
@@ -261,18 +248,12 @@ class ArmDrawing(Drawing):
     outcome_text = {"success": "reached the goal", "failed": "entered the hazard", "timeout": "out of steps"}
 
     def mj_model(self, ep):
-        import mujoco
-
-        from sims.two_link import TWO_LINK_XML
-
         return mujoco.MjModel.from_xml_path(str(TWO_LINK_XML))
 
     def qpos(self, ep, states):
         return states[:, :2]
 
     def scene(self, ep, states):
-        from sims.two_link import LINK_LENGTHS
-
         geoms, ex = [], ep.extras
         l1, l2 = LINK_LENGTHS
         q1, q12 = states[:, 0], states[:, 0] + states[:, 1]
@@ -292,8 +273,6 @@ class SpringDrawing(Drawing):
     wide = True
 
     def mj_model(self, ep):
-        from sims.tasks import make_task
-
         return make_task(ep.meta.get("task", "spring"), ep.meta.get("ee", "cartesian")).plant.mj_model
 
     def qpos(self, ep, states):
