@@ -206,7 +206,7 @@ class TanhEnsemble:
         interpret = jax.default_backend() != "gpu" if self.interpret is None else self.interpret
         kwargs = {}
         if not interpret:
-            from jax.experimental.pallas import triton as pltriton
+            from jax.experimental.pallas import triton as pltriton  # the GPU's backend, loaded only there
 
             kwargs["compiler_params"] = pltriton.CompilerParams(num_warps=self.num_warps, num_stages=1)
 

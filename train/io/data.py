@@ -183,7 +183,7 @@ _READ_LIMIT = 256 << 20  # bytes: a larger file of no known binary format is not
 
 def _marked(path: Path) -> bool:
     """The file carries fmplan's mark (see `written_by_fmplan`); may raise on a malformed file."""
-    from train.io.checkpoint import MAGIC, read_checkpoint
+    from train.io.checkpoint import MAGIC, read_checkpoint  # at call time: the checkpoint writes through this module
 
     with open(path, "rb") as f:
         head = f.read(16)
