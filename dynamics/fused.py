@@ -37,7 +37,7 @@ import numpy as np
 from jax import Array, lax
 from jax.experimental import pallas as pl
 
-from dynamics.checks import check_choice, check_positive_int
+from dynamics.checks import check_choice, check_int_at_least, check_positive_int
 from dynamics.protocol import Prediction
 
 PRECISIONS = ("default", "tf32x3", "highest")
@@ -129,8 +129,7 @@ class TanhEnsemble:
                 raise ValueError(f"layer {i}: weights must be finite")
         for name in ("state_dim", "action_dim"):
             check_positive_int(name, getattr(self, name), numpy=False)
-        blk = self.block
-        if isinstance(blk, bool) or not isinstance(blk, int) or blk < 16 or blk & (blk - 1):
+        if check_int_at_least("block", self.block, 16, numpy=False) & (self.block - 1):
             raise ValueError(f"block must be a power of two >= 16, got {self.block!r}")
         check_choice("precision", self.precision, PRECISIONS)
         x, u = (jnp.zeros(()),) * self.state_dim, (jnp.zeros(()),) * self.action_dim

@@ -356,9 +356,7 @@ def collect(
     solvers part on some contact events (median difference 6e-6, largest 7 in a velocity), so "auto"
     keeps MJX there: the data stay those of `world.step`; pass backend="native" to trade that for speed.
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
-        raise ValueError(f"n must be a positive integer, got {n!r}")
-    n = int(n)
+    n = check_positive_int("n", n)
     check_choice("backend", backend, ("auto", "mjx", "native"))
     if (sampler is None) == (bounds is None):
         raise ValueError("give exactly one of sampler (key, m) -> (m, nq + nv) states, or bounds (lo, hi)")

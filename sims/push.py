@@ -49,7 +49,15 @@ import mujoco
 import numpy as np
 from jax import Array
 
-from dynamics.checks import INT32_MAX, check_finite, check_int_at_least, check_last_dim, check_real, check_real_tuple
+from dynamics.checks import (
+    INT32_MAX,
+    check_finite,
+    check_int_at_least,
+    check_last_dim,
+    check_positive_int,
+    check_real,
+    check_real_tuple,
+)
 from dynamics.compile import cached, check_compiled_memory
 from dynamics.data import Dataset  # what `collect` returns; sims.push.Dataset stays an alias
 from dynamics.encoding import StateCoding, register_encoding, wrap_angle
@@ -694,9 +702,7 @@ def collect(world: PushWorld, key: Array, n: int, lesions: Sequence[Region] = ()
     rest (`check_collectable`) and an n whose simulation would not fit the machine's memory
     (`dynamics.compile.check_compiled_memory`) are refused before any push is simulated.
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 0 < n <= INT32_MAX:
-        raise ValueError(f"n must be a positive integer (at most {INT32_MAX}), got {n!r}")
-    n = int(n)
+    n = check_positive_int("n", n, INT32_MAX)
     check_collectable(world.config)
     lesions = tuple(lesions)
     for r in lesions:

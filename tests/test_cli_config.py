@@ -85,7 +85,7 @@ def test_bad_config_files_are_refused_with_a_message(tmp_path, capsys):
     assert "trials: expected an integer" in capsys.readouterr().err
     bad.write_text('trials = 0\n')
     assert main(["impedance", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
-    assert "trials must be an integer >= 1, got 0" in capsys.readouterr().err
+    assert "trials must be an int > 0 (at most 2147483647), got 0" in capsys.readouterr().err
     bad.write_text('[fmplan]\ncommand = "push"\n')
     assert main(["impedance", "--config", str(bad)]) == 2
     assert "a configuration of `fmplan push`" in capsys.readouterr().err

@@ -470,8 +470,8 @@ def test_gp_refuses_too_few_distinct_points_and_keeps_a_constant_output_honest()
     for zz, dd in ((z[:1], delta[:1]), (np.repeat(z[:1], 5, 0), np.repeat(delta[:1], 5, 0))):
         with pytest.raises(ValueError, match="at least 2 distinct input points"):
             fit(zz, dd, jax.random.key(0), steps=10, progress=False)
-    for kwargs, message in (({"steps": float("inf")}, "steps must be an integer"), ({"steps": 2.5}, "steps must be an integer"),
-                            ({"max_points": 1}, "max_points must be an integer >= 2"),
+    for kwargs, message in (({"steps": float("inf")}, "steps must be an int >= 0"), ({"steps": 2.5}, "steps must be an int >= 0"),
+                            ({"max_points": 1}, "max_points must be an int >= 2"),
                             ({"learning_rate": float("nan")}, "learning_rate must be a finite number > 0"),
                             ({"min_noise": 0.0}, "min_noise must be a finite number > 0"),
                             ({"jitter": float("inf")}, "jitter must be a finite number >= 0")):
@@ -506,10 +506,10 @@ def test_emdn_refuses_too_few_distinct_rows_and_bad_fit_configs_and_keeps_flat_c
     from dynamics.encoding import Normaliser
     from train.fitting.emdn import FitConfig, fit
 
-    for field, value, message in (("max_epochs", float("inf"), "max_epochs must be >= 1 and an integer, got inf"),
-                                  ("max_epochs", 10.0, "max_epochs must be >= 1 and an integer"),
-                                  ("batch_size", 2.5, "batch_size must be >= 1 and an integer"),
-                                  ("patience", True, "patience must be >= 1 and an integer"),
+    for field, value, message in (("max_epochs", float("inf"), "max_epochs must be an int > 0 .at most 2147483647., got inf"),
+                                  ("max_epochs", 10.0, "max_epochs must be an int > 0"),
+                                  ("batch_size", 2.5, "batch_size must be an int > 0"),
+                                  ("patience", True, "patience must be an int > 0"),
                                   ("learning_rate", float("nan"), "learning_rate must be a finite number"),
                                   ("min_delta", float("nan"), "min_delta must be a finite number"),
                                   ("min_delta", -1.0, "min_delta must be >= 0"),
@@ -568,7 +568,7 @@ def _tiny_data(path, scale: float = 1.0):
     # the examples
     (["train", "--emdn.max-std", "inf"], "max_std must be a finite number > 0, got inf"),
     (["train", "--emdn.prior-scale", "nan"], "prior_scale must be a finite number >= 0, got nan"),
-    (["train", "--fit.max-epochs", "0"], "max_epochs must be >= 1 and an integer, got 0"),
+    (["train", "--fit.max-epochs", "0"], "max_epochs must be an int > 0 (at most 2147483647), got 0"),
     (["train", "--emdn.hidden", ""], "hidden must list at least one hidden layer width"),
     (["collect", "--world.friction", "0"], "friction 0 (of the table or a patch): a pushed box would slide for ever"),
     (["collect", "--seed", "-1"], "seed must be >= 0 and at most 4294967295 (an integer), got -1"),

@@ -178,7 +178,7 @@ def test_bad_input_is_refused_with_a_message(arm, pendulum):
         MJXWorld(PENDULUM_XML.replace('<motor joint="hinge" gear="1"/>', '<position joint="hinge" kp="1" timeconst="0.1"/>'))
     with pytest.raises(ValueError, match="exactly one of sampler"):
         collect(arm, jax.random.PRNGKey(0), 4)
-    with pytest.raises(ValueError, match="n must be a positive integer"):
+    with pytest.raises(ValueError, match="n must be an int > 0"):
         collect(arm, jax.random.PRNGKey(0), 0, sampler=sample_states)
     with pytest.raises(ValueError, match="lesions exclude every sampled state"):
         collect(arm, jax.random.PRNGKey(0), 4, sampler=sample_states, lesions=lambda x: np.ones(len(x), bool))

@@ -171,7 +171,7 @@ def test_start_poses_avoid_holes():
 
 @pytest.mark.parametrize("n", [0, -5, 2.5])
 def test_collect_rejects_bad_n(world, n):
-    with pytest.raises(ValueError, match="n must be a positive integer"):
+    with pytest.raises(ValueError, match="n must be an int > 0"):
         collect(world, jax.random.PRNGKey(0), n)
 
 

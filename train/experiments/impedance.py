@@ -36,7 +36,7 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 
-from dynamics.checks import check_choice
+from dynamics.checks import INT32_MAX, check_choice, check_positive_int
 from dynamics.compile import cached
 from sims import impedance as imp
 from sims.filters import butter_lowpass, filtfilt
@@ -107,16 +107,11 @@ class ExperimentConfig:
     def __post_init__(self):
         check_choice("task", self.task, TASK_NAMES)
         check_choice("ee", self.ee, EE_KINDS)
-        if self.chunk is not None and (not isinstance(self.chunk, int) or self.chunk < 1):
-            raise ValueError(f"chunk must be None or an integer >= 1, got {self.chunk!r}")
-        for name in ("trials", "steps", "record_every", "capacity"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        optional = tuple(n for n in ("chunk", "pretrain_steps") if getattr(self, n) is not None)
+        for name in ("trials", "steps", "record_every", "capacity") + optional:
+            check_positive_int(name, getattr(self, name), INT32_MAX, numpy=False)
         if self.steps % self.record_every:
             raise ValueError(f"record_every ({self.record_every}) must divide steps ({self.steps})")
-        if self.pretrain_steps is not None and self.pretrain_steps < 1:
-            raise ValueError(f"pretrain_steps must be >= 1, got {self.pretrain_steps}")
         if self.start_noise < 0 or self.sensor_noise < 0:
             raise ValueError(f"start_noise and sensor_noise must be >= 0, got {self.start_noise}, {self.sensor_noise}")
         if not 0 < self.k_free <= self.k_max:

@@ -29,7 +29,15 @@ import numpy as np
 import optax
 from jax import Array
 
-from dynamics.checks import INT32_MAX, check_bool, check_choice, check_finite, check_real, nonfinite_leaf
+from dynamics.checks import (
+    INT32_MAX,
+    check_bool,
+    check_choice,
+    check_finite,
+    check_positive_int,
+    check_real,
+    nonfinite_leaf,
+)
 from dynamics.compile import cached, check_compiled_memory, check_memory
 from dynamics.emdn import EMDN, mixture_moments, mixture_nll
 from train.logs import progress
@@ -89,11 +97,7 @@ class FitConfig:
 
     def __post_init__(self):
         for name in ("batch_size", "max_epochs", "patience"):  # counts: integers (not inf, 2.5 or True)
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"{name} must be >= 1 and an integer, got {v!r}")
-            if v > INT32_MAX:  # epochs and rows are counted in JAX's int32
-                raise ValueError(f"{name} must be at most {INT32_MAX}, got {v}")
+            check_positive_int(name, getattr(self, name), INT32_MAX)  # epochs and rows are counted in JAX's int32
         for name in ("learning_rate", "min_delta", "val_fraction", "adversarial_eps", "beta_nll"):
             check_real(name, getattr(self, name))
         for name in ("bootstrap", "adversarial", "val_prior"):

@@ -17,7 +17,7 @@ import numpy as np
 import optax
 from jax import Array
 
-from dynamics.checks import check_finite, check_real, nonfinite_leaf
+from dynamics.checks import check_finite, check_int_at_least, check_real, nonfinite_leaf
 from dynamics.compile import check_compiled_memory
 from dynamics.encoding import Normaliser
 from dynamics.gp import DEFAULT_JITTER, GP, GPState, Hyper, log_marginal_likelihood, posterior
@@ -26,11 +26,6 @@ from train.fitting.emdn import check_dataset
 
 MIN_POINTS = 2
 """The fewest training points a GP's hyperparameters can be fitted to (`fit`'s max_points)."""
-
-
-def _check_int(name: str, v, low: int) -> None:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
 
 
 def _check_fitted(gp: GPState, best: float) -> None:
@@ -73,8 +68,8 @@ def fit(
         raise ValueError("dataset is empty (n = 0)")
     check_finite("x", x)
     check_finite("y", y)
-    _check_int("steps", steps, 0)
-    _check_int("max_points", max_points, MIN_POINTS)
+    check_int_at_least("steps", steps, 0)
+    check_int_at_least("max_points", max_points, MIN_POINTS)
     for name, v in (("learning_rate", learning_rate), ("min_noise", min_noise)):
         check_real(name, v, 0.0, low_open=True)
     check_real("jitter", jitter, 0.0)
