@@ -556,7 +556,7 @@ def test_bad_input_is_refused_with_clear_errors(small):
         fit(model, Data(ds.x[:0], ds.u[:0], ds.x_next[:0]), jax.random.PRNGKey(0), FitConfig(progress=False))
     with pytest.raises(ValueError, match=r"dataset.u must have shape \(n, 1\)"):
         fit(model, Data(ds.x, np.zeros((200, 2), np.float32), ds.x_next), jax.random.PRNGKey(0))
-    with pytest.raises(ValueError, match="batch_size must be >= 1"):
+    with pytest.raises(ValueError, match="batch_size must be an int > 0"):
         FitConfig(batch_size=0)
 
 

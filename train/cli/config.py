@@ -34,14 +34,20 @@ import dataclasses
 import difflib
 import json
 import math
-import sys
+import os
+import re
+import struct
+import tomllib
 import types
 import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
+from dynamics._version import __version__
+from dynamics.checks import INT32_MAX, SEED_MAX, check_seed
 from train.io.data import CONFIG_META_KEY as META_KEY
+from train.io.data import atomic_write_text, check_input_file
 
 DEST_PREFIX = "cfg:"
 _NONE_WORDS = ("none", "null")
@@ -102,7 +108,7 @@ class _Unsupported(TypeError):
 def _region_codecs() -> dict[type, _Codec]:
     """Codecs of the push world's region types (`sims.push.Circle`, `Rect`, `Patch`): their text and file forms,
     the one kind of non-dataclass leaf a configuration holds."""
-    import sims.push as push
+    import sims.push as push  # here: only a schema with a region loads the simulator (fmplan train loads none)
 
     def dump_region(r):
         if isinstance(r, push.Circle):
@@ -171,8 +177,6 @@ def _load_bool(v):
 def _int32(v: int) -> int:
     """Every integer setting is a size, count or index of JAX's 32-bit integers: one beyond them is refused here,
     naming the limit, before it reaches a dataclass, numpy or XLA (a seed has its own range: `_seed_leaf`)."""
-    from dynamics.checks import INT32_MAX
-
     if not -INT32_MAX - 1 <= v <= INT32_MAX:
         raise ValueError(f"{v} is beyond the 32-bit integers of JAX, [{-INT32_MAX - 1}, {INT32_MAX}]")
     return v
@@ -190,8 +194,6 @@ def _float32(v: float) -> float:
     """Every float setting reaches JAX's float32: a finite one beyond its range (it would be inf there) or a
     nonzero one that it rounds to 0 is refused here, as `_int32` refuses integers. NaN and ±inf pass on to the
     dataclass, whose check names the field's range (and `build` refuses one that it lets through)."""
-    import struct
-
     if math.isfinite(v):
         if abs(v) > FLOAT32_MAX:
             raise ValueError(f"{v!r} is beyond the float32 range of JAX (|x| <= {FLOAT32_MAX:.4g}): it would be inf")
@@ -333,8 +335,6 @@ def _docstring_fields(doc: str, names: set[str]) -> dict[str, str]:
     """One help sentence per field of `names` from a docstring: its sentences or `;`-separated clauses that start
     with field names (`name: text`, `a, b: text`, `a/b: text`, `name (unit): text`, `name text`). A long entry
     keeps its first sentence (never cut inside one); a unit in parentheses after the name ends the text."""
-    import re
-
     doc = " ".join(doc.split())
     doc = re.sub(r"\b(Args|Arguments|Attributes|Fields|Parameters):\s", ". ", doc)
     entries: list[tuple[list[str], str, str]] = []
@@ -413,8 +413,6 @@ def _walk(default, prefix: str, skip: Sequence[str]) -> tuple[dict[str, tuple[_L
 
 def _seed_leaf(path: str, help_text: str) -> _Leaf:
     """A seed field (`seed`, `*_seed`): an integer in [0, `dynamics.checks.SEED_MAX`], the range `--help` shows."""
-    from dynamics.checks import SEED_MAX, check_seed
-
     name = path.rsplit(".", 1)[-1]
     return _Leaf(path, lambda text: check_seed(name, int(text)), lambda v: check_seed(name, _as_int(v)), "INT",
                  help=" ".join(t for t in (help_text, f"(0 .. {SEED_MAX})") if t))
@@ -677,8 +675,6 @@ def resolve_args(args: argparse.Namespace) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------------ files
 def read_config_file(path: str | Path) -> dict:
     """A config file as a dict: TOML (.toml), YAML (.yaml/.yml, if PyYAML is importable) or JSON (.json)."""
-    from train.io.data import check_input_file
-
     path = check_input_file(path, "a config file")
     suffix = path.suffix.lower()
     if suffix not in (".toml", ".yaml", ".yml", ".json"):
@@ -691,8 +687,6 @@ def read_config_file(path: str | Path) -> dict:
     try:
         text = path.read_text("utf-8")
         if suffix == ".toml":
-            import tomllib
-
             doc = tomllib.loads(text)
         elif suffix == ".json":
             doc = json.loads(text)
@@ -755,9 +749,6 @@ def write_config(path: str | Path, schema: Schema, instances: Sequence[Any],
                  extra: Mapping[str, Any] | None = None) -> Path:
     """Write the resolved configuration of a run as TOML (atomically); `fmplan <command> --config path`
     reads it back. instances: one dataclass instance per part of the schema (see `Schema.document`)."""
-    from dynamics._version import __version__
-    from train.io.data import atomic_write_text
-
     doc = schema.document(instances, extra)
     paths = [p for p, leaf in schema.leaves.items() if leaf.is_path]
     for p in paths:
@@ -775,7 +766,6 @@ def write_config(path: str | Path, schema: Schema, instances: Sequence[Any],
         header += (f"\nPaths ({', '.join(paths)}) are relative to this file's folder (or absolute), as fmplan reads "
                    "them from a config file; on the command line they are relative to the working directory.")
     text = to_toml(doc, header)
-    import tomllib
 
     tomllib.loads(text)  # what we write, we can read
     return atomic_write_text(path, text)
@@ -784,8 +774,6 @@ def write_config(path: str | Path, schema: Schema, instances: Sequence[Any],
 def relative_to_folder(path: str | Path, folder: str | Path) -> str:
     """path (relative to the working directory, or absolute) as a path relative to `folder` ("/" separated), or
     absolute where none leads there (another drive)."""
-    import os
-
     target = os.path.abspath(path)
     try:
         return Path(os.path.relpath(target, os.path.abspath(folder))).as_posix()
