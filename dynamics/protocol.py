@@ -1,9 +1,9 @@
 """The one contract between layers: a forward model maps (x, u) to a `Prediction`.
 
 A physics world, a Gaussian process, an E-MDN ensemble and a trained IGMM are all just
-`ForwardModel`s to a planner (see ../shared/DESIGN.md). Planners call a model through `predict_batch`
-(per item, vmapped, or once on a `batched` model's whole batch). The checks that every layer's entry points
-share (finite arrays, shapes, the ranges of settings) live in `dynamics.checks`.
+`ForwardModel`s to a planner (README.md, "Packages": the layers and what crosses between them). Planners call
+a model through `predict_batch` (per item, vmapped, or once on a `batched` model's whole batch). The checks
+that every layer's entry points share (finite arrays, shapes, the ranges of settings) live in `dynamics.checks`.
 """
 
 from __future__ import annotations

@@ -12,8 +12,9 @@ Physics. The box is a MuJoCo body on three joints (slide x, slide y, hinge theta
 computed each step at the velocity level and applied as a generalised force (`qfrc_applied`): the
 friction wrench is whatever stops the box within the step if that lies inside the friction limit
 (sticking), otherwise the maximal-dissipation wrench on the limit (sliding) -- the rule a velocity-level
-contact solver such as MuJoCo's applies, here without constraint rows, which cost MJX on CPU ~25x
-(DESIGN.md). The limit is the ellipsoidal limit surface of planar sliding (Lee & Cutkosky 1991):
+contact solver such as MuJoCo's applies, here without constraint rows, which MJX solves slowly on a CPU
+(`sims.push_contact` is the world with contacts). The limit is the ellipsoidal limit surface of planar
+sliding (Lee & Cutkosky 1991):
 force mu*m*g, torque mu*m*g*r_t, r_t the mean distance of the contact patch from its centre under
 uniform pressure, so a sliding box turns under a small torque while a resting one needs a large one.
 Friction varies by region
