@@ -4,8 +4,8 @@
 left a long file (test_two_link_experiment.py) to the end, with the other worker idle; starting the
 longest files first (longest-processing-time scheduling) shortens the wall time. Order within a file is
 kept, and files not listed keep their alphabetical order after the listed ones. The list is a hint from
-`pytest --durations=50` (seconds summed per file on 2 cores; refreshed 2026-12-25, when test_loop.py and
-test_impedance_switch.py, both unlisted, ran last), not a contract: a stale entry only costs time.
+`pytest --durations=60` (seconds summed per file on 2 cores; refreshed 2026-12-25, second session: test_emdn.py
+is the longest), not a contract: a stale entry only costs time.
 
 Compilation: the run shares one persistent XLA compilation cache (JAX's own, `JAX_COMPILATION_CACHE_DIR`) in a
 fresh temporary folder that is removed at the end, so a program that several tests, workers or subprocesses
@@ -26,12 +26,12 @@ import pytest
 _CACHE_FOLDER = pytest.StashKey[str]()
 
 LONGEST_FIRST = (
-    "test_loop.py", "test_demo.py", "test_notebooks.py", "test_emdn.py", "test_impedance_switch.py",
-    "test_sweep.py", "test_gradients.py", "test_model_zoo.py", "test_two_link_experiment.py", "test_push.py",
-    "test_planners.py", "test_impedance.py", "test_sweep_distributed.py", "test_benchmarks.py", "test_cli_help.py",
-    "test_bad_inputs.py", "test_igmm_bank.py", "test_tasks.py", "test_gp.py", "test_push_experiments.py",
-    "test_mjx_world.py", "test_report.py", "test_checkpoint.py", "test_mppi.py", "test_push_contact.py",
-    "test_cli_safety.py",
+    "test_emdn.py", "test_notebooks.py", "test_demo.py", "test_loop.py", "test_gradients.py",
+    "test_two_link_experiment.py", "test_impedance_switch.py", "test_model_zoo.py", "test_sweep.py",
+    "test_impedance.py", "test_sweep_distributed.py", "test_cli_help.py", "test_push.py", "test_planners.py",
+    "test_bad_inputs.py", "test_cli_safety.py", "test_checkpoint.py", "test_igmm_bank.py", "test_push_experiments.py",
+    "test_arm.py", "test_benchmarks.py", "test_report.py", "test_gp.py", "test_tasks.py", "test_mjx_world.py",
+    "test_mppi.py", "test_push_contact.py", "test_cli_config.py",
 )
 
 

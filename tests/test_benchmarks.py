@@ -15,7 +15,7 @@ from train.cli import main
 from train.cli.commands.bench import available
 
 NAMES = sorted(available())
-CHEAP = ["igmm", "emdn_lesion", "model_zoo"]  # end to end in CI: ~36 s together (push_world: 16 s more; in SMOKE=all)
+CHEAP = ["model_zoo"]  # end to end in CI: 20 s (igmm 33 s and emdn_lesion 16 s more on 2 cores: in SMOKE=all)
 SMOKE = NAMES if os.environ.get("FMPLAN_BENCH_SMOKE") == "all" else [n for n in CHEAP if n in NAMES]
 
 

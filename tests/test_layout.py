@@ -6,8 +6,6 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("dynamics", "sims", "mppi", "train")
 
@@ -80,16 +78,17 @@ def test_only_the_front_end_imports_the_experiments():
     assert importers <= {"train/__init__.py"} | {p for p, _ in MODULES if p.startswith("train/cli/")}, importers
 
 
-@pytest.mark.parametrize("path", [p for p, _ in MODULES if not p.startswith("train/cli/")])
-def test_a_library_module_imports_at_its_top(path):
-    tree = dict(MODULES)[path]
-    local = set()
-    for f in ast.walk(tree):
-        if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef)):
+def test_a_library_module_imports_at_its_top():
+    unexplained = []
+    for path, tree in MODULES:
+        if path.startswith("train/cli/"):  # the CLI's commands import their work when they run
+            continue
+        for f in ast.walk(tree):
+            if not isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
             for n in ast.walk(f):
-                if isinstance(n, ast.Import):
-                    local |= {a.name for a in n.names}
-                elif isinstance(n, ast.ImportFrom) and not n.level:
-                    local.add(n.module)
-    unexplained = {m for m in local if not any(path == p and (m == k or m.startswith(k + ".")) for p, k in CALL_TIME)}
-    assert not unexplained, f"{path} imports {sorted(unexplained)} inside functions"
+                names = [a.name for a in n.names] if isinstance(n, ast.Import) else \
+                    [n.module] if isinstance(n, ast.ImportFrom) and not n.level else []
+                unexplained += [(path, m) for m in names
+                                if not any(path == p and (m == k or m.startswith(k + ".")) for p, k in CALL_TIME)]
+    assert not unexplained, f"imports inside functions: {unexplained}"
