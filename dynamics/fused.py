@@ -129,7 +129,8 @@ class TanhEnsemble:
                 raise ValueError(f"layer {i}: weights must be finite")
         for name in ("state_dim", "action_dim"):
             check_positive_int(name, getattr(self, name), numpy=False)
-        if check_int_at_least("block", self.block, 16, numpy=False) & (self.block - 1):
+        block = check_int_at_least("block", self.block, 16, numpy=False)
+        if block & (block - 1):  # not a power of two
             raise ValueError(f"block must be a power of two >= 16, got {self.block!r}")
         check_choice("precision", self.precision, PRECISIONS)
         x, u = (jnp.zeros(()),) * self.state_dim, (jnp.zeros(()),) * self.action_dim

@@ -77,11 +77,6 @@ def _sos(b, a) -> np.ndarray:
     return _sos_cached(tuple(np.asarray(b, np.float64).tolist()), tuple(a_arr.tolist()))
 
 
-def _sos_zi(sos: np.ndarray) -> np.ndarray:
-    """Steady-state delay lines (n_sections, 2) for a unit step (``scipy.signal.sosfilt_zi``)."""
-    return sosfilt_zi(sos)
-
-
 class IIRState(NamedTuple):
     """Delay lines of the filter's second-order sections: z (n_sections, 2, *channels)."""
 
@@ -122,7 +117,7 @@ def iir_init(b, a, shape: tuple[int, ...] = (), x0: Array | None = None) -> IIRS
     if x0.shape != shape:
         raise ValueError(f"x0 must have shape {shape}, got {x0.shape}")
     check_finite("x0", x0)
-    zi = jnp.asarray(_sos_zi(sos), _dtype())
+    zi = jnp.asarray(sosfilt_zi(sos), _dtype())
     return IIRState(zi.reshape(zi.shape + (1,) * len(shape)) * x0)
 
 
@@ -204,6 +199,6 @@ def filtfilt(b, a, x: Array, axis: int = 0) -> Array:
     xt = jnp.moveaxis(x, axis, 0)
     if xt.shape[0] <= padlen:
         raise ValueError(f"x must have more than padlen={padlen} samples along axis {axis}, got {xt.shape[0]}")
-    zi = jnp.asarray(_sos_zi(sos), x.dtype)
+    zi = jnp.asarray(sosfilt_zi(sos), x.dtype)
     y = _filtfilt_jit(jnp.asarray(sos, x.dtype), zi, xt, padlen)
     return jnp.moveaxis(y, 0, axis)

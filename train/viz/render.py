@@ -188,13 +188,9 @@ def save_episode(path: str | os.PathLike, ep: Episode, force: bool = False) -> P
     """Write `ep` as an `.npz` (states, extras) with a JSON header naming the world; atomically. An existing
     file at path is replaced only when fmplan wrote it, or with `force` (`train.io.data.check_output_file`)."""
     check_output_file(path, force)
-    header = {"format": EPISODE_FORMAT, "version": EPISODE_VERSION, "world": ep.world, "meta": json.loads(_json(ep.meta))}
+    header = {"format": EPISODE_FORMAT, "version": EPISODE_VERSION, "world": ep.world, "meta": json.loads(to_json(ep.meta))}
     arrays = {"states": ep.states, **{f"extra_{k}": v for k, v in ep.extras.items()}}
     return atomic_write_bytes(path, npz_bytes(arrays, header))
-
-
-def _json(obj) -> str:
-    return to_json(obj)
 
 
 def load_episode(path: str | os.PathLike) -> Episode:

@@ -47,10 +47,6 @@ def _disc(geoms: list, xy, r, z, rgba) -> None:
     geoms.append({"type": "cylinder", "size": [r, 0.002, 0], "pos": [xy[0], xy[1], z], "rgba": rgba})
 
 
-def _stroke(lw: float):
-    return outline(lw)
-
-
 class PushView:
     def __init__(self, fig, ep, states, colorbar, vmin, vmax):
         cfg = PushConfig.from_json(ep.meta["config"])
@@ -85,7 +81,7 @@ class PushView:
         s0 = states[0]
         ax.plot(s0[0], s0[1], "o", color="white", ms=4, mec="black", mew=0.5)
         colour = _outcome_colour(ep)
-        (self.trail,) = ax.plot([], [], "-", color=colour, lw=1.6, path_effects=_stroke(1.6))
+        (self.trail,) = ax.plot([], [], "-", color=colour, lw=1.6, path_effects=outline(1.6))
         self.box = ax.add_patch(Polygon(np.zeros((4, 2)), closed=True, fc="white", ec="black", lw=0.8, zorder=5))
         ax.set_xlim(0, w)
         ax.set_ylim(0, d)
@@ -114,7 +110,7 @@ class ArmView:
             g = ep.extras["goal"]
             ax.plot(g[0], g[1], "*", color="white", ms=10, mec="black", mew=0.6)
         colour = _outcome_colour(ep)
-        (self.trail,) = ax.plot([], [], "-", color=colour, lw=1.4, path_effects=_stroke(1.4))
+        (self.trail,) = ax.plot([], [], "-", color=colour, lw=1.4, path_effects=outline(1.4))
         (self.links,) = ax.plot([], [], "-o", color="#2060c0", lw=5, ms=6, mfc="white", mec="black", solid_capstyle="round")
         r = self.l1 + self.l2 + 0.1
         ax.set_xlim(-r, r)
